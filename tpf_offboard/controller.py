@@ -1,0 +1,274 @@
+"""Transverse feedback linearization (Sec. IV): coordinates (17), decoupling matrix (15),
+feedback (18) and the linear controllers (20)-(22).
+
+The design model is the dynamically extended paper model (9) with state x = (x1..x18, z1, z2):
+the controller owns the thrust integrators z1 (thrust [N]) and z2 (thrust rate [N/s]) and its
+inputs are (tau1, tau2, tau3 [N m], u_d [N/s^2]). All Lie derivatives are built once with casadi
+(``jtimes`` along the drift f, ``cse=True``) into a single Function.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import casadi as ca
+import numpy as np
+
+from tpf_offboard import state as S
+from tpf_offboard.gains import chain_gains
+from tpf_offboard.models import paper_extended_rhs
+from tpf_offboard.params import VehicleParams
+from tpf_offboard.paths import Path
+
+
+class RefMode(str, Enum):
+    """Which eta reference of G3 is enforced (eq. 21)."""
+
+    SPEED = "speed"  # eta2 -> speed, k1 = 0
+    STOP = "stop"  # eta1 -> a point on the path
+    ACCELERATION = "acceleration"  # eta3 -> acceleration, k1 = k2 = 0
+
+
+#: number of eta states under feedback for each mode (the rest have zero gain)
+ETA_ORDER = {RefMode.STOP: 6, RefMode.SPEED: 5, RefMode.ACCELERATION: 4}
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Targets along the path (units of the path's along coordinate) and for the heading."""
+
+    mode: RefMode = RefMode.SPEED
+    speed: float = 1.0  # along-units/s (m/s for arc-length paths)
+    stop_at: float = 0.0  # along-units
+    acceleration: float = 0.0  # along-units/s^2
+    heading_rad: float = 0.0
+
+    def eta_ref(self) -> np.ndarray:
+        r = np.zeros(6)
+        if self.mode is RefMode.STOP:
+            r[0] = self.stop_at
+        elif self.mode is RefMode.SPEED:
+            r[1] = self.speed
+        else:
+            r[2] = self.acceleration
+        return r
+
+
+@dataclass(frozen=True)
+class Poles:
+    """Closed-loop poles of each chain [1/s]; eta has as many poles as its mode's order."""
+
+    xi: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
+    zeta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
+    eta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0)
+    mu: tuple[float, ...] = (-3.0, -4.0)
+
+
+@dataclass(frozen=True)
+class Guards:
+    """Where the controller refuses to act (and why)."""
+
+    max_condition: float = 1e8  # of the decoupling matrix D
+    max_tilt_rad: float = math.radians(80.0)  # |roll|, |pitch|
+    min_thrust_n: float = 0.1
+
+
+@dataclass(frozen=True)
+class Coordinates:
+    """Transverse coordinates (17) and the terms of the feedback (18) at one state."""
+
+    xi: np.ndarray  # (6,)
+    zeta: np.ndarray  # (6,)
+    eta: np.ndarray  # (6,)
+    mu: np.ndarray  # (2,)
+    lf_r: np.ndarray  # (4,) L_f^6 alpha_1..3, L_f^2 alpha_4
+    decoupling: np.ndarray  # (4, 4) rows as in eq. (15), columns (tau1, tau2, tau3, u_d)
+
+    @property
+    def condition(self) -> float:
+        return float(np.linalg.cond(self.decoupling))
+
+
+@dataclass(frozen=True)
+class Command:
+    """One control step's output, saturated. World z-up, body FLU frames."""
+
+    thrust_n: float  # to apply over the coming period
+    torque_nm: np.ndarray  # (3,) body frame
+    thrust_rate_n_s: float
+    u_d: float  # (N/s^2) thrust acceleration input of the dynamic extension
+    saturated: bool
+    coords: Coordinates
+
+
+class ControllerRefusal(RuntimeError):
+    """The controller cannot act at this state (near a singularity); the message says why."""
+
+
+def build_transverse_function(path: Path, params: VehicleParams) -> ca.Function:
+    """casadi Function ``x[20] -> (xi[6], zeta[6], eta[6], mu[2], lf_r[4], D[4x4])``."""
+    x = ca.SX.sym("x", S.N_EXTENDED)
+    v = ca.SX.sym("v", S.N_INPUT)
+    rhs = paper_extended_rhs(x, v, params)
+    f = ca.substitute(rhs, v, ca.DM.zeros(S.N_INPUT))
+    G = ca.jacobian(rhs, v)  # control-affine: columns g1..g4
+    y = x[S.LOAD_POS]
+    h = ca.vertcat(path.s(y), path.along(y))
+    chain = [h]
+    for _ in range(6):
+        chain.append(ca.jtimes(chain[-1], x, f))
+    psi = x[S.YAW]
+    m = [psi, ca.jtimes(psi, x, f)]
+    m.append(ca.jtimes(m[1], x, f))
+    xi = ca.vertcat(*(c[0] for c in chain[:6]))
+    zeta = ca.vertcat(*(c[1] for c in chain[:6]))
+    eta = ca.vertcat(*(c[2] for c in chain[:6]))
+    mu = ca.vertcat(m[0], m[1])
+    lf_r = ca.vertcat(chain[6], m[2])
+    D = ca.vertcat(ca.jacobian(chain[5], x) @ G, ca.jacobian(m[1], x) @ G)
+    return ca.Function(
+        "transverse",
+        [x],
+        [xi, zeta, eta, mu, lf_r, D],
+        ["x"],
+        ["xi", "zeta", "eta", "mu", "lf_r", "D"],
+        {"cse": True},
+    )
+
+
+def _wrap(a: float, period: float) -> float:
+    return (a + 0.5 * period) % period - 0.5 * period
+
+
+@dataclass
+class SaturationCounters:
+    thrust: int = 0
+    torque: int = 0
+    steps: int = 0
+
+
+@dataclass
+class TransverseController:
+    """The dynamic feedback of Problem 1: call :meth:`step` once per control period.
+
+    ``step`` takes the plant state (18, world z-up) and returns the saturated :class:`Command`
+    to hold over the next ``dt_s``; it advances the controller's own states (z1, z2 and the
+    optional integrators).
+    """
+
+    path: Path
+    params: VehicleParams  # the design (nominal) parameters
+    reference: Reference = field(default_factory=Reference)
+    poles: Poles = field(default_factory=Poles)
+    guards: Guards = field(default_factory=Guards)
+    integral: bool = False
+    integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
+    dt_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        self.transverse = build_transverse_function(self.path, self.params)
+        order = ETA_ORDER[self.reference.mode]
+        if len(self.poles.eta) != order:
+            raise ValueError(
+                f"eta needs {order} poles in mode {self.reference.mode.value}, "
+                f"got {len(self.poles.eta)}"
+            )
+        self._eta_ref = self.reference.eta_ref()
+        self._k_eta = np.zeros(6)
+        self._k_eta[6 - order :] = chain_gains(self.poles.eta)
+        self._k_mu = chain_gains(self.poles.mu)
+        if self.integral:
+            kx = chain_gains((*self.poles.xi, self.integral_poles[0]))
+            kz = chain_gains((*self.poles.zeta, self.integral_poles[1]))
+            self._ki = np.array([kx[0], kz[0]])
+            self._k_xi, self._k_zeta = kx[1:], kz[1:]
+        else:
+            self._ki = np.zeros(2)
+            self._k_xi, self._k_zeta = chain_gains(self.poles.xi), chain_gains(self.poles.zeta)
+        self.counters = SaturationCounters()
+        self.reset()
+
+    def reset(self, thrust_n: float | None = None) -> None:
+        """Start the dynamic extension at ``thrust_n`` (default: hover) with zero rate."""
+        self.z = np.array([self.params.hover_thrust_n if thrust_n is None else thrust_n, 0.0])
+        self.integrators = np.zeros(2)
+        self._x20 = np.zeros(S.N_EXTENDED)
+
+    def coordinates(self, x20: np.ndarray) -> Coordinates:
+        out = self.transverse(x20)
+        return Coordinates(
+            xi=np.asarray(out[0]).ravel(),
+            zeta=np.asarray(out[1]).ravel(),
+            eta=np.asarray(out[2]).ravel(),
+            mu=np.asarray(out[3]).ravel(),
+            lf_r=np.asarray(out[4]).ravel(),
+            decoupling=np.asarray(out[5]),
+        )
+
+    def eta_error(self, eta: np.ndarray) -> np.ndarray:
+        e = eta - self._eta_ref
+        if self.path.along_period is not None:
+            e[0] = _wrap(float(e[0]), self.path.along_period)
+        return e
+
+    def step(self, x18: np.ndarray) -> Command:
+        p, g = self.params, self.guards
+        x = self._x20
+        x[: S.N_PLANT] = x18
+        x[S.THRUST], x[S.THRUST_RATE] = self.z
+        if not np.all(np.isfinite(x)):
+            raise ControllerRefusal("state estimate is not finite")
+        tilt = max(abs(x[S.ROLL]), abs(x[S.PITCH]))
+        if tilt > g.max_tilt_rad:
+            raise ControllerRefusal(
+                f"|roll| or |pitch| = {math.degrees(tilt):.1f} deg exceeds "
+                f"{math.degrees(g.max_tilt_rad):.1f} deg (Euler singularity at 90 deg)"
+            )
+        c = self.coordinates(x)
+        cond = c.condition
+        if not math.isfinite(cond) or cond > g.max_condition:
+            raise ControllerRefusal(
+                f"decoupling matrix D is near singular (condition number {cond:.3g} > "
+                f"{g.max_condition:.3g})"
+            )
+        v = np.empty(4)
+        v[0] = -self._k_xi @ c.xi - self._ki[0] * self.integrators[0]
+        v[1] = -self._k_zeta @ c.zeta - self._ki[1] * self.integrators[1]
+        v[2] = -self._k_eta @ self.eta_error(c.eta)
+        mu_err = np.array([_wrap(c.mu[0] - self.reference.heading_rad, 2 * math.pi), c.mu[1]])
+        v[3] = -self._k_mu @ mu_err
+        u = np.linalg.solve(c.decoupling, v - c.lf_r)
+        if not np.all(np.isfinite(u)):
+            raise ControllerRefusal("feedback (18) produced a non-finite input")
+        return self._apply(u, c)
+
+    def _apply(self, u: np.ndarray, c: Coordinates) -> Command:
+        p, dt = self.params, self.dt_s
+        self.counters.steps += 1
+        torque = np.clip(u[:3], -p.max_torque_nm, p.max_torque_nm)
+        sat_torque = bool(np.any(torque != u[:3]))
+        ud = float(u[3])
+        z1, z2 = self.z
+        thrust = z1 + z2 * dt / 2 + ud * dt * dt / 6  # mean thrust over the period
+        z1n = z1 + z2 * dt + ud * dt * dt / 2
+        z2n = z2 + ud * dt
+        lo, hi = self.guards.min_thrust_n, p.max_thrust_n
+        sat_thrust = not (lo <= z1n <= hi)
+        if sat_thrust:
+            z1n = min(max(z1n, lo), hi)
+            z2n = 0.0
+        thrust = min(max(thrust, lo), hi)
+        self.z = np.array([z1n, z2n])
+        self.integrators += dt * np.array([c.xi[0], c.zeta[0]])
+        self.counters.torque += sat_torque
+        self.counters.thrust += sat_thrust
+        return Command(
+            thrust_n=thrust,
+            torque_nm=torque,
+            thrust_rate_n_s=z2,
+            u_d=ud,
+            saturated=sat_torque or sat_thrust,
+            coords=c,
+        )

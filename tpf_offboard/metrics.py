@@ -1,0 +1,89 @@
+"""Flight figures from a state history: the summary keys shared by ``simulate``, the plant's
+truth summary and the companion's estimate summary."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from tpf_offboard import state as S
+from tpf_offboard.controller import Reference, RefMode
+from tpf_offboard.paths import Path, PathDistance
+
+CONVERGED_TOL_M = 0.02
+
+
+@dataclass
+class FlightMetrics:
+    """Accumulates one sample per control period; :meth:`summary` gives the figures.
+
+    Cross-track error is the payload's distance to the path [m]; "after convergence" means from
+    the first time after which it stays within ``tol_m`` (2 cm) to the end.
+    """
+
+    path: Path
+    reference: Reference
+    tol_m: float = CONVERGED_TOL_M
+    t: list[float] = field(default_factory=list)
+    cross: list[float] = field(default_factory=list)
+    speed_err: list[float] = field(default_factory=list)
+    heading_err: list[float] = field(default_factory=list)
+    thrust: list[float] = field(default_factory=list)
+    torque: list[float] = field(default_factory=list)
+    saturated_steps: int = 0
+
+    def __post_init__(self) -> None:
+        self._dist = PathDistance(self.path)
+        y = ca.SX.sym("y", 3)
+        vel = ca.SX.sym("v", 3)
+        rate = ca.jtimes(self.path.along(y), y, vel)
+        self._along_rate = ca.Function("along_rate", [y, vel], [rate], {"cse": True})
+
+    def add(self, t_s: float, x18: np.ndarray, thrust_n: float, torque_nm: np.ndarray,
+            saturated: bool) -> None:
+        self.t.append(t_s)
+        self.cross.append(self._dist(x18[S.LOAD_POS]))
+        if self.reference.mode is RefMode.SPEED:
+            speed = float(self._along_rate(x18[S.LOAD_POS], x18[S.LOAD_VEL]))
+            self.speed_err.append(speed - self.reference.speed)
+        err = (x18[S.YAW] - self.reference.heading_rad + math.pi) % (2 * math.pi) - math.pi
+        self.heading_err.append(err)
+        self.thrust.append(thrust_n)
+        self.torque.append(float(np.max(np.abs(torque_nm))))
+        self.saturated_steps += int(saturated)
+
+    def converged_index(self) -> int | None:
+        cross = np.asarray(self.cross)
+        outside = np.nonzero(cross > self.tol_m)[0]
+        if len(outside) == 0:
+            return 0
+        i = int(outside[-1]) + 1
+        return i if i < len(cross) else None
+
+    def summary(self) -> dict[str, object]:
+        i = self.converged_index()
+        cross = np.asarray(self.cross)
+        after = cross[i:] if i is not None else cross[-1:]
+        t = np.asarray(self.t)
+
+        def rms(a: list[float] | np.ndarray, start: int) -> float:
+            arr = np.asarray(a)[start:]
+            return float(np.sqrt(np.mean(arr**2))) if len(arr) else float("nan")
+
+        start = i if i is not None else len(cross)
+        return {
+            "converged": i is not None,
+            "converged_after_s": float(t[i] - t[0]) if i is not None else None,
+            "cross_track_rms_m": rms(after, 0) if i is not None else None,
+            "cross_track_max_m": float(np.max(after)) if i is not None else None,
+            "cross_track_final_m": float(cross[-1]) if len(cross) else None,
+            "speed_error_rms_mps": rms(self.speed_err, start) if self.speed_err else None,
+            "heading_error_rms_rad": rms(self.heading_err, start),
+            "max_thrust_n": float(np.max(self.thrust)) if self.thrust else None,
+            "max_torque_nm": float(np.max(self.torque)) if self.torque else None,
+            "saturated_steps": self.saturated_steps,
+            "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+        }

@@ -1,0 +1,189 @@
+"""The dynamics, one source of truth: pure ``f(x, u, params)`` written in casadi.
+
+Frames: world z-up (gravity is ``-g e3``), body z-up with thrust along ``+b3``; attitude as ZYX
+roll-pitch-yaw Euler angles, ``R = Rz(psi) Ry(theta) Rx(phi)`` maps body to world.
+
+Two models share the state layout of :mod:`tpf_offboard.state` (x1..x18):
+
+* ``paper``: eq. (2) with the tension ``T`` a constant parameter (default ``m_l g``), i.e. the
+  cable force ``(T/L)(x_l - x_q)`` of a zero-rest-length spring. It is the controller's design
+  model; :func:`paper_extended_rhs` adds the dynamic extension (7)-(9) (x19 = thrust, x20 = rate).
+* ``rigid``: the inextensible taut cable; the tension comes from the constraint
+  ``|x_l - x_q| = L`` (see :func:`rigid_tension`). It is the physical truth of the plant.
+
+Inputs are ``u = (tau1, tau2, tau3 [N m], u_t [N])`` for both models.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TypeAlias
+
+import casadi as ca
+import numpy as np
+
+from tpf_offboard import state as S
+from tpf_offboard.params import VehicleParams
+
+Sym: TypeAlias = ca.SX | ca.MX
+
+
+def rotation_zyx(phi: Sym, theta: Sym, psi: Sym) -> Sym:
+    """Body-to-world rotation R(phi, theta, psi) = Rz(psi) Ry(theta) Rx(phi), 3x3."""
+    cf, sf = ca.cos(phi), ca.sin(phi)
+    ct, st = ca.cos(theta), ca.sin(theta)
+    cp, sp = ca.cos(psi), ca.sin(psi)
+    return ca.vertcat(
+        ca.horzcat(cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+        ca.horzcat(sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+        ca.horzcat(-st, ct * sf, ct * cf),
+    )
+
+
+def euler_rate_matrix(phi: Sym, theta: Sym) -> Sym:
+    """M(phi, theta) with d/dt(phi, theta, psi) = M Omega (Omega in the body frame), 3x3."""
+    cf, sf = ca.cos(phi), ca.sin(phi)
+    ct, tt = ca.cos(theta), ca.tan(theta)
+    return ca.vertcat(
+        ca.horzcat(1, sf * tt, cf * tt),
+        ca.horzcat(0, cf, -sf),
+        ca.horzcat(0, sf / ct, cf / ct),
+    )
+
+
+def _split(x: Sym) -> tuple[Sym, Sym, Sym, Sym, Sym, Sym]:
+    return (x[S.LOAD_POS], x[S.LOAD_VEL], x[S.QUAD_POS], x[S.QUAD_VEL], x[S.EULER], x[S.RATE])
+
+
+def _attitude_rhs(euler: Sym, rate: Sym, torque: Sym, p: VehicleParams) -> tuple[Sym, Sym]:
+    J = ca.diag(ca.DM(p.inertia_kg_m2))
+    euler_dot = euler_rate_matrix(euler[0], euler[1]) @ rate
+    rate_dot = ca.solve(J, torque - ca.cross(rate, J @ rate))
+    return euler_dot, rate_dot
+
+
+def _e3() -> ca.DM:
+    return ca.DM([0.0, 0.0, 1.0])
+
+
+def paper_rhs(x: Sym, u: Sym, p: VehicleParams, tension_n: float | Sym | None = None) -> Sym:
+    """Eq. (2): xdot (18) of the paper model for state x (18) and input u = (tau, u_t) (4)."""
+    T = p.hover_tension_n if tension_n is None else tension_n
+    xl, vl, xq, vq, euler, rate = _split(x)
+    g, L = p.gravity_m_s2, p.cable_length_m
+    R = rotation_zyx(euler[0], euler[1], euler[2])
+    al = -T / (p.payload_mass_kg * L) * (xl - xq) - g * _e3()
+    aq = u[S.U_THRUST] / p.quad_mass_kg * R[:, 2] - g * _e3() + T / (p.quad_mass_kg * L) * (xl - xq)
+    euler_dot, rate_dot = _attitude_rhs(euler, rate, u[S.TORQUE], p)
+    return ca.vertcat(vl, al, vq, aq, euler_dot, rate_dot)
+
+
+def paper_extended_rhs(
+    x: Sym, v: Sym, p: VehicleParams, tension_n: float | Sym | None = None
+) -> Sym:
+    """Eqs. (7)-(9): xdot (20) for x = (x1..x18, z1, z2) and v = (tau1, tau2, tau3, u_d)."""
+    u = ca.vertcat(v[S.TORQUE], x[S.THRUST])
+    return ca.vertcat(paper_rhs(x[: S.N_PLANT], u, p, tension_n), x[S.THRUST_RATE], v[3])
+
+
+def rigid_tension(
+    x: Sym, u: Sym, p: VehicleParams, force_load_n: Sym | None = None
+) -> Sym:
+    """Taut-cable tension [N] from the constraint |x_l - x_q| = L.
+
+    ``T = m_l m_q/(m_l + m_q) (|v_l - v_q|^2/L + rho.F/m_l - rho.f/m_q)`` with ``rho`` the unit
+    vector quad -> load, ``f = u_t R b3`` the thrust and ``F`` the external force on the payload
+    (world frame). Negative means the cable would go slack.
+    """
+    xl, vl, xq, vq, euler, _ = _split(x)
+    R = rotation_zyx(euler[0], euler[1], euler[2])
+    d = xl - xq
+    rho = d / ca.norm_2(d)
+    f = u[S.U_THRUST] * R[:, 2]
+    mq, ml, L = p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m
+    w = vl - vq
+    ext = 0 if force_load_n is None else ca.dot(rho, force_load_n) / ml
+    return ml * mq / (ml + mq) * (ca.dot(w, w) / L + ext - ca.dot(rho, f) / mq)
+
+
+def cable_rhs(
+    x: Sym,
+    u: Sym,
+    p: VehicleParams,
+    tension_n: Sym,
+    force_load_n: Sym | None = None,
+    force_quad_n: Sym | None = None,
+) -> Sym:
+    """xdot (18) with the cable pulling with ``tension_n`` along rho (0 for a slack cable)."""
+    xl, vl, xq, vq, euler, rate = _split(x)
+    g = p.gravity_m_s2
+    R = rotation_zyx(euler[0], euler[1], euler[2])
+    d = xl - xq
+    rho = d / ca.norm_2(d)
+    fl = 0 if force_load_n is None else force_load_n
+    fq = 0 if force_quad_n is None else force_quad_n
+    al = (-tension_n * rho + fl) / p.payload_mass_kg - g * _e3()
+    aq = (u[S.U_THRUST] * R[:, 2] + tension_n * rho + fq) / p.quad_mass_kg - g * _e3()
+    euler_dot, rate_dot = _attitude_rhs(euler, rate, u[S.TORQUE], p)
+    return ca.vertcat(vl, al, vq, aq, euler_dot, rate_dot)
+
+
+def rigid_rhs(
+    x: Sym,
+    u: Sym,
+    p: VehicleParams,
+    force_load_n: Sym | None = None,
+    force_quad_n: Sym | None = None,
+) -> Sym:
+    """xdot (18) of the rigid (taut, inextensible) model; the tension is :func:`rigid_tension`."""
+    T = rigid_tension(x, u, p, force_load_n)
+    return cable_rhs(x, u, p, T, force_load_n, force_quad_n)
+
+
+@dataclass(frozen=True)
+class ModelFunctions:
+    """casadi Functions built once for one parameter set (``cse=True``).
+
+    * ``paper(x[18], u[4]) -> xdot[18]``
+    * ``paper_extended(x[20], v[4]) -> xdot[20]``
+    * ``rigid(x[18], u[4], f_load[3], f_quad[3]) -> (xdot[18], tension[1])``
+    * ``slack(x[18], u[4], f_load[3], f_quad[3]) -> xdot[18]`` (free flight, no cable force)
+    """
+
+    params: VehicleParams
+    paper: ca.Function
+    paper_extended: ca.Function
+    rigid: ca.Function
+    slack: ca.Function
+
+
+def build_model_functions(p: VehicleParams) -> ModelFunctions:
+    x = ca.SX.sym("x", S.N_PLANT)
+    xe = ca.SX.sym("x", S.N_EXTENDED)
+    u = ca.SX.sym("u", S.N_INPUT)
+    fl = ca.SX.sym("f_load", 3)
+    fq = ca.SX.sym("f_quad", 3)
+    opts = {"cse": True}
+    T = rigid_tension(x, u, p, fl)
+    return ModelFunctions(
+        params=p,
+        paper=ca.Function("paper", [x, u], [paper_rhs(x, u, p)], opts),
+        paper_extended=ca.Function(
+            "paper_extended", [xe, u], [paper_extended_rhs(xe, u, p)], opts
+        ),
+        rigid=ca.Function(
+            "rigid", [x, u, fl, fq], [cable_rhs(x, u, p, T, fl, fq), T], opts
+        ),
+        slack=ca.Function("slack", [x, u, fl, fq], [cable_rhs(x, u, p, 0, fl, fq)], opts),
+    )
+
+
+def hover_state(
+    p: VehicleParams, load_pos_m: tuple[float, float, float], yaw_rad: float = 0.0
+) -> np.ndarray:
+    """State (18) at rest with the payload hanging a cable length below the vehicle."""
+    x = np.zeros(S.N_PLANT)
+    x[S.LOAD_POS] = load_pos_m
+    x[S.QUAD_POS] = np.asarray(load_pos_m) + np.array([0.0, 0.0, p.cable_length_m])
+    x[S.YAW] = yaw_rad
+    return x

@@ -1,0 +1,126 @@
+"""The offline closed loop: plant (RK4) + transverse controller, no network."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.physics import CablePlant, PlantModel
+from tpf_offboard import state as S
+from tpf_offboard.controller import ControllerRefusal, TransverseController
+from tpf_offboard.metrics import FlightMetrics
+from tpf_offboard.mission import Mission
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Standard deviations of the additive white noise on what the controller sees."""
+
+    position_m: float = 0.001
+    velocity_m_s: float = 0.005
+    angle_rad: float = float(np.radians(0.2))
+    rate_rad_s: float = 0.01
+
+    def sigma_vector(self) -> np.ndarray:
+        sig = np.empty(S.N_PLANT)
+        sig[S.LOAD_POS] = sig[S.QUAD_POS] = self.position_m
+        sig[S.LOAD_VEL] = sig[S.QUAD_VEL] = self.velocity_m_s
+        sig[S.EULER] = self.angle_rad
+        sig[S.RATE] = self.rate_rad_s
+        return sig
+
+
+NO_NOISE = Noise(0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    plant: PlantModel = "paper"
+    duration_s: float | None = None  # default: the mission's
+    seed: int = 0
+    ideal: bool = False  # no parameter perturbation and no noise
+    plant_substeps: int = 5  # plant steps per control period
+
+
+@dataclass
+class SimResult:
+    summary: dict[str, object]
+    t_s: np.ndarray
+    states: np.ndarray  # (n, 18) true states at the control instants
+    thrust_n: np.ndarray
+    torque_nm: np.ndarray  # (n, 3)
+    eta: np.ndarray  # (n, 6)
+    mu: np.ndarray  # (n, 2)
+    refusal: str | None
+
+
+def simulate(mission: Mission, opts: SimOptions) -> SimResult:
+    rng = np.random.default_rng(opts.seed)
+    nominal = mission.vehicle
+    true = nominal if opts.ideal else nominal.perturbed(rng)
+    noise = NO_NOISE if opts.ideal else mission.noise
+    dt = 1.0 / mission.control_rate_hz
+    ctrl = TransverseController(
+        path=mission.path,
+        params=nominal,
+        reference=mission.reference,
+        poles=mission.poles,
+        guards=mission.guards,
+        integral=mission.integral,
+        dt_s=dt,
+    )
+    x0 = mission.initial_state(true)
+    plant = CablePlant(true, model=opts.plant, dt_s=dt / opts.plant_substeps, state=x0)
+    metrics = FlightMetrics(mission.path, mission.reference)
+    duration = mission.duration_s if opts.duration_s is None else opts.duration_s
+    n = int(round(duration / dt))
+    sig = noise.sigma_vector()
+    ts, xs, th, tq, etas, mus = [], [], [], [], [], []
+    refusal: str | None = None
+    u = np.zeros(S.N_INPUT)
+    for k in range(n):
+        x = plant.state
+        seen = x + sig * rng.standard_normal(S.N_PLANT)
+        try:
+            cmd = ctrl.step(seen)
+        except ControllerRefusal as exc:
+            refusal = f"t = {k * dt:.3f} s: {exc}"
+            break
+        u[S.TORQUE] = cmd.torque_nm
+        u[S.U_THRUST] = cmd.thrust_n
+        metrics.add(k * dt, x, cmd.thrust_n, cmd.torque_nm, cmd.saturated)
+        ts.append(k * dt)
+        xs.append(x.copy())
+        th.append(cmd.thrust_n)
+        tq.append(cmd.torque_nm.copy())
+        etas.append(cmd.coords.eta)
+        mus.append(cmd.coords.mu)
+        for _ in range(opts.plant_substeps):
+            plant.step(u)
+        if not np.all(np.isfinite(plant.state)):
+            refusal = f"t = {k * dt:.3f} s: plant state diverged"
+            break
+    summary = metrics.summary()
+    summary.update(
+        plant=opts.plant,
+        mission=mission.name,
+        seed=opts.seed,
+        ideal=opts.ideal,
+        simulated_s=len(ts) * dt,
+        refusal=refusal,
+        tension_min_n=None,
+        slack_events=plant.counters.slack_events,
+    )
+    if refusal is not None:
+        summary["converged"] = False
+    return SimResult(
+        summary=summary,
+        t_s=np.asarray(ts),
+        states=np.asarray(xs),
+        thrust_n=np.asarray(th),
+        torque_nm=np.asarray(tq),
+        eta=np.asarray(etas),
+        mu=np.asarray(mus),
+        refusal=refusal,
+    )
