@@ -1,0 +1,132 @@
+"""The asyncio MAVLink transport over real loopback sockets."""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import os
+import socket
+from collections.abc import Callable, Coroutine
+from typing import Any
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil
+
+from tpf_offboard.mavlink.transport import LinkError, mavlink2, open_link, parse_url
+
+HOST = "127.0.0.1"
+
+
+def run_async(fn: Callable[[], Coroutine[Any, Any, None]]) -> Callable[[], None]:
+    """Run an async test body in a fresh event loop (no pytest-asyncio needed)."""
+
+    @functools.wraps(fn)
+    def wrapper() -> None:
+        asyncio.run(asyncio.wait_for(fn(), 30.0))
+
+    return wrapper
+
+
+def _heartbeat(mav: object) -> object:
+    return mav.heartbeat_encode(6, 8, 0, 0, 0)  # type: ignore[attr-defined]
+
+
+def test_parse_url() -> None:
+    assert str(parse_url("udpin:0.0.0.0:14540")) == "udpin:0.0.0.0:14540"
+    assert parse_url("udp:127.0.0.1:14550").kind == "udpin"
+    assert parse_url("udpout:127.0.0.1:14540").kind == "udpout"
+    assert parse_url("tcp:localhost:5760").port == 5760
+    for bad, what in [("serial:/dev/ttyUSB0", "KIND:HOST:PORT"), ("foo:h:1", "unknown kind"),
+                      ("udpout:h:x", "not a number"), ("udpout:h:0", "out of range"),
+                      ("udpin::1", "empty host")]:
+        with pytest.raises(LinkError, match=what):
+            parse_url(bad)
+
+
+@run_async
+async def test_udp_both_ways_and_reply_to_peer() -> None:
+    async with open_link(f"udpin:{HOST}:0", source_system=1, source_component=1) as server:
+        # nothing heard yet: a send cannot go anywhere and is counted
+        server.send(_heartbeat(server.mav))
+        assert server.counters.tx_no_peer == 1
+        url = f"udpout:{HOST}:{server.local_port}"
+        async with open_link(url, source_system=255, source_component=190) as client:
+            for _ in range(3):
+                client.send(_heartbeat(client.mav))
+            seqs = []
+            for _ in range(3):
+                m = await server.recv(timeout_s=2.0)
+                assert m.get_type() == "HEARTBEAT"
+                assert (m.get_srcSystem(), m.get_srcComponent()) == (255, 190)
+                seqs.append(m.get_seq())
+            assert seqs == [0, 1, 2]  # mav.send() advances seq
+            # the listener answers the peer it heard, also as a second system (own seq); the
+            # unsent first heartbeat used seq 0 of system 1, as a lost packet would
+            server.send(_heartbeat(server.mav))
+            server.send(_heartbeat(server.mav), source_system=2, source_component=1)
+            a = await client.recv(timeout_s=2.0)
+            b = await client.recv(timeout_s=2.0)
+            assert {(a.get_srcSystem(), a.get_seq()), (b.get_srcSystem(), b.get_seq())} == {
+                (1, 1), (2, 0)}
+            assert a.get_msgbuf()[:1] == b"\xfd"  # MAVLink 2 framing
+            assert client.counters.rx_messages == 2
+            assert server.counters.rx_messages == 3
+
+
+@run_async
+async def test_malformed_and_unknown_counted() -> None:
+    async with open_link(f"udpin:{HOST}:0", source_system=1, source_component=1) as server:
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            enc = mavlink2.MAVLink(None, srcSystem=9, srcComponent=9)
+            good = _heartbeat(enc).pack(enc)  # type: ignore[attr-defined]
+            bad_crc = bytearray(good)
+            bad_crc[-1] ^= 0xFF
+            unknown = bytearray(good)
+            unknown[7] = 0xEE  # message id 0xEE.... not in the dialect
+            raw.sendto(b"garbage", (HOST, server.local_port))
+            raw.sendto(bytes(bad_crc), (HOST, server.local_port))
+            raw.sendto(good[:8], (HOST, server.local_port))  # truncated
+            raw.sendto(bytes(unknown), (HOST, server.local_port))
+            raw.sendto(good, (HOST, server.local_port))
+            m = await server.recv(timeout_s=2.0)
+        finally:
+            raw.close()
+        assert m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 9
+        assert server.counters.bad_frames == 3
+        assert server.counters.unknown_messages == 1
+        assert server.counters.rx_messages == 1
+
+
+@run_async
+async def test_tcp() -> None:
+    async with open_link(f"tcpin:{HOST}:0", source_system=1, source_component=1) as server:
+        client_cm = open_link(f"tcp:{HOST}:{server.local_port}")
+        async with client_cm as client:
+            client.send(_heartbeat(client.mav))
+            m = await server.recv(timeout_s=2.0)
+            assert m.get_srcSystem() == 255
+            server.send(_heartbeat(server.mav))
+            m2 = await client.recv(timeout_s=2.0)
+            assert m2.get_srcSystem() == 1
+
+
+@run_async
+async def test_pymavlink_mavutil_peer() -> None:
+    """A stock pymavlink ``mavlink_connection`` talks to the link."""
+    async with open_link(f"udpin:{HOST}:0", source_system=1, source_component=1) as server:
+        conn = mavutil.mavlink_connection(f"udpout:{HOST}:{server.local_port}",
+                                          source_system=255)
+        try:
+            conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+            m = await server.recv(timeout_s=2.0)
+            assert m.get_type() == "HEARTBEAT"
+            server.send(server.mav.heartbeat_encode(2, 12, 129, 0x00060000, 4))
+            hb = await asyncio.to_thread(conn.recv_match, type="HEARTBEAT", blocking=True,
+                                         timeout=2.0)
+            assert hb is not None and hb.custom_mode == 0x00060000
+            assert hb.get_srcSystem() == 1
+        finally:
+            conn.close()

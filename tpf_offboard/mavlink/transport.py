@@ -1,0 +1,371 @@
+"""asyncio MAVLink 2 links from pymavlink-style connection strings.
+
+Connection strings (as pymavlink's ``mavlink_connection`` spells them):
+
+* ``udpin:HOST:PORT`` or ``udp:HOST:PORT``: listen on HOST:PORT; replies go to the peer heard
+  last (nothing is sent before a peer has been heard; such sends are counted);
+* ``udpout:HOST:PORT``: send to HOST:PORT from an ephemeral port, receive the replies there;
+* ``tcp:HOST:PORT``: connect to a TCP server; ``tcpin:HOST:PORT``: accept TCP clients (sends go to
+  every connected client).
+
+Usage::
+
+    async with open_link("udpin:127.0.0.1:14540", source_system=255, source_component=190) as link:
+        link.send(link.mav.heartbeat_encode(...))
+        async for msg in link:          # or: msg = await link.recv(timeout_s=1.0)
+            ...
+
+``link.mav`` is a pymavlink ``MAVLink`` (v2 dialect ``common``) used for encoding: every message
+goes out through ``MAVLink.send`` so that ``seq`` advances. ``link.send(msg, source_system=2)``
+sends as another system with its own sequence counter. Received messages are parsed with
+``parse_buffer``; malformed frames (bad CRC, bad prefix, truncated datagrams) are counted in
+``link.counters.bad_frames``, messages of ids unknown to the dialect in ``unknown_messages``;
+neither reaches the receiver.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+# the v2 dialect module directly: MAVLink 2 framing without depending on MAVLINK20 in os.environ
+from pymavlink.dialects.v20 import common as mavlink2
+
+MAVLink = mavlink2.MAVLink
+MAVLinkMessage = mavlink2.MAVLink_message
+
+LinkKind = Literal["udpin", "udpout", "tcp", "tcpin"]
+_KINDS: dict[str, LinkKind] = {
+    "udpin": "udpin",
+    "udp": "udpin",
+    "udpout": "udpout",
+    "tcp": "tcp",
+    "tcpin": "tcpin",
+}
+
+
+class LinkError(ValueError):
+    """A connection string that cannot be used; the message names what is wrong."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed connection string."""
+
+    kind: LinkKind
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_url(url: str) -> Endpoint:
+    """``udpin:HOST:PORT`` (``udp:`` alias), ``udpout:``, ``tcp:``, ``tcpin:`` -> Endpoint."""
+    parts = url.strip().split(":")
+    if len(parts) != 3:
+        raise LinkError(
+            f"connection string {url!r}: expected KIND:HOST:PORT with KIND one of "
+            f"{', '.join(sorted(_KINDS))} (serial devices are not supported)"
+        )
+    kind_s, host, port_s = parts
+    kind = _KINDS.get(kind_s.lower())
+    if kind is None:
+        raise LinkError(f"connection string {url!r}: unknown kind {kind_s!r}, expected one of "
+                        f"{', '.join(sorted(_KINDS))}")
+    if not host:
+        raise LinkError(f"connection string {url!r}: empty host")
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise LinkError(f"connection string {url!r}: port {port_s!r} is not a number") from None
+    if not 0 <= port <= 65535 or (port == 0 and kind in ("udpout", "tcp")):
+        raise LinkError(f"connection string {url!r}: port {port} out of range")
+    return Endpoint(kind, host, port)
+
+
+@dataclass
+class LinkCounters:
+    """Traffic figures of one link."""
+
+    rx_bytes: int = 0
+    rx_datagrams: int = 0
+    rx_messages: int = 0
+    bad_frames: int = 0
+    unknown_messages: int = 0
+    rx_queue_drops: int = 0
+    tx_messages: int = 0
+    tx_bytes: int = 0
+    tx_no_peer: int = 0
+    tx_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+Address = tuple[Any, ...]
+
+
+class _Writer:
+    """File-like shim for pymavlink: ``write()`` hands the frame to the link's sender."""
+
+    def __init__(self, link: MavLink) -> None:
+        self._link = link
+
+    def write(self, buf: bytes | bytearray) -> None:
+        self._link._write(bytes(buf))
+
+
+class MavLink:
+    """One MAVLink 2 link (no I/O until :meth:`start`; use :func:`open_link`)."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        source_system: int = 255,
+        source_component: int = 190,
+        rx_queue_size: int = 4096,
+    ) -> None:
+        self.endpoint = endpoint
+        self.counters = LinkCounters()
+        self._writer = _Writer(self)
+        self.mav: Any = MAVLink(self._writer, srcSystem=source_system,
+                                srcComponent=source_component)
+        self._encoders: dict[tuple[int, int], Any] = {
+            (source_system, source_component): self.mav
+        }
+        self._parser: Any = MAVLink(None)
+        self._parser.robust_parsing = True
+        self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=rx_queue_size)
+        self._callbacks: list[Callable[[Any], None]] = []
+        self._udp: asyncio.DatagramTransport | None = None
+        self._tcp_writers: list[asyncio.StreamWriter] = []
+        self._tcp_parsers: dict[int, Any] = {}
+        self._server: asyncio.Server | None = None
+        self._tasks: set[asyncio.Task[None]] = set()
+        self.peer: Address | None = None
+        self.local_address: Address | None = None
+        self._closed = False
+
+    # --- lifecycle ---------------------------------------------------------------------
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: _UdpProtocol(self), local_addr=(ep.host, ep.port)
+            )
+            self._udp = transport
+        elif ep.kind == "udpout":
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: _UdpProtocol(self), remote_addr=(ep.host, ep.port)
+            )
+            self._udp = transport
+            self.peer = (ep.host, ep.port)
+        elif ep.kind == "tcp":
+            reader, writer = await asyncio.open_connection(ep.host, ep.port)
+            self._add_stream(reader, writer)
+        else:
+            self._server = await asyncio.start_server(self._add_stream, ep.host, ep.port)
+        if self._udp is not None:
+            self.local_address = self._udp.get_extra_info("sockname")
+        elif self._server is not None:
+            self.local_address = self._server.sockets[0].getsockname()
+        else:
+            self.local_address = self._tcp_writers[0].get_extra_info("sockname")
+
+    async def close(self) -> None:
+        self._closed = True
+        if self._udp is not None:
+            self._udp.close()
+        for w in list(self._tcp_writers):
+            w.close()
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+        for t in list(self._tasks):
+            t.cancel()
+        for t in list(self._tasks):
+            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
+                await t
+
+    @property
+    def local_port(self) -> int:
+        """Port this link is bound to (useful with port 0)."""
+        if self.local_address is None:
+            raise RuntimeError("link not started")
+        return int(self.local_address[1])
+
+    # --- sending -----------------------------------------------------------------------
+
+    def encoder(self, source_system: int, source_component: int) -> Any:
+        """The pymavlink ``MAVLink`` encoder for another (system, component) on this link."""
+        key = (source_system, source_component)
+        enc = self._encoders.get(key)
+        if enc is None:
+            enc = MAVLink(self._writer, srcSystem=source_system, srcComponent=source_component)
+            self._encoders[key] = enc
+        return enc
+
+    def send(
+        self,
+        msg: Any,
+        *,
+        source_system: int | None = None,
+        source_component: int | None = None,
+    ) -> None:
+        """Encode and send one message (``seq`` of that source advances)."""
+        if source_system is None and source_component is None:
+            enc = self.mav
+        else:
+            enc = self.encoder(
+                self.mav.srcSystem if source_system is None else source_system,
+                self.mav.srcComponent if source_component is None else source_component,
+            )
+        enc.send(msg)
+
+    def _write(self, frame: bytes) -> None:
+        if self._closed:
+            return
+        if self._udp is not None:
+            if self.peer is None:
+                self.counters.tx_no_peer += 1
+                return
+            try:
+                if self.endpoint.kind == "udpout":
+                    self._udp.sendto(frame)
+                else:
+                    self._udp.sendto(frame, self.peer)
+            except OSError:
+                self.counters.tx_errors += 1
+                return
+        elif self._tcp_writers:
+            for w in self._tcp_writers:
+                w.write(frame)
+        else:
+            self.counters.tx_no_peer += 1
+            return
+        self.counters.tx_messages += 1
+        self.counters.tx_bytes += len(frame)
+
+    # --- receiving ---------------------------------------------------------------------
+
+    def add_callback(self, callback: Callable[[Any], None]) -> None:
+        """Call ``callback(msg)`` for every good message, in the event loop, as it arrives."""
+        self._callbacks.append(callback)
+
+    async def recv(self, timeout_s: float | None = None) -> Any:
+        """The next good message; raises ``TimeoutError`` after ``timeout_s``."""
+        if timeout_s is None:
+            return await self._queue.get()
+        return await asyncio.wait_for(self._queue.get(), timeout_s)
+
+    def recv_nowait(self) -> Any | None:
+        """The next queued message, or None."""
+        try:
+            return self._queue.get_nowait()
+        except asyncio.QueueEmpty:
+            return None
+
+    def pending(self) -> int:
+        return self._queue.qsize()
+
+    def __aiter__(self) -> AsyncIterator[Any]:
+        return self._iterate()
+
+    async def _iterate(self) -> AsyncIterator[Any]:
+        while not self._closed:
+            yield await self._queue.get()
+
+    def _feed(self, data: bytes, parser: Any, datagram: bool) -> None:
+        self.counters.rx_bytes += len(data)
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except mavlink2.MAVError:
+            # robust parsing reports most faults as BAD_DATA; this catches the rest
+            self.counters.bad_frames += 1
+            msgs = []
+        if datagram and parser.buf_len() > 0:
+            # a datagram never continues in the next one: a leftover is a truncated frame
+            self.counters.bad_frames += 1
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        for m in msgs:
+            mid = m.get_msgId()
+            if mid == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
+                self.counters.bad_frames += 1
+                continue
+            if mid == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
+                self.counters.unknown_messages += 1
+                continue
+            self.counters.rx_messages += 1
+            for cb in self._callbacks:
+                cb(m)
+            if self._queue.full():
+                self._queue.get_nowait()
+                self.counters.rx_queue_drops += 1
+            self._queue.put_nowait(m)
+
+    def _datagram(self, data: bytes, addr: Address) -> None:
+        self.counters.rx_datagrams += 1
+        if self.endpoint.kind == "udpin":
+            self.peer = addr
+        self._feed(data, self._parser, datagram=True)
+
+    def _add_stream(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._tcp_writers.append(writer)
+        parser: Any = MAVLink(None)
+        parser.robust_parsing = True
+        task = asyncio.get_running_loop().create_task(self._read_stream(reader, writer, parser))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _read_stream(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, parser: Any
+    ) -> None:
+        try:
+            while not self._closed:
+                data = await reader.read(65536)
+                if not data:
+                    break
+                self.peer = writer.get_extra_info("peername")
+                self._feed(data, parser, datagram=False)
+        except ConnectionError:
+            pass
+        finally:
+            if writer in self._tcp_writers:
+                self._tcp_writers.remove(writer)
+            writer.close()
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: MavLink) -> None:
+        self._link = link
+
+    def datagram_received(self, data: bytes, addr: Address) -> None:
+        self._link._datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while the peer is not up yet: not fatal for UDP
+        self._link.counters.tx_errors += 1
+
+
+@contextlib.asynccontextmanager
+async def open_link(
+    url: str,
+    source_system: int = 255,
+    source_component: int = 190,
+    rx_queue_size: int = 4096,
+) -> AsyncIterator[MavLink]:
+    """Open a :class:`MavLink` for a connection string; closed on exit."""
+    link = MavLink(parse_url(url), source_system, source_component, rx_queue_size)
+    await link.start()
+    try:
+        yield link
+    finally:
+        await link.close()
