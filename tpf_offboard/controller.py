@@ -21,6 +21,7 @@ from tpf_offboard.gains import chain_gains
 from tpf_offboard.models import paper_extended_rhs
 from tpf_offboard.params import VehicleParams
 from tpf_offboard.paths import Path
+from tpf_offboard.shaping import Transition, duration_for, ramp_duration_for
 
 
 class RefMode(str, Enum):
@@ -45,16 +46,6 @@ class Reference:
     acceleration: float = 0.0  # along-units/s^2
     heading_rad: float = 0.0
 
-    def eta_ref(self) -> np.ndarray:
-        r = np.zeros(6)
-        if self.mode is RefMode.STOP:
-            r[0] = self.stop_at
-        elif self.mode is RefMode.SPEED:
-            r[1] = self.speed
-        else:
-            r[2] = self.acceleration
-        return r
-
 
 @dataclass(frozen=True)
 class Poles:
@@ -64,6 +55,17 @@ class Poles:
     zeta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
     eta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0)
     mu: tuple[float, ...] = (-3.0, -4.0)
+
+
+@dataclass(frozen=True)
+class Shaping:
+    """Smooth transitions of the chain references (see :mod:`tpf_offboard.shaping`): the approach
+    to the path (xi, zeta from their initial values to 0), the speed ramp and the move to a stop
+    point, each as fast as ``max_accel_mps2`` allows but no faster than ``min_duration_s``."""
+
+    enabled: bool = True
+    max_accel_mps2: float = 1.0
+    min_duration_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -163,6 +165,7 @@ class TransverseController:
     reference: Reference = field(default_factory=Reference)
     poles: Poles = field(default_factory=Poles)
     guards: Guards = field(default_factory=Guards)
+    shaping: Shaping = field(default_factory=Shaping)
     integral: bool = False
     integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
     dt_s: float = 0.005
@@ -175,7 +178,6 @@ class TransverseController:
                 f"eta needs {order} poles in mode {self.reference.mode.value}, "
                 f"got {len(self.poles.eta)}"
             )
-        self._eta_ref = self.reference.eta_ref()
         self._k_eta = np.zeros(6)
         self._k_eta[6 - order :] = chain_gains(self.poles.eta)
         self._k_mu = chain_gains(self.poles.mu)
@@ -195,6 +197,46 @@ class TransverseController:
         self.z = np.array([self.params.hover_thrust_n if thrust_n is None else thrust_n, 0.0])
         self.integrators = np.zeros(2)
         self._x20 = np.zeros(S.N_EXTENDED)
+        self.t_s = 0.0
+        self._transitions: tuple[Transition, Transition, Transition] | None = None
+
+    def _plan(self, c: Coordinates) -> tuple[Transition, Transition, Transition]:
+        """Reference transitions from the state at the first step after :meth:`reset`."""
+        sh, ref = self.shaping, self.reference
+        on = sh.enabled
+        off = math.hypot(c.xi[0], c.zeta[0])
+        t_app = duration_for(off, sh.max_accel_mps2, sh.min_duration_s) if on else 0.0
+        xi = Transition(float(c.xi[0]), 0.0, 0.0, t_app)
+        zeta = Transition(float(c.zeta[0]), 0.0, 0.0, t_app)
+        if ref.mode is RefMode.SPEED:
+            change = ref.speed - float(c.eta[1])
+            t_eta = ramp_duration_for(change, sh.max_accel_mps2, sh.min_duration_s) if on else 0
+            eta = Transition(float(c.eta[1]), ref.speed, 0.0, t_eta)
+        elif ref.mode is RefMode.STOP:
+            start = float(c.eta[0])
+            delta = ref.stop_at - start
+            if self.path.along_period is not None:
+                delta = _wrap(delta, self.path.along_period)
+            t_eta = duration_for(delta, sh.max_accel_mps2, sh.min_duration_s) if on else 0.0
+            eta = Transition(start, start + delta, 0.0, t_eta)
+        else:
+            eta = Transition(ref.acceleration, ref.acceleration, 0.0, 0.0)
+        return xi, zeta, eta
+
+    def _eta_feedback(self, eta: np.ndarray, r: np.ndarray) -> float:
+        """v_eta of eq. (21) with the reference r = (r, r', ..., r^(6)) of the shaped target."""
+        mode = self.reference.mode
+        ref = np.zeros(6)
+        if mode is RefMode.STOP:
+            ref[:], ff = r[:6], r[6]
+        elif mode is RefMode.SPEED:
+            ref[1:], ff = r[:5], r[5]
+        else:
+            ref[2:], ff = r[:4], r[4]
+        e = eta - ref
+        if mode is RefMode.STOP and self.path.along_period is not None:
+            e[0] = _wrap(float(e[0]), self.path.along_period)
+        return float(ff - self._k_eta @ e)
 
     def coordinates(self, x20: np.ndarray) -> Coordinates:
         out = self.transverse(x20)
@@ -206,12 +248,6 @@ class TransverseController:
             lf_r=np.asarray(out[4]).ravel(),
             decoupling=np.asarray(out[5]),
         )
-
-    def eta_error(self, eta: np.ndarray) -> np.ndarray:
-        e = eta - self._eta_ref
-        if self.path.along_period is not None:
-            e[0] = _wrap(float(e[0]), self.path.along_period)
-        return e
 
     def step(self, x18: np.ndarray) -> Command:
         p, g = self.params, self.guards
@@ -233,10 +269,15 @@ class TransverseController:
                 f"decoupling matrix D is near singular (condition number {cond:.3g} > "
                 f"{g.max_condition:.3g})"
             )
+        if self._transitions is None:
+            self._transitions = self._plan(c)
+        tx, tz, te = self._transitions
+        rx, rz = tx.at(self.t_s), tz.at(self.t_s)
+        self._e1 = np.array([c.xi[0] - rx[0], c.zeta[0] - rz[0]])
         v = np.empty(4)
-        v[0] = -self._k_xi @ c.xi - self._ki[0] * self.integrators[0]
-        v[1] = -self._k_zeta @ c.zeta - self._ki[1] * self.integrators[1]
-        v[2] = -self._k_eta @ self.eta_error(c.eta)
+        v[0] = rx[6] - self._k_xi @ (c.xi - rx[:6]) - self._ki[0] * self.integrators[0]
+        v[1] = rz[6] - self._k_zeta @ (c.zeta - rz[:6]) - self._ki[1] * self.integrators[1]
+        v[2] = self._eta_feedback(c.eta, te.at(self.t_s))
         mu_err = np.array([_wrap(c.mu[0] - self.reference.heading_rad, 2 * math.pi), c.mu[1]])
         v[3] = -self._k_mu @ mu_err
         u = np.linalg.solve(c.decoupling, v - c.lf_r)
@@ -261,7 +302,8 @@ class TransverseController:
             z2n = 0.0
         thrust = min(max(thrust, lo), hi)
         self.z = np.array([z1n, z2n])
-        self.integrators += dt * np.array([c.xi[0], c.zeta[0]])
+        self.integrators += dt * self._e1
+        self.t_s += dt
         self.counters.torque += sat_torque
         self.counters.thrust += sat_thrust
         return Command(

@@ -80,6 +80,8 @@ class FlightMetrics:
             "cross_track_rms_m": rms(after, 0) if i is not None else None,
             "cross_track_max_m": float(np.max(after)) if i is not None else None,
             "cross_track_final_m": float(cross[-1]) if len(cross) else None,
+            # how far off it settles: the mean over the last 10 s
+            "cross_track_settled_m": float(np.mean(cross[t >= t[-1] - 10.0])) if len(t) else None,
             "speed_error_rms_mps": rms(self.speed_err, start) if self.speed_err else None,
             "heading_error_rms_rad": rms(self.heading_err, start),
             "max_thrust_n": float(np.max(self.thrust)) if self.thrust else None,

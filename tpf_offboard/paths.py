@@ -153,17 +153,24 @@ def helix(
     turns: float = 3.0,
     center_m: tuple[float, float] = (0.0, 0.0),
 ) -> Path:
-    """Helix (x, y) = c + R (cos th, sin th), z = z0 + p th/(2 pi). With th(z) from the height,
-    s = (radial offset, tangential offset) of (x, y) in the frame turned by th(z); along = arc
-    length (z - z0) sqrt(R^2 + c^2)/c with c = p/(2 pi)."""
+    """Helix (x, y) = center + R (cos th, sin th), z = z0 + c th, c = climb/(2 pi). With th(z)
+    from the height, s = (radial offset, scaled tangential offset) of (x, y) in the frame turned
+    by th(z); along = arc length k th with k = sqrt(R^2 + c^2)."""
     y, px, py, pz, lam = _sym()
     R, z0 = radius_m, start_height_m
     c = climb_per_turn_m / (2 * math.pi)
     th = (pz - z0) / c
     dx, dy = px - center_m[0], py - center_m[1]
-    s = ca.vertcat(dx * ca.cos(th) + dy * ca.sin(th) - R, -dx * ca.sin(th) + dy * ca.cos(th))
     k = math.hypot(R, c)
-    along = (pz - z0) * k / c
+    # the tangential offset is scaled by c/k so that its gradient on the curve is a unit normal
+    # (the distance across the helix's line on the unrolled cylinder), not R/c times one
+    radial = dx * ca.cos(th) + dy * ca.sin(th)
+    tangential = -dx * ca.sin(th) + dy * ca.cos(th)
+    s = ca.vertcat(radial - R, (c / k) * tangential)
+    # arc length from the point's own angle (th(z) plus its angle in the turned frame): on the
+    # curve this is k th, but its gradient is horizontal and of unit size, where k (z - z0)/c
+    # would make the along coordinate k/c times more sensitive to height (and to its noise)
+    along = k * (th + ca.atan2(tangential, radial))
     tl = lam / k
     sigma = ca.vertcat(center_m[0] + R * ca.cos(tl), center_m[1] + R * ca.sin(tl), z0 + c * tl)
     return _functions("helix", s, along, y, sigma, lam, (0.0, 2 * math.pi * turns * k))

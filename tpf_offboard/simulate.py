@@ -11,27 +11,9 @@ from tpf_offboard import state as S
 from tpf_offboard.controller import ControllerRefusal, TransverseController
 from tpf_offboard.metrics import FlightMetrics
 from tpf_offboard.mission import Mission
+from tpf_offboard.noise import NO_NOISE
 
 
-@dataclass(frozen=True)
-class Noise:
-    """Standard deviations of the additive white noise on what the controller sees."""
-
-    position_m: float = 0.001
-    velocity_m_s: float = 0.005
-    angle_rad: float = float(np.radians(0.2))
-    rate_rad_s: float = 0.01
-
-    def sigma_vector(self) -> np.ndarray:
-        sig = np.empty(S.N_PLANT)
-        sig[S.LOAD_POS] = sig[S.QUAD_POS] = self.position_m
-        sig[S.LOAD_VEL] = sig[S.QUAD_VEL] = self.velocity_m_s
-        sig[S.EULER] = self.angle_rad
-        sig[S.RATE] = self.rate_rad_s
-        return sig
-
-
-NO_NOISE = Noise(0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -67,7 +49,9 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
         reference=mission.reference,
         poles=mission.poles,
         guards=mission.guards,
+        shaping=mission.shaping,
         integral=mission.integral,
+        integral_poles=mission.integral_poles,
         dt_s=dt,
     )
     x0 = mission.initial_state(true)

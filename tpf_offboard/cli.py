@@ -1,0 +1,227 @@
+"""``tpf-offboard``: command-line entry point.
+
+Sub-commands: ``simulate`` (offline closed loop), ``inspect`` (transverse coordinates at a state),
+``check`` (validate a mission and its path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from tpf_offboard import state as S
+from tpf_offboard.mission import Mission, MissionError, load_mission
+
+EXIT_OK = 0
+EXIT_FAILED = 1  # ran, but the result is a failure (did not converge, refused)
+EXIT_USAGE = 2  # bad input: the message names what is wrong
+
+
+class UsageError(Exception):
+    """Bad command-line input or input file; printed as one line, exit status 2."""
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="tpf-offboard",
+        description=(
+            "Path following of a cable-suspended payload under a quadrotor by transverse "
+            "feedback linearization (Akhtar et al.). Sub-commands run the controller offline, "
+            "inspect its coordinates and check missions."
+        ),
+    )
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    sp = sub.add_parser(
+        "simulate",
+        help="offline closed loop: plant (RK4) + controller, no network",
+        description=(
+            "Integrate the plant with the transverse controller in the loop. By default the "
+            "paper's Sec. V perturbations are on: 1 %% error in masses and cable length, 10 %% in "
+            "inertia, white noise on the state the controller sees (positions 1 mm, velocities "
+            "5 mm/s, Euler angles 0.2 deg, body rates 0.01 rad/s). Exit status 1 if the payload "
+            "did not converge to within 2 cm of the path or the controller refused."
+        ),
+    )
+    sp.add_argument("mission", help="mission YAML file (see missions/)")
+    sp.add_argument("--plant", choices=("paper", "rigid"), default="paper",
+                    help="plant model: paper (spring cable, eq. 2) or rigid (inextensible cable)")
+    sp.add_argument("--duration", type=float, metavar="S", help="simulated seconds "
+                    "(default: the mission's duration_s)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of perturbations and noise")
+    sp.add_argument("--ideal", action="store_true",
+                    help="no parameter perturbation and no sensor noise")
+    sp.add_argument("--summary-json", metavar="FILE", help="also write the summary as JSON")
+
+    ip = sub.add_parser(
+        "inspect",
+        help="print the transverse coordinates and decoupling matrix at a state",
+        description=(
+            'Read {"x": [x1..x20]} (the paper\'s state order: load position and velocity, quad '
+            "position and velocity, roll-pitch-yaw, body rates, thrust z1, thrust rate z2; SI "
+            "units, world z-up) and print xi, zeta, eta (6 each), mu (2), lf_r (4), the "
+            "decoupling matrix D (4x4, rows as in eq. 15) and its condition number as JSON."
+        ),
+    )
+    ip.add_argument("mission", help="mission YAML file")
+    ip.add_argument("--state", required=True, metavar="FILE.json", help='{"x": [20 numbers]}')
+
+    cp = sub.add_parser("check", help="validate a mission and check its path assumptions",
+                        description="Validate the mission schema and check Assumption 2 and "
+                        "Lemma IV.4 at sampled points of the path.")
+    cp.add_argument("mission", help="mission YAML file")
+    return ap
+
+
+def _load(path: str) -> Mission:
+    try:
+        return load_mission(path)
+    except MissionError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            out[k] = None
+        elif isinstance(v, np.floating | np.integer):
+            out[k] = v.item()
+        else:
+            out[k] = v
+    return out
+
+
+def _write_json(path: str, data: dict[str, Any]) -> None:
+    try:
+        FsPath(path).write_text(json.dumps(data, indent=2) + "\n")
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot write: {exc.strerror}") from None
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from tpf_offboard.simulate import SimOptions, simulate
+
+    mission = _load(args.mission)
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration must be a positive number of seconds, not {args.duration}")
+    result = simulate(
+        mission,
+        SimOptions(plant=args.plant, duration_s=args.duration, seed=args.seed, ideal=args.ideal),
+    )
+    summary = _jsonable(result.summary)
+    _print_summary(summary)
+    if args.summary_json:
+        _write_json(args.summary_json, summary)
+    return EXIT_OK if summary["converged"] and summary["refusal"] is None else EXIT_FAILED
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "-" if v is None else str(v)
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    conv = s["converged_after_s"]
+    print(f"mission {s['mission']} on the {s['plant']} plant, {s['simulated_s']:.1f} s simulated"
+          f" ({'ideal' if s['ideal'] else 'perturbed, noisy; seed ' + str(s['seed'])})")
+    if conv is None:
+        print(f"  NOT converged: payload {_fmt(s['cross_track_final_m'])} m from the path at the end")
+    else:
+        print(f"  converged (within 2 cm of the path for good) after {conv:.2f} s")
+        print(f"  cross-track error after convergence: RMS {s['cross_track_rms_m'] * 100:.2f} cm, "
+              f"max {s['cross_track_max_m'] * 100:.2f} cm, last 10 s mean "
+              f"{s['cross_track_settled_m'] * 100:.2f} cm")
+    print(f"  speed error RMS {_fmt(s['speed_error_rms_mps'])} m/s, heading error RMS "
+          f"{_fmt(s['heading_error_rms_rad'])} rad")
+    print(f"  max thrust {_fmt(s['max_thrust_n'])} N, max |torque| {_fmt(s['max_torque_nm'])} N m, "
+          f"saturated steps {s['saturated_steps']}")
+    if s.get("refusal"):
+        print(f"  controller refused: {s['refusal']}")
+    print(json.dumps(s, indent=2))
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from tpf_offboard.controller import TransverseController
+
+    mission = _load(args.mission)
+    try:
+        raw = json.loads(FsPath(args.state).read_text())
+    except FileNotFoundError:
+        raise UsageError(f"{args.state}: no such state file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{args.state}: cannot read: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{args.state}:{exc.lineno}: invalid JSON: {exc.msg}") from None
+    if not isinstance(raw, dict) or "x" not in raw:
+        raise UsageError(f'{args.state}: expected an object {{"x": [20 numbers]}}')
+    x = raw["x"]
+    if (not isinstance(x, list) or len(x) != S.N_EXTENDED
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in x)):
+        raise UsageError(f"{args.state}: key x: expected a list of {S.N_EXTENDED} numbers "
+                         "(x1..x20 in the paper's order)")
+    xv = np.asarray(x, dtype=float)
+    if not np.all(np.isfinite(xv)):
+        raise UsageError(f"{args.state}: key x: all 20 numbers must be finite")
+    ctrl = TransverseController(mission.path, mission.vehicle, mission.reference, mission.poles)
+    c = ctrl.coordinates(xv)
+    out = {
+        "xi": c.xi.tolist(),
+        "zeta": c.zeta.tolist(),
+        "eta": c.eta.tolist(),
+        "mu": c.mu.tolist(),
+        "lf_r": c.lf_r.tolist(),
+        "decoupling_matrix": c.decoupling.tolist(),
+        "condition_number": c.condition,
+        "determinant": float(np.linalg.det(c.decoupling)),
+    }
+    print(json.dumps(out, indent=2))
+    return EXIT_OK
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    try:
+        mission = load_mission(args.mission, check_path=False)
+    except MissionError as exc:
+        raise UsageError(str(exc)) from None
+    chk = mission.path_check
+    v = mission.vehicle
+    print(f"{args.mission}: schema ok: mission {mission.name!r}, path {mission.path.name}, "
+          f"reference {mission.reference.mode.value}, control {mission.control_rate_hz:g} Hz")
+    print(f"  vehicle: m_q {v.quad_mass_kg} kg, m_l {v.payload_mass_kg} kg, cable "
+          f"{v.cable_length_m} m, hover thrust {v.hover_thrust_n:.2f} N of {v.max_thrust_n} N")
+    print(f"  {chk.message}")
+    if not chk.ok:
+        print(f"{args.mission}: path refused", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"{args.mission}: ok")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    handlers = {"simulate": cmd_simulate, "inspect": cmd_inspect, "check": cmd_check}
+    if args.command is None:
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return handlers[args.command](args)
+    except UsageError as exc:
+        print(f"tpf-offboard: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("tpf-offboard: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

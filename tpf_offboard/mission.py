@@ -1,0 +1,407 @@
+"""Mission files (YAML): schema, validation with file/line/key in every error, and the
+:class:`Mission` the rest of the application uses.
+
+Validation uses pydantic models with ``extra="forbid"``; errors are mapped back to the YAML node
+that caused them, so a message reads ``missions/x.yaml:12: path.radius_m: must be > 0``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from tpf_offboard import paths as P
+from tpf_offboard import state as S
+from tpf_offboard.controller import ETA_ORDER, Guards, Poles, Reference, RefMode, Shaping
+from tpf_offboard.expr import ExpressionError
+from tpf_offboard.params import VEHICLE_FIELDS, VehicleParams, default_vehicle_dict
+from tpf_offboard.noise import Noise
+
+
+class MissionError(ValueError):
+    """A mission that cannot be used; ``str()`` names the file, line and key."""
+
+
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+Vec2 = tuple[Finite, Finite]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VehicleSpec(_Strict):
+    quad_mass_kg: PosFloat | None = None
+    payload_mass_kg: PosFloat | None = None
+    inertia_kg_m2: tuple[PosFloat, PosFloat, PosFloat] | None = None
+    cable_length_m: PosFloat | None = None
+    gravity_m_s2: PosFloat | None = None
+    max_thrust_n: PosFloat | None = None
+    max_torque_nm: PosFloat | None = None
+
+
+class LinePath(_Strict):
+    type: Literal["line"]
+    start_m: Vec3 = (0.0, 0.0, 1.0)
+    direction: Vec3 = (1.0, 0.0, 0.0)
+    length_m: PosFloat = 10.0
+
+    @field_validator("direction")
+    @classmethod
+    def _nonzero(cls, v: Vec3) -> Vec3:
+        if math.hypot(*v) < 1e-9:
+            raise ValueError("direction must not be the zero vector")
+        return v
+
+
+class SinePath(_Strict):
+    type: Literal["sine"]
+    amplitude_m: Finite = 1.0
+    wavenumber_rad_m: PosFloat = 1.0
+    height_m: Finite = 10.0
+    x_range_m: Vec2 = (0.0, 40.0)
+
+
+class CirclePath(_Strict):
+    type: Literal["circle"]
+    radius_m: PosFloat = 1.0
+    height_m: Finite = 0.3
+    center_m: Vec2 = (0.0, 0.0)
+
+
+class EllipsePath(_Strict):
+    type: Literal["ellipse"]
+    semi_axis_x_m: PosFloat = 1.5
+    semi_axis_y_m: PosFloat = 1.0
+    height_m: Finite = 1.0
+    center_m: Vec2 = (0.0, 0.0)
+
+
+class HelixPath(_Strict):
+    type: Literal["helix"]
+    radius_m: PosFloat = 1.0
+    climb_per_turn_m: PosFloat = 0.5
+    start_height_m: Finite = 1.0
+    turns: PosFloat = 3.0
+    center_m: Vec2 = (0.0, 0.0)
+
+
+class FigureEightPath(_Strict):
+    type: Literal["figure_eight"]
+    half_width_m: PosFloat = 1.5
+    height_m: Finite = 1.2
+    height_swing_m: PosFloat = 0.3
+    center_m: Vec2 = (0.0, 0.0)
+
+
+Expr = str | float
+
+
+class GraphPath(_Strict):
+    type: Literal["graph"]
+    along: Literal["x", "y", "z"] = "x"
+    x: Expr | None = None
+    y: Expr | None = None
+    z: Expr | None = None
+    range_m: Vec2
+
+
+class ImplicitPath(_Strict):
+    type: Literal["implicit"]
+    s: tuple[Expr, Expr]
+    along: Expr
+    sigma: tuple[Expr, Expr, Expr]
+    domain: Vec2
+    along_period: PosFloat | None = None
+
+
+PathSpec = Annotated[
+    LinePath | SinePath | CirclePath | EllipsePath | HelixPath | FigureEightPath | GraphPath
+    | ImplicitPath,
+    Field(discriminator="type"),
+]
+
+
+class ReferenceSpec(_Strict):
+    mode: Literal["speed", "stop", "acceleration"] = "speed"
+    speed: Finite = 0.5
+    stop_at: Finite = 0.0
+    acceleration: Finite = 0.0
+    heading_deg: Finite = 0.0
+
+
+Pole = Annotated[float, Field(lt=0, allow_inf_nan=False)]
+
+
+class PolesSpec(_Strict):
+    xi: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = Poles.xi
+    zeta: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = Poles.zeta
+    eta: list[Pole] | None = None
+    mu: tuple[Pole, Pole] = Poles.mu
+
+
+class IntegralSpec(_Strict):
+    enabled: bool = False
+    poles: tuple[Pole, Pole] = (-1.0, -1.0)
+
+
+class GuardsSpec(_Strict):
+    max_condition: PosFloat = Guards.max_condition
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = math.degrees(Guards.max_tilt_rad)
+    min_thrust_n: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Guards.min_thrust_n
+
+
+class ShapingSpec(_Strict):
+    enabled: bool = True
+    max_accel_mps2: PosFloat = Shaping.max_accel_mps2
+    min_duration_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Shaping.min_duration_s
+
+
+class StartSpec(_Strict):
+    load_position_m: Vec3 = (0.0, 0.0, 1.0)
+    yaw_deg: Finite = 0.0
+
+
+class NoiseSpec(_Strict):
+    position_m: Annotated[float, Field(ge=0)] = Noise.position_m
+    velocity_m_s: Annotated[float, Field(ge=0)] = Noise.velocity_m_s
+    angle_deg: Annotated[float, Field(ge=0)] = math.degrees(Noise.angle_rad)
+    rate_rad_s: Annotated[float, Field(ge=0)] = Noise.rate_rad_s
+
+
+class MissionSpec(_Strict):
+    name: str | None = None
+    description: str = ""
+    vehicle: VehicleSpec = VehicleSpec()
+    path: PathSpec
+    reference: ReferenceSpec = ReferenceSpec()
+    poles: PolesSpec = PolesSpec()
+    integral: IntegralSpec = IntegralSpec()
+    guards: GuardsSpec = GuardsSpec()
+    shaping: ShapingSpec = ShapingSpec()
+    start: StartSpec = StartSpec()
+    control_rate_hz: Annotated[float, Field(gt=0, le=2000)] = 200.0
+    duration_s: PosFloat = 40.0
+    noise: NoiseSpec = NoiseSpec()
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission, ready for the controller."""
+
+    name: str
+    source: str
+    description: str
+    vehicle: VehicleParams
+    path: P.Path
+    path_check: P.PathCheck
+    reference: Reference
+    poles: Poles
+    guards: Guards
+    shaping: Shaping
+    integral: bool
+    integral_poles: tuple[float, float]
+    start_load_position_m: tuple[float, float, float]
+    start_yaw_rad: float
+    control_rate_hz: float
+    duration_s: float
+    noise: Noise
+    spec: MissionSpec
+
+    def initial_state(self, params: VehicleParams | None = None) -> np.ndarray:
+        """Plant state (18) at rest with the payload at the start position, hanging a cable
+        length (of ``params``, default the mission's vehicle) below the vehicle."""
+        p = self.vehicle if params is None else params
+        x = np.zeros(S.N_PLANT)
+        x[S.LOAD_POS] = self.start_load_position_m
+        x[S.QUAD_POS] = np.asarray(self.start_load_position_m) + np.array([0, 0, p.cable_length_m])
+        x[S.YAW] = self.start_yaw_rad
+        return x
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML with line numbers
+
+
+class _Located:
+    """Maps key paths (tuples of keys / indices) to 1-based line numbers."""
+
+    def __init__(self) -> None:
+        self.lines: dict[tuple[Any, ...], int] = {}
+
+    def walk(self, node: yaml.Node, where: tuple[Any, ...], source: str) -> None:
+        self.lines[where] = node.start_mark.line + 1
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, int] = {}
+            for k, v in node.value:
+                key = k.value
+                line = k.start_mark.line + 1
+                if key in seen:
+                    dotted = ".".join(str(p) for p in (*where, key))
+                    raise MissionError(
+                        f"{source}:{line}: {dotted}: duplicate key (first at line {seen[key]})"
+                    )
+                seen[key] = line
+                self.lines[(*where, key)] = line
+                self.walk(v, (*where, key), source)
+                self.lines[(*where, key)] = line
+        elif isinstance(node, yaml.SequenceNode):
+            for i, v in enumerate(node.value):
+                self.walk(v, (*where, i), source)
+
+    def line_of(self, loc: Sequence[Any]) -> int:
+        best = self.lines.get((), 1)
+        prefix: tuple[Any, ...] = ()
+        for part in loc:
+            cand = (*prefix, part)
+            if cand in self.lines:
+                prefix = cand
+                best = self.lines[cand]
+            # parts that are not keys (union tags such as 'circle') are skipped
+        return best
+
+
+def _format_loc(loc: Sequence[Any], located: _Located) -> str:
+    keys: list[str] = []
+    prefix: tuple[Any, ...] = ()
+    for part in loc:
+        cand = (*prefix, part)
+        if cand in located.lines or isinstance(part, str) and part not in _UNION_TAGS:
+            prefix = cand
+            keys.append(f"[{part}]" if isinstance(part, int) else str(part))
+    return ".".join(keys).replace(".[", "[") or "(top level)"
+
+
+_UNION_TAGS = {
+    "line", "sine", "circle", "ellipse", "helix", "figure_eight", "graph", "implicit",
+    "function-after", "str", "float", "tagged-union[...]",
+}
+
+
+def load_mission(path: str | FsPath, check_path: bool = True) -> Mission:
+    """Read, validate and build a mission; raise :class:`MissionError` naming file, line, key."""
+    src = str(path)
+    try:
+        text = FsPath(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise MissionError(f"{src}: no such mission file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(f"{src}: cannot read mission file: {exc}") from None
+    return parse_mission(text, src, check_path=check_path)
+
+
+def parse_mission(text: str, source: str = "<mission>", check_path: bool = True) -> Mission:
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark is not None else 1
+        raise MissionError(f"{source}:{line}: YAML syntax error: {exc.problem}") from None
+    except yaml.YAMLError as exc:
+        raise MissionError(f"{source}: YAML error: {exc}") from None
+    except RecursionError:
+        raise MissionError(f"{source}: YAML nested too deeply") from None
+    if node is None or not isinstance(data, dict):
+        raise MissionError(f"{source}:1: a mission file must be a YAML mapping (key: value)")
+    located = _Located()
+    located.walk(node, (), source)
+    try:
+        spec = MissionSpec.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = err["loc"]
+        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        raise MissionError(
+            f"{source}:{located.line_of(loc)}: {_format_loc(loc, located)}: {msg}{more}"
+        ) from None
+    return _build(spec, source, located, check_path)
+
+
+def _vehicle(spec: VehicleSpec) -> VehicleParams:
+    base = default_vehicle_dict()
+    base.update({k: v for k, v in spec.model_dump().items() if v is not None})
+    base["inertia_kg_m2"] = tuple(float(j) for j in base["inertia_kg_m2"])
+    return VehicleParams(**{k: base[k] for k in VEHICLE_FIELDS})
+
+
+def _path(spec: Any) -> P.Path:
+    d = spec.model_dump()
+    kind = d.pop("type")
+    if kind == "graph":
+        exprs = {a: d[a] for a in ("x", "y", "z") if d[a] is not None}
+        if d["along"] in exprs:
+            raise ExpressionError(f"a graph over {d['along']} must not give an expression for it")
+        return P.graph(d["along"], exprs, d["range_m"])
+    if kind == "implicit":
+        return P.implicit(d["s"], d["along"], d["sigma"], d["domain"], d["along_period"])
+    builder = P.BUILTIN_PATHS[kind]
+    path: P.Path = builder(**d)
+    return path
+
+
+def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) -> Mission:
+    def fail(loc: tuple[Any, ...], msg: str) -> MissionError:
+        return MissionError(f"{source}:{located.line_of(loc)}: {'.'.join(map(str, loc))}: {msg}")
+
+    try:
+        path = _path(spec.path)
+    except ExpressionError as exc:
+        raise fail(("path",), f"bad path expression: {exc}") from None
+    result = P.check_path(path)
+    if check_path and not result.ok:
+        raise fail(("path",), f"path refused: {result.message}")
+    vehicle = _vehicle(spec.vehicle)
+    mode = RefMode(spec.reference.mode)
+    order = ETA_ORDER[mode]
+    default_eta = Poles.xi[:order]
+    eta = tuple(spec.poles.eta) if spec.poles.eta is not None else default_eta
+    if len(eta) != order:
+        raise fail(("poles", "eta"), f"mode {mode.value} needs {order} eta poles, got {len(eta)}")
+    hover = vehicle.hover_thrust_n
+    if hover >= vehicle.max_thrust_n:
+        raise fail(("vehicle",), f"hover thrust {hover:.2f} N exceeds max_thrust_n "
+                                 f"{vehicle.max_thrust_n:.2f} N: the vehicle cannot lift the payload")
+    n = spec.noise
+    return Mission(
+        name=spec.name or FsPath(source).stem,
+        source=source,
+        description=spec.description,
+        vehicle=vehicle,
+        path=path,
+        path_check=result,
+        reference=Reference(
+            mode=mode,
+            speed=spec.reference.speed,
+            stop_at=spec.reference.stop_at,
+            acceleration=spec.reference.acceleration,
+            heading_rad=math.radians(spec.reference.heading_deg),
+        ),
+        poles=Poles(xi=spec.poles.xi, zeta=spec.poles.zeta, eta=eta, mu=spec.poles.mu),
+        guards=Guards(
+            max_condition=spec.guards.max_condition,
+            max_tilt_rad=math.radians(spec.guards.max_tilt_deg),
+            min_thrust_n=spec.guards.min_thrust_n,
+        ),
+        shaping=Shaping(**spec.shaping.model_dump()),
+        integral=spec.integral.enabled,
+        integral_poles=spec.integral.poles,
+        start_load_position_m=spec.start.load_position_m,
+        start_yaw_rad=math.radians(spec.start.yaw_deg),
+        control_rate_hz=spec.control_rate_hz,
+        duration_s=spec.duration_s,
+        noise=Noise(n.position_m, n.velocity_m_s, math.radians(n.angle_deg), n.rate_rad_s),
+        spec=spec,
+    )

@@ -1,0 +1,91 @@
+"""Smooth reference transitions for the integrator chains.
+
+A chain of six integrators follows a reference r(t) exactly when the feedback is
+``v = r^(6) - k . (x - (r, r', ..., r^(5)))``. A step in r (a payload 10 m off the path, a speed
+that jumps from 0 to 1 m/s) would otherwise ask for a large, fast transient; a C6 smooth step of
+a duration chosen from an acceleration bound keeps the transient gentle while the poles stay fast
+(stiff against disturbances).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+ORDER = 6  # derivatives that must vanish at both ends (the chains have six states)
+
+
+@cache
+def _smoothstep_coeffs() -> tuple[np.ndarray, ...]:
+    """Coefficients of S(tau), degree 13: S(0)=0, S(1)=1, S^(k)(0)=S^(k)(1)=0 for k=1..6;
+    and of its first 7 derivatives (numpy.polynomial order, low degree first)."""
+    n = 2 * ORDER + 2
+    A = np.zeros((n, n))
+    b = np.zeros(n)
+    for row, (tau, k) in enumerate((t, k) for t in (0.0, 1.0) for k in range(ORDER + 1)):
+        for j in range(n):
+            if j >= k:
+                A[row, j] = math.perm(j, k) * tau ** (j - k)
+        b[row] = 1.0 if (tau == 1.0 and k == 0) else 0.0
+    c = np.linalg.solve(A, b)
+    out = [c]
+    for _ in range(ORDER + 1):
+        out.append(np.polynomial.polynomial.polyder(out[-1]))
+    return tuple(out)
+
+
+def smoothstep(tau: float) -> np.ndarray:
+    """S and its derivatives 0..7 with respect to tau at tau (clamped to [0, 1]), shape (8,)."""
+    cs = _smoothstep_coeffs()
+    if tau <= 0.0:
+        return np.zeros(len(cs))
+    if tau >= 1.0:
+        out = np.zeros(len(cs))
+        out[0] = 1.0
+        return out
+    return np.array([np.polynomial.polynomial.polyval(tau, c) for c in cs])
+
+
+def _peak(k: int) -> float:
+    taus = np.linspace(0.0, 1.0, 2001)
+    return float(np.max(np.abs(np.polynomial.polynomial.polyval(taus, _smoothstep_coeffs()[k]))))
+
+
+@dataclass(frozen=True)
+class Transition:
+    """r(t) = start + (end - start) S((t - t0)/T): value and derivatives 0..6 at t."""
+
+    start: float
+    end: float
+    t0_s: float
+    duration_s: float
+
+    def at(self, t_s: float) -> np.ndarray:
+        """(r, r', ..., r^(6)), shape (7,)."""
+        if self.duration_s <= 0.0:
+            out = np.zeros(ORDER + 1)
+            out[0] = self.end
+            return out
+        s = smoothstep((t_s - self.t0_s) / self.duration_s)[: ORDER + 1]
+        scale = (self.end - self.start) / self.duration_s ** np.arange(ORDER + 1)
+        r = s * scale
+        r[0] += self.start
+        return r
+
+
+def duration_for(distance: float, max_accel: float, min_duration_s: float) -> float:
+    """Shortest T >= min_duration_s whose smooth step over ``distance`` keeps |r''| <= max_accel."""
+    if distance == 0.0:
+        return min_duration_s
+    return max(min_duration_s, math.sqrt(_peak(2) * abs(distance) / max_accel))
+
+
+def ramp_duration_for(change: float, max_accel: float, min_duration_s: float) -> float:
+    """Shortest T >= min_duration_s whose smooth step of a rate by ``change`` keeps
+    |r'| <= max_accel (for a speed ramp, r' is the acceleration)."""
+    if change == 0.0:
+        return min_duration_s
+    return max(min_duration_s, _peak(1) * abs(change) / max_accel)
