@@ -134,7 +134,8 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"mission {s['mission']} on the {s['plant']} plant, {s['simulated_s']:.1f} s simulated"
           f" ({'ideal' if s['ideal'] else 'perturbed, noisy; seed ' + str(s['seed'])})")
     if conv is None:
-        print(f"  NOT converged: payload {_fmt(s['cross_track_final_m'])} m from the path at the end")
+        final = _fmt(s["cross_track_final_m"])
+        print(f"  NOT converged: payload {final} m from the path at the end")
     else:
         print(f"  converged (within 2 cm of the path for good) after {conv:.2f} s")
         print(f"  cross-track error after convergence: RMS {s['cross_track_rms_m'] * 100:.2f} cm, "

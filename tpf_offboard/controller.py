@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import casadi as ca
 import numpy as np
@@ -24,7 +24,7 @@ from tpf_offboard.paths import Path
 from tpf_offboard.shaping import Transition, duration_for, ramp_duration_for
 
 
-class RefMode(str, Enum):
+class RefMode(StrEnum):
     """Which eta reference of G3 is enforced (eq. 21)."""
 
     SPEED = "speed"  # eta2 -> speed, k1 = 0
@@ -109,27 +109,47 @@ class ControllerRefusal(RuntimeError):
     """The controller cannot act at this state (near a singularity); the message says why."""
 
 
-def build_transverse_function(path: Path, params: VehicleParams) -> ca.Function:
-    """casadi Function ``x[20] -> (xi[6], zeta[6], eta[6], mu[2], lf_r[4], D[4x4])``."""
+@dataclass(frozen=True)
+class LieChains:
+    """Symbolic Lie derivatives along the drift f of the extended model (9).
+
+    ``h[k]`` = L_f^k (alpha1, alpha2, alpha3) for k = 0..6 (3-vectors), ``m[k]`` = L_f^k alpha4
+    for k = 0..2 with alpha4 = psi; ``G`` (20x4) holds the input fields g1..g4 as columns.
+    """
+
+    x: ca.SX
+    f: ca.SX
+    G: ca.SX
+    h: tuple[ca.SX, ...]
+    m: tuple[ca.SX, ...]
+
+
+def lie_chains(path: Path, params: VehicleParams) -> LieChains:
     x = ca.SX.sym("x", S.N_EXTENDED)
     v = ca.SX.sym("v", S.N_INPUT)
     rhs = paper_extended_rhs(x, v, params)
     f = ca.substitute(rhs, v, ca.DM.zeros(S.N_INPUT))
     G = ca.jacobian(rhs, v)  # control-affine: columns g1..g4
     y = x[S.LOAD_POS]
-    h = ca.vertcat(path.s(y), path.along(y))
-    chain = [h]
+    h = [ca.vertcat(path.s(y), path.along(y))]
     for _ in range(6):
-        chain.append(ca.jtimes(chain[-1], x, f))
-    psi = x[S.YAW]
-    m = [psi, ca.jtimes(psi, x, f)]
-    m.append(ca.jtimes(m[1], x, f))
-    xi = ca.vertcat(*(c[0] for c in chain[:6]))
-    zeta = ca.vertcat(*(c[1] for c in chain[:6]))
-    eta = ca.vertcat(*(c[2] for c in chain[:6]))
+        h.append(ca.jtimes(h[-1], x, f))
+    m = [x[S.YAW]]
+    for _ in range(2):
+        m.append(ca.jtimes(m[-1], x, f))
+    return LieChains(x=x, f=f, G=G, h=tuple(h), m=tuple(m))
+
+
+def build_transverse_function(path: Path, params: VehicleParams) -> ca.Function:
+    """casadi Function ``x[20] -> (xi[6], zeta[6], eta[6], mu[2], lf_r[4], D[4x4])``."""
+    lc = lie_chains(path, params)
+    h, m, x = lc.h, lc.m, lc.x
+    xi = ca.vertcat(*(c[0] for c in h[:6]))
+    zeta = ca.vertcat(*(c[1] for c in h[:6]))
+    eta = ca.vertcat(*(c[2] for c in h[:6]))
     mu = ca.vertcat(m[0], m[1])
-    lf_r = ca.vertcat(chain[6], m[2])
-    D = ca.vertcat(ca.jacobian(chain[5], x) @ G, ca.jacobian(m[1], x) @ G)
+    lf_r = ca.vertcat(h[6], m[2])
+    D = ca.vertcat(ca.jacobian(h[5], x) @ lc.G, ca.jacobian(m[1], x) @ lc.G)
     return ca.Function(
         "transverse",
         [x],
@@ -250,7 +270,7 @@ class TransverseController:
         )
 
     def step(self, x18: np.ndarray) -> Command:
-        p, g = self.params, self.guards
+        g = self.guards
         x = self._x20
         x[: S.N_PLANT] = x18
         x[S.THRUST], x[S.THRUST_RATE] = self.z

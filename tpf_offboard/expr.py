@@ -44,7 +44,8 @@ class ExpressionError(ValueError):
 def parse_expression(text: object, variables: Mapping[str, ca.SX]) -> ca.SX:
     """Parse ``text`` into a casadi expression of ``variables`` (name -> SX scalar)."""
     if isinstance(text, bool) or not isinstance(text, str | int | float):
-        raise ExpressionError(f"expected an expression string or a number, got {type(text).__name__}")
+        kind = type(text).__name__
+        raise ExpressionError(f"expected an expression string or a number, got {kind}")
     if isinstance(text, int | float):
         if not math.isfinite(float(text)):
             raise ExpressionError("number is not finite")

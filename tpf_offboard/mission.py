@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
+import casadi as ca
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -20,9 +21,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from tpf_offboard import paths as P
 from tpf_offboard import state as S
 from tpf_offboard.controller import ETA_ORDER, Guards, Poles, Reference, RefMode, Shaping
-from tpf_offboard.expr import ExpressionError
-from tpf_offboard.params import VEHICLE_FIELDS, VehicleParams, default_vehicle_dict
+from tpf_offboard.expr import ExpressionError, parse_expression
 from tpf_offboard.noise import Noise
+from tpf_offboard.params import VEHICLE_FIELDS, VehicleParams, default_vehicle_dict
 
 
 class MissionError(ValueError):
@@ -140,13 +141,14 @@ class ReferenceSpec(_Strict):
 
 
 Pole = Annotated[float, Field(lt=0, allow_inf_nan=False)]
+_DEFAULT_POLES = Poles()
 
 
 class PolesSpec(_Strict):
-    xi: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = Poles.xi
-    zeta: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = Poles.zeta
+    xi: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = _DEFAULT_POLES.xi  # type: ignore[assignment]
+    zeta: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = _DEFAULT_POLES.zeta  # type: ignore[assignment]
     eta: list[Pole] | None = None
-    mu: tuple[Pole, Pole] = Poles.mu
+    mu: tuple[Pole, Pole] = _DEFAULT_POLES.mu  # type: ignore[assignment]
 
 
 class IntegralSpec(_Strict):
@@ -275,7 +277,7 @@ def _format_loc(loc: Sequence[Any], located: _Located) -> str:
     prefix: tuple[Any, ...] = ()
     for part in loc:
         cand = (*prefix, part)
-        if cand in located.lines or isinstance(part, str) and part not in _UNION_TAGS:
+        if cand in located.lines or (isinstance(part, str) and part not in _UNION_TAGS):
             prefix = cand
             keys.append(f"[{part}]" if isinstance(part, int) else str(part))
     return ".".join(keys).replace(".[", "[") or "(top level)"
@@ -324,6 +326,8 @@ def parse_mission(text: str, source: str = "<mission>", check_path: bool = True)
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
+        if err["type"] == "union_tag_invalid":
+            loc = (*loc, "type")
         raise MissionError(
             f"{source}:{located.line_of(loc)}: {_format_loc(loc, located)}: {msg}{more}"
         ) from None
@@ -352,10 +356,31 @@ def _path(spec: Any) -> P.Path:
     return path
 
 
+def _expression_keys(spec: Any) -> list[tuple[tuple[Any, ...], object, tuple[str, ...]]]:
+    """(key path, expression, variable names) of every user expression of a path spec."""
+    if isinstance(spec, GraphPath):
+        return [(("path", a), getattr(spec, a), (spec.along,))
+                for a in ("x", "y", "z") if getattr(spec, a) is not None]
+    if isinstance(spec, ImplicitPath):
+        xyz = ("x", "y", "z")
+        return [
+            *((("path", "s", i), e, xyz) for i, e in enumerate(spec.s)),
+            (("path", "along"), spec.along, xyz),
+            *((("path", "sigma", i), e, ("lam",)) for i, e in enumerate(spec.sigma)),
+        ]
+    return []
+
+
 def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) -> Mission:
     def fail(loc: tuple[Any, ...], msg: str) -> MissionError:
-        return MissionError(f"{source}:{located.line_of(loc)}: {'.'.join(map(str, loc))}: {msg}")
+        dotted = ".".join(f"[{p}]" if isinstance(p, int) else str(p) for p in loc)
+        return MissionError(f"{source}:{located.line_of(loc)}: {dotted.replace('.[', '[')}: {msg}")
 
+    for loc, text, names in _expression_keys(spec.path):
+        try:
+            parse_expression(text, {n: ca.SX.sym(n) for n in names})
+        except ExpressionError as exc:
+            raise fail(loc, f"bad path expression: {exc}") from None
     try:
         path = _path(spec.path)
     except ExpressionError as exc:
@@ -366,14 +391,14 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
     vehicle = _vehicle(spec.vehicle)
     mode = RefMode(spec.reference.mode)
     order = ETA_ORDER[mode]
-    default_eta = Poles.xi[:order]
+    default_eta = _DEFAULT_POLES.xi[:order]
     eta = tuple(spec.poles.eta) if spec.poles.eta is not None else default_eta
     if len(eta) != order:
         raise fail(("poles", "eta"), f"mode {mode.value} needs {order} eta poles, got {len(eta)}")
     hover = vehicle.hover_thrust_n
     if hover >= vehicle.max_thrust_n:
         raise fail(("vehicle",), f"hover thrust {hover:.2f} N exceeds max_thrust_n "
-                                 f"{vehicle.max_thrust_n:.2f} N: the vehicle cannot lift the payload")
+                   f"{vehicle.max_thrust_n:.2f} N: the vehicle cannot lift the payload")
     n = spec.noise
     return Mission(
         name=spec.name or FsPath(source).stem,

@@ -25,7 +25,7 @@ import numpy as np
 from tpf_offboard import state as S
 from tpf_offboard.params import VehicleParams
 
-Sym: TypeAlias = ca.SX | ca.MX
+Sym: TypeAlias = ca.SX
 
 
 def rotation_zyx(phi: Sym, theta: Sym, psi: Sym) -> Sym:
@@ -174,7 +174,7 @@ def build_model_functions(p: VehicleParams) -> ModelFunctions:
         rigid=ca.Function(
             "rigid", [x, u, fl, fq], [cable_rhs(x, u, p, T, fl, fq), T], opts
         ),
-        slack=ca.Function("slack", [x, u, fl, fq], [cable_rhs(x, u, p, 0, fl, fq)], opts),
+        slack=ca.Function("slack", [x, u, fl, fq], [cable_rhs(x, u, p, ca.SX(0), fl, fq)], opts),
     )
 
 

@@ -289,16 +289,16 @@ def check_path(path: Path, samples: int = 200, tol: float = 1e-6) -> PathCheck:
         res = float(np.max(np.abs(np.asarray(path.s(pt)))))
         jac, g3 = (np.asarray(m) for m in probe(pt))
         t = np.asarray(tangent(lv)).ravel()
-        tn = np.linalg.norm(t)
+        tn = float(np.linalg.norm(t))
         if not (np.all(np.isfinite(jac)) and np.all(np.isfinite(g3)) and math.isfinite(tn)):
             return PathCheck(False, samples, 0, 0, 0, res, f"path {path.name}: not finite {where}")
         sv = np.linalg.svd(jac, compute_uv=False)
         rank_sv = float(sv[-1] / max(sv[0], 1e-300))
         g1, g2 = jac[0], jac[1]
         n12 = np.cross(g1, g2)
-        ts = abs(float(np.dot(n12, t))) / max(np.linalg.norm(n12) * tn, 1e-300)
+        ts = abs(float(np.dot(n12, t))) / max(float(np.linalg.norm(n12)) * tn, 1e-300)
         ta = abs(float(np.dot(n12, g3.ravel()))) / max(
-            np.linalg.norm(n12) * np.linalg.norm(g3), 1e-300
+            float(np.linalg.norm(n12) * np.linalg.norm(g3)), 1e-300
         )
         max_res = max(max_res, res)
         min_sv, min_ts, min_ta = min(min_sv, rank_sv), min(min_ts, ts), min(min_ta, ta)

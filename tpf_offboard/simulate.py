@@ -14,8 +14,6 @@ from tpf_offboard.mission import Mission
 from tpf_offboard.noise import NO_NOISE
 
 
-
-
 @dataclass(frozen=True)
 class SimOptions:
     plant: PlantModel = "paper"
@@ -58,7 +56,7 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
     plant = CablePlant(true, model=opts.plant, dt_s=dt / opts.plant_substeps, state=x0)
     metrics = FlightMetrics(mission.path, mission.reference)
     duration = mission.duration_s if opts.duration_s is None else opts.duration_s
-    n = int(round(duration / dt))
+    n = round(duration / dt)
     sig = noise.sigma_vector()
     ts, xs, th, tq, etas, mus = [], [], [], [], [], []
     refusal: str | None = None
