@@ -4,38 +4,92 @@ The rigid cable is hybrid: taut (constraint tension) while that tension is >= 0;
 flight of the payload) when it would go negative; re-taut with an inelastic jerk that removes the
 relative radial velocity when the distance reaches L again. After every taut step the state is put
 back on the constraint keeping the centre of mass and the momentum.
+
+Options (all off by default, so that the offline simulation sees the bare model):
+
+* ``ground_z_m``: a floor at that height (world z-up) for both bodies. Contact is inelastic with
+  full friction: a body that reaches the floor stops there; the vehicle is held level while it
+  rests. A payload resting on the floor under a taut cable is an anchor for the vehicle (tension
+  from the vehicle's own constraint); it lifts off when the cable's pull exceeds its weight.
+* ``motor_time_constant_s``: first-order lag of the thrust and the three torques.
+* ``saturate``: clamp thrust to [0, max_thrust_n] and each torque to +-max_torque_nm.
+
+External forces (world frame [N], held over one step) enter the taut tension consistently
+(NOTES.md section 1), also a force on the vehicle, which enters through ``rho . F_q / m_q``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
-from tpf_offboard.models import build_model_functions
+from tpf_offboard.models import cable_rhs, paper_rhs, rigid_tension, rotation_zyx
 from tpf_offboard.params import VehicleParams
 
 PlantModel = Literal["paper", "rigid"]
 
-
-def _rk4(f: ca.Function, n_extra: int, name: str, dt: float) -> ca.Function:
-    """One RK4 step of ``f(x, u, *extra)`` (first output) built as a single casadi Function."""
+def _rk4(
+    rhs: ca.Function, name: str, dt: float, n_extra: int, extra_out: ca.Function | None = None
+) -> ca.Function:
+    """One RK4 step ``(x, u, *forces) -> xn`` (and ``extra_out(x, u, *forces)`` evaluated at the
+    start of the step, e.g. the tension) built as a single casadi Function."""
     x = ca.SX.sym("x", S.N_PLANT)
     u = ca.SX.sym("u", S.N_INPUT)
-    extra = [ca.SX.sym(f"e{i}", 3) for i in range(n_extra)]
+    extra = [ca.SX.sym(f"f{i}", 3) for i in range(n_extra)]
+    k1 = rhs(x, u, *extra)
+    k2 = rhs(x + dt / 2 * k1, u, *extra)
+    k3 = rhs(x + dt / 2 * k2, u, *extra)
+    k4 = rhs(x + dt * k3, u, *extra)
+    outs = [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]
+    if extra_out is not None:
+        outs.append(extra_out(x, u, *extra))
+    return ca.Function(name, [x, u, *extra], outs, {"cse": True})
 
-    def rhs(xx: ca.SX) -> ca.SX:
-        return f(xx, u, *extra)[0] if f.n_out() > 1 else f(xx, u, *extra)
 
-    k1 = rhs(x)
-    k2 = rhs(x + dt / 2 * k1)
-    k3 = rhs(x + dt / 2 * k2)
-    k4 = rhs(x + dt * k3)
-    xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, [x, u, *extra], [xn], {"cse": True})
+def _sx(e: object) -> ca.SX:
+    """The models are typed ``SX | MX``; everything built here is SX."""
+    return cast(ca.SX, e)
+
+
+def _plant_functions(p: VehicleParams) -> dict[str, ca.Function]:
+    """The right-hand sides of the plant's modes, each a casadi Function of
+    ``(x[18], u[4], f_load[3], f_quad[3])``."""
+    x = ca.SX.sym("x", S.N_PLANT)
+    u = ca.SX.sym("u", S.N_INPUT)
+    fl = ca.SX.sym("f_load", 3)
+    fq = ca.SX.sym("f_quad", 3)
+    ml, mq, L, g = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m, p.gravity_m_s2
+    opts = {"cse": True}
+    # a force on the vehicle enters the tension like -(m_l/m_q) of it on the payload
+    t_rigid = _sx(rigid_tension(x, u, p, fl - (ml / mq) * fq))
+    # payload resting on the floor: only the vehicle moves, on a sphere about the payload
+    d = x[S.LOAD_POS] - x[S.QUAD_POS]
+    rho = d / ca.norm_2(d)
+    euler = x[S.EULER]
+    f_thrust = u[S.U_THRUST] * _sx(rotation_zyx(euler[0], euler[1], euler[2]))[:, 2]
+    vq = x[S.QUAD_VEL]
+    t_anchor = mq * ca.dot(vq, vq) / L - ca.dot(rho, f_thrust + fq) + mq * g * rho[2]
+    anchored = _sx(cable_rhs(x, u, p, t_anchor, fl, fq))
+    anchored[S.LOAD_POS] = 0
+    anchored[S.LOAD_VEL] = 0
+    paper = _sx(paper_rhs(x, u, p))
+    paper[S.LOAD_VEL] += fl / ml
+    paper[S.QUAD_VEL] += fq / mq
+    args = [x, u, fl, fq]
+    return {
+        "paper": ca.Function("paper_forced", args, [paper], opts),
+        "rigid": ca.Function("rigid_taut", args, [_sx(cable_rhs(x, u, p, t_rigid, fl, fq))],
+                             opts),
+        "rigid_tension": ca.Function("rigid_tension", args, [t_rigid], opts),
+        "slack": ca.Function("slack", args, [_sx(cable_rhs(x, u, p, ca.SX(0), fl, fq))], opts),
+        "anchored": ca.Function("anchored", args, [anchored], opts),
+        "anchored_tension": ca.Function("anchored_tension", args, [t_anchor], opts),
+    }
 
 
 @dataclass
@@ -43,6 +97,9 @@ class CounterSet:
     slack_events: int = 0
     retaut_events: int = 0
     steps: int = 0
+    liftoff_events: int = 0
+    touchdown_events: int = 0
+    saturated_steps: int = 0
 
 
 @dataclass
@@ -50,7 +107,8 @@ class CablePlant:
     """The true vehicle + payload, integrated with a fixed step ``dt_s``.
 
     ``state`` is the 18-vector of :mod:`tpf_offboard.state` (world z-up). ``step(u)`` advances by
-    one ``dt_s`` with input ``u = (tau1, tau2, tau3 [N m], u_t [N])`` held constant.
+    one ``dt_s`` with input ``u = (tau1, tau2, tau3 [N m], u_t [N])`` held constant (after the
+    optional saturation and motor lag; ``applied_input`` is what acted).
     """
 
     params: VehicleParams
@@ -61,20 +119,61 @@ class CablePlant:
     taut: bool = True
     tension_n: float = 0.0
     counters: CounterSet = field(default_factory=CounterSet)
+    ground_z_m: float | None = None
+    motor_time_constant_s: float = 0.0
+    saturate: bool = False
 
     def __post_init__(self) -> None:
-        fns = build_model_functions(self.params)
-        self._rigid = fns.rigid
-        self._step_paper = _rk4(fns.paper, 0, "rk4_paper", self.dt_s)
-        self._step_rigid = _rk4(fns.rigid, 2, "rk4_rigid", self.dt_s)
-        self._step_slack = _rk4(fns.slack, 2, "rk4_slack", self.dt_s)
+        fns = _plant_functions(self.params)
+        dt = self.dt_s
+        self._step_paper = _rk4(fns["paper"], "rk4_paper", dt, 2)
+        self._step_rigid = _rk4(fns["rigid"], "rk4_rigid", dt, 2, fns["rigid_tension"])
+        self._step_slack = _rk4(fns["slack"], "rk4_slack", dt, 2)
+        self._step_anchored = _rk4(fns["anchored"], "rk4_anchored", dt, 2,
+                                   fns["anchored_tension"])
         self._zero3 = np.zeros(3)
         self.state = np.asarray(self.state, dtype=float).copy()
+        #: input that acted during the last step (after saturation and lag)
+        self.applied_input = np.zeros(S.N_INPUT)
+        #: the last commanded input was clamped by the saturation
+        self.saturated = False
+        #: vehicle acceleration over the last step [m/s^2], world z-up (for an accelerometer)
+        self.quad_accel_m_s2 = np.zeros(3)
+        self.load_grounded = False
+        self.quad_grounded = False
+        self._lag_alpha = (
+            1.0 - math.exp(-dt / self.motor_time_constant_s)
+            if self.motor_time_constant_s > 0.0 else 1.0
+        )
         if self.model == "rigid":
             self.taut = bool(self.cable_distance_m() >= self.params.cable_length_m - 1e-9)
+        if self.ground_z_m is not None:
+            z0 = self.ground_z_m + 1e-9
+            self.load_grounded = bool(self.state[S.LOAD_POS][2] <= z0)
+            self.quad_grounded = bool(self.state[S.QUAD_POS][2] <= z0)
 
     def cable_distance_m(self) -> float:
         return float(np.linalg.norm(self.state[S.LOAD_POS] - self.state[S.QUAD_POS]))
+
+    def reset_actuators(self, u: np.ndarray) -> None:
+        """Set the motor-lag state (e.g. to the hover input of a start in the air)."""
+        self.applied_input = np.asarray(u, dtype=float).copy()
+
+    def _actuate(self, u: np.ndarray) -> np.ndarray:
+        cmd = np.asarray(u, dtype=float)
+        if self.saturate:
+            p = self.params
+            sat = cmd.copy()
+            sat[S.TORQUE] = np.clip(cmd[S.TORQUE], -p.max_torque_nm, p.max_torque_nm)
+            sat[S.U_THRUST] = min(max(cmd[S.U_THRUST], 0.0), p.max_thrust_n)
+            self.saturated = bool(np.any(sat != cmd))
+            self.counters.saturated_steps += int(self.saturated)
+            cmd = sat
+        if self._lag_alpha < 1.0:
+            self.applied_input = self.applied_input + self._lag_alpha * (cmd - self.applied_input)
+        else:
+            self.applied_input = cmd.copy()
+        return self.applied_input
 
     def step(
         self,
@@ -84,34 +183,116 @@ class CablePlant:
     ) -> None:
         fl = self._zero3 if force_load_n is None else force_load_n
         fq = self._zero3 if force_quad_n is None else force_quad_n
+        ua = self._actuate(u)
         x = self.state
         if self.model == "paper":
             self.tension_n = self.params.hover_tension_n
-            xn = np.asarray(self._step_paper(x, u)).ravel()
+            xn = np.asarray(self._step_paper(x, ua, fl, fq)).ravel()
+            if self.ground_z_m is not None:
+                xn = self._ground_load_free(xn)
         else:
-            if self.taut:
-                tension = float(self._rigid(x, u, fl, fq)[1])
-                if tension < 0.0:
-                    self.taut = False
-                    self.counters.slack_events += 1
-            if self.taut:
-                self.tension_n = tension
-                xn = self._project(np.asarray(self._step_rigid(x, u, fl, fq)).ravel())
-            else:
-                self.tension_n = 0.0
-                xn = np.asarray(self._step_slack(x, u, fl, fq)).ravel()
-                if np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS]) >= self.params.cable_length_m:
-                    xn = self._project(xn)  # inelastic jerk: radial relative velocity removed
-                    self.taut = True
-                    self.counters.retaut_events += 1
+            xn = self._step_rigid_hybrid(x, ua, fl, fq)
+        if self.ground_z_m is not None:
+            xn = self._ground_quad(xn)
+        self.quad_accel_m_s2 = (xn[S.QUAD_VEL] - x[S.QUAD_VEL]) / self.dt_s
         self.state = xn
         self.t_s += self.dt_s
         self.counters.steps += 1
 
+    def _step_rigid_hybrid(
+        self, x: np.ndarray, u: np.ndarray, fl: np.ndarray, fq: np.ndarray
+    ) -> np.ndarray:
+        p = self.params
+        xn: np.ndarray | None = None
+        if self.taut and self.load_grounded:
+            # lift-off iff the free-payload (taut) dynamics would accelerate it upwards
+            out = self._step_rigid(x, u, fl, fq)
+            tension = float(out[1])
+            rho = (x[S.LOAD_POS] - x[S.QUAD_POS]) / self.cable_distance_m()
+            lift_n = fl[2] - tension * rho[2] - p.payload_mass_kg * p.gravity_m_s2
+            if tension >= 0.0 and lift_n > 0.0:
+                self.load_grounded = False
+                self.counters.liftoff_events += 1
+                self.tension_n = tension
+                xn = self._project(np.asarray(out[0]).ravel())
+            else:
+                out = self._step_anchored(x, u, fl, fq)
+                tension = float(out[1])
+                if tension < 0.0:
+                    self._go_slack()
+                else:
+                    self.tension_n = tension
+                    xn = self._project_anchored(np.asarray(out[0]).ravel())
+        if xn is None and self.taut and not self.load_grounded:
+            out = self._step_rigid(x, u, fl, fq)
+            tension = float(out[1])
+            if tension < 0.0:
+                self._go_slack()
+            else:
+                self.tension_n = tension
+                xn = self._project(np.asarray(out[0]).ravel())
+        if xn is None:
+            self.tension_n = 0.0
+            xn = np.asarray(self._step_slack(x, u, fl, fq)).ravel()
+            if self.load_grounded:
+                xn[S.LOAD_POS] = x[S.LOAD_POS]
+                xn[S.LOAD_VEL] = 0.0
+            if np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS]) >= p.cable_length_m:
+                # inelastic jerk: radial relative velocity removed
+                xn = self._project_anchored(xn) if self.load_grounded else self._project(xn)
+                self.taut = True
+                self.counters.retaut_events += 1
+        if self.ground_z_m is not None and not self.load_grounded:
+            zl = xn[S.LOAD_POS][2]
+            if zl < self.ground_z_m:
+                xn[S.LOAD_POS.start + 2] = self.ground_z_m
+                xn[S.LOAD_VEL] = 0.0
+                self.load_grounded = True
+                self.counters.touchdown_events += 1
+                if self.taut:
+                    xn = self._project_anchored(xn)
+        return xn
+
+    def _go_slack(self) -> None:
+        self.taut = False
+        self.counters.slack_events += 1
+
+    def _ground_load_free(self, xn: np.ndarray) -> np.ndarray:
+        """Floor for the payload of the paper model (its spring never goes slack)."""
+        assert self.ground_z_m is not None
+        if xn[S.LOAD_POS][2] < self.ground_z_m:
+            xn[S.LOAD_POS.start + 2] = self.ground_z_m
+            xn[S.LOAD_VEL] = 0.0
+            self.counters.touchdown_events += int(not self.load_grounded)
+            self.load_grounded = True
+        elif xn[S.LOAD_POS][2] > self.ground_z_m:
+            self.counters.liftoff_events += int(self.load_grounded)
+            self.load_grounded = False
+        return xn
+
+    def _ground_quad(self, xn: np.ndarray) -> np.ndarray:
+        """Floor for the vehicle: it stops and rests level (yaw kept)."""
+        assert self.ground_z_m is not None
+        if xn[S.QUAD_POS][2] < self.ground_z_m:
+            xn[S.QUAD_POS.start + 2] = self.ground_z_m
+            xn[S.QUAD_VEL] = 0.0
+            xn[S.ROLL] = 0.0
+            xn[S.PITCH] = 0.0
+            xn[S.RATE] = 0.0
+            self.quad_grounded = True
+            if self.model == "rigid" and self.taut:
+                d = np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS])
+                if d < self.params.cable_length_m - 1e-6:
+                    self._go_slack()
+        elif xn[S.QUAD_POS][2] > self.ground_z_m:
+            self.quad_grounded = False
+        return xn
+
     def _project(self, x: np.ndarray) -> np.ndarray:
         """Put (x_l, x_q, v_l, v_q) back on |x_l - x_q| = L, no radial relative velocity,
         keeping the centre of mass and the total momentum."""
-        ml, mq, L = self.params.payload_mass_kg, self.params.quad_mass_kg, self.params.cable_length_m
+        p = self.params
+        ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
         m = ml + mq
         xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
         vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
@@ -127,3 +308,33 @@ class CablePlant:
         out[S.LOAD_VEL] = vc + (mq / m) * w
         out[S.QUAD_VEL] = vc - (ml / m) * w
         return out
+
+    def _project_anchored(self, x: np.ndarray) -> np.ndarray:
+        """The same with the payload held by the floor: only the vehicle moves (onto the sphere
+        of radius L about the payload, its radial velocity removed)."""
+        L = self.params.cable_length_m
+        xl = x[S.LOAD_POS]
+        d = xl - x[S.QUAD_POS]
+        rho = d / np.linalg.norm(d)
+        vq = x[S.QUAD_VEL]
+        out = x.copy()
+        out[S.LOAD_VEL] = 0.0
+        out[S.QUAD_POS] = xl - L * rho
+        out[S.QUAD_VEL] = vq - np.dot(vq, rho) * rho
+        return out
+
+
+def ground_state(
+    p: VehicleParams,
+    load_xy_m: tuple[float, float],
+    yaw_rad: float = 0.0,
+    ground_z_m: float = 0.0,
+    offset_fraction: float = 0.5,
+) -> np.ndarray:
+    """State (18) at rest on the floor: the payload at ``load_xy_m``, the vehicle beside it at
+    ``offset_fraction * L`` along world x (so the cable is slack), level, heading ``yaw_rad``."""
+    x = np.zeros(S.N_PLANT)
+    x[S.LOAD_POS] = (load_xy_m[0], load_xy_m[1], ground_z_m)
+    x[S.QUAD_POS] = (load_xy_m[0] + offset_fraction * p.cable_length_m, load_xy_m[1], ground_z_m)
+    x[S.YAW] = yaw_rad
+    return x

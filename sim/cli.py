@@ -1,0 +1,357 @@
+"""``tpf-sim``: the SITL plant as a MAVLink vehicle (PX4-like autopilot + motion capture).
+
+Examples::
+
+    tpf-sim --mission missions/circle.yaml                      # udpout:127.0.0.1:14540
+    tpf-sim --mavlink udpin:127.0.0.1:14540 --start hover --speed 5
+    tpf-sim --mission missions/circle.yaml --lockstep --summary-json out.json \\
+            --truth-record truth.csv --duration 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sim.disturbance import Push, WindConfig
+from sim.physics import ground_state
+from sim.runner import ClockConfig, Runner, RunStats
+from sim.streams import LinkQuality
+from sim.telemetry import NO_NOISE, SensorNoise
+from sim.truth import CsvTruthRecord, TruthSink
+from sim.vehicle import SimVehicle, VehicleConfig
+from tpf_offboard import state as S
+from tpf_offboard.mavlink.transport import LinkError, MavLink, mavlink2, open_link, parse_url
+from tpf_offboard.models import hover_state
+from tpf_offboard.params import VEHICLE_FIELDS, VehicleParams, default_vehicle
+
+PROG = "tpf-sim"
+
+
+class CliError(Exception):
+    """A one-line user error (exit status 2)."""
+
+
+def _stream_ids() -> dict[str, int]:
+    names = ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "ATTITUDE_QUATERNION",
+             "HIGHRES_IMU", "LOCAL_POSITION_NED", "ODOMETRY", "HOME_POSITION")
+    return {n: getattr(mavlink2, f"MAVLINK_MSG_ID_{n}") for n in names}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    g = ap.add_argument_group("vehicle and mission")
+    g.add_argument("--mavlink", default="udpout:127.0.0.1:14540",
+                   help="connection string: udpin:/udp:/udpout:/tcp:/tcpin:HOST:PORT")
+    g.add_argument("--mission", type=Path, help="mission YAML (vehicle, path, rates, start)")
+    g.add_argument("--vehicle", type=Path,
+                   help="vehicle YAML with VehicleParams keys (overrides the mission's vehicle)")
+    g.add_argument("--plant", choices=("paper", "rigid"), default="rigid",
+                   help="cable model; rigid is the physical truth (default)")
+    g.add_argument("--seed", type=int, default=None,
+                   help="perturb the true parameters (Sec. V levels) with this seed; also seeds "
+                        "noise and gusts (default: nominal parameters, seed 0)")
+    g.add_argument("--start", choices=("ground", "hover"), default="ground",
+                   help="on the floor with a slack cable (default), or hovering armed in "
+                        "POSITION mode with the payload hanging")
+    g.add_argument("--sysid", type=int, default=1, help="vehicle system id (default 1)")
+    g.add_argument("--payload-sysid", type=int, default=2,
+                   help="system id of the payload's mocap sender (default 2)")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="PX4 parameter override, e.g. COM_OBL_RC_ACT=4 (repeatable)")
+    g = ap.add_argument_group("physics")
+    g.add_argument("--physics-rate-hz", type=float, default=1000.0)
+    g.add_argument("--control-rate-hz", type=float, default=None,
+                   help="control period for lockstep and the truth record (default: mission's, "
+                        "else 200)")
+    g.add_argument("--motor-tau-s", type=float, default=0.015,
+                   help="first-order motor time constant [s], 0 = none (default 0.015)")
+    g.add_argument("--no-saturation", action="store_true",
+                   help="do not clamp thrust/torque at the vehicle's limits")
+    g.add_argument("--wind-enu", default="0,0,0", metavar="VE,VN,VU",
+                   help="steady wind, world ENU [m/s]")
+    g.add_argument("--gust-std", type=float, default=0.0, help="gust std per axis [m/s]")
+    g.add_argument("--gust-tau-s", type=float, default=2.0, help="gust time constant [s]")
+    g.add_argument("--push", action="append", default=[], metavar="BODY:T0:DUR:FX,FY,FZ",
+                   help="scripted force on load|quad, world ENU [N] (repeatable)")
+    g = ap.add_argument_group("sensors and link")
+    g.add_argument("--no-noise", action="store_true", help="noise-free telemetry")
+    g.add_argument("--mocap-noise-m", type=float, default=0.001)
+    g.add_argument("--attitude-noise-deg", type=float, default=0.2)
+    g.add_argument("--gyro-noise-rad-s", type=float, default=0.01)
+    g.add_argument("--attitude-rate-hz", type=float, default=250.0,
+                   help="ATTITUDE, ATTITUDE_QUATERNION and HIGHRES_IMU rate")
+    g.add_argument("--mocap-rate-hz", type=float, default=120.0)
+    g.add_argument("--stream", action="append", default=[], metavar="MESSAGE=HZ",
+                   help="rate of one stream, e.g. LOCAL_POSITION_NED=100 (0 = off)")
+    g.add_argument("--latency-ms", type=float, default=0.0, help="autopilot telemetry latency")
+    g.add_argument("--dropout", type=float, default=0.0, help="autopilot telemetry drop prob.")
+    g.add_argument("--mocap-latency-ms", type=float, default=5.0)
+    g.add_argument("--mocap-dropout", type=float, default=0.0)
+    g = ap.add_argument_group("time and output")
+    g.add_argument("--speed", type=float, default=1.0, help="K times real time (default 1)")
+    g.add_argument("--lockstep", action="store_true",
+                   help="advance one control period per setpoint (deterministic)")
+    g.add_argument("--lockstep-timeout-s", type=float, default=0.5)
+    g.add_argument("--duration", type=float, default=None, help="stop after this plant time [s]")
+    g.add_argument("--summary-json", type=Path, help="write the truth summary here at exit")
+    g.add_argument("--truth-record", type=Path, help="write the truth CSV here")
+    g.add_argument("--quiet", action="store_true", help="no counters at exit")
+    return ap
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CliError(f"{what} {text!r}: expected {n} comma-separated numbers") from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise CliError(f"{what} {text!r}: expected {n} finite comma-separated numbers")
+    return vals
+
+
+def load_vehicle_file(path: Path, base: VehicleParams) -> VehicleParams:
+    """A YAML mapping of VehicleParams keys over ``base``; errors name the file and key."""
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CliError(f"{path}: no such vehicle file") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise CliError(f"{path}: cannot read vehicle file: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise CliError(f"{path}: a vehicle file must be a YAML mapping of VehicleParams keys")
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in VEHICLE_FIELDS:
+            raise CliError(f"{path}: {key}: unknown key (expected one of "
+                           f"{', '.join(sorted(VEHICLE_FIELDS))})")
+        if key == "inertia_kg_m2":
+            if not (isinstance(value, list) and len(value) == 3):
+                raise CliError(f"{path}: inertia_kg_m2: expected a list of 3 numbers")
+            vals = value
+        else:
+            vals = [value]
+        for v in vals:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+                    or v <= 0:
+                raise CliError(f"{path}: {key}: expected positive finite numbers, got {value!r}")
+        changes[key] = tuple(float(v) for v in value) if key == "inertia_kg_m2" else float(value)
+    params = base.replace(**changes)
+    if params.hover_thrust_n >= params.max_thrust_n:
+        raise CliError(f"{path}: hover thrust {params.hover_thrust_n:.2f} N exceeds "
+                       f"max_thrust_n {params.max_thrust_n:.2f} N")
+    return params
+
+
+def _key_values(items: Sequence[str], what: str) -> dict[str, float]:
+    out = {}
+    for it in items:
+        name, sep, val = it.partition("=")
+        try:
+            num = float(val)
+        except ValueError:
+            num = math.nan
+        if not sep or not name or not math.isfinite(num):
+            raise CliError(f"{what} {it!r}: expected NAME=NUMBER")
+        out[name.strip()] = num
+    return out
+
+
+class Setup:
+    """Everything the CLI assembled from its arguments (no I/O yet beyond reading files)."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.mission: Any = None
+        if args.mission is not None:
+            from tpf_offboard.mission import MissionError, load_mission
+
+            try:
+                self.mission = load_mission(args.mission)
+            except MissionError as exc:
+                raise CliError(str(exc)) from None
+        nominal = self.mission.vehicle if self.mission is not None else default_vehicle()
+        if args.vehicle is not None:
+            nominal = load_vehicle_file(args.vehicle, nominal)
+        seed = 0 if args.seed is None else args.seed
+        self.params = (nominal if args.seed is None
+                       else nominal.perturbed(np.random.default_rng(args.seed)))
+        try:
+            parse_url(args.mavlink)
+        except LinkError as exc:
+            raise CliError(str(exc)) from None
+        rate = args.control_rate_hz or (self.mission.control_rate_hz if self.mission else 200.0)
+        ids = _stream_ids()
+        rates: dict[int, float] = {}
+        for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU"):
+            rates[ids[name]] = args.attitude_rate_hz
+        for name, hz in _key_values(args.stream, "--stream").items():
+            if name.upper() not in ids or hz < 0:
+                raise CliError(f"--stream {name}={hz:g}: unknown message or negative rate "
+                               f"(streams: {', '.join(ids)})")
+            rates[ids[name.upper()]] = hz
+        noise = NO_NOISE if args.no_noise else SensorNoise(
+            mocap_position_m=args.mocap_noise_m,
+            attitude_rad=math.radians(args.attitude_noise_deg),
+            gyro_rad_s=args.gyro_noise_rad_s,
+        )
+        try:
+            pushes = tuple(Push.parse(p) for p in args.push)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        wind = _floats(args.wind_enu, 3, "--wind-enu")
+        for name, val, lo, hi in (("--dropout", args.dropout, 0, 1),
+                                  ("--mocap-dropout", args.mocap_dropout, 0, 1),
+                                  ("--speed", args.speed, 1e-3, 1e4),
+                                  ("--motor-tau-s", args.motor_tau_s, 0, 1),
+                                  ("--latency-ms", args.latency_ms, 0, 1e4),
+                                  ("--mocap-latency-ms", args.mocap_latency_ms, 0, 1e4)):
+            if not lo <= val <= hi:
+                raise CliError(f"{name} {val:g}: outside [{lo:g}, {hi:g}]")
+        self.cfg = VehicleConfig(
+            plant=args.plant,
+            physics_rate_hz=args.physics_rate_hz,
+            control_rate_hz=rate,
+            start=args.start,
+            motor_time_constant_s=args.motor_tau_s,
+            saturate=not args.no_saturation,
+            noise=noise,
+            autopilot_link=LinkQuality(args.latency_ms / 1e3, args.dropout),
+            mocap_link=LinkQuality(args.mocap_latency_ms / 1e3, args.mocap_dropout),
+            rates_hz=rates,
+            mocap_rate_hz=args.mocap_rate_hz,
+            system_id=args.sysid,
+            payload_system_id=args.payload_sysid,
+            wind=WindConfig(steady_m_s=(wind[0], wind[1], wind[2]), gust_std_m_s=args.gust_std,
+                            gust_time_constant_s=args.gust_tau_s),
+            pushes=pushes,
+            param_overrides=_key_values(args.param, "--param"),
+            seed=seed,
+        )
+        self.clock = ClockConfig(speed=args.speed, lockstep=args.lockstep,
+                                 lockstep_timeout_s=args.lockstep_timeout_s,
+                                 duration_s=args.duration)
+
+    def initial_state(self) -> np.ndarray:
+        p = self.params
+        if self.mission is not None:
+            x = np.asarray(self.mission.initial_state(p), dtype=float)
+        else:
+            x = hover_state(p, (0.0, 0.0, 1.0))
+        if self.args.start == "ground":
+            x = ground_state(p, (float(x[S.LOAD_POS][0]), float(x[S.LOAD_POS][1])),
+                             float(x[S.YAW]))
+        return x
+
+    def metrics(self) -> Any:
+        if self.mission is None:
+            return None
+        from tpf_offboard.metrics import FlightMetrics
+
+        return FlightMetrics(self.mission.path, self.mission.reference)
+
+
+def truth_summary(setup: Setup, vehicle: SimVehicle) -> dict[str, object]:
+    """The offline ``simulate`` summary keys (from the truth while in OFFBOARD) + plant keys."""
+    m = vehicle.metrics
+    summary: dict[str, object]
+    if m is not None and m.t:
+        summary = m.summary()
+    elif setup.mission is not None:
+        probe = setup.metrics()
+        probe.add(0.0, vehicle.plant.state, 0.0, np.zeros(3), False)
+        summary = {k: None for k in probe.summary()}
+        summary.update(converged=False, saturated_steps=0, duration_s=0.0)
+    else:
+        summary = {"converged": None}
+    summary.update(
+        plant=setup.cfg.plant,
+        mission=setup.mission.name if setup.mission is not None else None,
+        seed=setup.args.seed,
+        ideal=setup.args.seed is None and setup.args.no_noise,
+        simulated_s=vehicle.t_s,
+        refusal=None,
+    )
+    summary.update(vehicle.plant_summary())
+    return summary
+
+
+def _counters_text(link: MavLink | None, vehicle: SimVehicle, stats: RunStats) -> str:
+    lines = [f"{PROG}: plant time {vehicle.t_s:.3f} s in {stats.wall_s:.3f} s wall"]
+    lines.append(f"{PROG}: vehicle {json.dumps(vehicle.counters.as_dict(), sort_keys=True)}")
+    if vehicle.counters.last_rejection:
+        lines.append(f"{PROG}: last rejection: {vehicle.counters.last_rejection}")
+    if link is not None:
+        lines.append(f"{PROG}: link {json.dumps(link.counters.as_dict())}")
+    lines.append(f"{PROG}: clock {json.dumps(stats.as_dict())}")
+    lines.append(f"{PROG}: plant {json.dumps(vehicle.plant_summary())}")
+    return "\n".join(lines)
+
+
+async def _serve(setup: Setup) -> int:
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    sinks: list[TruthSink] = []
+    try:
+        if setup.args.truth_record is not None:
+            try:
+                sinks.append(CsvTruthRecord(setup.args.truth_record))
+            except OSError as exc:
+                raise CliError(f"{setup.args.truth_record}: cannot write truth record: "
+                               f"{exc.strerror}") from None
+        try:
+            vehicle = SimVehicle(setup.cfg, setup.params, setup.initial_state(), tuple(sinks),
+                                 setup.metrics())
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        stats = RunStats()
+        link_ref: MavLink | None = None
+        try:
+            async with open_link(setup.args.mavlink, source_system=setup.cfg.system_id,
+                                 source_component=setup.cfg.component_id) as link:
+                link_ref = link
+                runner = Runner(vehicle, link, setup.clock, stop)
+                stats = await runner.run()
+        except OSError as exc:
+            raise CliError(f"{setup.args.mavlink}: {exc.strerror or exc}") from None
+        finally:
+            if setup.args.summary_json is not None:
+                text = json.dumps(truth_summary(setup, vehicle), indent=2, default=float)
+                setup.args.summary_json.write_text(text + "\n", encoding="utf-8")
+            if not setup.args.quiet:
+                print(_counters_text(link_ref, vehicle, stats), file=sys.stderr)
+    finally:
+        for s in sinks:
+            s.close()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        setup = Setup(args)
+        return asyncio.run(_serve(setup))
+    except CliError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""External forces on the two bodies: wind with drag, and scripted pushes.
+
+All vectors are in the world frame z-up (ENU); forces in N, velocities in m/s. The forces are
+evaluated at the start of a physics step and held over it (they enter the taut-cable tension
+through :class:`sim.physics.CablePlant.step`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from tpf_offboard import state as S
+
+Body = Literal["load", "quad"]
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Push:
+    """A constant force ``force_n`` (world, N) on one body from ``start_s`` for ``duration_s``."""
+
+    body: Body
+    start_s: float
+    duration_s: float
+    force_n: Vec3
+
+    @classmethod
+    def parse(cls, text: str) -> Push:
+        """``BODY:START_S:DURATION_S:FX,FY,FZ`` (e.g. ``load:10:2:0.5,0,0``)."""
+        parts = text.split(":")
+        if len(parts) != 4 or parts[0] not in ("load", "quad"):
+            raise ValueError(f"push {text!r}: expected load|quad:START_S:DURATION_S:FX,FY,FZ")
+        try:
+            start, dur = float(parts[1]), float(parts[2])
+            f = tuple(float(v) for v in parts[3].split(","))
+        except ValueError:
+            raise ValueError(f"push {text!r}: START_S, DURATION_S and FX,FY,FZ must be numbers"
+                             ) from None
+        if len(f) != 3 or not all(math.isfinite(v) for v in (start, dur, *f)) or dur < 0:
+            raise ValueError(f"push {text!r}: need three finite force components and a "
+                             "non-negative duration")
+        body: Body = "load" if parts[0] == "load" else "quad"
+        return cls(body, start, dur, (f[0], f[1], f[2]))
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.duration_s
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """Steady wind plus gusts (a first-order Gauss-Markov process per axis) and quadratic drag
+    ``F = -c |v_rel| v_rel`` with ``v_rel = v_body - v_wind``."""
+
+    steady_m_s: Vec3 = (0.0, 0.0, 0.0)
+    gust_std_m_s: float = 0.0
+    gust_time_constant_s: float = 2.0
+    #: 0.5 rho C_d A [N s^2/m^2]: a small quadrotor about 0.02, a 0.13 kg ball about 0.003
+    quad_drag_n_s2_m2: float = 0.02
+    load_drag_n_s2_m2: float = 0.003
+
+
+@dataclass
+class Disturbances:
+    """Forces on (load, quad) at a time and state; gusts advance with :meth:`forces`."""
+
+    wind: WindConfig = field(default_factory=WindConfig)
+    pushes: tuple[Push, ...] = ()
+    dt_s: float = 0.001
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._gust = np.zeros(3)
+        self._steady = np.asarray(self.wind.steady_m_s, dtype=float)
+        tau = self.wind.gust_time_constant_s
+        self._a = math.exp(-self.dt_s / tau) if tau > 0 else 0.0
+        self._b = self.wind.gust_std_m_s * math.sqrt(1.0 - self._a**2)
+        self._f_load = np.zeros(3)
+        self._f_quad = np.zeros(3)
+        self._drag = self.wind.quad_drag_n_s2_m2 > 0 or self.wind.load_drag_n_s2_m2 > 0
+
+    @property
+    def wind_m_s(self) -> np.ndarray:
+        """The current wind vector (steady + gust) [m/s]."""
+        return self._steady + self._gust
+
+    def forces(self, t_s: float, x18: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(force on the load, force on the quad) [N] for this step; advances the gusts by dt."""
+        if self._b > 0:
+            self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
+        fl = self._f_load
+        fq = self._f_quad
+        fl[:] = 0.0
+        fq[:] = 0.0
+        if self._drag:
+            w = self.wind_m_s
+            rl = x18[S.LOAD_VEL] - w
+            rq = x18[S.QUAD_VEL] - w
+            fl -= self.wind.load_drag_n_s2_m2 * float(np.linalg.norm(rl)) * rl
+            fq -= self.wind.quad_drag_n_s2_m2 * float(np.linalg.norm(rq)) * rq
+        for p in self.pushes:
+            if p.active(t_s):
+                (fl if p.body == "load" else fq)[:] += p.force_n
+        return fl, fq

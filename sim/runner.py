@@ -1,0 +1,178 @@
+"""The plant's clock and I/O: moves messages between a :class:`~sim.vehicle.SimVehicle` and a
+MAVLink link, in real time, K times faster, or in lockstep.
+
+Lockstep contract: after the telemetry of each control period the plant sends TIMESYNC
+(``tc1 = 0``, ``ts1`` = plant time [ns]); it then consumes incoming messages in order, up to and
+including one setpoint (SET_ATTITUDE_TARGET or SET_ACTUATOR_CONTROL_TARGET, valid or not), and
+only then advances one control period. Before the first setpoint ever arrives the plant clock
+stands still and the telemetry is repeated every ``lockstep_timeout_s`` (so that a client can
+discover the vehicle). Once engaged, a wall-clock timeout counts as setpoint loss: the plant
+stops waiting and runs on at ``speed`` (the offboard-loss failsafe then comes after COM_OF_LOSS_T
+of plant time) until a setpoint arrives again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass
+from typing import Protocol
+
+from sim.streams import Outgoing
+from sim.vehicle import SimVehicle
+
+
+class Link(Protocol):
+    """What the runner needs of :class:`tpf_offboard.mavlink.transport.MavLink`."""
+
+    def send(self, msg: object, *, source_system: int | None = None,
+             source_component: int | None = None) -> None: ...
+
+    def recv_nowait(self) -> object | None: ...
+
+    async def recv(self, timeout_s: float | None = None) -> object: ...
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    speed: float = 1.0
+    lockstep: bool = False
+    lockstep_timeout_s: float = 0.5
+    #: real-time mode: physics run in batches of this length between I/O [s]
+    tick_s: float = 0.002
+    #: stop after this much plant time [s] (None: until stopped)
+    duration_s: float | None = None
+
+
+@dataclass
+class RunStats:
+    wall_s: float = 0.0
+    overruns: int = 0
+    lockstep_periods: int = 0
+    lockstep_timeouts: int = 0
+    keepalives: int = 0
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+class Runner:
+    def __init__(self, vehicle: SimVehicle, link: Link, clock: ClockConfig,
+                 stop: asyncio.Event) -> None:
+        if clock.speed <= 0:
+            raise ValueError(f"speed {clock.speed} must be positive")
+        self.v = vehicle
+        self.link = link
+        self.clock = clock
+        self.stop = stop
+        self.stats = RunStats()
+        self._tick_steps = max(1, round(clock.tick_s / vehicle.dt_s))
+
+    def _send(self, items: list[Outgoing]) -> None:
+        for o in items:
+            self.link.send(o.msg, source_system=o.source_system,
+                           source_component=o.source_component)
+
+    def _flush(self) -> None:
+        self._send(self.v.pop_due())
+
+    def _done(self) -> bool:
+        d = self.clock.duration_s
+        return self.stop.is_set() or (d is not None and self.v.t_s >= d - 1e-12)
+
+    def _drain(self) -> bool:
+        """Handle every queued message; True if one of them was a setpoint."""
+        got = False
+        while (m := self.link.recv_nowait()) is not None:
+            got = self.v.handle(m) or got
+        self._flush()
+        return got
+
+    async def run(self) -> RunStats:
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        try:
+            if self.clock.lockstep:
+                await self._run_lockstep()
+            else:
+                await self._run_paced()
+        finally:
+            self.stats.wall_s = loop.time() - t0
+        return self.stats
+
+    async def _pace(self, wall0: float, plant0_s: float) -> None:
+        loop = asyncio.get_running_loop()
+        delay = wall0 + (self.v.t_s - plant0_s) / self.clock.speed - loop.time()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        else:
+            if delay < -0.05:
+                self.stats.overruns += 1
+            await asyncio.sleep(0)
+
+    async def _run_paced(self) -> None:
+        loop = asyncio.get_running_loop()
+        wall0, plant0 = loop.time(), self.v.t_s
+        self._flush()
+        while not self._done():
+            self._drain()
+            self.v.advance(self._tick_steps)
+            self._flush()
+            await self._pace(wall0, plant0)
+
+    async def _await_setpoint(self, timeout_s: float) -> bool:
+        """Consume messages in order up to one setpoint; False on timeout (or stop)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while not self.stop.is_set():
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                return False
+            try:
+                m = await self.link.recv(timeout_s=min(remaining, 0.1))
+            except TimeoutError:
+                continue
+            is_setpoint = self.v.handle(m)
+            self._flush()
+            if is_setpoint:
+                return True
+        return False
+
+    def _end_period(self) -> None:
+        self._flush()
+        self._send([self.v.lockstep_marker()])
+
+    async def _run_lockstep(self) -> None:
+        v = self.v
+        period = v.control_steps
+        engaged_ever = False
+        v.snapshot()
+        self._end_period()
+        while not self._done():
+            if await self._await_setpoint(self.clock.lockstep_timeout_s):
+                engaged_ever = True
+            elif self.stop.is_set():
+                break
+            elif not engaged_ever:
+                self.stats.keepalives += 1
+                v.snapshot()
+                self._end_period()
+                continue
+            else:
+                self.stats.lockstep_timeouts += 1
+                await self._free_run()
+                if self._done():
+                    break
+            v.advance(period)
+            self.stats.lockstep_periods += 1
+            self._end_period()
+
+    async def _free_run(self) -> None:
+        """After a lockstep timeout: run paced until a setpoint comes back."""
+        loop = asyncio.get_running_loop()
+        wall0, plant0 = loop.time(), self.v.t_s
+        while not self._done():
+            if self._drain():
+                return
+            self.v.advance(self.v.control_steps)
+            self._end_period()
+            await self._pace(wall0, plant0)

@@ -1,0 +1,124 @@
+"""Telemetry scheduling on the plant clock: per-message intervals (SET_MESSAGE_INTERVAL) and an
+outbox that applies latency and dropout, in plant time (integer microseconds)."""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tpf_offboard.mavlink.transport import mavlink2 as M
+
+#: streams of the vehicle (system 1) and their default rates [Hz]
+DEFAULT_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 250.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 250.0,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 250.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    M.MAVLINK_MSG_ID_ODOMETRY: 120.0,  # the mocap's vehicle pose
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.0,  # on request, or when a client sets an interval
+}
+#: the payload's own system: mocap position and a heartbeat
+PAYLOAD_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_ODOMETRY: 120.0,
+}
+MOCAP_MSG_IDS = frozenset({M.MAVLINK_MSG_ID_ODOMETRY})
+
+
+@dataclass
+class _Stream:
+    interval_us: int
+    default_us: int
+    next_due_us: int = 0
+
+
+def _interval_us(rate_hz: float) -> int:
+    return round(1e6 / rate_hz) if rate_hz > 0 else 0
+
+
+class StreamScheduler:
+    """Which streams are due at a plant time. An interval of 0 means off."""
+
+    def __init__(self, rates_hz: dict[int, float]) -> None:
+        self._streams = {
+            mid: _Stream(_interval_us(hz), _interval_us(hz)) for mid, hz in rates_hz.items()
+        }
+
+    def __contains__(self, msg_id: int) -> bool:
+        return msg_id in self._streams
+
+    def interval_us(self, msg_id: int) -> int:
+        return self._streams[msg_id].interval_us
+
+    def set_interval_us(self, msg_id: int, interval_us: int, now_us: int) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else the interval."""
+        s = self._streams[msg_id]
+        s.interval_us = 0 if interval_us < 0 else (s.default_us if interval_us == 0
+                                                    else interval_us)
+        s.next_due_us = now_us
+
+    def force_all(self, now_us: int) -> None:
+        """Make every enabled stream due at ``now_us``."""
+        for s in self._streams.values():
+            s.next_due_us = min(s.next_due_us, now_us)
+
+    def due(self, now_us: int) -> list[int]:
+        out = []
+        for mid, s in self._streams.items():
+            if s.interval_us > 0 and now_us >= s.next_due_us:
+                out.append(mid)
+                s.next_due_us += s.interval_us
+                if s.next_due_us <= now_us:  # fell behind (e.g. a new interval): resync
+                    s.next_due_us = now_us + s.interval_us
+        return out
+
+
+@dataclass(frozen=True)
+class LinkQuality:
+    """Latency [s] and dropout probability of one group of messages."""
+
+    latency_s: float = 0.0
+    dropout: float = 0.0
+
+
+@dataclass
+class Outgoing:
+    msg: Any
+    source_system: int
+    source_component: int
+
+
+@dataclass
+class Outbox:
+    """Messages waiting for their release time (creation time + latency)."""
+
+    seed: int = 0
+    dropped: int = 0
+    _heap: list[tuple[int, int, Outgoing]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._order = itertools.count()
+
+    def put(self, out: Outgoing, now_us: int, quality: LinkQuality) -> None:
+        if quality.dropout > 0.0 and self._rng.random() < quality.dropout:
+            self.dropped += 1
+            return
+        release = now_us + round(quality.latency_s * 1e6)
+        heapq.heappush(self._heap, (release, next(self._order), out))
+
+    def pop_due(self, now_us: int) -> list[Outgoing]:
+        out = []
+        while self._heap and self._heap[0][0] <= now_us:
+            out.append(heapq.heappop(self._heap)[2])
+        return out
+
+    def __len__(self) -> int:
+        return len(self._heap)

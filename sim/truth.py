@@ -1,0 +1,59 @@
+"""Ground truth for evaluation: a per-control-period record (CSV file, or any other sink later,
+e.g. the telemetry fan-out) and the truth-based summary."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Protocol
+
+import numpy as np
+
+STATE_COLUMNS = (
+    "load_x_m", "load_y_m", "load_z_m", "load_vx_m_s", "load_vy_m_s", "load_vz_m_s",
+    "quad_x_m", "quad_y_m", "quad_z_m", "quad_vx_m_s", "quad_vy_m_s", "quad_vz_m_s",
+    "roll_rad", "pitch_rad", "yaw_rad", "rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s",
+)
+COLUMNS = ("t_s", *STATE_COLUMNS, "tau_x_nm", "tau_y_nm", "tau_z_nm", "thrust_n", "tension_n",
+           "taut", "load_grounded", "quad_grounded", "armed", "mode")
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    """One control period of truth: world ENU z-up, body FLU (the internal state layout)."""
+
+    t_s: float
+    x18: np.ndarray
+    applied_input: np.ndarray  # (tau1, tau2, tau3 [N m], thrust [N]) as acted
+    tension_n: float
+    taut: bool
+    load_grounded: bool
+    quad_grounded: bool
+    armed: bool
+    mode: str
+
+
+class TruthSink(Protocol):
+    def write(self, sample: TruthSample) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class CsvTruthRecord:
+    """Truth record as CSV (header :data:`COLUMNS`, floats with 17 significant digits so that two
+    runs can be compared byte for byte)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self._file: IO[str] = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._csv = csv.writer(self._file)
+        self._csv.writerow(COLUMNS)
+
+    def write(self, s: TruthSample) -> None:
+        nums = [s.t_s, *s.x18.tolist(), *s.applied_input.tolist(), s.tension_n]
+        self._csv.writerow([f"{v:.17g}" for v in nums]
+                           + [int(s.taut), int(s.load_grounded), int(s.quad_grounded),
+                              int(s.armed), s.mode])
+
+    def close(self) -> None:
+        self._file.close()

@@ -1,0 +1,520 @@
+"""The PX4-like vehicle: the plant (physics), its rate loop and fallback position controller, the
+autopilot's state machine, the MAVLink protocol it answers, and its telemetry streams.
+
+No I/O: :meth:`SimVehicle.handle` takes decoded messages, :meth:`SimVehicle.advance` runs the
+physics, :meth:`SimVehicle.pop_due` gives the messages whose (plant-time) release has come. The
+asyncio runner (:mod:`sim.runner`) moves them over a link.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from sim.autopilot import Autopilot, Decision
+from sim.disturbance import Disturbances, Push, WindConfig
+from sim.parameters import ParamError, ParameterSet, decode_value, encode_value
+from sim.physics import CablePlant, PlantModel
+from sim.position_control import PositionController
+from sim.px4 import CAPABILITIES, FLIGHT_SW_VERSION, FlightMode, base_mode
+from sim.rate_control import RateGains, RatePid
+from sim.setpoints import (
+    Setpoint,
+    SetpointRejected,
+    decode_actuator_target,
+    decode_attitude_target,
+)
+from sim.streams import (
+    DEFAULT_RATES_HZ,
+    PAYLOAD_RATES_HZ,
+    LinkQuality,
+    Outbox,
+    Outgoing,
+    StreamScheduler,
+)
+from sim.telemetry import MOCAP_COMPONENT, SensorNoise, TelemetryBuilder, VehicleStatus
+from sim.truth import TruthSample, TruthSink
+from tpf_offboard import state as S
+from tpf_offboard.mavlink.transport import mavlink2 as M
+from tpf_offboard.params import VehicleParams
+
+StartKind = Literal["ground", "hover"]
+FORCE_MAGIC = 21196
+ID = M  # message ids read as ID.MAVLINK_MSG_ID_...
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Everything about the simulated vehicle that is not its physical parameters."""
+
+    plant: PlantModel = "rigid"
+    physics_rate_hz: float = 1000.0
+    control_rate_hz: float = 200.0
+    start: StartKind = "ground"
+    ground_z_m: float = 0.0
+    motor_time_constant_s: float = 0.015
+    saturate: bool = True
+    rate_gains: RateGains = field(default_factory=RateGains)
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    autopilot_link: LinkQuality = field(default_factory=LinkQuality)
+    mocap_link: LinkQuality = field(default_factory=lambda: LinkQuality(latency_s=0.005))
+    rates_hz: dict[int, float] = field(default_factory=dict)  # overrides of DEFAULT_RATES_HZ
+    mocap_rate_hz: float | None = None  # both mocap streams
+    system_id: int = 1
+    component_id: int = 1
+    payload_system_id: int = 2
+    wind: WindConfig = field(default_factory=WindConfig)
+    pushes: tuple[Push, ...] = ()
+    param_overrides: dict[str, float] = field(default_factory=dict)
+    seed: int = 0
+
+
+@dataclass
+class VehicleCounters:
+    """What came in, and what was refused or ignored."""
+
+    received: Counter[str] = field(default_factory=Counter)
+    setpoints_accepted: int = 0
+    setpoints_rejected: Counter[str] = field(default_factory=Counter)
+    other_target: int = 0
+    unhandled: Counter[str] = field(default_factory=Counter)
+    commands: Counter[str] = field(default_factory=Counter)
+    param_errors: int = 0
+    last_rejection: str = ""
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "received": dict(self.received),
+            "setpoints_accepted": self.setpoints_accepted,
+            "setpoints_rejected": dict(self.setpoints_rejected),
+            "other_target": self.other_target,
+            "unhandled": dict(self.unhandled),
+            "commands": dict(self.commands),
+            "param_errors": self.param_errors,
+        }
+
+
+_IGNORED_QUIETLY = frozenset({"HEARTBEAT", "TIMESYNC", "MISSION_ACK", "SYSTEM_TIME"})
+
+
+class SimVehicle:
+    """One vehicle + payload, stepped on the plant clock (``t_us``, integer microseconds)."""
+
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        params: VehicleParams,
+        x0: np.ndarray,
+        truth_sinks: tuple[TruthSink, ...] = (),
+        metrics: Any | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.params = params
+        self.dt_us = round(1e6 / cfg.physics_rate_hz)
+        self.dt_s = self.dt_us / 1e6
+        steps = cfg.physics_rate_hz / cfg.control_rate_hz
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ValueError(f"control rate {cfg.control_rate_hz:g} Hz must divide the physics "
+                             f"rate {cfg.physics_rate_hz:g} Hz")
+        self.control_steps = round(steps)
+        self.plant = CablePlant(
+            params, model=cfg.plant, dt_s=self.dt_s, state=x0, ground_z_m=cfg.ground_z_m,
+            motor_time_constant_s=cfg.motor_time_constant_s, saturate=cfg.saturate,
+        )
+        self.disturbances = Disturbances(cfg.wind, cfg.pushes, self.dt_s, cfg.seed + 1)
+        self.param_set = ParameterSet(cfg.param_overrides)
+        self.rate_pid = RatePid(self._gains_from_params(), params.max_torque_nm, self.dt_s)
+        self.pos_ctrl = PositionController(params)
+        self._pos_every = 4  # position loop at physics_rate / 4 (250 Hz by default)
+        self._pos_cmd = self.pos_ctrl.update(self.plant.state, self._pos_every * self.dt_s)
+        self.autopilot = Autopilot(self.param_set, on_mode_change=self._mode_changed,
+                                   on_status=self._statustext)
+        self.counters = VehicleCounters()
+        self._enc: Any = M.MAVLink(None, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
+        self.telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + 2)
+        rates = dict(DEFAULT_RATES_HZ)
+        rates.update(cfg.rates_hz)
+        payload_rates = dict(PAYLOAD_RATES_HZ)
+        if cfg.mocap_rate_hz is not None:
+            rates[ID.MAVLINK_MSG_ID_ODOMETRY] = cfg.mocap_rate_hz
+            payload_rates[ID.MAVLINK_MSG_ID_ODOMETRY] = cfg.mocap_rate_hz
+        self.streams = StreamScheduler(rates)
+        self.payload_streams = StreamScheduler(payload_rates)
+        self.outbox = Outbox(seed=cfg.seed + 3)
+        self.truth_sinks = truth_sinks
+        self.metrics = metrics
+        self.steps = 0
+        self.tension_min_n: float | None = None
+        self.home_enu_m = np.asarray(self.plant.state[S.QUAD_POS], dtype=float).copy()
+        self._u = np.zeros(S.N_INPUT)
+        self._hold_target()
+        if cfg.start == "hover":
+            self.autopilot.armed = True
+            self.autopilot.mode = FlightMode.POSITION
+            hover = np.zeros(S.N_INPUT)
+            hover[S.U_THRUST] = params.hover_thrust_n
+            self.plant.reset_actuators(hover)
+            self._pos_cmd = self.pos_ctrl.update(self.plant.state, self._pos_every * self.dt_s)
+        self._record()
+
+    # --- clock and status ---------------------------------------------------------------
+
+    @property
+    def t_us(self) -> int:
+        return self.steps * self.dt_us
+
+    @property
+    def t_s(self) -> float:
+        return self.t_us / 1e6
+
+    @property
+    def in_air(self) -> bool:
+        return not self.plant.quad_grounded
+
+    def status(self) -> VehicleStatus:
+        ap = self.autopilot
+        if not ap.armed:
+            sys_state = M.MAV_STATE_STANDBY
+        elif ap.failsafe_active:
+            sys_state = M.MAV_STATE_CRITICAL
+        else:
+            sys_state = M.MAV_STATE_ACTIVE
+        if not self.in_air:
+            landed = M.MAV_LANDED_STATE_ON_GROUND
+        elif ap.mode is FlightMode.LAND:
+            landed = M.MAV_LANDED_STATE_LANDING
+        else:
+            landed = M.MAV_LANDED_STATE_IN_AIR
+        return VehicleStatus(base_mode(ap.mode, ap.armed), ap.mode.custom_mode, sys_state, landed)
+
+    def _gains_from_params(self) -> RateGains:
+        p = self.param_set
+        axes = ("MC_ROLLRATE_", "MC_PITCHRATE_", "MC_YAWRATE_")
+
+        def g(suffix: str) -> tuple[float, float, float]:
+            return (p[axes[0] + suffix], p[axes[1] + suffix], p[axes[2] + suffix])
+
+        return RateGains(p=g("P"), i=g("I"), d=g("D"), ff=g("FF"),
+                         int_limit=self.cfg.rate_gains.int_limit)
+
+    # --- outgoing -----------------------------------------------------------------------
+
+    def _emit(self, msg: Any, mocap: bool = False, system: int | None = None,
+              component: int | None = None) -> None:
+        quality = self.cfg.mocap_link if mocap else self.cfg.autopilot_link
+        out = Outgoing(msg, self.cfg.system_id if system is None else system,
+                       self.cfg.component_id if component is None else component)
+        self.outbox.put(out, self.t_us, quality)
+
+    def _reply(self, msg: Any) -> None:
+        """Answers to requests: not subject to dropout, released at once."""
+        self.outbox.put(Outgoing(msg, self.cfg.system_id, self.cfg.component_id), self.t_us,
+                        LinkQuality(latency_s=self.cfg.autopilot_link.latency_s))
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self._reply(self._enc.statustext_encode(severity, text.encode()[:50]))
+
+    def pop_due(self) -> list[Outgoing]:
+        return self.outbox.pop_due(self.t_us)
+
+    def lockstep_marker(self) -> Outgoing:
+        """TIMESYNC (tc1 = 0, ts1 = plant time [ns]) closing a control period's telemetry."""
+        return Outgoing(self._enc.timesync_encode(0, self.t_us * 1000), self.cfg.system_id,
+                        self.cfg.component_id)
+
+    def _stream_message(self, mid: int) -> Any | None:
+        x = self.plant.state
+        t = self.t_us
+        tb = self.telemetry
+        if mid == ID.MAVLINK_MSG_ID_HEARTBEAT:
+            return tb.heartbeat(self.status())
+        if mid == ID.MAVLINK_MSG_ID_SYS_STATUS:
+            return tb.sys_status()
+        if mid == ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return tb.extended_sys_state(self.status())
+        if mid == ID.MAVLINK_MSG_ID_ATTITUDE:
+            return tb.attitude(t, x)
+        if mid == ID.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return tb.attitude_quaternion(t, x)
+        if mid == ID.MAVLINK_MSG_ID_HIGHRES_IMU:
+            return tb.highres_imu(t, x, self.plant.quad_accel_m_s2, self.params.gravity_m_s2)
+        if mid == ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return tb.local_position_ned(t, x)
+        if mid == ID.MAVLINK_MSG_ID_ODOMETRY:
+            return tb.mocap_vehicle(t, x)
+        if mid == ID.MAVLINK_MSG_ID_HOME_POSITION:
+            return tb.home_position(t, self.home_enu_m)
+        if mid == ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return tb.autopilot_version(CAPABILITIES, FLIGHT_SW_VERSION)
+        return None
+
+    def snapshot(self) -> None:
+        """Emit one message of every enabled stream now (lockstep keepalive)."""
+        self.streams.force_all(self.t_us)
+        self.payload_streams.force_all(self.t_us)
+        self._telemetry()
+
+    def _telemetry(self) -> None:
+        t = self.t_us
+        for mid in self.streams.due(t):
+            msg = self._stream_message(mid)
+            if msg is None:
+                continue
+            if mid == ID.MAVLINK_MSG_ID_ODOMETRY:
+                self._emit(msg, mocap=True, component=MOCAP_COMPONENT)
+            else:
+                self._emit(msg)
+        for mid in self.payload_streams.due(t):
+            if mid == ID.MAVLINK_MSG_ID_HEARTBEAT:
+                self._emit(self.telemetry.payload_heartbeat(), mocap=True,
+                           system=self.cfg.payload_system_id, component=MOCAP_COMPONENT)
+            else:
+                self._emit(self.telemetry.mocap_payload(t, self.plant.state), mocap=True,
+                           system=self.cfg.payload_system_id, component=MOCAP_COMPONENT)
+
+    # --- physics ------------------------------------------------------------------------
+
+    def _mode_changed(self, old: FlightMode, new: FlightMode) -> None:
+        if new is FlightMode.LAND:
+            x = self.plant.state
+            self.pos_ctrl.land(x[S.QUAD_POS], float(x[S.YAW]), self.param_set["MPC_LAND_SPEED"])
+        elif new in (FlightMode.HOLD, FlightMode.POSITION):
+            self._hold_target()
+
+    def _hold_target(self) -> None:
+        x = self.plant.state
+        self.pos_ctrl.hold(x[S.QUAD_POS], float(x[S.YAW]))
+
+    def _control(self) -> np.ndarray:
+        """Input (tau FLU [N m], thrust [N]) for this physics step."""
+        ap = self.autopilot
+        u = self._u
+        x = self.plant.state
+        if not ap.armed:
+            u[:] = 0.0
+            self.rate_pid.reset()
+            self.pos_ctrl.reset()
+            return u
+        sp: Setpoint | None = ap.last_setpoint if ap.mode is FlightMode.OFFBOARD else None
+        if sp is not None and sp.kind == "torque":
+            assert sp.torque_flu_nm is not None
+            u[S.TORQUE] = sp.torque_flu_nm
+            u[S.U_THRUST] = sp.thrust_n
+            return u
+        if sp is not None:
+            assert sp.rate_sp_flu_rad_s is not None
+            rate_sp, thrust = sp.rate_sp_flu_rad_s, sp.thrust_n
+        else:
+            if self.steps % self._pos_every == 0:
+                self._pos_cmd = self.pos_ctrl.update(x, self._pos_every * self.dt_s)
+            if not self.in_air and ap.mode is not FlightMode.OFFBOARD:
+                # armed on the ground outside offboard: motors idle (PX4 needs sticks to lift)
+                u[:] = 0.0
+                self.rate_pid.reset()
+                self.pos_ctrl.reset()
+                return u
+            rate_sp, thrust = self._pos_cmd.rate_sp_flu_rad_s, self._pos_cmd.thrust_n
+        u[S.TORQUE] = self.rate_pid.update(rate_sp, x[S.RATE], freeze_integral=not self.in_air)
+        u[S.U_THRUST] = thrust
+        return u
+
+    def advance(self, n_steps: int) -> None:
+        """Run ``n_steps`` physics steps: control, disturbances, physics, telemetry, truth."""
+        for _ in range(n_steps):
+            u = self._control()
+            fl, fq = self.disturbances.forces(self.plant.t_s, self.plant.state)
+            self.plant.step(u, fl, fq)
+            self.steps += 1
+            self.autopilot.check(self.t_us, self.in_air)
+            self._telemetry()
+            if self.steps % self.control_steps == 0:
+                self._record()
+
+    def _record(self) -> None:
+        p = self.plant
+        ap = self.autopilot
+        sample = TruthSample(self.t_s, p.state.copy(), p.applied_input.copy(), p.tension_n,
+                             p.taut, p.load_grounded, p.quad_grounded, ap.armed, ap.mode.name)
+        for sink in self.truth_sinks:
+            sink.write(sample)
+        if ap.armed and ap.mode is FlightMode.OFFBOARD:
+            self.tension_min_n = (p.tension_n if self.tension_min_n is None
+                                  else min(self.tension_min_n, p.tension_n))
+            if self.metrics is not None:
+                self.metrics.add(self.t_s, p.state, float(p.applied_input[S.U_THRUST]),
+                                 p.applied_input[S.TORQUE], p.saturated)
+
+    # --- incoming -----------------------------------------------------------------------
+
+    def _for_me(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.cfg.system_id) or tc not in (0, self.cfg.component_id):
+            self.counters.other_target += 1
+            return False
+        return True
+
+    def handle(self, msg: Any) -> bool:
+        """Process one received message; True if it was a setpoint (valid or not)."""
+        kind = msg.get_type()
+        self.counters.received[kind] += 1
+        if kind == "HEARTBEAT":
+            return False
+        if not self._for_me(msg):
+            return kind in ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")
+        if kind == "SET_ATTITUDE_TARGET":
+            self._setpoint(msg, decode_attitude_target)
+            return True
+        if kind == "SET_ACTUATOR_CONTROL_TARGET":
+            self._setpoint(msg, decode_actuator_target)
+            return True
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(msg)
+        elif kind == "PARAM_REQUEST_LIST":
+            for i in range(len(self.param_set)):
+                self._param_value(i)
+        elif kind == "PARAM_REQUEST_READ":
+            self._param_read(msg)
+        elif kind == "PARAM_SET":
+            self._param_set(msg)
+        elif kind == "MISSION_REQUEST_LIST":
+            self._reply(self._enc.mission_count_encode(msg.get_srcSystem(),
+                                                       msg.get_srcComponent(), 0,
+                                                       msg.mission_type))
+        elif kind == "MISSION_CLEAR_ALL":
+            self._reply(self._enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                     M.MAV_MISSION_ACCEPTED, msg.mission_type))
+        elif kind == "PING":
+            if msg.target_system == 0:
+                self._reply(self._enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                  msg.get_srcComponent()))
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self._reply(self._enc.timesync_encode(self.t_us * 1000, msg.ts1))
+        elif kind not in _IGNORED_QUIETLY:
+            self.counters.unhandled[kind] += 1
+        return False
+
+    def _setpoint(self, msg: Any, decode: Any) -> None:
+        try:
+            sp: Setpoint = decode(msg, self.params)
+        except SetpointRejected as exc:
+            self.counters.setpoints_rejected[exc.reason] += 1
+            self.counters.last_rejection = str(exc)
+            return
+        self.counters.setpoints_accepted += 1
+        self.autopilot.on_setpoint(sp, self.t_us)
+
+    def _ack(self, msg: Any, command: int, d: Decision) -> None:
+        self._reply(self._enc.command_ack_encode(command, d.result, 0, 0, msg.get_srcSystem(),
+                                                 msg.get_srcComponent()))
+
+    def _command(self, msg: Any) -> None:
+        cmd = int(msg.command)
+        self.counters.commands[str(cmd)] += 1
+        params = [float(getattr(msg, f"param{i}")) for i in range(1, 5)]
+        after: Any | None = None
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if params[0] not in (0.0, 1.0):
+                d = Decision(M.MAV_RESULT_DENIED, f"param1 {params[0]} is not 0 or 1")
+            else:
+                d = self.autopilot.request_arm(params[0] == 1.0, params[1] == FORCE_MAGIC,
+                                               self.t_us, self.in_air)
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            if not all(math.isfinite(v) for v in params[:3]) or (int(params[0]) & 1) == 0:
+                d = Decision(M.MAV_RESULT_DENIED, "custom mode flag not set")
+            else:
+                # PX4 casts the params to uint8
+                mode = FlightMode.from_main_sub(int(params[1]) & 0xFF, int(params[2]) & 0xFF)
+                d = self.autopilot.request_mode(mode, self.t_us, self.in_air)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            d = self.autopilot.request_mode(FlightMode.LAND, self.t_us, self.in_air)
+        elif cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
+            d = self.autopilot.request_mode(FlightMode.HOLD, self.t_us, self.in_air)
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            d = self._set_interval(params[0], params[1])
+        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(params[0]) if math.isfinite(params[0]) else -1
+            after = self._stream_message(mid)
+            d = Decision(M.MAV_RESULT_ACCEPTED if after is not None else
+                         M.MAV_RESULT_UNSUPPORTED)
+        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            after = self._stream_message(ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            d = Decision(M.MAV_RESULT_ACCEPTED)
+        elif cmd == M.MAV_CMD_GET_HOME_POSITION:
+            after = self._stream_message(ID.MAVLINK_MSG_ID_HOME_POSITION)
+            d = Decision(M.MAV_RESULT_ACCEPTED)
+        else:
+            d = Decision(M.MAV_RESULT_UNSUPPORTED, "command not supported")
+        self._ack(msg, cmd, d)
+        if after is not None:
+            self._reply(after)
+
+    def _set_interval(self, msg_id_f: float, interval_f: float) -> Decision:
+        if not (math.isfinite(msg_id_f) and math.isfinite(interval_f)):
+            return Decision(M.MAV_RESULT_DENIED, "non-finite parameter")
+        mid, interval = int(msg_id_f), int(interval_f)
+        if mid not in self.streams:
+            return Decision(M.MAV_RESULT_UNSUPPORTED, f"message {mid} is not streamed")
+        if 0 < interval < self.dt_us:
+            interval = self.dt_us
+        self.streams.set_interval_us(mid, interval, self.t_us)
+        return Decision(M.MAV_RESULT_ACCEPTED)
+
+    def _param_value(self, index: int) -> None:
+        ps = self.param_set
+        name = ps.name_at(index)
+        if name is None:
+            return
+        spec = ps.spec(name)
+        self._reply(self._enc.param_value_encode(name.encode(), encode_value(ps[name], spec.type),
+                                                 spec.type, len(ps), index))
+
+    def _param_read(self, msg: Any) -> None:
+        name = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) \
+            else str(msg.param_id)
+        ps = self.param_set
+        if msg.param_index >= 0:
+            self._param_value(int(msg.param_index))
+        elif name in ps.names():
+            self._param_value(ps.index(name))
+        else:
+            self.counters.param_errors += 1
+
+    def _param_set(self, msg: Any) -> None:
+        name = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) \
+            else str(msg.param_id)
+        ps = self.param_set
+        try:
+            spec = ps.spec(name)
+        except KeyError:
+            self.counters.param_errors += 1
+            return
+        try:
+            ps.set(name, decode_value(float(msg.param_value), spec.type))
+        except ParamError as exc:
+            self.counters.param_errors += 1
+            self.counters.last_rejection = str(exc)
+        if name.startswith("MC_") and "RATE_" in name:
+            self.rate_pid.set_gains(self._gains_from_params())
+        self._param_value(ps.index(name))  # PX4 answers with the (possibly unchanged) value
+
+    # --- summary ------------------------------------------------------------------------
+
+    def plant_summary(self) -> dict[str, object]:
+        ap = self.autopilot
+        return {
+            "tension_min_n": self.tension_min_n,
+            "slack_events": self.plant.counters.slack_events,
+            "offboard_losses": ap.offboard_losses,
+            "failsafe": ap.failsafe_action,
+            "retaut_events": self.plant.counters.retaut_events,
+            "liftoff_events": self.plant.counters.liftoff_events,
+            "plant_time_s": self.t_s,
+            "plant_steps": self.steps,
+            "telemetry_dropped": self.outbox.dropped,
+        }
