@@ -9,9 +9,15 @@ want="$(sha256sum "$ROOT/pyproject.toml" | cut -d' ' -f1)"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "[setup] creating virtual environment in $VENV (first run only)" >&2
     "$PY" -m venv "$VENV"
-    "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
-    "$VENV/bin/python" -m pip install --quiet -e "$ROOT[dev]" >&2
+    # pip's notes about unused local package indexes are noise to a new user: filter them
+    if ! "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e "$ROOT[dev]" \
+        > "$VENV/install.log" 2>&1; then
+        grep -v "^WARNING: Location" "$VENV/install.log" >&2
+        echo "[setup] installation failed (log: $VENV/install.log)" >&2
+        exit 1
+    fi
     echo "$want" > "$stamp"
+    echo "[setup] done" >&2
 fi
 # shellcheck disable=SC1091
 source "$VENV/bin/activate"
