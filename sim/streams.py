@@ -64,10 +64,9 @@ class StreamScheduler:
                                                     else interval_us)
         s.next_due_us = now_us
 
-    def force_all(self, now_us: int) -> None:
-        """Make every enabled stream due at ``now_us``."""
-        for s in self._streams.values():
-            s.next_due_us = min(s.next_due_us, now_us)
+    def enabled(self) -> list[int]:
+        """Message ids with an interval > 0."""
+        return [mid for mid, s in self._streams.items() if s.interval_us > 0]
 
     def due(self, now_us: int) -> list[int]:
         out = []

@@ -136,6 +136,7 @@ class SimVehicle:
         self.counters = VehicleCounters()
         self._enc: Any = M.MAVLink(None, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
         self.telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + 2)
+        self._keepalive_telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + 4)
         rates = dict(DEFAULT_RATES_HZ)
         rates.update(cfg.rates_hz)
         payload_rates = dict(PAYLOAD_RATES_HZ)
@@ -253,10 +254,22 @@ class SimVehicle:
         return None
 
     def snapshot(self) -> None:
-        """Emit one message of every enabled stream now (lockstep keepalive)."""
-        self.streams.force_all(self.t_us)
-        self.payload_streams.force_all(self.t_us)
-        self._telemetry()
+        """Emit one message of every enabled stream now (lockstep keepalive). Built with its
+        own noise generator and outside the schedule, so that however many keepalives a run
+        needs, the rest of its telemetry is the same."""
+        t, x = self.t_us, self.plant.state
+        main, self.telemetry = self.telemetry, self._keepalive_telemetry
+        try:
+            for mid in self.streams.enabled():
+                msg = self._stream_message(mid)
+                if msg is not None:
+                    mocap = mid == ID.MAVLINK_MSG_ID_ODOMETRY
+                    self._emit(msg, mocap=mocap, component=MOCAP_COMPONENT if mocap else None)
+            pay = self.cfg.payload_system_id
+            self._emit(self.telemetry.payload_heartbeat(), True, pay, MOCAP_COMPONENT)
+            self._emit(self.telemetry.mocap_payload(t, x), True, pay, MOCAP_COMPONENT)
+        finally:
+            self.telemetry = main
 
     def _telemetry(self) -> None:
         t = self.t_us

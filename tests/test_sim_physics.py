@@ -1,0 +1,206 @@
+"""Physics of the SITL plant: equilibria, tension, constraint, slack/re-taut, ground contact,
+actuators, the rate loop and the disturbance forces."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.disturbance import Disturbances, Push, WindConfig
+from sim.physics import CablePlant, ground_state
+from sim.rate_control import RateGains, RatePid
+from tpf_offboard import state as S
+from tpf_offboard.models import hover_state
+from tpf_offboard.params import VehicleParams, default_vehicle
+
+P = default_vehicle()
+
+
+def hover_input(p: VehicleParams) -> np.ndarray:
+    u = np.zeros(S.N_INPUT)
+    u[S.U_THRUST] = p.hover_thrust_n
+    return u
+
+
+@pytest.mark.parametrize("model", ["paper", "rigid"])
+def test_hover_equilibrium(model: str) -> None:
+    x0 = hover_state(P, (1.0, -2.0, 3.0), yaw_rad=0.7)
+    plant = CablePlant(P, model=model, dt_s=0.001, state=x0)  # type: ignore[arg-type]
+    for _ in range(2000):
+        plant.step(hover_input(P))
+    assert np.max(np.abs(plant.state - x0)) < 1e-9
+    assert plant.tension_n == pytest.approx(P.hover_tension_n, rel=1e-9)  # m_l g = 1.2753 N
+    assert plant.counters.slack_events == 0
+
+
+def test_tension_reference_values() -> None:
+    """NOTES.md: m_q 1 kg, m_l 0.5 kg, 19.6 N straight up, at rest: T = 6.533 N."""
+    p = P.replace(quad_mass_kg=1.0, payload_mass_kg=0.5, gravity_m_s2=9.8)
+    plant = CablePlant(p, model="rigid", state=hover_state(p, (0.0, 0.0, 1.0)))
+    u = np.zeros(S.N_INPUT)
+    u[S.U_THRUST] = 19.6
+    plant.step(u)
+    assert plant.tension_n == pytest.approx(6.5333, abs=1e-4)
+    plant = CablePlant(p, model="rigid", state=hover_state(p, (0.0, 0.0, 1.0)))
+    plant.step(hover_input(p))
+    assert plant.tension_n == pytest.approx(0.5 * 9.8, rel=1e-12)
+
+
+def test_force_on_vehicle_enters_tension() -> None:
+    """The same acceleration a applied to both bodies (F = m a) leaves the tension unchanged:
+    the force on the vehicle must enter the tension (-rho . F_q / m_q), not only the load's."""
+    plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 1.0)))
+    a = np.array([0.3, -0.2, 0.5])
+    plant.step(hover_input(P), P.payload_mass_kg * a, P.quad_mass_kg * a)
+    assert plant.tension_n == pytest.approx(P.hover_tension_n, rel=1e-9)
+    # a push on the vehicle alone, upwards, pulls the cable tighter
+    plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 1.0)))
+    plant.step(hover_input(P), None, np.array([0.0, 0.0, 1.0]))
+    expected = P.hover_tension_n + P.payload_mass_kg / P.total_mass_kg * 1.0
+    assert plant.tension_n == pytest.approx(expected, rel=1e-9)
+
+
+def test_rigid_constraint_held_over_60_s_of_taut_flight() -> None:
+    p = P.replace(cable_length_m=0.4)
+    plant = CablePlant(p, model="rigid", dt_s=0.001, state=hover_state(p, (0.0, 0.0, 2.0)))
+    u = hover_input(p)
+    worst = 0.0
+    min_t = math.inf
+    for k in range(60_000):
+        t = k * 1e-3
+        # a rocking attitude swings the payload (tilt amplitude ~0.05 rad)
+        u[0] = 0.002 * math.sin(2.0 * t)
+        u[1] = 0.0015 * math.cos(1.3 * t)
+        u[S.U_THRUST] = p.hover_thrust_n * (1.0 + 0.02 * math.sin(0.7 * t))
+        plant.step(u)
+        worst = max(worst, abs(plant.cable_distance_m() - p.cable_length_m))
+        min_t = min(min_t, plant.tension_n)
+    swing = np.linalg.norm(plant.state[S.LOAD_VEL] - plant.state[S.QUAD_VEL])
+    assert plant.counters.slack_events == 0 and plant.taut
+    assert min_t > 0.5
+    assert worst < 1e-6, f"|x_l - x_q| - L reached {worst:.3g} m"
+    assert swing > 1e-3  # the payload did move relative to the vehicle
+
+
+def test_slack_episode_and_retaut() -> None:
+    """Climbing at 3 m/s, the thrust drops to zero: air drag decelerates the vehicle faster
+    than gravity alone, the payload overtakes it and the cable goes slack (T < 0 checked
+    directly); thrust back on, the vehicle catches the payload and the cable snaps taut."""
+    x0 = hover_state(P, (0.0, 0.0, 5.0))
+    x0[S.LOAD_VEL] = x0[S.QUAD_VEL] = (0.0, 0.0, 3.0)
+    plant = CablePlant(P, model="rigid", state=x0)
+    drag = Disturbances(WindConfig(quad_drag_n_s2_m2=0.05, load_drag_n_s2_m2=0.003))
+    u = np.zeros(S.N_INPUT)  # thrust dropped
+    for _ in range(200):
+        plant.step(u, *drag.forces(plant.t_s, plant.state))
+    assert plant.counters.slack_events == 1 and not plant.taut
+    assert plant.tension_n == 0.0
+    assert plant.cable_distance_m() < P.cable_length_m
+    u[S.U_THRUST] = 1.5 * P.hover_thrust_n  # the vehicle pulls up, the cable snaps taut
+    for _ in range(3000):
+        plant.step(u, *drag.forces(plant.t_s, plant.state))
+        if plant.taut:
+            break
+    assert plant.taut and plant.counters.retaut_events == 1
+    d = plant.state[S.LOAD_POS] - plant.state[S.QUAD_POS]
+    w = plant.state[S.LOAD_VEL] - plant.state[S.QUAD_VEL]
+    assert np.linalg.norm(d) == pytest.approx(P.cable_length_m, abs=1e-9)
+    assert abs(np.dot(w, d)) < 1e-9  # the inelastic jerk removed the radial velocity
+    plant.step(u)
+    assert plant.tension_n > 0.0
+
+
+def test_payload_lift_off_from_the_ground() -> None:
+    p = P.replace(cable_length_m=0.4)
+    x0 = ground_state(p, (0.0, 0.0), offset_fraction=0.01)  # vehicle almost above the payload
+    plant = CablePlant(p, model="rigid", state=x0, ground_z_m=0.0,
+                       motor_time_constant_s=0.015, saturate=True)
+    assert plant.load_grounded and plant.quad_grounded and not plant.taut
+    u = np.zeros(S.N_INPUT)
+    u[S.U_THRUST] = 0.5 * p.hover_thrust_n  # less than the vehicle's own weight
+    for _ in range(500):
+        plant.step(u)
+    assert plant.quad_grounded and plant.state[S.QUAD_POS][2] == 0.0
+    # more than the vehicle, less than vehicle + payload: it rises until the cable is taut and
+    # then hangs on the payload, which stays on the ground
+    u[S.U_THRUST] = 0.5 * (p.quad_mass_kg * p.gravity_m_s2 + p.hover_thrust_n)
+    for _ in range(3000):
+        plant.step(u)
+    assert plant.taut and plant.load_grounded and plant.counters.liftoff_events == 0
+    assert plant.cable_distance_m() == pytest.approx(p.cable_length_m, abs=1e-9)
+    assert plant.tension_n == pytest.approx(u[S.U_THRUST] - p.quad_mass_kg * p.gravity_m_s2,
+                                            abs=0.05)
+    u[S.U_THRUST] = 1.1 * p.hover_thrust_n  # now it lifts the payload
+    for _ in range(1500):
+        plant.step(u)
+    assert plant.counters.liftoff_events == 1 and not plant.load_grounded
+    assert plant.state[S.LOAD_POS][2] > 0.05
+    assert plant.counters.touchdown_events == 0
+
+
+def test_motor_lag_and_saturation() -> None:
+    plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 5.0)),
+                       motor_time_constant_s=0.02, saturate=True)
+    plant.reset_actuators(hover_input(P))
+    u = hover_input(P)
+    u[S.U_THRUST] = 30.0  # beyond 16 N
+    u[0] = -2.0  # beyond 0.8 N m
+    for _ in range(20):  # one time constant
+        plant.step(u)
+    assert plant.saturated
+    target = P.hover_thrust_n + (1 - math.exp(-1.0)) * (P.max_thrust_n - P.hover_thrust_n)
+    assert plant.applied_input[S.U_THRUST] == pytest.approx(target, rel=2e-3)
+    for _ in range(400):
+        plant.step(u)
+    assert plant.applied_input[S.U_THRUST] == pytest.approx(P.max_thrust_n, rel=1e-6)
+    assert plant.applied_input[0] == pytest.approx(-P.max_torque_nm, rel=1e-6)
+
+
+def test_defaults_are_the_bare_model() -> None:
+    plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 0.5)))
+    u = hover_input(P)
+    u[S.U_THRUST] = 100.0
+    plant.step(u)
+    assert plant.applied_input[S.U_THRUST] == 100.0 and not plant.saturated
+
+
+def test_rate_loop_follows_a_body_rate_step() -> None:
+    plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 5.0)),
+                       motor_time_constant_s=0.015, saturate=True)
+    plant.reset_actuators(hover_input(P))
+    pid = RatePid(RateGains(), P.max_torque_nm, 0.001)
+    sp = np.array([1.0, -0.5, 0.3])  # rad/s, FLU
+    rates = []
+    for _ in range(400):
+        u = hover_input(P)
+        u[S.TORQUE] = pid.update(sp, plant.state[S.RATE], freeze_integral=False)
+        plant.step(u)
+        rates.append(plant.state[S.RATE].copy())
+    r = np.asarray(rates)
+    t90 = [int(np.argmax(r[:, i] / sp[i] >= 0.9)) + 1 for i in range(3)]
+    assert max(t90[:2]) <= 100, f"roll/pitch 90 % rise at {t90} ms"
+    assert t90[2] <= 150
+    overshoot = np.max(r / sp, axis=0) - 1.0
+    assert np.all(overshoot < 0.15), overshoot
+    assert np.all(np.abs(r[-1] / sp - 1.0) < 0.05)
+
+
+def test_disturbance_forces() -> None:
+    x = hover_state(P, (0.0, 0.0, 1.0))
+    wind = WindConfig(steady_m_s=(4.0, 0.0, 0.0), quad_drag_n_s2_m2=0.02,
+                      load_drag_n_s2_m2=0.003)
+    d = Disturbances(wind, (Push("load", 1.0, 0.5, (0.0, 0.5, 0.0)),), dt_s=0.001)
+    fl, fq = d.forces(0.0, x)
+    np.testing.assert_allclose(fq, [0.02 * 16.0, 0.0, 0.0])
+    np.testing.assert_allclose(fl, [0.003 * 16.0, 0.0, 0.0])
+    fl, _ = d.forces(1.2, x)
+    np.testing.assert_allclose(fl, [0.048, 0.5, 0.0])
+    fl, _ = d.forces(1.5, x)  # the push is over
+    np.testing.assert_allclose(fl, [0.048, 0.0, 0.0])
+    assert Push.parse("quad:2:0.5:1,0,-1") == Push("quad", 2.0, 0.5, (1.0, 0.0, -1.0))
+    with pytest.raises(ValueError, match="load|quad"):
+        Push.parse("wing:1:1:0,0,0")
+    with pytest.raises(ValueError, match="numbers"):
+        Push.parse("load:x:1:0,0,0")
