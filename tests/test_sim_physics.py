@@ -200,7 +200,7 @@ def test_disturbance_forces() -> None:
     fl, _ = d.forces(1.5, x)  # the push is over
     np.testing.assert_allclose(fl, [0.048, 0.0, 0.0])
     assert Push.parse("quad:2:0.5:1,0,-1") == Push("quad", 2.0, 0.5, (1.0, 0.0, -1.0))
-    with pytest.raises(ValueError, match="load|quad"):
+    with pytest.raises(ValueError, match=r"load\|quad"):
         Push.parse("wing:1:1:0,0,0")
     with pytest.raises(ValueError, match="numbers"):
         Push.parse("load:x:1:0,0,0")

@@ -228,6 +228,10 @@ class MavLink:
             )
         enc.send(msg)
 
+    def send_bytes(self, frame: bytes) -> None:
+        """Send raw bytes as one datagram / stream write (forwarding, fault injection)."""
+        self._write(frame)
+
     def _write(self, frame: bytes) -> None:
         if self._closed:
             return
