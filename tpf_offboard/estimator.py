@@ -1,0 +1,731 @@
+"""Payload estimator: a model-based extended Kalman filter of the vehicle and its payload.
+
+It fuses motion-capture positions of the vehicle and of the payload, the autopilot's attitude
+quaternion and the gyro, and predicts with the shared casadi dynamics of
+:mod:`tpf_offboard.models` driven by the commanded inputs. Everything arrives already in the
+internal frames (world z-up ENU-like, body FLU, w-first quaternions FLU -> world); the MAVLink
+adapter converts NED/FRD before calling :meth:`PayloadEKF.add`.
+
+Filter state (``n`` = 18, or 24 with the force bias): the plant state x1..x18 of
+:mod:`tpf_offboard.state`, then optionally a slowly varying external force on the payload and one
+on the vehicle (world frame [N], first-order Gauss-Markov). The force bias absorbs a wrong payload
+or vehicle mass, a thrust offset and steady wind, and enters the taut-cable tension consistently,
+so :attr:`StateEstimate.tension_n` follows the real tension.
+
+Time: every sample carries its own timestamp (the vehicle's clock). The filter keeps a short
+history of (event, state, covariance, input) nodes; a sample older than the newest node is fused
+by rewinding to the node just before it and re-processing the later events, so latency, jitter
+and out-of-order delivery cost accuracy only through the prediction horizon. Samples older than
+the history, non-finite samples, Mahalanobis outliers and duplicates are rejected and counted.
+
+The rigid model is hybrid like the plant: taut (constraint tension, state projected back onto
+``|x_l - x_q| = L`` keeping the centre of mass and momentum) or slack (free flight) when the
+tension would go negative or the measured distance is clearly shorter than the cable.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Final, Literal, Protocol, TypeAlias
+
+import casadi as ca
+import numpy as np
+
+from tpf_offboard import state as S
+from tpf_offboard.models import cable_rhs, paper_rhs, rigid_tension
+from tpf_offboard.params import VehicleParams
+
+Vec3: TypeAlias = tuple[float, float, float]
+Quat: TypeAlias = tuple[float, float, float, float]
+EstimatorModel = Literal["rigid", "paper"]
+
+#: indices of the force-bias states in the augmented filter state
+BIAS_LOAD: Final = slice(18, 21)
+BIAS_QUAD: Final = slice(21, 24)
+N_BIAS: Final = 6
+
+_LOAD_POS_IDX: Final = np.arange(S.LOAD_POS.start, S.LOAD_POS.stop)
+_QUAD_POS_IDX: Final = np.arange(S.QUAD_POS.start, S.QUAD_POS.stop)
+_EULER_IDX: Final = np.arange(S.EULER.start, S.EULER.stop)
+_RATE_IDX: Final = np.arange(S.RATE.start, S.RATE.stop)
+_POS_VEL_IDX: Final = np.r_[_LOAD_POS_IDX, _QUAD_POS_IDX]
+_VEL_IDX: Final = np.r_[
+    np.arange(S.LOAD_VEL.start, S.LOAD_VEL.stop), np.arange(S.QUAD_VEL.start, S.QUAD_VEL.stop)
+]
+
+
+# --- samples (internal frames) -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class QuadPoseSample:
+    """Motion capture of the vehicle at ``t_s`` [s, vehicle clock].
+
+    ``pos_m`` world z-up [m]; attitude either ``quat_wxyz`` (w-first, body FLU -> world) or
+    ``euler_zyx_rad`` (roll, pitch, yaw) or neither (position only).
+    """
+
+    t_s: float
+    pos_m: Vec3
+    quat_wxyz: Quat | None = None
+    euler_zyx_rad: Vec3 | None = None
+
+
+@dataclass(frozen=True)
+class PayloadPositionSample:
+    """Motion capture of the payload: ``pos_m`` world z-up [m] at ``t_s`` [s]."""
+
+    t_s: float
+    pos_m: Vec3
+
+
+@dataclass(frozen=True)
+class AttitudeSample:
+    """Autopilot attitude: w-first unit quaternion body FLU -> world z-up, at ``t_s`` [s]."""
+
+    t_s: float
+    quat_wxyz: Quat
+
+
+@dataclass(frozen=True)
+class GyroSample:
+    """Body rates in the body FLU frame [rad/s] at ``t_s`` [s]."""
+
+    t_s: float
+    rate_flu_rad_s: Vec3
+
+
+@dataclass(frozen=True)
+class InputSample:
+    """Commanded input from ``t_s`` [s] on (zero-order hold): thrust [N] along +b3 and the body
+    FLU torque [N m]."""
+
+    t_s: float
+    thrust_n: float
+    torque_nm: Vec3
+
+
+Sample: TypeAlias = (
+    QuadPoseSample | PayloadPositionSample | AttitudeSample | GyroSample | InputSample
+)
+
+
+# --- configuration and outputs -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise levels, gates and thresholds. Process-noise densities are per sqrt(Hz)."""
+
+    mocap_pos_std_m: float = 0.001
+    mocap_angle_std_rad: float = math.radians(0.2)
+    attitude_std_rad: float = math.radians(0.2)
+    gyro_std_rad_s: float = 0.01
+    #: white acceleration on both bodies (unmodelled forces) [m/s^2/sqrt(Hz)]
+    accel_noise_m_s2_rt_hz: float = 0.3
+    #: white angular acceleration (torque and inertia error, rate-loop mismatch) [rad/s^2/sqrt(Hz)]
+    angular_accel_noise_rad_s2_rt_hz: float = 3.0
+    pos_noise_m_rt_hz: float = 1e-4
+    angle_noise_rad_rt_hz: float = 1e-3
+    #: estimate the external force on the payload and on the vehicle (6 extra states)
+    estimate_force_bias: bool = True
+    force_bias_std_n: float = 0.5
+    force_bias_time_constant_s: float = 5.0
+    init_vel_std_m_s: float = 0.5
+    init_angle_std_rad: float = 0.2
+    init_rate_std_rad_s: float = 0.5
+    #: longest RK4 step of the prediction [s]
+    max_step_s: float = 0.005
+    #: how far back a late sample can still be fused [s]
+    history_s: float = 0.5
+    #: the payload track is lost when the last payload fix is older than this [s]
+    max_payload_age_s: float = 0.3
+    #: Mahalanobis gate on each 3-D innovation (chi-square, 3 dof; 16.27 is 99.9 %)
+    gate_chi2: float = 16.27
+    #: after this many consecutive gated samples of one stream, accept anyway (re-lock)
+    gate_max_consecutive: int = 30
+    converged_pos_std_m: float = 0.005
+    converged_vel_std_m_s: float = 0.05
+    #: after an update the cable counts as taut when |x_l - x_q| >= L - this [m]
+    taut_band_m: float = 0.01
+    #: optional floor (world z) neither body falls through in the prediction [m]
+    ground_z_m: float | None = None
+    #: thrust assumed before the first InputSample [N]; None = hover thrust
+    initial_thrust_n: float | None = None
+
+
+@dataclass(frozen=True)
+class EstimatorCounters:
+    """What happened to the samples (each counted once, when it was first offered)."""
+
+    fused: int = 0
+    inputs: int = 0
+    rejected_nonfinite: int = 0
+    rejected_outlier: int = 0
+    rejected_too_old: int = 0
+    duplicates: int = 0
+    before_init: int = 0
+    forced_accepts: int = 0
+    rewinds: int = 0
+    replayed_events: int = 0
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """The estimate at ``t_s`` [s].
+
+    ``x`` (18) is the state of :mod:`tpf_offboard.state` (world z-up, ZYX Euler, body FLU rates),
+    ``covariance`` (18x18) its covariance, ``force_bias_n`` (6) the estimated external forces on
+    the payload then the vehicle (world [N], zeros without the bias states), ``tension_n`` the
+    cable tension [N] (0 when slack), ``payload_age_s`` the age of the last fused payload fix [s].
+    """
+
+    t_s: float
+    x: np.ndarray
+    covariance: np.ndarray
+    tension_n: float
+    payload_age_s: float
+    payload_lost: bool
+    converged: bool
+    taut: bool
+    force_bias_n: np.ndarray
+
+
+class Estimator(Protocol):
+    """The contract the runner uses."""
+
+    def add(self, sample: Sample) -> bool:
+        """Offer one sample; True if it was used."""
+        ...
+
+    def estimate(self, t_s: float) -> StateEstimate | None:
+        """The estimate at ``t_s`` [s] (None before initialisation)."""
+        ...
+
+    @property
+    def counters(self) -> EstimatorCounters: ...
+
+
+# --- helpers -------------------------------------------------------------------------------------
+
+
+def quat_wxyz_to_euler_zyx(q_wxyz: Quat | np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) [rad] of R = Rz(yaw) Ry(pitch) Rx(roll) from a w-first quaternion
+    (normalised here); pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi]."""
+    w, x, y, z = (float(c) for c in q_wxyz)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])
+
+
+def _wrap_pi(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _finite(*values: object) -> bool:
+    for v in values:
+        if v is None:
+            continue
+        arr = np.asarray(v, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            return False
+    return True
+
+
+def project_on_cable(x: np.ndarray, p: VehicleParams) -> np.ndarray:
+    """Copy of the state (18 or more) put back on ``|x_l - x_q| = L`` with no radial relative
+    velocity, keeping the centre of mass and the total momentum (the plant does the same)."""
+    ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
+    m = ml + mq
+    xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
+    vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
+    d = xl - xq
+    rho = d / np.linalg.norm(d)
+    c = (ml * xl + mq * xq) / m
+    vc = (ml * vl + mq * vq) / m
+    w = vl - vq
+    w = w - np.dot(w, rho) * rho
+    out = x.copy()
+    out[S.LOAD_POS] = c + (mq / m) * L * rho
+    out[S.QUAD_POS] = c - (ml / m) * L * rho
+    out[S.LOAD_VEL] = vc + (mq / m) * w
+    out[S.QUAD_VEL] = vc - (ml / m) * w
+    return out
+
+
+# --- casadi functions (built once per estimator) -----------------------------------------------
+
+
+@dataclass(frozen=True)
+class _FilterFunctions:
+    """``step_<mode>([x (n); u (4); h]) -> [x_next (n); nz(A); T]``: one RK4 step, the structural
+    non-zeros of the Jacobian A = df/dx of the right-hand side and the tension T, both at the
+    start; and ``tension(x[n], u[4]) -> T [N]`` of the taut rigid cable (the spring force for the paper)."""
+
+    n: int
+    steps: dict[str, ca.Function]
+    tension: ca.Function
+    #: (row, column) of each structural non-zero of A, in the order of the output
+    jac_rows: np.ndarray
+    jac_cols: np.ndarray
+
+
+def _build_filter_functions(
+    p: VehicleParams, model: EstimatorModel, with_bias: bool, bias_tau_s: float
+) -> _FilterFunctions:
+    n = S.N_PLANT + (N_BIAS if with_bias else 0)
+    xa = ca.SX.sym("x", n)
+    u = ca.SX.sym("u", S.N_INPUT)
+    h = ca.SX.sym("h")
+    ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
+    zero3 = ca.SX.zeros(3)
+
+    def parts(x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+        if with_bias:
+            return x[: S.N_PLANT], x[BIAS_LOAD], x[BIAS_QUAD]
+        return x[: S.N_PLANT], zero3, zero3
+
+    def with_bias_rhs(xdot: ca.SX, x: ca.SX) -> ca.SX:
+        return ca.vertcat(xdot, -x[S.N_PLANT:] / bias_tau_s) if with_bias else xdot
+
+    def rigid_T(x: ca.SX) -> ca.SX:
+        xp, fl, fq = parts(x)
+        # a force on the vehicle enters the tension like -(m_l/m_q) of it on the payload
+        return ca.SX(rigid_tension(xp, u, p, fl - (ml / mq) * fq))
+
+    def rhs_rigid(x: ca.SX) -> ca.SX:
+        xp, fl, fq = parts(x)
+        return with_bias_rhs(ca.SX(cable_rhs(xp, u, p, rigid_T(x), fl, fq)), x)
+
+    def rhs_slack(x: ca.SX) -> ca.SX:
+        xp, fl, fq = parts(x)
+        return with_bias_rhs(ca.SX(cable_rhs(xp, u, p, ca.SX(0), fl, fq)), x)
+
+    def rhs_paper(x: ca.SX) -> ca.SX:
+        xp, fl, fq = parts(x)
+        xdot = ca.SX(paper_rhs(xp, u, p))
+        xdot[S.LOAD_VEL] += fl / ml
+        xdot[S.QUAD_VEL] += fq / mq
+        return with_bias_rhs(xdot, x)
+
+    def spring_T(x: ca.SX) -> ca.SX:
+        d = x[S.LOAD_POS] - x[S.QUAD_POS]
+        return p.hover_tension_n * ca.norm_2(d) / L
+
+    opts = {"cse": True}
+
+    # the Jacobian of the right-hand side at the start of the step, not of the RK4 step: 4x
+    # fewer instructions, and F = I + hA + (hA)^2/2 is accurate enough for the covariance
+    sparsity = ca.jacobian(rhs_rigid(xa) if model == "rigid" else rhs_paper(xa), xa).sparsity()
+    # one packed input and one output: the Python call overhead dominates the evaluation
+    packed = ca.vertcat(xa, u, h)
+
+    def rk4(rhs: Callable[[ca.SX], ca.SX], t_fn: Callable[[ca.SX], ca.SX], name: str) -> ca.Function:
+        k1 = rhs(xa)
+        k2 = rhs(xa + h / 2 * k1)
+        k3 = rhs(xa + h / 2 * k2)
+        k4 = rhs(xa + h * k3)
+        xn = xa + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        jac = ca.project(ca.jacobian(k1, xa), sparsity)  # a common pattern for all modes
+        out = ca.vertcat(xn, ca.vertcat(*jac.nonzeros()), t_fn(xa))
+        return ca.Function(name, [packed], [out], opts)
+
+    if model == "rigid":
+        steps = {
+            "taut": rk4(rhs_rigid, rigid_T, "ekf_rigid_step"),
+            "slack": rk4(rhs_slack, lambda _x: ca.SX(0), "ekf_slack_step"),
+        }
+        tension = ca.Function("ekf_tension", [xa, u], [rigid_T(xa)], opts)
+    else:
+        steps = {"taut": rk4(rhs_paper, spring_T, "ekf_paper_step")}
+        tension = ca.Function("ekf_tension", [xa, u], [spring_T(xa)], opts)
+    rows, cols = sparsity.get_triplet()
+    return _FilterFunctions(
+        n=n, steps=steps, tension=tension,
+        jac_rows=np.asarray(rows, dtype=np.intp), jac_cols=np.asarray(cols, dtype=np.intp),
+    )
+
+
+# --- the filter ----------------------------------------------------------------------------------
+
+#: streams with a Mahalanobis gate: vehicle position, vehicle attitude (mocap), payload,
+#: autopilot attitude, gyro
+_STREAMS: Final = ("quad_pos", "quad_att", "payload", "attitude", "gyro")
+
+
+@dataclass
+class _Node:
+    """Filter state after one event (not shared: every step makes new arrays)."""
+
+    t_s: float
+    x: np.ndarray
+    P: np.ndarray
+    u: np.ndarray
+    taut: bool
+    last_payload_t_s: float
+    reject_run: tuple[int, ...]
+
+
+@dataclass
+class _Count:
+    fused: int = 0
+    inputs: int = 0
+    rejected_nonfinite: int = 0
+    rejected_outlier: int = 0
+    rejected_too_old: int = 0
+    duplicates: int = 0
+    before_init: int = 0
+    forced_accepts: int = 0
+    rewinds: int = 0
+    replayed_events: int = 0
+
+
+@dataclass
+class PayloadEKF:
+    """Extended Kalman filter of the vehicle + payload (see the module docstring).
+
+    ``model`` chooses the prediction model: ``"rigid"`` (default, inextensible hybrid cable, the
+    physical truth) or ``"paper"`` (the spring model of the controller's design).
+    """
+
+    params: VehicleParams
+    config: EstimatorConfig = field(default_factory=EstimatorConfig)
+    model: EstimatorModel = "rigid"
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self._fns = _build_filter_functions(
+            self.params, self.model, cfg.estimate_force_bias, cfg.force_bias_time_constant_s
+        )
+        n = self._fns.n
+        self._n = n
+        self._eye = np.eye(n)
+        q = np.zeros(n)
+        q[S.LOAD_POS] = q[S.QUAD_POS] = cfg.pos_noise_m_rt_hz**2
+        q[S.LOAD_VEL] = q[S.QUAD_VEL] = cfg.accel_noise_m_s2_rt_hz**2
+        q[S.EULER] = cfg.angle_noise_rad_rt_hz**2
+        q[S.RATE] = cfg.angular_accel_noise_rad_s2_rt_hz**2
+        if cfg.estimate_force_bias:
+            q[S.N_PLANT :] = 2.0 * cfg.force_bias_std_n**2 / cfg.force_bias_time_constant_s
+        #: continuous process-noise density (diagonal), Q_d = diag(q) h
+        self._q_density = q
+        self._r_pos = np.eye(3) * cfg.mocap_pos_std_m**2
+        self._r_mocap_angle = np.eye(3) * cfg.mocap_angle_std_rad**2
+        self._r_attitude = np.eye(3) * cfg.attitude_std_rad**2
+        self._r_gyro = np.eye(3) * cfg.gyro_std_rad_s**2
+        thrust0 = (
+            self.params.hover_thrust_n if cfg.initial_thrust_n is None else cfg.initial_thrust_n
+        )
+        self._u_pre_init = np.array([0.0, 0.0, 0.0, thrust0])
+        self._first_pose: QuadPoseSample | None = None
+        self._first_payload: PayloadPositionSample | None = None
+        self._last_attitude: AttitudeSample | None = None
+        self._last_gyro: GyroSample | None = None
+        # history: _times[k], _samples[k] (None for the base) and _nodes[k] = state after event k
+        self._times: list[float] = []
+        self._samples: list[Sample | None] = []
+        self._nodes: list[_Node] = []
+        self._count = _Count()
+
+    # -- public API ----------------------------------------------------------------------------
+
+    @property
+    def initialized(self) -> bool:
+        return bool(self._nodes)
+
+    @property
+    def counters(self) -> EstimatorCounters:
+        c = self._count
+        return EstimatorCounters(**{k: getattr(c, k) for k in c.__dataclass_fields__})
+
+    @property
+    def state_size(self) -> int:
+        """Size of the filter state (18, or 24 with the force bias)."""
+        return self._n
+
+    def add(self, sample: Sample) -> bool:
+        """Offer one sample (any order, any delay within ``history_s``). True if it was used."""
+        if not self._is_finite(sample):
+            self._count.rejected_nonfinite += 1
+            return False
+        if not self._nodes:
+            return self._add_before_init(sample)
+        t = float(sample.t_s)
+        if t < self._times[0]:
+            self._count.rejected_too_old += 1
+            return False
+        i = bisect.bisect_right(self._times, t)
+        j = i - 1
+        while j >= 1 and self._times[j] == t:
+            if type(self._samples[j]) is type(sample):
+                self._count.duplicates += 1
+                return False
+            j -= 1
+        if i < len(self._times):
+            self._count.rewinds += 1
+        self._times.insert(i, t)
+        self._samples.insert(i, sample)
+        self._nodes.insert(i, self._nodes[i - 1])  # placeholder, recomputed below
+        used = True
+        for k in range(i, len(self._times)):
+            s = self._samples[k]
+            assert s is not None
+            node, ok = self._process(self._nodes[k - 1], s, first=(k == i))
+            self._nodes[k] = node
+            if k == i:
+                used = ok
+            else:
+                self._count.replayed_events += 1
+        self._trim()
+        return used
+
+    def estimate(self, t_s: float) -> StateEstimate | None:
+        """The estimate at ``t_s`` [s]: the newest node at or before ``t_s`` predicted forward
+        with its input (no events in between). Before the history it is the oldest node."""
+        if not self._nodes:
+            return None
+        k = max(bisect.bisect_right(self._times, t_s) - 1, 0)
+        node = self._nodes[k]
+        if t_s > node.t_s:
+            node = self._predict(node, t_s)
+        return self._output(node, max(t_s, node.t_s))
+
+    # -- internals -----------------------------------------------------------------------------
+
+    @staticmethod
+    def _is_finite(s: Sample) -> bool:
+        if not math.isfinite(float(s.t_s)):
+            return False
+        if isinstance(s, QuadPoseSample):
+            if not _finite(s.pos_m, s.quat_wxyz, s.euler_zyx_rad):
+                return False
+            return s.quat_wxyz is None or float(np.linalg.norm(s.quat_wxyz)) > 1e-6
+        if isinstance(s, PayloadPositionSample):
+            return _finite(s.pos_m)
+        if isinstance(s, AttitudeSample):
+            return _finite(s.quat_wxyz) and float(np.linalg.norm(s.quat_wxyz)) > 1e-6
+        if isinstance(s, GyroSample):
+            return _finite(s.rate_flu_rad_s)
+        return _finite(s.thrust_n, s.torque_nm)
+
+    def _add_before_init(self, s: Sample) -> bool:
+        if isinstance(s, QuadPoseSample):
+            self._first_pose = s
+        elif isinstance(s, PayloadPositionSample):
+            self._first_payload = s
+        elif isinstance(s, AttitudeSample):
+            self._last_attitude = s
+        elif isinstance(s, GyroSample):
+            self._last_gyro = s
+        else:
+            self._u_pre_init = _input_vector(s)
+            self._count.inputs += 1
+            return True
+        if self._first_pose is None or self._first_payload is None:
+            self._count.before_init += 1
+            return False
+        self._initialize(self._first_pose, self._first_payload)
+        self._count.fused += 1
+        return True
+
+    def _initialize(self, pose: QuadPoseSample, payload: PayloadPositionSample) -> None:
+        cfg, n = self.config, self._n
+        x = np.zeros(n)
+        x[S.QUAD_POS] = pose.pos_m
+        x[S.LOAD_POS] = payload.pos_m
+        sig = np.zeros(n)
+        sig[S.LOAD_POS] = sig[S.QUAD_POS] = cfg.mocap_pos_std_m
+        sig[S.LOAD_VEL] = sig[S.QUAD_VEL] = cfg.init_vel_std_m_s
+        sig[S.EULER] = cfg.init_angle_std_rad
+        sig[S.RATE] = cfg.init_rate_std_rad_s
+        if n > S.N_PLANT:
+            sig[S.N_PLANT :] = cfg.force_bias_std_n
+        if pose.quat_wxyz is not None:
+            x[S.EULER] = quat_wxyz_to_euler_zyx(pose.quat_wxyz)
+            sig[S.EULER] = cfg.mocap_angle_std_rad
+        elif pose.euler_zyx_rad is not None:
+            x[S.EULER] = pose.euler_zyx_rad
+            sig[S.EULER] = cfg.mocap_angle_std_rad
+        elif self._last_attitude is not None:
+            x[S.EULER] = quat_wxyz_to_euler_zyx(self._last_attitude.quat_wxyz)
+            sig[S.EULER] = cfg.attitude_std_rad
+        if self._last_gyro is not None:
+            x[S.RATE] = self._last_gyro.rate_flu_rad_s
+            sig[S.RATE] = cfg.gyro_std_rad_s
+        taut = self._taut_after_update(x)
+        if taut:
+            x = project_on_cable(x, self.params)
+        t0 = max(float(pose.t_s), float(payload.t_s))
+        node = _Node(
+            t_s=t0, x=x, P=np.diag(sig**2), u=self._u_pre_init.copy(), taut=taut,
+            last_payload_t_s=float(payload.t_s), reject_run=(0,) * len(_STREAMS),
+        )
+        self._times = [t0]
+        self._samples = [None]
+        self._nodes = [node]
+
+    def _taut_after_update(self, x: np.ndarray) -> bool:
+        if self.model != "rigid":
+            return True
+        d = float(np.linalg.norm(x[S.LOAD_POS] - x[S.QUAD_POS]))
+        return d >= self.params.cable_length_m - self.config.taut_band_m
+
+    def _trim(self) -> None:
+        horizon = self._times[-1] - self.config.history_s
+        # keep the newest node at or before the horizon as the base
+        k = bisect.bisect_right(self._times, horizon) - 1
+        if k > 0:
+            del self._times[:k]
+            del self._samples[:k]
+            del self._nodes[:k]
+            self._samples[0] = None
+
+    def _process(self, prev: _Node, s: Sample, first: bool) -> tuple[_Node, bool]:
+        node = self._predict(prev, float(s.t_s))
+        if isinstance(s, InputSample):
+            node.u = _input_vector(s)
+            if first:
+                self._count.inputs += 1
+            return node, True
+        ok = True
+        if isinstance(s, QuadPoseSample):
+            ok = self._update(node, "quad_pos", _QUAD_POS_IDX, np.asarray(s.pos_m, float),
+                              self._r_pos, False, first)
+            euler = None
+            if s.quat_wxyz is not None:
+                euler = quat_wxyz_to_euler_zyx(s.quat_wxyz)
+            elif s.euler_zyx_rad is not None:
+                euler = np.asarray(s.euler_zyx_rad, dtype=float)
+            if euler is not None:
+                ok_att = self._update(node, "quad_att", _EULER_IDX, euler, self._r_mocap_angle,
+                                      True, first)
+                ok = ok or ok_att
+        elif isinstance(s, PayloadPositionSample):
+            ok = self._update(node, "payload", _LOAD_POS_IDX, np.asarray(s.pos_m, float),
+                              self._r_pos, False, first)
+            if ok:
+                node.last_payload_t_s = max(node.last_payload_t_s, float(s.t_s))
+        elif isinstance(s, AttitudeSample):
+            ok = self._update(node, "attitude", _EULER_IDX, quat_wxyz_to_euler_zyx(s.quat_wxyz),
+                              self._r_attitude, True, first)
+        else:
+            ok = self._update(node, "gyro", _RATE_IDX, np.asarray(s.rate_flu_rad_s, float),
+                              self._r_gyro, False, first)
+        if ok and first:
+            self._count.fused += 1
+        if ok and self.model == "rigid" and not isinstance(s, GyroSample):
+            node.taut = self._taut_after_update(node.x)
+            if node.taut:
+                node.x = project_on_cable(node.x, self.params)
+        return node, ok
+
+    def _update(
+        self, node: _Node, stream: str, idx: np.ndarray, z: np.ndarray, R: np.ndarray,
+        angles: bool, first: bool,
+    ) -> bool:
+        """Linear update of ``x[idx]`` with ``z`` (3), gated; modifies ``node`` in place."""
+        P, x = node.P, node.x
+        nu = z - x[idx]
+        if angles:
+            nu = _wrap_pi(nu)  # yaw (and roll) wrap: the state keeps a continuous yaw
+        Pxz = P[:, idx]
+        Smat = Pxz[idx, :] + R
+        Sinv = np.linalg.inv(Smat)
+        d2 = float(nu @ Sinv @ nu)
+        si = _STREAMS.index(stream)
+        run = list(node.reject_run)
+        if d2 > self.config.gate_chi2:
+            run[si] += 1
+            if run[si] <= self.config.gate_max_consecutive:
+                node.reject_run = tuple(run)
+                if first:
+                    self._count.rejected_outlier += 1
+                return False
+            if first:
+                self._count.forced_accepts += 1
+        run[si] = 0
+        node.reject_run = tuple(run)
+        K = Pxz @ Sinv
+        node.x = x + K @ nu
+        Pn = P - K @ Pxz.T
+        node.P = 0.5 * (Pn + Pn.T)
+        return True
+
+    def _predict(self, prev: _Node, t_s: float) -> _Node:
+        """New node at ``t_s`` >= ``prev.t_s``, integrated with ``prev.u`` in RK4 steps."""
+        dt = t_s - prev.t_s
+        x, P, taut = prev.x, prev.P, prev.taut
+        if dt > 0.0:
+            steps = max(1, math.ceil(dt / self.config.max_step_s - 1e-9))
+            h = dt / steps
+            for _ in range(steps):
+                x, P, taut = self._step(x, P, prev.u, taut, h)
+        return _Node(t_s=t_s, x=x, P=P, u=prev.u, taut=taut,
+                     last_payload_t_s=prev.last_payload_t_s, reject_run=prev.reject_run)
+
+    def _step(
+        self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        n = self._n
+        rigid = self.model == "rigid"
+        mode = "taut" if (taut or not rigid) else "slack"
+        z = np.concatenate((x, u, (h,)))
+        out = np.array(self._fns.steps[mode](z).nonzeros())
+        if rigid and taut and out[-1] < 0.0:
+            # the cable would push: it goes slack, like the plant
+            taut = False
+            out = np.array(self._fns.steps["slack"](z).nonzeros())
+        xn = out[:n]
+        hA = np.zeros((n, n))
+        hA[self._fns.jac_rows, self._fns.jac_cols] = h * out[n:-1]
+        F = self._eye + hA + 0.5 * (hA @ hA)
+        if rigid:
+            if taut:
+                xn = project_on_cable(xn, self.params)
+            elif np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS]) >= self.params.cable_length_m:
+                xn = project_on_cable(xn, self.params)  # inelastic jerk
+                taut = True
+        gz = self.config.ground_z_m
+        if gz is not None:
+            for pos, vel in ((S.LOAD_POS, S.LOAD_VEL), (S.QUAD_POS, S.QUAD_VEL)):
+                if xn[pos.start + 2] < gz:
+                    xn[pos.start + 2] = gz
+                    xn[vel.start + 2] = max(xn[vel.start + 2], 0.0)
+        Pn = F @ P @ F.T
+        Pn[np.diag_indices(n)] += self._q_density * h
+        return xn, Pn, taut
+
+    def _output(self, node: _Node, t_s: float) -> StateEstimate:
+        x, P, cfg = node.x, node.P, self.config
+        tension = 0.0
+        if node.taut:
+            tension = max(float(self._fns.tension(x, node.u)), 0.0)
+        std = np.sqrt(np.diag(P))
+        converged = bool(
+            np.all(std[_POS_VEL_IDX] < cfg.converged_pos_std_m)
+            and np.all(std[_VEL_IDX] < cfg.converged_vel_std_m_s)
+        )
+        age = t_s - node.last_payload_t_s
+        xo = x[: S.N_PLANT].copy()
+        Po = P[: S.N_PLANT, : S.N_PLANT].copy()
+        bias = x[S.N_PLANT :].copy() if self._n > S.N_PLANT else np.zeros(N_BIAS)
+        for a in (xo, Po, bias):
+            a.flags.writeable = False
+        return StateEstimate(
+            t_s=t_s, x=xo, covariance=Po, tension_n=tension, payload_age_s=age,
+            payload_lost=age > cfg.max_payload_age_s, converged=converged, taut=node.taut,
+            force_bias_n=bias,
+        )
+
+
+def _input_vector(s: InputSample) -> np.ndarray:
+    u = np.empty(S.N_INPUT)
+    u[S.TORQUE] = s.torque_nm
+    u[S.U_THRUST] = s.thrust_n
+    return u
