@@ -1,0 +1,1 @@
+"""Telemetry: message schemas, key expressions, Zenoh publishing and subscribing, ``tpf-echo``."""
