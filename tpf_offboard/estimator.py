@@ -125,17 +125,21 @@ class EstimatorConfig:
     attitude_std_rad: float = math.radians(0.2)
     gyro_std_rad_s: float = 0.01
     #: white acceleration on both bodies (unmodelled forces) [m/s^2/sqrt(Hz)]
-    accel_noise_m_s2_rt_hz: float = 0.3
+    accel_noise_m_s2_rt_hz: float = 0.1
     #: white angular acceleration (torque and inertia error, rate-loop mismatch) [rad/s^2/sqrt(Hz)]
     angular_accel_noise_rad_s2_rt_hz: float = 3.0
     pos_noise_m_rt_hz: float = 1e-4
     angle_noise_rad_rt_hz: float = 1e-3
-    #: estimate the external force on the payload and on the vehicle (6 extra states)
+    #: estimate the external force on the payload and on the vehicle (6 extra states, world [N])
     estimate_force_bias: bool = True
-    force_bias_std_n: float = 0.5
-    force_bias_time_constant_s: float = 5.0
+    #: prior std of each force-bias component [N]
+    force_bias_init_std_n: float = 0.5
+    #: random-walk density of the force bias [N/sqrt(Hz)]
+    force_bias_noise_n_rt_hz: float = 0.02
+    #: the bias decays to zero with this time constant [s]: it bounds the one unobservable
+    #: combination (an internal pull along the cable, which only changes the tension)
+    force_bias_time_constant_s: float = 20.0
     init_vel_std_m_s: float = 0.5
-    init_angle_std_rad: float = 0.2
     init_rate_std_rad_s: float = 0.5
     #: longest RK4 step of the prediction [s]
     max_step_s: float = 0.005
@@ -361,12 +365,11 @@ _STREAMS: Final = ("quad_pos", "quad_att", "payload", "attitude", "gyro")
 
 @dataclass
 class _Node:
-    """Filter state after one event (not shared: every step makes new arrays)."""
+    """Filter state after one measurement event (never mutated once stored)."""
 
     t_s: float
     x: np.ndarray
     P: np.ndarray
-    u: np.ndarray
     taut: bool
     last_payload_t_s: float
     reject_run: tuple[int, ...]
@@ -386,12 +389,20 @@ class _Count:
     replayed_events: int = 0
 
 
+Measurement: TypeAlias = QuadPoseSample | PayloadPositionSample | AttitudeSample | GyroSample
+
+
 @dataclass
 class PayloadEKF:
     """Extended Kalman filter of the vehicle + payload (see the module docstring).
 
     ``model`` chooses the prediction model: ``"rigid"`` (default, inextensible hybrid cable, the
     physical truth) or ``"paper"`` (the spring model of the controller's design).
+
+    History: measurements and the filter nodes after each of them live in one time-ordered
+    window; the commanded inputs live in their own timeline (an input holds from its timestamp
+    until the next). A late measurement rewinds to the node before it; a late input rewinds to
+    the node at or before its time. With the same latency on every sensor nothing is replayed.
     """
 
     params: VehicleParams
@@ -412,7 +423,7 @@ class PayloadEKF:
         q[S.EULER] = cfg.angle_noise_rad_rt_hz**2
         q[S.RATE] = cfg.angular_accel_noise_rad_s2_rt_hz**2
         if cfg.estimate_force_bias:
-            q[S.N_PLANT :] = 2.0 * cfg.force_bias_std_n**2 / cfg.force_bias_time_constant_s
+            q[S.N_PLANT :] = cfg.force_bias_noise_n_rt_hz**2
         #: continuous process-noise density (diagonal), Q_d = diag(q) h
         self._q_density = q
         self._r_pos = np.eye(3) * cfg.mocap_pos_std_m**2
@@ -422,15 +433,22 @@ class PayloadEKF:
         thrust0 = (
             self.params.hover_thrust_n if cfg.initial_thrust_n is None else cfg.initial_thrust_n
         )
-        self._u_pre_init = np.array([0.0, 0.0, 0.0, thrust0])
+        #: input in effect before the first input of the timeline
+        self._u_base = np.array([0.0, 0.0, 0.0, thrust0])
         self._first_pose: QuadPoseSample | None = None
         self._first_payload: PayloadPositionSample | None = None
         self._last_attitude: AttitudeSample | None = None
         self._last_gyro: GyroSample | None = None
-        # history: _times[k], _samples[k] (None for the base) and _nodes[k] = state after event k
+        # measurement history: _times[k], _samples[k] (None for the base), _nodes[k] after it
         self._times: list[float] = []
-        self._samples: list[Sample | None] = []
+        self._samples: list[Measurement | None] = []
         self._nodes: list[_Node] = []
+        # input timeline
+        self._u_times: list[float] = []
+        self._u_values: list[np.ndarray] = []
+        # the last forward prediction of estimate(), continued while no event comes in
+        self._forecast: _Node | None = None
+        self._forecast_base: _Node | None = None
         self._count = _Count()
 
     # -- public API ----------------------------------------------------------------------------
@@ -454,6 +472,8 @@ class PayloadEKF:
         if not self._is_finite(sample):
             self._count.rejected_nonfinite += 1
             return False
+        if isinstance(sample, InputSample):
+            return self._add_input(sample)
         if not self._nodes:
             return self._add_before_init(sample)
         t = float(sample.t_s)
@@ -467,34 +487,29 @@ class PayloadEKF:
                 self._count.duplicates += 1
                 return False
             j -= 1
-        if i < len(self._times):
-            self._count.rewinds += 1
         self._times.insert(i, t)
         self._samples.insert(i, sample)
-        self._nodes.insert(i, self._nodes[i - 1])  # placeholder, recomputed below
-        used = True
-        for k in range(i, len(self._times)):
-            s = self._samples[k]
-            assert s is not None
-            node, ok = self._process(self._nodes[k - 1], s, first=(k == i))
-            self._nodes[k] = node
-            if k == i:
-                used = ok
-            else:
-                self._count.replayed_events += 1
+        self._nodes.insert(i, self._nodes[i - 1])  # placeholder, recomputed by _replay
+        used = self._replay(i, first=True)
         self._trim()
         return used
 
     def estimate(self, t_s: float) -> StateEstimate | None:
         """The estimate at ``t_s`` [s]: the newest node at or before ``t_s`` predicted forward
-        with its input (no events in between). Before the history it is the oldest node."""
+        through the commanded inputs. Before the history it is the oldest node."""
         if not self._nodes:
             return None
         k = max(bisect.bisect_right(self._times, t_s) - 1, 0)
-        node = self._nodes[k]
-        if t_s > node.t_s:
-            node = self._predict(node, t_s)
-        return self._output(node, max(t_s, node.t_s))
+        base = self._nodes[k]
+        node = base
+        if t_s > base.t_s:
+            start = base
+            fc = self._forecast
+            if self._forecast_base is base and fc is not None and base.t_s <= fc.t_s <= t_s:
+                start = fc  # continue the previous forecast: same base, later time
+            node = self._predict(start, t_s)
+            self._forecast, self._forecast_base = node, base
+        return self._output(node, max(t_s, base.t_s))
 
     # -- internals -----------------------------------------------------------------------------
 
@@ -514,23 +529,62 @@ class PayloadEKF:
             return _finite(s.rate_flu_rad_s)
         return _finite(s.thrust_n, s.torque_nm)
 
-    def _add_before_init(self, s: Sample) -> bool:
+    def _add_input(self, s: InputSample) -> bool:
+        t = float(s.t_s)
+        if self._nodes and t < self._times[0]:
+            self._count.rejected_too_old += 1
+            return False
+        i = bisect.bisect_left(self._u_times, t)
+        if i < len(self._u_times) and self._u_times[i] == t:
+            self._count.duplicates += 1
+            return False
+        self._u_times.insert(i, t)
+        self._u_values.insert(i, _input_vector(s))
+        self._count.inputs += 1
+        if self._nodes and t < self._times[-1]:
+            # nodes after t were predicted with the old input: replay them
+            k = bisect.bisect_right(self._times, t)
+            self._replay(k, first=False)
+        if not self._nodes:
+            self._trim_inputs(t - self.config.history_s)
+        self._forecast = None
+        return True
+
+    def _replay(self, i: int, first: bool) -> bool:
+        """Recompute nodes ``i..`` from node ``i-1``; ``first``: sample ``i`` is new."""
+        if i < len(self._times) - (1 if first else 0):
+            self._count.rewinds += 1
+        used = True
+        for k in range(i, len(self._times)):
+            s = self._samples[k]
+            assert s is not None
+            is_new = first and k == i
+            node, ok = self._process(self._nodes[k - 1], s, first=is_new)
+            self._nodes[k] = node
+            if is_new:
+                used = ok
+            else:
+                self._count.replayed_events += 1
+        self._forecast = None
+        return used
+
+    def _add_before_init(self, s: Measurement) -> bool:
         if isinstance(s, QuadPoseSample):
             self._first_pose = s
         elif isinstance(s, PayloadPositionSample):
             self._first_payload = s
         elif isinstance(s, AttitudeSample):
             self._last_attitude = s
-        elif isinstance(s, GyroSample):
-            self._last_gyro = s
         else:
-            self._u_pre_init = _input_vector(s)
-            self._count.inputs += 1
-            return True
-        if self._first_pose is None or self._first_payload is None:
+            self._last_gyro = s
+        pose, payload = self._first_pose, self._first_payload
+        if pose is None or payload is None or (
+            pose.quat_wxyz is None and pose.euler_zyx_rad is None and self._last_attitude is None
+        ):
+            # an attitude is needed too: a yaw guessed wrong by pi would be gated for ever
             self._count.before_init += 1
             return False
-        self._initialize(self._first_pose, self._first_payload)
+        self._initialize(pose, payload)
         self._count.fused += 1
         return True
 
@@ -542,17 +596,17 @@ class PayloadEKF:
         sig = np.zeros(n)
         sig[S.LOAD_POS] = sig[S.QUAD_POS] = cfg.mocap_pos_std_m
         sig[S.LOAD_VEL] = sig[S.QUAD_VEL] = cfg.init_vel_std_m_s
-        sig[S.EULER] = cfg.init_angle_std_rad
         sig[S.RATE] = cfg.init_rate_std_rad_s
         if n > S.N_PLANT:
-            sig[S.N_PLANT :] = cfg.force_bias_std_n
+            sig[S.N_PLANT :] = cfg.force_bias_init_std_n
         if pose.quat_wxyz is not None:
             x[S.EULER] = quat_wxyz_to_euler_zyx(pose.quat_wxyz)
             sig[S.EULER] = cfg.mocap_angle_std_rad
         elif pose.euler_zyx_rad is not None:
             x[S.EULER] = pose.euler_zyx_rad
             sig[S.EULER] = cfg.mocap_angle_std_rad
-        elif self._last_attitude is not None:
+        else:
+            assert self._last_attitude is not None
             x[S.EULER] = quat_wxyz_to_euler_zyx(self._last_attitude.quat_wxyz)
             sig[S.EULER] = cfg.attitude_std_rad
         if self._last_gyro is not None:
@@ -563,12 +617,13 @@ class PayloadEKF:
             x = project_on_cable(x, self.params)
         t0 = max(float(pose.t_s), float(payload.t_s))
         node = _Node(
-            t_s=t0, x=x, P=np.diag(sig**2), u=self._u_pre_init.copy(), taut=taut,
-            last_payload_t_s=float(payload.t_s), reject_run=(0,) * len(_STREAMS),
+            t_s=t0, x=x, P=np.diag(sig**2), taut=taut, last_payload_t_s=float(payload.t_s),
+            reject_run=(0,) * len(_STREAMS),
         )
         self._times = [t0]
         self._samples = [None]
         self._nodes = [node]
+        self._trim_inputs(t0)
 
     def _taut_after_update(self, x: np.ndarray) -> bool:
         if self.model != "rigid":
@@ -585,14 +640,21 @@ class PayloadEKF:
             del self._samples[:k]
             del self._nodes[:k]
             self._samples[0] = None
+            self._trim_inputs(self._times[0])
 
-    def _process(self, prev: _Node, s: Sample, first: bool) -> tuple[_Node, bool]:
+    def _trim_inputs(self, t_s: float) -> None:
+        """Drop inputs before ``t_s`` except the one in effect at ``t_s`` (it becomes the base)."""
+        k = bisect.bisect_right(self._u_times, t_s) - 1
+        if k > 0:
+            del self._u_times[:k]
+            del self._u_values[:k]
+
+    def _input_at(self, t_s: float) -> np.ndarray:
+        k = bisect.bisect_right(self._u_times, t_s) - 1
+        return self._u_values[k] if k >= 0 else self._u_base
+
+    def _process(self, prev: _Node, s: Measurement, first: bool) -> tuple[_Node, bool]:
         node = self._predict(prev, float(s.t_s))
-        if isinstance(s, InputSample):
-            node.u = _input_vector(s)
-            if first:
-                self._count.inputs += 1
-            return node, True
         ok = True
         if isinstance(s, QuadPoseSample):
             ok = self._update(node, "quad_pos", _QUAD_POS_IDX, np.asarray(s.pos_m, float),
@@ -629,14 +691,13 @@ class PayloadEKF:
         self, node: _Node, stream: str, idx: np.ndarray, z: np.ndarray, R: np.ndarray,
         angles: bool, first: bool,
     ) -> bool:
-        """Linear update of ``x[idx]`` with ``z`` (3), gated; modifies ``node`` in place."""
+        """Linear update of ``x[idx]`` with ``z`` (3), gated; replaces ``node``'s arrays."""
         P, x = node.P, node.x
         nu = z - x[idx]
         if angles:
             nu = _wrap_pi(nu)  # yaw (and roll) wrap: the state keeps a continuous yaw
         Pxz = P[:, idx]
-        Smat = Pxz[idx, :] + R
-        Sinv = np.linalg.inv(Smat)
+        Sinv = np.linalg.inv(Pxz[idx, :] + R)
         d2 = float(nu @ Sinv @ nu)
         si = _STREAMS.index(stream)
         run = list(node.reject_run)
@@ -658,16 +719,25 @@ class PayloadEKF:
         return True
 
     def _predict(self, prev: _Node, t_s: float) -> _Node:
-        """New node at ``t_s`` >= ``prev.t_s``, integrated with ``prev.u`` in RK4 steps."""
-        dt = t_s - prev.t_s
+        """New node at ``t_s`` >= ``prev.t_s``: RK4 steps of at most ``max_step_s``, split at
+        every input change in between (each input holds from its timestamp on)."""
         x, P, taut = prev.x, prev.P, prev.taut
-        if dt > 0.0:
-            steps = max(1, math.ceil(dt / self.config.max_step_s - 1e-9))
-            h = dt / steps
-            for _ in range(steps):
-                x, P, taut = self._step(x, P, prev.u, taut, h)
-        return _Node(t_s=t_s, x=x, P=P, u=prev.u, taut=taut,
-                     last_payload_t_s=prev.last_payload_t_s, reject_run=prev.reject_run)
+        t = prev.t_s
+        k = bisect.bisect_right(self._u_times, t)
+        while t < t_s:
+            t_end = self._u_times[k] if k < len(self._u_times) else t_s
+            t_end = min(t_end, t_s)
+            u = self._u_values[k - 1] if k > 0 else self._u_base
+            dt = t_end - t
+            if dt > 0.0:
+                steps = max(1, math.ceil(dt / self.config.max_step_s - 1e-9))
+                h = dt / steps
+                for _ in range(steps):
+                    x, P, taut = self._step(x, P, u, taut, h)
+            t = t_end
+            k += 1
+        return _Node(t_s=t_s, x=x, P=P, taut=taut, last_payload_t_s=prev.last_payload_t_s,
+                     reject_run=prev.reject_run)
 
     def _step(
         self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float
@@ -705,7 +775,7 @@ class PayloadEKF:
         x, P, cfg = node.x, node.P, self.config
         tension = 0.0
         if node.taut:
-            tension = max(float(self._fns.tension(x, node.u)), 0.0)
+            tension = max(float(self._fns.tension(x, self._input_at(t_s))), 0.0)
         std = np.sqrt(np.diag(P))
         converged = bool(
             np.all(std[_POS_VEL_IDX] < cfg.converged_pos_std_m)
