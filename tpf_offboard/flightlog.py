@@ -1,0 +1,225 @@
+"""Flight logs: MCAP files with one JSON-schema channel per telemetry key.
+
+Each channel's topic is the key suffix (``telemetry/state``, ``truth/state``, ``mission``, ...,
+see :mod:`tpf_offboard.telemetry.keys`), its schema the message's JSON Schema (encoding
+``jsonschema``) and its messages the same JSON as on Zenoh, so Foxglove and Lichtblick open the
+file as it is. ``log_time`` is the wall clock (ns since the Unix epoch) when the sample was
+written, ``publish_time`` the message's own ``t_s`` (ns on the mission clock) where it has one.
+
+Crash safety: chunks are closed and the file flushed at least every ``flush_interval_s``
+(0.5 s by default) by a background thread, so a ``kill -9`` loses at most the samples of the
+last interval; :func:`read_log` reads such a truncated file (no summary, no footer, maybe a
+partial last record) up to its last complete chunk.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import struct
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Final
+
+import orjson
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from tpf_offboard.telemetry.schemas import TelemetryMsg, json_schema_text
+
+#: MCAP profile (none: plain JSON channels)
+PROFILE: Final = ""
+LIBRARY: Final = "tpf-offboard"
+# chunks also close when they reach this size; the periodic flush closes them sooner
+_CHUNK_BYTES: Final = 256 * 1024
+
+
+class FlightLogWriter:
+    """Writes an MCAP flight log as the flight goes.
+
+    Use ``with FlightLogWriter(path) as log: log.write("telemetry/state", msg)`` (or
+    ``async with``, which opens and finishes the file in a worker thread). ``write`` only
+    appends to the writer's in-memory chunk (microseconds); closing chunks and flushing the
+    file happen in the flusher thread.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        vehicle: str = "",
+        flush_interval_s: float = 0.5,
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.vehicle = vehicle
+        self.flush_interval_s = flush_interval_s
+        self.metadata = dict(metadata or {})
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._file: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._dirty = False
+        self._thread: threading.Thread | None = None
+        self.messages = 0
+
+    # -- lifetime ------------------------------------------------------------------------------
+
+    def __enter__(self) -> FlightLogWriter:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")  # closed in __exit__
+        self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES,
+                              compression=CompressionType.NONE)
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        meta = {"vehicle": self.vehicle, "created_unix_s": f"{time.time():.3f}", **self.metadata}
+        self._writer.add_metadata("tpf", meta)
+        self._writer.flush()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._flusher, name="tpf-flightlog", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        with self._lock:
+            try:
+                if self._writer is not None:
+                    self._writer.finish()
+            finally:
+                self._writer = None
+                if self._file is not None:
+                    self._file.close()
+                    self._file = None
+
+    async def __aenter__(self) -> FlightLogWriter:
+        return await asyncio.to_thread(self.__enter__)
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await asyncio.to_thread(self.__exit__, exc_type, exc, tb)
+
+    # -- writing -------------------------------------------------------------------------------
+
+    def write(self, topic: str, msg: TelemetryMsg, log_time_ns: int | None = None) -> None:
+        """Appends ``msg`` to channel ``topic`` (a key suffix such as ``telemetry/state``)."""
+        data = msg.to_json()
+        now_ns = time.time_ns() if log_time_ns is None else log_time_ns
+        t_s = getattr(msg, "t_s", None)
+        # MCAP times are unsigned: a missing, negative or non-finite t_s uses the wall clock
+        if isinstance(t_s, (int, float)) and math.isfinite(t_s) and t_s >= 0:
+            pub_ns = int(t_s * 1e9)
+        else:
+            pub_ns = now_ns
+        with self._lock:
+            w = self._writer
+            if w is None:
+                raise RuntimeError("FlightLogWriter used outside 'with'")
+            channel_id = self._channels.get(topic)
+            if channel_id is None:
+                channel_id = self._register(w, topic, msg)
+            w.add_message(channel_id, log_time=now_ns, data=data, publish_time=pub_ns,
+                          sequence=self.messages)
+            self.messages += 1
+            self._dirty = True
+
+    def _register(self, w: Writer, topic: str, msg: TelemetryMsg) -> int:
+        schema_id = self._schemas.get(msg.SCHEMA)
+        if schema_id is None:
+            schema_id = w.register_schema(msg.SCHEMA, "jsonschema", json_schema_text(type(msg)))
+            self._schemas[msg.SCHEMA] = schema_id
+        channel_id = w.register_channel(topic, "json", schema_id,
+                                        metadata={"vehicle": self.vehicle})
+        self._channels[topic] = channel_id
+        return channel_id
+
+    def flush(self) -> None:
+        """Closes the open chunk and flushes the file to the OS (survives a process kill)."""
+        with self._lock:
+            if self._writer is not None and self._dirty:
+                self._writer.flush()
+                self._dirty = False
+
+    def _flusher(self) -> None:
+        while not self._stop.wait(self.flush_interval_s):
+            self.flush()
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+
+
+@dataclass(frozen=True)
+class LogRecord:
+    """One message of a log: its topic, schema name, times [ns] and decoded JSON."""
+
+    topic: str
+    schema: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: dict[str, Any]
+
+
+# what a truncated or half-written file raises part-way through its records
+_TRUNCATION_ERRORS: Final = (McapError, ValueError, struct.error, EOFError)
+
+
+def iter_log(path: str | Path) -> Iterator[LogRecord]:
+    """The log's messages in file order, stopping quietly where a truncated file ends."""
+    with open(path, "rb") as f:
+        reader = StreamReader(f, validate_crcs=True)
+        schemas: dict[int, str] = {}
+        channels: dict[int, tuple[str, str]] = {}
+        records = reader.records
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                return
+            except _TRUNCATION_ERRORS:
+                return
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec.name
+            elif isinstance(rec, Channel):
+                channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+            elif isinstance(rec, Message) and rec.channel_id in channels:
+                topic, schema = channels[rec.channel_id]
+                yield LogRecord(topic, schema, rec.log_time, rec.publish_time,
+                                orjson.loads(rec.data))
+
+
+def read_log(path: str | Path) -> dict[str, list[dict[str, Any]]]:
+    """``{topic: [message dict, ...]}`` in write order (also from a truncated file)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for rec in iter_log(path):
+        out.setdefault(rec.topic, []).append(rec.data)
+    return out
+
+
+def read_log_metadata(path: str | Path) -> dict[str, str]:
+    """The ``tpf`` metadata record (vehicle, creation time, whatever the writer added)."""
+    with open(path, "rb") as f, contextlib.suppress(*_TRUNCATION_ERRORS):
+        for rec in StreamReader(f).records:
+            if isinstance(rec, Metadata) and rec.name == "tpf":
+                return dict(rec.metadata)
+    return {}
