@@ -1,0 +1,1 @@
+"""Live web dashboard (``tpf-dashboard``): Zenoh subscriber, aggregation, aiohttp server, page."""
