@@ -29,7 +29,7 @@ import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Final, Literal, Protocol, TypeAlias
+from typing import Final, Literal, Protocol, TypeAlias, cast
 
 import casadi as ca
 import numpy as np
@@ -132,10 +132,14 @@ class EstimatorConfig:
     angle_noise_rad_rt_hz: float = 1e-3
     #: estimate the external force on the payload and on the vehicle (6 extra states, world [N])
     estimate_force_bias: bool = True
-    #: prior std of each force-bias component [N]
-    force_bias_init_std_n: float = 0.5
-    #: random-walk density of the force bias [N/sqrt(Hz)]
-    force_bias_noise_n_rt_hz: float = 0.02
+    #: prior std of each force-bias component [N]. An equal and opposite pull along the cable is
+    #: unobservable from positions (it only changes the tension): the prior decides which body
+    #: gets a vertical bias, and the payload's mass is the usual unknown, so it gets the most
+    load_force_bias_init_std_n: float = 0.5
+    quad_force_bias_init_std_n: float = 0.1
+    #: random-walk densities of the force bias [N/sqrt(Hz)]
+    load_force_bias_noise_n_rt_hz: float = 0.02
+    quad_force_bias_noise_n_rt_hz: float = 0.005
     #: the bias decays to zero with this time constant [s]: it bounds the one unobservable
     #: combination (an internal pull along the cable, which only changes the tension)
     force_bias_time_constant_s: float = 20.0
@@ -270,7 +274,8 @@ def project_on_cable(x: np.ndarray, p: VehicleParams) -> np.ndarray:
 class _FilterFunctions:
     """``step_<mode>([x (n); u (4); h]) -> [x_next (n); nz(A); T]``: one RK4 step, the structural
     non-zeros of the Jacobian A = df/dx of the right-hand side and the tension T, both at the
-    start; and ``tension(x[n], u[4]) -> T [N]`` of the taut rigid cable (the spring force for the paper)."""
+    start; and ``tension(x[n], u[4]) -> T [N]`` of the taut rigid cable (the spring force for
+    the paper model)."""
 
     n: int
     steps: dict[str, ca.Function]
@@ -330,14 +335,16 @@ def _build_filter_functions(
     # one packed input and one output: the Python call overhead dominates the evaluation
     packed = ca.vertcat(xa, u, h)
 
-    def rk4(rhs: Callable[[ca.SX], ca.SX], t_fn: Callable[[ca.SX], ca.SX], name: str) -> ca.Function:
+    def rk4(
+        rhs: Callable[[ca.SX], ca.SX], t_fn: Callable[[ca.SX], ca.SX], name: str
+    ) -> ca.Function:
         k1 = rhs(xa)
         k2 = rhs(xa + h / 2 * k1)
         k3 = rhs(xa + h / 2 * k2)
         k4 = rhs(xa + h * k3)
         xn = xa + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         jac = ca.project(ca.jacobian(k1, xa), sparsity)  # a common pattern for all modes
-        out = ca.vertcat(xn, ca.vertcat(*jac.nonzeros()), t_fn(xa))
+        out = ca.vertcat(xn, ca.vertcat(*cast(list[ca.SX], jac.nonzeros())), t_fn(xa))
         return ca.Function(name, [packed], [out], opts)
 
     if model == "rigid":
@@ -390,6 +397,9 @@ class _Count:
 
 
 Measurement: TypeAlias = QuadPoseSample | PayloadPositionSample | AttitudeSample | GyroSample
+_RANK: Final[dict[type, int]] = {
+    QuadPoseSample: 0, PayloadPositionSample: 1, AttitudeSample: 2, GyroSample: 3,
+}
 
 
 @dataclass
@@ -423,7 +433,8 @@ class PayloadEKF:
         q[S.EULER] = cfg.angle_noise_rad_rt_hz**2
         q[S.RATE] = cfg.angular_accel_noise_rad_s2_rt_hz**2
         if cfg.estimate_force_bias:
-            q[S.N_PLANT :] = cfg.force_bias_noise_n_rt_hz**2
+            q[BIAS_LOAD] = cfg.load_force_bias_noise_n_rt_hz**2
+            q[BIAS_QUAD] = cfg.quad_force_bias_noise_n_rt_hz**2
         #: continuous process-noise density (diagonal), Q_d = diag(q) h
         self._q_density = q
         self._r_pos = np.eye(3) * cfg.mocap_pos_std_m**2
@@ -441,6 +452,7 @@ class PayloadEKF:
         self._last_gyro: GyroSample | None = None
         # measurement history: _times[k], _samples[k] (None for the base), _nodes[k] after it
         self._times: list[float] = []
+        self._keys: list[tuple[float, int]] = []
         self._samples: list[Measurement | None] = []
         self._nodes: list[_Node] = []
         # input timeline
@@ -480,13 +492,15 @@ class PayloadEKF:
         if t < self._times[0]:
             self._count.rejected_too_old += 1
             return False
-        i = bisect.bisect_right(self._times, t)
-        j = i - 1
-        while j >= 1 and self._times[j] == t:
-            if type(self._samples[j]) is type(sample):
-                self._count.duplicates += 1
-                return False
-            j -= 1
+        # samples with equal timestamps are processed in a fixed order of kinds, so that the
+        # result does not depend on the order of arrival (the cable projection is nonlinear)
+        key = (t, _RANK[type(sample)])
+        i = bisect.bisect_left(self._keys, key)
+        if i < len(self._keys) and self._keys[i] == key and i > 0:
+            self._count.duplicates += 1
+            return False
+        i = max(i, 1)  # never before the base
+        self._keys.insert(i, key)
         self._times.insert(i, t)
         self._samples.insert(i, sample)
         self._nodes.insert(i, self._nodes[i - 1])  # placeholder, recomputed by _replay
@@ -598,7 +612,8 @@ class PayloadEKF:
         sig[S.LOAD_VEL] = sig[S.QUAD_VEL] = cfg.init_vel_std_m_s
         sig[S.RATE] = cfg.init_rate_std_rad_s
         if n > S.N_PLANT:
-            sig[S.N_PLANT :] = cfg.force_bias_init_std_n
+            sig[BIAS_LOAD] = cfg.load_force_bias_init_std_n
+            sig[BIAS_QUAD] = cfg.quad_force_bias_init_std_n
         if pose.quat_wxyz is not None:
             x[S.EULER] = quat_wxyz_to_euler_zyx(pose.quat_wxyz)
             sig[S.EULER] = cfg.mocap_angle_std_rad
@@ -621,6 +636,7 @@ class PayloadEKF:
             reject_run=(0,) * len(_STREAMS),
         )
         self._times = [t0]
+        self._keys = [(t0, -1)]
         self._samples = [None]
         self._nodes = [node]
         self._trim_inputs(t0)
@@ -637,6 +653,7 @@ class PayloadEKF:
         k = bisect.bisect_right(self._times, horizon) - 1
         if k > 0:
             del self._times[:k]
+            del self._keys[:k]
             del self._samples[:k]
             del self._nodes[:k]
             self._samples[0] = None
