@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import types
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import (
     Annotated,
@@ -26,7 +27,10 @@ from typing import (
     get_type_hints,
 )
 
+import numpy as np
 import orjson
+
+from tpf_offboard import state as S
 
 _ORJSON_OPTS: Final = orjson.OPT_SERIALIZE_NUMPY
 
@@ -141,11 +145,30 @@ def _from_json_value(tp: Any, value: Any) -> Any:
     return value
 
 
+def _vec3(x: Sequence[float] | np.ndarray, sl: slice) -> Vec3:
+    a, b, c = (float(v) for v in x[sl])
+    return (a, b, c)
+
+
+def _state_fields(x: Sequence[float] | np.ndarray) -> tuple[Vec3, Vec3, Vec3, Vec3, Vec3, Vec3]:
+    """The six 3-vectors of a state vector, in StateMsg's field order."""
+    return (_vec3(x, S.LOAD_POS), _vec3(x, S.LOAD_VEL), _vec3(x, S.QUAD_POS),
+            _vec3(x, S.QUAD_VEL), _vec3(x, S.EULER), _vec3(x, S.RATE))
+
+
 @dataclass(frozen=True)
 class StateMsg(TelemetryMsg):
     """The companion's state estimate (world ENU z-up, body FLU)."""
 
     SCHEMA: ClassVar[str] = "tpf.State"
+
+    @classmethod
+    def from_state_vector(
+        cls, t_s: float, x: Sequence[float] | np.ndarray, tension_n: float, pos_std_m: float
+    ) -> StateMsg:
+        """From the plant/controller state vector ``x`` (:mod:`tpf_offboard.state` layout,
+        at least 18 entries, world ENU / body FLU)."""
+        return cls(t_s, *_state_fields(x), float(tension_n), float(pos_std_m))
 
     t_s: Annotated[float, "time [s], sender's mission clock"]
     load_pos_m: Annotated[Vec3, "payload position [m], world ENU"]
@@ -163,6 +186,13 @@ class TruthMsg(TelemetryMsg):
     """The plant's true state (SITL only), same fields as tpf.State plus cable tautness."""
 
     SCHEMA: ClassVar[str] = "tpf.Truth"
+
+    @classmethod
+    def from_state_vector(
+        cls, t_s: float, x: Sequence[float] | np.ndarray, tension_n: float, taut: bool
+    ) -> TruthMsg:
+        """From the plant's true state vector ``x`` (:mod:`tpf_offboard.state` layout)."""
+        return cls(t_s, *_state_fields(x), float(tension_n), 0.0, bool(taut))
 
     t_s: Annotated[float, "time [s], plant clock"]
     load_pos_m: Annotated[Vec3, "payload position [m], world ENU"]
