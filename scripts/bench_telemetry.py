@@ -102,6 +102,7 @@ async def _phase(endpoint: str, n_subs: int, seconds: float) -> dict[str, float]
         p.join(10)
     ms = periods * 1e3
     return {
+        "mean_ms": float(ms.mean()),
         "p50_ms": float(np.percentile(ms, 50)),
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()),
@@ -118,7 +119,8 @@ async def main_async(args: argparse.Namespace) -> int:
             endpoint = f"tcp/127.0.0.1:{_free_port()}"
             r = await _phase(endpoint, n, args.seconds)
             results[n].append(r)
-            print(f"run {rep + 1}, {n} subscriber(s): period p50 {r['p50_ms']:.3f} ms, "
+            print(f"run {rep + 1}, {n} subscriber(s): period mean {r['mean_ms']:.3f} ms, "
+                  f"p50 {r['p50_ms']:.3f} ms, "
                   f"p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.2f} ms; "
                   f"publish() p99 {r['publish_p99_us']:.1f} us; drops {r['drops']:.0f}; "
                   f"each subscriber got >= {r['received_min']:.0f} samples", flush=True)

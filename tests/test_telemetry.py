@@ -171,6 +171,7 @@ def test_every_key_arrives_with_schema_and_late_joiner_and_liveliness(
             t0 = time.monotonic()
             await _until(sub, lambda r: r.kind == "gone" and r.key == "tpf/t1/alive", 10.0)
             gone_after_stop_s = time.monotonic() - t0
+            print(f"liveliness: token gone {gone_after_stop_s * 1e3:.0f} ms after the stop")
             assert gone_after_stop_s < 5.0
         await asyncio.to_thread(proc.join, 10)
         assert proc.exitcode == 0
@@ -200,6 +201,7 @@ def test_liveliness_token_disappears_when_publisher_is_killed(endpoint: str) -> 
     finally:
         proc.join(10)
     assert proc.exitcode == -signal.SIGKILL
+    print(f"liveliness: token gone {gone_s * 1e3:.0f} ms after kill -9")
     # the socket closes with the process: no waiting for the 10 s lease
     assert gone_s < 5.0
 
@@ -243,6 +245,7 @@ def test_publish_never_blocks_and_drops_oldest(endpoint: str) -> None:
         return worst, pub
 
     worst_s, pub = asyncio.run(main())
+    print(f"drop-oldest: slowest publish() {worst_s * 1e6:.0f} us with the put blocked")
     assert worst_s < 0.005, f"publish() took {worst_s * 1e3:.2f} ms"
     st = pub.stats()
     assert st.published == q + 1 and st.put_errors == 0 and st.queue_depth == 0
@@ -303,3 +306,40 @@ def test_schema_of() -> None:
     assert schema_of(zenoh.Encoding.APPLICATION_JSON.with_schema("tpf.State")) == "tpf.State"
     assert schema_of("application/json") is None
     assert schema_of(None) is None
+
+
+def test_router_and_clients_from_json5_files(endpoint: str, tmp_path: Path) -> None:
+    """The documented multi-machine setup, on loopback: a router, companion and viewer as its
+    clients, both configured by a JSON5 file (here the same one)."""
+    router_cfg = zenoh.Config.from_json5(
+        f"{{ mode: 'router', listen: {{ endpoints: ['{endpoint}'] }},"
+        " scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }")
+    client_file = tmp_path / "client.json5"
+    client_file.write_text(
+        "{\n  mode: 'client',\n"
+        f"  connect: {{ endpoints: ['{endpoint}'] }},\n"
+        "  scouting: { multicast: { enabled: false } },\n}\n")
+
+    async def main() -> Received:
+        async with (
+            TelemetryPublisher("r1", ZenohConfig.from_file(client_file)) as pub,
+            TelemetrySubscriber(ZenohConfig.from_file(client_file),
+                                key_exprs=("tpf/r1/telemetry/status",)) as sub,
+        ):
+            r: Received | None = None
+            deadline = time.monotonic() + 10
+            while r is None and time.monotonic() < deadline:
+                pub.publish(keys.STATUS, synthetic.status(2.0, "r1", 0, 7))
+                try:
+                    got = await asyncio.wait_for(sub.recv(), 0.2)
+                except TimeoutError:
+                    continue
+                if got.kind == "put":
+                    r = got
+            assert r is not None
+            return r
+
+    with zenoh.open(router_cfg):
+        r = asyncio.run(main())
+    assert r.schema == "tpf.Status"
+    assert StatusMsg.from_json(r.payload).counters == {"ticks": 7}
