@@ -15,6 +15,7 @@ partial last record) up to its last complete chunk.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import math
 import struct
@@ -37,8 +38,9 @@ from tpf_offboard.telemetry.schemas import TelemetryMsg, json_schema_text
 #: MCAP profile (none: plain JSON channels)
 PROFILE: Final = ""
 LIBRARY: Final = "tpf-offboard"
-# chunks also close when they reach this size; the periodic flush closes them sooner
-_CHUNK_BYTES: Final = 256 * 1024
+# chunks close at each flush; this size (never reached between two flushes at telemetry rates)
+# only bounds a chunk if the flusher falls far behind
+_CHUNK_BYTES: Final = 8 * 1024 * 1024
 
 
 class FlightLogWriter:
@@ -46,8 +48,8 @@ class FlightLogWriter:
 
     Use ``with FlightLogWriter(path) as log: log.write("telemetry/state", msg)`` (or
     ``async with``, which opens and finishes the file in a worker thread). ``write`` only
-    appends to the writer's in-memory chunk (microseconds); closing chunks and flushing the
-    file happen in the flusher thread.
+    appends the (immutable) message to a queue, so a control loop never waits for the disk;
+    the flusher thread encodes, writes a chunk and flushes the file every ``flush_interval_s``.
     """
 
     def __init__(
@@ -68,9 +70,11 @@ class FlightLogWriter:
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
-        self._dirty = False
+        self._pending: collections.deque[tuple[str, TelemetryMsg, int]] = collections.deque()
         self._thread: threading.Thread | None = None
+        #: messages given to write() / written to the file so far
         self.messages = 0
+        self._written = 0
 
     # -- lifetime ------------------------------------------------------------------------------
 
@@ -98,6 +102,7 @@ class FlightLogWriter:
         if self._thread is not None:
             self._thread.join()
             self._thread = None
+        self.flush()
         with self._lock:
             try:
                 if self._writer is not None:
@@ -122,26 +127,25 @@ class FlightLogWriter:
     # -- writing -------------------------------------------------------------------------------
 
     def write(self, topic: str, msg: TelemetryMsg, log_time_ns: int | None = None) -> None:
-        """Appends ``msg`` to channel ``topic`` (a key suffix such as ``telemetry/state``)."""
-        data = msg.to_json()
-        now_ns = time.time_ns() if log_time_ns is None else log_time_ns
+        """Queues ``msg`` for channel ``topic`` (a key suffix such as ``telemetry/state``);
+        ``log_time_ns`` defaults to now (wall clock, ns since the Unix epoch)."""
+        if self._writer is None:
+            raise RuntimeError("FlightLogWriter used outside 'with'")
+        self._pending.append((topic, msg, time.time_ns() if log_time_ns is None else log_time_ns))
+        self.messages += 1
+
+    def _add(self, w: Writer, topic: str, msg: TelemetryMsg, log_ns: int, seq: int) -> None:
         t_s = getattr(msg, "t_s", None)
-        # MCAP times are unsigned: a missing, negative or non-finite t_s uses the wall clock
+        # MCAP times are unsigned: a missing, negative or non-finite t_s uses the log time
         if isinstance(t_s, (int, float)) and math.isfinite(t_s) and t_s >= 0:
             pub_ns = int(t_s * 1e9)
         else:
-            pub_ns = now_ns
-        with self._lock:
-            w = self._writer
-            if w is None:
-                raise RuntimeError("FlightLogWriter used outside 'with'")
-            channel_id = self._channels.get(topic)
-            if channel_id is None:
-                channel_id = self._register(w, topic, msg)
-            w.add_message(channel_id, log_time=now_ns, data=data, publish_time=pub_ns,
-                          sequence=self.messages)
-            self.messages += 1
-            self._dirty = True
+            pub_ns = log_ns
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            channel_id = self._register(w, topic, msg)
+        w.add_message(channel_id, log_time=log_ns, data=msg.to_json(), publish_time=pub_ns,
+                      sequence=seq)
 
     def _register(self, w: Writer, topic: str, msg: TelemetryMsg) -> int:
         schema_id = self._schemas.get(msg.SCHEMA)
@@ -154,11 +158,17 @@ class FlightLogWriter:
         return channel_id
 
     def flush(self) -> None:
-        """Closes the open chunk and flushes the file to the OS (survives a process kill)."""
+        """Writes the queued messages as a chunk and flushes the file to the OS (it then
+        survives a process kill). Called by the flusher thread; callable from any thread."""
         with self._lock:
-            if self._writer is not None and self._dirty:
-                self._writer.flush()
-                self._dirty = False
+            w = self._writer
+            if w is None or not self._pending:
+                return
+            while self._pending:
+                topic, msg, log_ns = self._pending.popleft()
+                self._add(w, topic, msg, log_ns, self._written)
+                self._written += 1
+            w.flush()
 
     def _flusher(self) -> None:
         while not self._stop.wait(self.flush_interval_s):
