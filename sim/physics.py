@@ -28,7 +28,13 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
-from tpf_offboard.models import cable_rhs, paper_rhs, rigid_tension, rotation_zyx
+from tpf_offboard.models import (
+    cable_rhs,
+    paper_rhs,
+    project_on_cable,
+    rigid_tension,
+    rotation_zyx,
+)
 from tpf_offboard.params import VehicleParams
 
 PlantModel = Literal["paper", "rigid"]
@@ -65,8 +71,7 @@ def _plant_functions(p: VehicleParams) -> dict[str, ca.Function]:
     fq = ca.SX.sym("f_quad", 3)
     ml, mq, L, g = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m, p.gravity_m_s2
     opts = {"cse": True}
-    # a force on the vehicle enters the tension like -(m_l/m_q) of it on the payload
-    t_rigid = _sx(rigid_tension(x, u, p, fl - (ml / mq) * fq))
+    t_rigid = _sx(rigid_tension(x, u, p, fl, fq))
     # payload resting on the floor: only the vehicle moves, on a sphere about the payload
     d = x[S.LOAD_POS] - x[S.QUAD_POS]
     rho = d / ca.norm_2(d)
@@ -289,25 +294,7 @@ class CablePlant:
         return xn
 
     def _project(self, x: np.ndarray) -> np.ndarray:
-        """Put (x_l, x_q, v_l, v_q) back on |x_l - x_q| = L, no radial relative velocity,
-        keeping the centre of mass and the total momentum."""
-        p = self.params
-        ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
-        m = ml + mq
-        xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
-        vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
-        d = xl - xq
-        rho = d / np.linalg.norm(d)
-        c = (ml * xl + mq * xq) / m
-        vc = (ml * vl + mq * vq) / m
-        w = vl - vq
-        w = w - np.dot(w, rho) * rho
-        out = x.copy()
-        out[S.LOAD_POS] = c + (mq / m) * L * rho
-        out[S.QUAD_POS] = c - (ml / m) * L * rho
-        out[S.LOAD_VEL] = vc + (mq / m) * w
-        out[S.QUAD_VEL] = vc - (ml / m) * w
-        return out
+        return project_on_cable(x, self.params)
 
     def _project_anchored(self, x: np.ndarray) -> np.ndarray:
         """The same with the payload held by the floor: only the vehicle moves (onto the sphere

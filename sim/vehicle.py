@@ -44,6 +44,9 @@ from tpf_offboard.params import VehicleParams
 
 StartKind = Literal["ground", "hover"]
 FORCE_MAGIC = 21196
+#: NAMED_VALUE_INT with this name marks the evaluation window of the truth summary: value 1
+#: opens it, 0 closes it (a client's path-following segment); without it, all of OFFBOARD counts
+EVAL_MARKER = "tpf_eval"
 ID = M  # message ids read as ID.MAVLINK_MSG_ID_...
 
 
@@ -150,6 +153,9 @@ class SimVehicle:
         self.metrics = metrics
         self.steps = 0
         self.tension_min_n: float | None = None
+        #: None until a client has sent an EVAL_MARKER; then whether the window is open
+        self.eval_window: bool | None = None
+        self.eval_windows = 0
         self.home_enu_m = np.asarray(self.plant.state[S.QUAD_POS], dtype=float).copy()
         self._u = np.zeros(S.N_INPUT)
         self._hold_target()
@@ -354,7 +360,8 @@ class SimVehicle:
                              p.taut, p.load_grounded, p.quad_grounded, ap.armed, ap.mode.name)
         for sink in self.truth_sinks:
             sink.write(sample)
-        if ap.armed and ap.mode is FlightMode.OFFBOARD:
+        in_window = self.eval_window is None or self.eval_window
+        if ap.armed and ap.mode is FlightMode.OFFBOARD and in_window:
             self.tension_min_n = (p.tension_n if self.tension_min_n is None
                                   else min(self.tension_min_n, p.tension_n))
             if self.metrics is not None:
@@ -405,6 +412,12 @@ class SimVehicle:
             if msg.target_system == 0:
                 self._reply(self._enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                                   msg.get_srcComponent()))
+        elif kind == "NAMED_VALUE_INT":
+            if str(msg.name).rstrip("\x00") == EVAL_MARKER:
+                opened = bool(msg.value)
+                if opened and not self.eval_window:
+                    self.eval_windows += 1
+                self.eval_window = opened
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self._reply(self._enc.timesync_encode(self.t_us * 1000, msg.ts1))
@@ -528,6 +541,8 @@ class SimVehicle:
             "retaut_events": self.plant.counters.retaut_events,
             "liftoff_events": self.plant.counters.liftoff_events,
             "plant_time_s": self.t_s,
+            "evaluation_window": "offboard" if self.eval_window is None else
+            f"marked ({self.eval_windows} window(s) by {EVAL_MARKER})",
             "plant_steps": self.steps,
             "telemetry_dropped": self.outbox.dropped,
         }

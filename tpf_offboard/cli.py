@@ -207,7 +207,42 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+SUBCOMMANDS = ("simulate", "inspect", "check")
+
+
+def _fly_parser() -> argparse.ArgumentParser:
+    from tpf_offboard.companion.app import add_fly_arguments
+
+    ap = argparse.ArgumentParser(
+        prog="tpf-offboard",
+        usage="tpf-offboard --connect URL --mission FILE [options]\n"
+              "       tpf-offboard {simulate,inspect,check} ... (see tpf-offboard COMMAND -h)",
+        description=(
+            "Fly a mission: a MAVLink offboard companion that makes the payload under the "
+            "vehicle follow the mission's path (transverse feedback linearization, Akhtar et "
+            "al.). It waits for telemetry and a converged estimate, streams setpoints, arms, "
+            "switches to OFFBOARD, takes off, lifts the payload, damps the swing, follows the "
+            "path, puts the payload down and lands. Failsafes command HOLD or LAND and exit "
+            "non-zero. Sub-commands: simulate (offline closed loop), inspect, check."
+        ),
+        epilog="exit status: 0 mission flown, 2 bad input, 3 failsafe taken, 4 interrupted "
+               "(Ctrl-C/SIGTERM: LAND or HOLD commanded), 5 link lost or no vehicle",
+    )
+    add_fly_arguments(ap)
+    return ap
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help"):
+        from tpf_offboard.companion.app import fly_main
+
+        return fly_main(_fly_parser().parse_args(argv))
+    if argv and argv[0] in ("-h", "--help"):
+        _fly_parser().print_help()
+        print()
+        _build_parser().print_help()
+        return EXIT_OK
     parser = _build_parser()
     args = parser.parse_args(argv)
     handlers = {"simulate": cmd_simulate, "inspect": cmd_inspect, "check": cmd_check}

@@ -32,6 +32,10 @@ class RefMode(StrEnum):
     ACCELERATION = "acceleration"  # eta3 -> acceleration, k1 = k2 = 0
 
 
+#: the shaped references start from the chain's value and its first JET - 1 derivatives (rate
+#: and acceleration); the higher ones are mostly sensor noise, which the reference must not copy
+JET = 3
+
 #: number of eta states under feedback for each mode (the rest have zero gain)
 ETA_ORDER = {RefMode.STOP: 6, RefMode.SPEED: 5, RefMode.ACCELERATION: 4}
 
@@ -221,24 +225,25 @@ class TransverseController:
         self._transitions: tuple[Transition, Transition, Transition] | None = None
 
     def _plan(self, c: Coordinates) -> tuple[Transition, Transition, Transition]:
-        """Reference transitions from the state at the first step after :meth:`reset`."""
+        """Reference transitions from the state at the first step after :meth:`reset`, each
+        starting from the chain's current derivatives (no error at the hand-over)."""
         sh, ref = self.shaping, self.reference
         on = sh.enabled
         off = math.hypot(c.xi[0], c.zeta[0])
         t_app = duration_for(off, sh.max_accel_mps2, sh.min_duration_s) if on else 0.0
-        xi = Transition(float(c.xi[0]), 0.0, 0.0, t_app)
-        zeta = Transition(float(c.zeta[0]), 0.0, 0.0, t_app)
+        xi = Transition(float(c.xi[0]), 0.0, 0.0, t_app, tuple(c.xi[1:JET]))
+        zeta = Transition(float(c.zeta[0]), 0.0, 0.0, t_app, tuple(c.zeta[1:JET]))
         if ref.mode is RefMode.SPEED:
             change = ref.speed - float(c.eta[1])
             t_eta = ramp_duration_for(change, sh.max_accel_mps2, sh.min_duration_s) if on else 0
-            eta = Transition(float(c.eta[1]), ref.speed, 0.0, t_eta)
+            eta = Transition(float(c.eta[1]), ref.speed, 0.0, t_eta, tuple(c.eta[2 : JET + 1]))
         elif ref.mode is RefMode.STOP:
             start = float(c.eta[0])
             delta = ref.stop_at - start
             if self.path.along_period is not None:
                 delta = _wrap(delta, self.path.along_period)
             t_eta = duration_for(delta, sh.max_accel_mps2, sh.min_duration_s) if on else 0.0
-            eta = Transition(start, start + delta, 0.0, t_eta)
+            eta = Transition(start, start + delta, 0.0, t_eta, tuple(c.eta[1:JET]))
         else:
             eta = Transition(ref.acceleration, ref.acceleration, 0.0, 0.0)
         return xi, zeta, eta

@@ -35,7 +35,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
-from tpf_offboard.models import cable_rhs, paper_rhs, rigid_tension
+from tpf_offboard.models import cable_rhs, paper_rhs, project_on_cable, rigid_tension
 from tpf_offboard.params import VehicleParams
 
 Vec3: TypeAlias = tuple[float, float, float]
@@ -246,27 +246,6 @@ def _finite(*values: object) -> bool:
     return True
 
 
-def project_on_cable(x: np.ndarray, p: VehicleParams) -> np.ndarray:
-    """Copy of the state (18 or more) put back on ``|x_l - x_q| = L`` with no radial relative
-    velocity, keeping the centre of mass and the total momentum (the plant does the same)."""
-    ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
-    m = ml + mq
-    xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
-    vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
-    d = xl - xq
-    rho = d / np.linalg.norm(d)
-    c = (ml * xl + mq * xq) / m
-    vc = (ml * vl + mq * vq) / m
-    w = vl - vq
-    w = w - np.dot(w, rho) * rho
-    out = x.copy()
-    out[S.LOAD_POS] = c + (mq / m) * L * rho
-    out[S.QUAD_POS] = c - (ml / m) * L * rho
-    out[S.LOAD_VEL] = vc + (mq / m) * w
-    out[S.QUAD_VEL] = vc - (ml / m) * w
-    return out
-
-
 # --- casadi functions (built once per estimator) -----------------------------------------------
 
 
@@ -306,7 +285,7 @@ def _build_filter_functions(
     def rigid_T(x: ca.SX) -> ca.SX:
         xp, fl, fq = parts(x)
         # a force on the vehicle enters the tension like -(m_l/m_q) of it on the payload
-        return ca.SX(rigid_tension(xp, u, p, fl - (ml / mq) * fq))
+        return ca.SX(rigid_tension(xp, u, p, fl, fq))
 
     def rhs_rigid(x: ca.SX) -> ca.SX:
         xp, fl, fq = parts(x)

@@ -180,6 +180,32 @@ class NoiseSpec(_Strict):
     rate_rad_s: Annotated[float, Field(ge=0)] = Noise.rate_rad_s
 
 
+class GeofenceSpec(_Strict):
+    min_m: Vec3
+    max_m: Vec3
+
+
+class FlightSpec(_Strict):
+    """How the companion flies the mission around the path following (SITL and real)."""
+
+    takeoff_climb_m_s: PosFloat = 0.5
+    lift_margin_m: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.15
+    damp_time_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
+    damp_max_swing_m_s: PosFloat = 0.15
+    damp_timeout_s: PosFloat = 6.0
+    end: Literal["time", "laps", "stop"] = "time"
+    laps: PosFloat = 1.0
+    land_descent_m_s: PosFloat = 0.4
+    failsafe_action: Literal["hold", "land"] = "land"
+    max_cross_track_m: PosFloat = 0.5
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = 45.0
+    telemetry_timeout_s: PosFloat = 0.5
+    max_payload_age_s: PosFloat = 0.3
+    max_position_std_m: PosFloat = 0.05
+    rate_p: tuple[PosFloat, PosFloat, PosFloat] = (0.5, 0.5, 0.6)
+    geofence: GeofenceSpec | None = None
+
+
 class MissionSpec(_Strict):
     name: str | None = None
     description: str = ""
@@ -194,6 +220,7 @@ class MissionSpec(_Strict):
     control_rate_hz: Annotated[float, Field(gt=0, le=2000)] = 200.0
     duration_s: PosFloat = 40.0
     noise: NoiseSpec = NoiseSpec()
+    flight: FlightSpec = FlightSpec()
 
 
 @dataclass(frozen=True)
@@ -217,6 +244,7 @@ class Mission:
     control_rate_hz: float
     duration_s: float
     noise: Noise
+    flight: FlightSpec
     spec: MissionSpec
 
     def initial_state(self, params: VehicleParams | None = None) -> np.ndarray:
@@ -428,5 +456,6 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         control_rate_hz=spec.control_rate_hz,
         duration_s=spec.duration_s,
         noise=Noise(n.position_m, n.velocity_m_s, math.radians(n.angle_deg), n.rate_rad_s),
+        flight=spec.flight,
         spec=spec,
     )

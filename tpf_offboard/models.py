@@ -87,19 +87,26 @@ def paper_extended_rhs(
 
 
 def rigid_tension(
-    x: Sym, u: Sym, p: VehicleParams, force_load_n: Sym | None = None
+    x: Sym,
+    u: Sym,
+    p: VehicleParams,
+    force_load_n: Sym | None = None,
+    force_quad_n: Sym | None = None,
 ) -> Sym:
     """Taut-cable tension [N] from the constraint |x_l - x_q| = L.
 
-    ``T = m_l m_q/(m_l + m_q) (|v_l - v_q|^2/L + rho.F/m_l - rho.f/m_q)`` with ``rho`` the unit
-    vector quad -> load, ``f = u_t R b3`` the thrust and ``F`` the external force on the payload
-    (world frame). Negative means the cable would go slack.
+    ``T = m_l m_q/(m_l + m_q) (|v_l - v_q|^2/L + rho.F_l/m_l - rho.(f + F_q)/m_q)`` with ``rho``
+    the unit vector quad -> load, ``f = u_t R b3`` the thrust and ``F_l``, ``F_q`` the external
+    forces on the payload and on the vehicle (world frame). Negative means the cable would go
+    slack.
     """
     xl, vl, xq, vq, euler, _ = _split(x)
     R = rotation_zyx(euler[0], euler[1], euler[2])
     d = xl - xq
     rho = d / ca.norm_2(d)
     f = u[S.U_THRUST] * R[:, 2]
+    if force_quad_n is not None:
+        f = f + force_quad_n
     mq, ml, L = p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m
     w = vl - vq
     ext = 0 if force_load_n is None else ca.dot(rho, force_load_n) / ml
@@ -136,7 +143,7 @@ def rigid_rhs(
     force_quad_n: Sym | None = None,
 ) -> Sym:
     """xdot (18) of the rigid (taut, inextensible) model; the tension is :func:`rigid_tension`."""
-    T = rigid_tension(x, u, p, force_load_n)
+    T = rigid_tension(x, u, p, force_load_n, force_quad_n)
     return cable_rhs(x, u, p, T, force_load_n, force_quad_n)
 
 
@@ -164,7 +171,7 @@ def build_model_functions(p: VehicleParams) -> ModelFunctions:
     fl = ca.SX.sym("f_load", 3)
     fq = ca.SX.sym("f_quad", 3)
     opts = {"cse": True}
-    T = rigid_tension(x, u, p, fl)
+    T = rigid_tension(x, u, p, fl, fq)
     return ModelFunctions(
         params=p,
         paper=ca.Function("paper", [x, u], [paper_rhs(x, u, p)], opts),
@@ -187,3 +194,25 @@ def hover_state(
     x[S.QUAD_POS] = np.asarray(load_pos_m) + np.array([0.0, 0.0, p.cable_length_m])
     x[S.YAW] = yaw_rad
     return x
+
+
+def project_on_cable(x: np.ndarray, p: VehicleParams) -> np.ndarray:
+    """Copy of the state (18 or more) put back on ``|x_l - x_q| = L`` with no radial relative
+    velocity, keeping the centre of mass and the total momentum (the plant and the estimator
+    apply it after each taut step)."""
+    ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
+    m = ml + mq
+    xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
+    vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
+    d = xl - xq
+    rho = d / np.linalg.norm(d)
+    c = (ml * xl + mq * xq) / m
+    vc = (ml * vl + mq * vq) / m
+    w = vl - vq
+    w = w - np.dot(w, rho) * rho
+    out = x.copy()
+    out[S.LOAD_POS] = c + (mq / m) * L * rho
+    out[S.QUAD_POS] = c - (ml / m) * L * rho
+    out[S.LOAD_VEL] = vc + (mq / m) * w
+    out[S.QUAD_VEL] = vc - (ml / m) * w
+    return out

@@ -54,26 +54,62 @@ def _peak(k: int) -> float:
     return float(np.max(np.abs(np.polynomial.polynomial.polyval(taus, _smoothstep_coeffs()[k]))))
 
 
+@cache
+def _jet_matrix() -> np.ndarray:
+    """Rows: the k-th derivative (k = 0..6) at tau = 0 and at tau = 1 of the degree-13
+    monomials, for solving the boundary-value polynomial of :class:`Transition`."""
+    n = 2 * ORDER + 2
+    A = np.zeros((n, n))
+    for row, (tau, k) in enumerate((t, k) for t in (0.0, 1.0) for k in range(ORDER + 1)):
+        for j in range(k, n):
+            A[row, j] = math.perm(j, k) * tau ** (j - k)
+    return A
+
+
 @dataclass(frozen=True)
 class Transition:
-    """r(t) = start + (end - start) S((t - t0)/T): value and derivatives 0..6 at t."""
+    """A C6 move from ``start`` (with time derivatives ``start_derivs`` = r', ..., r^(6) at
+    ``t0_s``) to rest at ``end`` after ``duration_s``; constant before and after.
+
+    With zero ``start_derivs`` it is ``start + (end - start) S((t - t0)/T)``. Starting from the
+    chain's own derivatives means the feedback sees no error at the hand-over: a payload that
+    is still swinging is taken over smoothly instead of being snapped to rest.
+    """
 
     start: float
     end: float
     t0_s: float
     duration_s: float
+    start_derivs: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        T = self.duration_s
+        if T <= 0.0:
+            object.__setattr__(self, "_coeffs", None)
+            return
+        b = np.zeros(2 * ORDER + 2)
+        b[0] = self.start
+        for k, dk in enumerate(self.start_derivs[:ORDER], start=1):
+            b[k] = dk * T**k  # d^k/dtau^k = T^k d^k/dt^k
+        b[ORDER + 1] = self.end
+        object.__setattr__(self, "_coeffs", np.linalg.solve(_jet_matrix(), b))
 
     def at(self, t_s: float) -> np.ndarray:
         """(r, r', ..., r^(6)), shape (7,)."""
-        if self.duration_s <= 0.0:
-            out = np.zeros(ORDER + 1)
+        out = np.zeros(ORDER + 1)
+        coeffs = self._coeffs  # type: ignore[attr-defined]
+        if coeffs is None or t_s >= self.t0_s + self.duration_s:
             out[0] = self.end
             return out
-        s = smoothstep((t_s - self.t0_s) / self.duration_s)[: ORDER + 1]
-        scale = (self.end - self.start) / self.duration_s ** np.arange(ORDER + 1)
-        r = s * scale
-        r[0] += self.start
-        return r
+        tau = max(t_s - self.t0_s, 0.0) / self.duration_s
+        c = coeffs
+        for k in range(ORDER + 1):
+            out[k] = np.polynomial.polynomial.polyval(tau, c) / self.duration_s**k
+            c = np.polynomial.polynomial.polyder(c)
+        if t_s < self.t0_s:
+            out[1:] = 0.0
+            out[0] = self.start
+        return out
 
 
 def duration_for(distance: float, max_accel: float, min_duration_s: float) -> float:

@@ -1,0 +1,123 @@
+"""MAVLink telemetry -> estimator samples in the internal frames (world ENU z-up, body FLU).
+
+This is the only place where incoming NED/FRD data is converted (with
+:mod:`tpf_offboard.mavlink.frames`). Timestamps are the vehicle's clock: ``time_usec`` or
+``time_boot_ms``. A message with a non-finite field is rejected (counted) here, before it can
+reach the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tpf_offboard.estimator import (
+    AttitudeSample,
+    GyroSample,
+    PayloadPositionSample,
+    QuadPoseSample,
+    Sample,
+)
+from tpf_offboard.mavlink import frames
+
+
+def _finite(*vals: float) -> bool:
+    return all(math.isfinite(v) for v in vals)
+
+
+def _vec(v: np.ndarray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+@dataclass
+class AdapterCounters:
+    converted: Counter[str] = field(default_factory=Counter)
+    rejected: Counter[str] = field(default_factory=Counter)
+
+
+@dataclass
+class TelemetryAdapter:
+    """Turns the vehicle's and the payload's MAVLink messages into samples.
+
+    * vehicle (``vehicle_system``): ATTITUDE_QUATERNION (31) -> attitude + gyro; HIGHRES_IMU
+      (105) -> gyro; ODOMETRY (331) or VISION_POSITION_ESTIMATE (102) or ATT_POS_MOCAP (138)
+      -> vehicle pose; LOCAL_POSITION_NED (32) is not used (mocap is better);
+    * payload (``payload_system``): ODOMETRY (331), VISION_POSITION_ESTIMATE (102) or
+      LOCAL_POSITION_NED (32) -> payload position.
+    """
+
+    vehicle_system: int = 1
+    payload_system: int = 2
+    counters: AdapterCounters = field(default_factory=AdapterCounters)
+    #: newest vehicle timestamp seen [s]
+    latest_t_s: float = -math.inf
+
+    def convert(self, msg: Any) -> list[Sample]:
+        src = msg.get_srcSystem()
+        kind = msg.get_type()
+        try:
+            if src == self.payload_system:
+                out = self._payload(kind, msg)
+            elif src == self.vehicle_system:
+                out = self._vehicle(kind, msg)
+            else:
+                return []
+        except ValueError as exc:
+            self.counters.rejected[f"{kind}:{exc}"] += 1
+            return []
+        for s in out:
+            self.latest_t_s = max(self.latest_t_s, s.t_s)
+        if out:
+            self.counters.converted[kind] += 1
+        return out
+
+    def _vehicle(self, kind: str, m: Any) -> list[Sample]:
+        if kind == "ATTITUDE_QUATERNION":
+            t = m.time_boot_ms * 1e-3
+            q = [m.q1, m.q2, m.q3, m.q4]
+            w = [m.rollspeed, m.pitchspeed, m.yawspeed]
+            if not _finite(*q, *w) or abs(math.sqrt(sum(c * c for c in q)) - 1.0) > 0.01:
+                raise ValueError("non-finite or non-unit")
+            qe = frames.quat_ned_frd_to_enu_flu(q)
+            return [AttitudeSample(t, (float(qe[0]), float(qe[1]), float(qe[2]), float(qe[3]))),
+                    GyroSample(t, _vec(frames.frd_to_flu(w)))]
+        if kind == "HIGHRES_IMU":
+            w = [m.xgyro, m.ygyro, m.zgyro]
+            if not _finite(*w):
+                raise ValueError("non-finite")
+            return [GyroSample(m.time_usec * 1e-6, _vec(frames.frd_to_flu(w)))]
+        if kind == "ODOMETRY":
+            if m.frame_id not in (1, 20):  # MAV_FRAME_LOCAL_NED, LOCAL_FRD
+                raise ValueError("frame")
+            p, q = [m.x, m.y, m.z], list(m.q)
+            if not _finite(*p, *q):
+                raise ValueError("non-finite")
+            qe = frames.quat_ned_frd_to_enu_flu(q)
+            return [QuadPoseSample(m.time_usec * 1e-6, _vec(frames.ned_to_enu(p)),
+                                   quat_wxyz=(float(qe[0]), float(qe[1]), float(qe[2]),
+                                              float(qe[3])))]
+        if kind == "VISION_POSITION_ESTIMATE":
+            p, e = [m.x, m.y, m.z], [m.roll, m.pitch, m.yaw]
+            if not _finite(*p, *e):
+                raise ValueError("non-finite")
+            eu = frames.euler_ned_frd_to_enu_flu(e)
+            return [QuadPoseSample(m.usec * 1e-6, _vec(frames.ned_to_enu(p)),
+                                   euler_zyx_rad=_vec(eu))]
+        return []
+
+    def _payload(self, kind: str, m: Any) -> list[Sample]:
+        if kind == "ODOMETRY":
+            p, t = [m.x, m.y, m.z], m.time_usec * 1e-6
+        elif kind == "VISION_POSITION_ESTIMATE":
+            p, t = [m.x, m.y, m.z], m.usec * 1e-6
+        elif kind == "LOCAL_POSITION_NED":
+            p, t = [m.x, m.y, m.z], m.time_boot_ms * 1e-3
+        else:
+            return []
+        if not _finite(*p):
+            raise ValueError("non-finite")
+        return [PayloadPositionSample(t, _vec(frames.ned_to_enu(p)))]

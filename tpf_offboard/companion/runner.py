@@ -1,0 +1,634 @@
+"""The mission runner: a state machine around the estimator and the transverse controller.
+
+wait for telemetry and a converged estimate -> stream setpoints -> arm -> OFFBOARD -> take off
+(payload on the ground, cable slack) -> lift the payload (tension detected) -> damp the swing ->
+path following -> the mission's end -> put the payload down -> autopilot LAND -> disarmed.
+
+Every transition is logged. Failsafes (stale telemetry, estimator divergence or lost payload
+track, controller refusal near a singularity, large roll/pitch, payload too far from the path,
+geofence) command the autopilot's HOLD or LAND (the mission's ``flight.failsafe_action``) and end
+the run with a non-zero status and the reason. Ctrl-C and SIGTERM do the same.
+
+Time is the vehicle's clock (telemetry timestamps): in lockstep, each TIMESYNC marker of the
+plant triggers one control step; otherwise a wall-clock timer at the control rate does, with the
+vehicle time extrapolated from the newest telemetry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from sim.position_control import PositionController
+from tpf_offboard import state as S
+from tpf_offboard.companion.adapter import TelemetryAdapter
+from tpf_offboard.companion.phases import (
+    EXIT_FAILSAFE,
+    EXIT_INTERRUPTED,
+    EXIT_LINK,
+    EXIT_OK,
+    Phase,
+)
+from tpf_offboard.companion.rates import TorqueToRate
+from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
+from tpf_offboard.controller import ControllerRefusal, TransverseController
+from tpf_offboard.estimator import EstimatorConfig, InputSample, PayloadEKF, StateEstimate
+from tpf_offboard.mavlink.px4 import FlightMode
+from tpf_offboard.metrics import FlightMetrics
+from tpf_offboard.mission import Mission
+from tpf_offboard.paths import PathDistance
+
+SetpointMode = Literal["rates", "torque"]
+GROUND_Z_M = 0.0
+#: streams the companion asks for [Hz]
+STREAMS_HZ = {31: 250.0, 105: 250.0, 331: 120.0, 245: 5.0}
+
+
+@dataclass(frozen=True)
+class CompanionOptions:
+    mode: SetpointMode = "rates"
+    lockstep: bool = False
+    target_system: int = 1
+    payload_system: int = 2
+    #: wall-clock seconds without a vehicle HEARTBEAT after which the link counts as lost
+    link_timeout_s: float = 3.0
+    #: wall-clock seconds to wait for the vehicle at start
+    connect_timeout_s: float = 30.0
+    status_line: bool = True
+
+
+@dataclass
+class Event:
+    t_s: float
+    kind: str
+    text: str
+
+
+@dataclass
+class LoopTiming:
+    """Wall-clock periods between control steps [s] and the step's own duration."""
+
+    periods: list[float] = field(default_factory=list)
+    compute: list[float] = field(default_factory=list)
+    _last: float | None = None
+
+    def mark(self, start: float, end: float) -> None:
+        if self._last is not None:
+            self.periods.append(start - self._last)
+        self._last = start
+        self.compute.append(end - start)
+        if len(self.periods) > 20000:
+            del self.periods[:10000]
+            del self.compute[:10000]
+
+    def summary(self) -> dict[str, float]:
+        def pct(a: list[float], q: float) -> float:
+            return float(np.percentile(a, q) * 1000) if a else float("nan")
+
+        return {
+            "period_p50_ms": pct(self.periods, 50),
+            "period_p99_ms": pct(self.periods, 99),
+            "period_max_ms": float(max(self.periods) * 1000) if self.periods else float("nan"),
+            "compute_p50_ms": pct(self.compute, 50),
+            "compute_p99_ms": pct(self.compute, 99),
+        }
+
+
+class Companion:
+    """Flies one mission on one vehicle; :meth:`run` returns the exit status."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        vehicle: VehicleLink,
+        options: CompanionOptions,
+        on_event: Callable[[Event], None] | None = None,
+        on_step: Callable[[Companion, float], None] | None = None,
+    ) -> None:
+        self.mission = mission
+        self.vehicle = vehicle
+        self.opts = options
+        self.flight = mission.flight
+        p = mission.vehicle
+        self.params = p
+        self.dt_s = 1.0 / mission.control_rate_hz
+        self.adapter = TelemetryAdapter(options.target_system, options.payload_system)
+        self.estimator = PayloadEKF(p, EstimatorConfig(ground_z_m=GROUND_Z_M,
+                                                       max_payload_age_s=self.flight.max_payload_age_s))
+        self.controller = TransverseController(
+            path=mission.path, params=p, reference=mission.reference, poles=mission.poles,
+            guards=mission.guards, shaping=mission.shaping, integral=mission.integral,
+            integral_poles=mission.integral_poles, dt_s=self.dt_s,
+        )
+        self.position = PositionController(p)
+        self.torque_to_rate = TorqueToRate(p, self.flight.rate_p)
+        self.metrics = FlightMetrics(mission.path, mission.reference)
+        self.distance = PathDistance(mission.path)
+        self.phase = Phase.CONNECT
+        self.phase_since_s = 0.0
+        self.events: list[Event] = []
+        self.on_event = on_event
+        self.on_step = on_step
+        self.failsafe_reason: str | None = None
+        self.exit_status: int | None = None
+        self.timing = LoopTiming()
+        self.t_s = 0.0
+        self.last_estimate: StateEstimate | None = None
+        self.last_command: dict[str, Any] = {}
+        self.steps = 0
+        self._follow_start_s: float | None = None
+        self._follow_start_dist = 0.0
+        self.last_transverse: Any = None
+        self._along_start: float | None = None
+        self._along_travel = 0.0
+        self._along_last: float | None = None
+        self._damp_ok_since: float | None = None
+        self._lowered_since: float | None = None
+        self._done = asyncio.Event()
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._tick_event = asyncio.Event()
+        #: set after every control step and telemetry message (what the waits below watch)
+        self._changed = asyncio.Event()
+        self._pending_tick: float | None = None
+        self._telemetry_wall_s = 0.0
+        self._last_sample_t_s = -math.inf
+        self._heard_payload = False
+        vehicle.on_telemetry.append(self._on_telemetry)
+
+    # --- events and phases ----------------------------------------------------------
+
+    def event(self, kind: str, text: str) -> None:
+        ev = Event(self.t_s, kind, text)
+        self.events.append(ev)
+        print(f"[{self.t_s:8.3f} s] {kind}: {text}", file=sys.stderr, flush=True)
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    def _enter(self, phase: Phase, why: str) -> None:
+        self.event("phase", f"{self.phase.value} -> {phase.value}: {why}")
+        self.phase = phase
+        self.phase_since_s = self.t_s
+
+    def fail(self, reason: str) -> None:
+        """Take the failsafe: command HOLD or LAND, end with EXIT_FAILSAFE."""
+        if self.phase in (Phase.FAILSAFE, Phase.DONE):
+            return
+        if self.phase is Phase.FOLLOW:
+            self.vehicle.send_eval_marker(self.t_s, False)
+        self.failsafe_reason = reason
+        action = self.flight.failsafe_action
+        self._enter(Phase.FAILSAFE, f"{reason}; commanding {action.upper()}")
+        self._spawn(self._failsafe_action(action, EXIT_FAILSAFE))
+
+    async def _failsafe_action(self, action: str, status: int) -> None:
+        mode = FlightMode.HOLD if action == "hold" else FlightMode.LAND
+        for _ in range(3):
+            try:
+                await self.vehicle.set_mode(mode)
+                self.event("failsafe", f"vehicle acknowledged {mode.name}")
+                break
+            except CommandFailed as exc:
+                self.event("failsafe", f"{mode.name} not acknowledged: {exc}")
+        else:
+            self.event("failsafe", "no mode change acknowledged: setpoints stop, the vehicle's "
+                       "offboard-loss failsafe (COM_OF_LOSS_T, COM_OBL_RC_ACT) takes over")
+        self.exit_status = status
+        self._done.set()
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._task_done)
+
+    def _task_done(self, task: asyncio.Task[Any]) -> None:
+        self._tasks.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            exc = task.exception()
+            self.fail(f"internal error in {task.get_coro()!r}: {exc!r}")
+
+    # --- telemetry ------------------------------------------------------------------
+
+    def _on_telemetry(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if (self.opts.lockstep and kind == "TIMESYNC" and msg.tc1 == 0
+                and msg.get_srcSystem() == self.opts.target_system):
+            self._pending_tick = msg.ts1 * 1e-9
+            self._tick_event.set()
+            return
+        for sample in self.adapter.convert(msg):
+            if msg.get_srcSystem() == self.opts.payload_system:
+                self._heard_payload = True
+            self.estimator.add(sample)
+            self._last_sample_t_s = max(self._last_sample_t_s, sample.t_s)
+            self._telemetry_wall_s = time.monotonic()
+        self._changed.set()
+
+    async def _wait_until(self, predicate: Callable[[], bool]) -> None:
+        """Until ``predicate()`` holds, checked after each step or telemetry message."""
+        while not predicate():
+            self._changed.clear()
+            await self._changed.wait()
+
+    def vehicle_time_s(self) -> float:
+        """Vehicle clock now: the newest telemetry timestamp plus the wall time since."""
+        if not math.isfinite(self._last_sample_t_s):
+            return 0.0
+        return self._last_sample_t_s + (time.monotonic() - self._telemetry_wall_s)
+
+    # --- the control step -----------------------------------------------------------
+
+    def step(self, t_s: float) -> None:
+        """One control period at vehicle time ``t_s``: estimate -> phase logic -> setpoint."""
+        start = time.perf_counter()
+        self.t_s = t_s
+        self.steps += 1
+        est = self.estimator.estimate(t_s)
+        self.last_estimate = est
+        thrust, rate, torque = 0.0, np.zeros(3), np.zeros(3)
+        if self.phase not in (Phase.FAILSAFE, Phase.DONE, Phase.LAND):
+            self._checks(est)
+        if est is not None and self.phase in (Phase.TAKEOFF, Phase.LIFT, Phase.DAMP,
+                                              Phase.LOWER):
+            thrust, rate = self._position_step(est)
+            torque = self._rate_to_torque(est, rate)
+        elif est is not None and self.phase is Phase.FOLLOW:
+            thrust, torque, rate = self._follow_step(est)
+        elif est is not None and self.phase is Phase.FAILSAFE and self.vehicle.status.mode is \
+                FlightMode.OFFBOARD:
+            # until the autopilot has taken over: hold position ourselves
+            self.position.hold(est.x[S.QUAD_POS], est.x[S.YAW])
+            thrust, rate = self._position_step(est)
+            torque = self._rate_to_torque(est, rate)
+        self._send(t_s, thrust, rate, torque)
+        if self.on_step is not None:
+            self.on_step(self, t_s)
+        self._changed.set()
+        self.timing.mark(start, time.perf_counter())
+
+    def _send(self, t_s: float, thrust_n: float, rate: np.ndarray, torque: np.ndarray) -> None:
+        p = self.params
+        thrust_n = float(np.clip(np.nan_to_num(thrust_n), 0.0, p.max_thrust_n))
+        rate = np.clip(np.nan_to_num(rate), -6.0, 6.0)
+        torque = np.clip(np.nan_to_num(torque), -p.max_torque_nm, p.max_torque_nm)
+        thrust_norm = thrust_n / p.max_thrust_n
+        if self.opts.mode == "rates":
+            self.vehicle.send_rates(t_s, thrust_norm, rate)
+        else:
+            self.vehicle.send_torque(t_s, thrust_norm, torque / p.max_torque_nm)
+        self.estimator.add(InputSample(t_s, thrust_n, (float(torque[0]), float(torque[1]),
+                                                      float(torque[2]))))
+        self.last_command = {"t_s": t_s, "thrust_n": thrust_n, "rate_flu_rad_s": rate,
+                             "torque_nm": torque, "thrust_norm": thrust_norm}
+
+    def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
+        """Torque that the vehicle's rate loop would apply (what the plant applies in torque
+        mode, and the estimator's input model in rate mode)."""
+        J = np.asarray(self.params.inertia_kg_m2)
+        w = est.x[S.RATE]
+        gain = self.params.max_torque_nm * np.asarray(self.flight.rate_p)
+        return np.asarray(gain * (rate_sp - w) + np.cross(w, J * w))
+
+    def _position_step(self, est: StateEstimate) -> tuple[float, np.ndarray]:
+        cmd = self.position.update(est.x, self.dt_s)
+        return cmd.thrust_n, cmd.rate_sp_flu_rad_s
+
+    def _follow_step(self, est: StateEstimate) -> tuple[float, np.ndarray, np.ndarray]:
+        try:
+            cmd = self.controller.step(est.x)
+        except ControllerRefusal as exc:
+            self.fail(f"controller refused: {exc}")
+            return 0.0, np.zeros(3), np.zeros(3)
+        rate = self.torque_to_rate(est.x[S.RATE], cmd.torque_nm)
+        self.metrics.add(self.t_s, est.x, cmd.thrust_n, cmd.torque_nm, cmd.saturated)
+        self.last_transverse = cmd.coords
+        return cmd.thrust_n, cmd.torque_nm, rate
+
+    # --- phase logic ----------------------------------------------------------------
+
+    def _checks(self, est: StateEstimate | None) -> None:
+        f = self.flight
+        t = self.t_s
+        ph = self.phase
+        airborne = ph in (Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.FOLLOW, Phase.LOWER)
+        if airborne and t - self._last_sample_t_s > f.telemetry_timeout_s:
+            self.fail(f"telemetry stale: nothing new for {t - self._last_sample_t_s:.2f} s "
+                      f"(limit {f.telemetry_timeout_s} s)")
+            return
+        if est is None:
+            return
+        x = est.x
+        if airborne:
+            std = math.sqrt(max(float(np.max(np.diag(est.covariance)[S.QUAD_POS])), 0.0))
+            if not np.all(np.isfinite(x)) or std > f.max_position_std_m:
+                self.fail(f"estimator diverged (position std {std:.3f} m > "
+                          f"{f.max_position_std_m} m)")
+                return
+            tilt = math.degrees(max(abs(x[S.ROLL]), abs(x[S.PITCH])))
+            if tilt > f.max_tilt_deg:
+                self.fail(f"roll/pitch {tilt:.1f} deg exceeds {f.max_tilt_deg} deg")
+                return
+            if f.geofence is not None:
+                lo, hi = np.asarray(f.geofence.min_m), np.asarray(f.geofence.max_m)
+                for name, pos in (("vehicle", x[S.QUAD_POS]), ("payload", x[S.LOAD_POS])):
+                    if np.any(pos < lo) or np.any(pos > hi):
+                        self.fail(f"{name} left the geofence at ({pos[0]:.2f}, {pos[1]:.2f}, "
+                                  f"{pos[2]:.2f}) m")
+                        return
+        if ph in (Phase.LIFT, Phase.DAMP, Phase.FOLLOW) and est.payload_lost:
+            self.fail(f"payload track lost for {est.payload_age_s:.2f} s (limit "
+                      f"{f.max_payload_age_s} s)")
+            return
+        if ph is Phase.FOLLOW:
+            d = self.distance(x[S.LOAD_POS])
+            limit = max(f.max_cross_track_m, self._follow_start_dist + 0.2)
+            if d > limit:
+                self.fail(f"payload {d:.2f} m from the path (limit {limit:.2f} m)")
+                return
+        self._advance(est)
+
+    def _advance(self, est: StateEstimate) -> None:
+        f, x, t = self.flight, est.x, self.t_s
+        L = self.params.cable_length_m
+        start = np.asarray(self.mission.start_load_position_m)
+        handover = start + np.array([0.0, 0.0, L])
+        yaw = self.mission.start_yaw_rad
+        ph = self.phase
+        if ph is Phase.TAKEOFF:
+            # climb above the payload until the cable is taut and the payload lifts off
+            load = x[S.LOAD_POS]
+            target = np.array([load[0], load[1], GROUND_Z_M + L + f.lift_margin_m])
+            self.position.hold(target, yaw)
+            lifted = load[2] > GROUND_Z_M + 0.05 and est.taut
+            if lifted:
+                self._enter(Phase.LIFT, f"payload lifted (tension {est.tension_n:.2f} N)")
+        elif ph is Phase.LIFT:
+            self.position.hold(handover, yaw)
+            if np.linalg.norm(x[S.QUAD_POS] - handover) < 0.1:
+                self._enter(Phase.DAMP, "at the hand-over point")
+                self._damp_ok_since = None
+        elif ph is Phase.DAMP:
+            self.position.hold(handover, yaw)
+            calm = (np.linalg.norm(x[S.LOAD_VEL]) < f.damp_max_swing_m_s
+                    and np.linalg.norm(x[S.QUAD_VEL]) < 0.1
+                    and np.linalg.norm(x[S.QUAD_POS] - handover) < 0.1)
+            if not calm:
+                self._damp_ok_since = None
+            elif self._damp_ok_since is None:
+                self._damp_ok_since = t
+            if self._damp_ok_since is not None and t - self._damp_ok_since >= f.damp_time_s:
+                self._start_follow(est, "swing damped")
+            elif t - self.phase_since_s >= f.damp_timeout_s:
+                swing = float(np.linalg.norm(x[S.LOAD_VEL]))
+                self._start_follow(est, f"swing still {swing:.2f} m/s after {f.damp_timeout_s:g}"
+                                   " s; the transverse controller takes it over")
+        elif ph is Phase.FOLLOW:
+            self._follow_progress(est)
+        elif ph is Phase.LOWER:
+            load = x[S.LOAD_POS]
+            on_ground = load[2] < GROUND_Z_M + 0.03 and (not est.taut or est.tension_n < 0.3 *
+                                                        self.params.hover_tension_n)
+            if on_ground:
+                if self._lowered_since is None:
+                    self._lowered_since = t
+                elif t - self._lowered_since > 0.5:
+                    self._enter(Phase.LAND, "payload on the ground; commanding LAND")
+                    self._spawn(self._land())
+            else:
+                self._lowered_since = None
+
+    def _start_follow(self, est: StateEstimate, why: str) -> None:
+        self.controller.reset(thrust_n=self.last_command.get("thrust_n"))
+        self._follow_start_s = self.t_s
+        self._follow_start_dist = self.distance(est.x[S.LOAD_POS])
+        self._along_last = float(self.mission.path.along(est.x[S.LOAD_POS]))
+        self._along_travel = 0.0
+        self.vehicle.send_eval_marker(self.t_s, True)
+        self._enter(Phase.FOLLOW, f"{why}; path following from "
+                    f"{self._follow_start_dist:.3f} m off the path")
+
+    def _follow_progress(self, est: StateEstimate) -> None:
+        f = self.flight
+        path = self.mission.path
+        along = float(path.along(est.x[S.LOAD_POS]))
+        if self._along_last is not None:
+            d = along - self._along_last
+            if path.along_period is not None:
+                d = (d + path.along_period / 2) % path.along_period - path.along_period / 2
+            self._along_travel += d
+        self._along_last = along
+        assert self._follow_start_s is not None
+        elapsed = self.t_s - self._follow_start_s
+        done = None
+        if f.end == "time" and elapsed >= self.mission.duration_s:
+            done = f"time limit {self.mission.duration_s:g} s reached"
+        elif f.end == "laps" and path.along_period is not None and \
+                abs(self._along_travel) >= f.laps * path.along_period:
+            done = f"{f.laps:g} laps done"
+        elif f.end == "stop" and elapsed > 2.0 and \
+                np.linalg.norm(est.x[S.LOAD_VEL]) < 0.02:
+            done = "stopped at the stop point"
+        elif elapsed >= 4 * self.mission.duration_s:
+            done = "time limit (4x duration) reached"
+        if done:
+            q = est.x[S.QUAD_POS]
+            self.position.reset()
+            self.position.land(np.array([q[0], q[1], q[2]]), est.x[S.YAW], f.land_descent_m_s)
+            self._lowered_since = None
+            self.vehicle.send_eval_marker(self.t_s, False)
+            self._enter(Phase.LOWER, f"{done}; putting the payload down")
+
+    # --- the async parts: start-up sequence, landing, clock -------------------------
+
+    async def _startup(self) -> None:
+        v = self.vehicle
+        try:
+            async with asyncio.timeout(self.opts.connect_timeout_s):
+                await self._wait_until(lambda: v.status.heard)
+        except TimeoutError:
+            self.event("link", f"no HEARTBEAT from system {self.opts.target_system} in "
+                       f"{self.opts.connect_timeout_s:g} s")
+            self.exit_status = EXIT_LINK
+            self._done.set()
+            return
+        self._enter(Phase.ESTIMATE, f"vehicle {self.opts.target_system} heard "
+                    f"(mode {v.status.mode.name if v.status.mode else hex(v.status.custom_mode)})")
+        for mid, hz in STREAMS_HZ.items():
+            try:
+                await v.request_interval(mid, hz)
+            except CommandFailed as exc:
+                self.event("warning", f"stream {mid} at {hz:g} Hz: {exc}")
+        def ready() -> bool:
+            e = self.last_estimate
+            return e is not None and e.converged and self._heard_payload
+
+        await self._wait_until(ready)
+        assert self.last_estimate is not None
+        x = self.last_estimate.x
+        self._enter(Phase.ARM, f"estimate converged: payload at ({x[0]:.2f}, {x[1]:.2f}, "
+                    f"{x[2]:.2f}) m; streaming setpoints")
+        t0 = self.t_s
+        await self._wait_until(lambda: self.t_s - t0 >= 0.5)  # PX4 wants setpoints streaming
+        try:
+            await v.arm(True)
+            self._enter(Phase.OFFBOARD, "armed; requesting OFFBOARD")
+            self.position.reset()
+            q = self.last_estimate.x if self.last_estimate is not None else x
+            self.position.hold(q[S.QUAD_POS], q[S.YAW])
+            await v.set_mode(FlightMode.OFFBOARD)
+            t1 = self.t_s
+            await self._wait_until(lambda: v.status.mode is FlightMode.OFFBOARD
+                                   or self.t_s - t1 > 3.0)
+            if v.status.mode is not FlightMode.OFFBOARD:
+                raise CommandFailed("OFFBOARD acknowledged but not in HEARTBEAT after 3 s")
+        except CommandFailed as exc:
+            self.event("error", str(exc))
+            with contextlib.suppress(CommandFailed):
+                await v.arm(False)
+            self.exit_status = EXIT_FAILSAFE
+            self.failsafe_reason = str(exc)
+            self._done.set()
+            return
+        self._enter(Phase.TAKEOFF, "OFFBOARD confirmed from HEARTBEAT; taking off")
+
+    async def _land(self) -> None:
+        v = self.vehicle
+        try:
+            await v.set_mode(FlightMode.LAND)
+        except CommandFailed as exc:
+            self.fail(f"LAND refused: {exc}")
+            return
+        t0 = self.t_s
+        await self._wait_until(lambda: not v.status.armed or self.t_s - t0 > 60.0)
+        if v.status.armed:
+            self.event("warning", "not disarmed 60 s after LAND; sending disarm")
+            with contextlib.suppress(CommandFailed):
+                await v.arm(False)
+        self._enter(Phase.DONE, "landed and disarmed")
+        self.exit_status = EXIT_OK
+        self._done.set()
+
+    async def _clock(self) -> None:
+        if self.opts.lockstep:
+            while True:
+                await self._tick_event.wait()
+                self._tick_event.clear()
+                if self._pending_tick is not None:
+                    t, self._pending_tick = self._pending_tick, None
+                    self.step(t)
+        else:
+            next_t = time.monotonic()
+            while True:
+                next_t += self.dt_s
+                delay = next_t - time.monotonic()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+                else:
+                    next_t = time.monotonic()  # overrun: do not try to catch up
+                if math.isfinite(self._last_sample_t_s):
+                    self.step(self.vehicle_time_s())
+
+    async def _heartbeats(self) -> None:
+        while True:
+            self.vehicle.send_heartbeat()
+            if (self.phase not in (Phase.CONNECT, Phase.DONE, Phase.FAILSAFE)
+                    and self.vehicle.status.heard
+                    and time.monotonic() - self.vehicle.status.last_heartbeat_wall_s
+                    > self.opts.link_timeout_s):
+                self.event("link", f"no HEARTBEAT for {self.opts.link_timeout_s:g} s: link "
+                           "lost; the vehicle's offboard-loss failsafe takes over")
+                self.failsafe_reason = "link lost"
+                self.exit_status = EXIT_LINK
+                self._done.set()
+            await asyncio.sleep(1.0)
+
+    async def _status_line(self) -> None:
+        while True:
+            await asyncio.sleep(1.0)
+            est = self.last_estimate
+            if est is None:
+                continue
+            d = self.distance(est.x[S.LOAD_POS])
+            tm = self.timing.summary()
+            print(f"[{self.t_s:8.2f} s] {self.phase.value:8s} cross-track {d * 100:6.2f} cm  "
+                  f"payload speed {np.linalg.norm(est.x[S.LOAD_VEL]):5.2f} m/s  "
+                  f"step p50 {tm['compute_p50_ms']:.2f} ms"
+                  + ("" if est.converged else "  (estimate not converged)"),
+                  file=sys.stderr, flush=True)
+
+    def interrupt(self, signame: str) -> None:
+        if self.phase in (Phase.CONNECT, Phase.ESTIMATE, Phase.ARM):
+            self.event("interrupt", f"{signame} before take-off: disarming and exiting")
+            self.failsafe_reason = f"interrupted by {signame}"
+            self.exit_status = EXIT_INTERRUPTED
+            self._spawn(self._disarm_and_exit())
+            return
+        self.failsafe_reason = f"interrupted by {signame}"
+        action = self.flight.failsafe_action
+        self._enter(Phase.FAILSAFE, f"{signame}: commanding {action.upper()}")
+        self._spawn(self._failsafe_action(action, EXIT_INTERRUPTED))
+
+    async def _disarm_and_exit(self) -> None:
+        with contextlib.suppress(CommandFailed):
+            if self.vehicle.status.armed:
+                await self.vehicle.arm(False)
+        self._done.set()
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, self.interrupt, sig.name)
+        self.event("start", f"mission {self.mission.name}, {self.opts.mode} mode, "
+                   f"{'lockstep' if self.opts.lockstep else 'real time'}")
+        runners = [self._clock(), self._heartbeats(), self._startup()]
+        if self.opts.status_line:
+            runners.append(self._status_line())
+        for coro in runners:
+            self._spawn(coro)
+        try:
+            await self._done.wait()
+            # keep streaming a little so the last mode change is seen by the autopilot
+            await asyncio.sleep(0.2)
+        finally:
+            for t in list(self._tasks):
+                t.cancel()
+            for t in list(self._tasks):
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError):
+                    loop.remove_signal_handler(sig)
+        status = self.exit_status if self.exit_status is not None else EXIT_FAILSAFE
+        self.event("exit", f"status {status}" + (f": {self.failsafe_reason}"
+                                                 if self.failsafe_reason else ""))
+        return status
+
+    def summary(self) -> dict[str, Any]:
+        s: dict[str, Any] = dict(self.metrics.summary() if self.metrics.t else
+                                 {"converged": False})
+        s.update(
+            mission=self.mission.name,
+            source="estimate",
+            mode=self.opts.mode,
+            phase=self.phase.value,
+            failsafe=self.failsafe_reason,
+            exit_status=self.exit_status,
+            steps=self.steps,
+            estimator=dataclasses.asdict(self.estimator.counters),
+            link=self.vehicle.link.counters.as_dict(),
+            adapter_rejected=dict(self.adapter.counters.rejected),
+            saturation={"thrust": self.controller.counters.thrust,
+                        "torque": self.controller.counters.torque},
+            loop=self.timing.summary(),
+        )
+        return s

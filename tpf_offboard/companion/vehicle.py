@@ -1,0 +1,188 @@
+"""The companion's view of the autopilot over MAVLink: heartbeats, commands with their
+COMMAND_ACKs, modes confirmed from HEARTBEAT, stream rates, setpoints.
+
+Frames: everything leaving or entering here is converted between the internal z-up frames
+(world ENU, body FLU) and MAVLink's NED/FRD by :mod:`tpf_offboard.mavlink.frames`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+import numpy as np
+
+from tpf_offboard.mavlink import frames
+from tpf_offboard.mavlink.px4 import FlightMode
+from tpf_offboard.mavlink.transport import MavLink
+from tpf_offboard.mavlink.transport import mavlink2 as M
+
+#: a companion computer's identity (MAV_COMP_ID_ONBOARD_COMPUTER)
+COMPANION_COMPONENT: Final = M.MAV_COMP_ID_ONBOARD_COMPUTER
+RATE_TYPE_MASK: Final = 128  # SET_ATTITUDE_TARGET: ignore attitude, use body rates + thrust
+
+
+class CommandFailed(RuntimeError):
+    """A command the vehicle refused or never acknowledged; the message says which."""
+
+
+@dataclass
+class VehicleStatus:
+    """What the last HEARTBEAT (and EXTENDED_SYS_STATE) of the vehicle said."""
+
+    heard: bool = False
+    armed: bool = False
+    custom_mode: int = 0
+    system_status: int = 0
+    landed_state: int = 0
+    heartbeats: int = 0
+    last_heartbeat_wall_s: float = 0.0
+
+    @property
+    def mode(self) -> FlightMode | None:
+        return FlightMode.from_custom_mode(self.custom_mode)
+
+
+@dataclass
+class LinkStats:
+    received: Counter[str] = field(default_factory=Counter)
+    other_system: int = 0
+    acks: Counter[str] = field(default_factory=Counter)
+    setpoints_sent: int = 0
+
+
+class VehicleLink:
+    """Talks to one vehicle (``target_system``) on a started :class:`MavLink`.
+
+    Incoming messages from the vehicle update :attr:`status`; COMMAND_ACKs resolve pending
+    commands; everything else from the vehicle or the payload system is passed to
+    ``on_telemetry``.
+    """
+
+    def __init__(
+        self,
+        link: MavLink,
+        target_system: int = 1,
+        target_component: int = 1,
+        payload_system: int = 2,
+    ) -> None:
+        self.link = link
+        self.target_system = target_system
+        self.target_component = target_component
+        self.payload_system = payload_system
+        self.status = VehicleStatus()
+        self.stats = LinkStats()
+        self._acks: dict[int, asyncio.Future[int]] = {}
+        self._heartbeat_event = asyncio.Event()
+        self.on_telemetry: list[Any] = []
+        link.add_callback(self._on_message)
+
+    # --- receiving ------------------------------------------------------------------
+
+    def _on_message(self, msg: Any) -> None:
+        src = msg.get_srcSystem()
+        kind = msg.get_type()
+        if src not in (self.target_system, self.payload_system):
+            self.stats.other_system += 1
+            return
+        self.stats.received[kind] += 1
+        if src == self.target_system and kind == "HEARTBEAT":
+            if msg.get_srcComponent() != self.target_component:
+                return
+            s = self.status
+            s.heard = True
+            s.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            s.custom_mode = int(msg.custom_mode)
+            s.system_status = int(msg.system_status)
+            s.heartbeats += 1
+            s.last_heartbeat_wall_s = time.monotonic()
+            self._heartbeat_event.set()
+            return
+        if src == self.target_system and kind == "COMMAND_ACK":
+            fut = self._acks.get(int(msg.command))
+            self.stats.acks[f"{msg.command}:{msg.result}"] += 1
+            if fut is not None and not fut.done() and msg.result != M.MAV_RESULT_IN_PROGRESS:
+                fut.set_result(int(msg.result))
+            return
+        if src == self.target_system and kind == "EXTENDED_SYS_STATE":
+            self.status.landed_state = int(msg.landed_state)
+        for cb in self.on_telemetry:
+            cb(msg)
+
+    async def wait_heartbeat(self) -> None:
+        """Until the next HEARTBEAT of the vehicle."""
+        self._heartbeat_event.clear()
+        await self._heartbeat_event.wait()
+
+    # --- sending --------------------------------------------------------------------
+
+    def send_heartbeat(self) -> None:
+        self.link.send(self.link.mav.heartbeat_encode(
+            M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
+
+    async def command(
+        self, command: int, *params: float, timeout_s: float = 0.5, retries: int = 4
+    ) -> None:
+        """COMMAND_LONG, retried until a COMMAND_ACK; raises :class:`CommandFailed` unless it is
+        MAV_RESULT_ACCEPTED. Timeouts are wall-clock: an ACK is an immediate reply."""
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        loop = asyncio.get_running_loop()
+        for attempt in range(retries + 1):
+            fut: asyncio.Future[int] = loop.create_future()
+            self._acks[command] = fut
+            self.link.send(self.link.mav.command_long_encode(
+                self.target_system, self.target_component, command, attempt, *p))
+            try:
+                result = await asyncio.wait_for(fut, timeout_s)
+            except TimeoutError:
+                continue
+            finally:
+                self._acks.pop(command, None)
+            if result != M.MAV_RESULT_ACCEPTED:
+                raise CommandFailed(f"command {command} refused by the vehicle (MAV_RESULT "
+                                    f"{result})")
+            return
+        raise CommandFailed(f"command {command}: no COMMAND_ACK after {retries + 1} tries")
+
+    async def arm(self, arm: bool = True, force: bool = False) -> None:
+        await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
+                           21196.0 if force else 0.0)
+
+    async def set_mode(self, mode: FlightMode) -> None:
+        main, sub = mode.value
+        await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    async def request_interval(self, msg_id: int, rate_hz: float) -> None:
+        interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+        await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+
+    def send_eval_marker(self, t_s: float, active: bool) -> None:
+        """NAMED_VALUE_INT ``tpf_eval`` = 1/0: opens/closes the window that a SITL plant's truth
+        summary evaluates (the path-following segment); a real autopilot ignores it."""
+        self.link.send(self.link.mav.named_value_int_encode(_ms(t_s), b"tpf_eval",
+                                                            1 if active else 0))
+
+    def send_rates(self, t_s: float, thrust_norm: float, rate_flu_rad_s: np.ndarray) -> None:
+        """SET_ATTITUDE_TARGET, type_mask 128: body rates (FLU in, FRD on the wire), thrust 0..1."""
+        r = frames.flu_to_frd(rate_flu_rad_s)
+        self.link.send(self.link.mav.set_attitude_target_encode(
+            _ms(t_s), self.target_system, self.target_component, RATE_TYPE_MASK,
+            [1.0, 0.0, 0.0, 0.0], float(r[0]), float(r[1]), float(r[2]), float(thrust_norm)))
+        self.stats.setpoints_sent += 1
+
+    def send_torque(self, t_s: float, thrust_norm: float, torque_norm_flu: np.ndarray) -> None:
+        """SET_ACTUATOR_CONTROL_TARGET group 0: torques normalized -1..1 (FLU in, FRD on the
+        wire) in controls 0..2, thrust 0..1 in control 3 (this project's plant contract)."""
+        t = frames.flu_to_frd(torque_norm_flu)
+        controls = [float(t[0]), float(t[1]), float(t[2]), float(thrust_norm), 0, 0, 0, 0]
+        self.link.send(self.link.mav.set_actuator_control_target_encode(
+            int(t_s * 1e6), 0, self.target_system, self.target_component, controls))
+        self.stats.setpoints_sent += 1
+
+
+def _ms(t_s: float) -> int:
+    return int(t_s * 1000.0) & 0xFFFFFFFF if math.isfinite(t_s) else 0
