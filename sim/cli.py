@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import signal
@@ -108,6 +109,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--summary-json", type=Path, help="write the truth summary here at exit")
     g.add_argument("--truth-record", type=Path, help="write the truth CSV here")
     g.add_argument("--quiet", action="store_true", help="no counters at exit")
+    g.add_argument("--exit-after-disarm", type=float, metavar="S",
+                   help="exit S seconds (plant time) after the vehicle disarms at the end of a "
+                   "flight (for scripted SITL runs)")
+    g.add_argument("--zenoh", action="store_true",
+                   help="publish the truth on tpf/<vehicle>/truth/state over Zenoh, as a client "
+                   "of the companion's session (tcp/127.0.0.1:7447) unless --zenoh-config")
+    g.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="Zenoh JSON5 configuration for --zenoh")
+    g.add_argument("--vehicle-name", default="v1", help="vehicle name in the key expressions")
     return ap
 
 
@@ -241,7 +251,8 @@ class Setup:
         )
         self.clock = ClockConfig(speed=args.speed, lockstep=args.lockstep,
                                  lockstep_timeout_s=args.lockstep_timeout_s,
-                                 duration_s=args.duration)
+                                 duration_s=args.duration,
+                                 exit_after_disarm_s=args.exit_after_disarm)
 
     def initial_state(self) -> np.ndarray:
         p = self.params
@@ -320,8 +331,19 @@ async def _serve(setup: Setup) -> int:
         stats = RunStats()
         link_ref: MavLink | None = None
         try:
-            async with open_link(setup.args.mavlink, source_system=setup.cfg.system_id,
-                                 source_component=setup.cfg.component_id) as link:
+            async with contextlib.AsyncExitStack() as stack:
+                if setup.args.zenoh:
+                    from sim.truth import TruthPublisherSink
+                    from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, ZenohConfig
+
+                    zc = (ZenohConfig.from_file(setup.args.zenoh_config)
+                          if setup.args.zenoh_config else ZenohConfig.attached())
+                    pub = await stack.enter_async_context(TelemetryPublisher(
+                        setup.args.vehicle_name, zc, role="plant", open_timeout_s=2.0))
+                    vehicle.truth_sinks = (*vehicle.truth_sinks, TruthPublisherSink(pub.publish))
+                link = await stack.enter_async_context(open_link(
+                    setup.args.mavlink, source_system=setup.cfg.system_id,
+                    source_component=setup.cfg.component_id))
                 link_ref = link
                 runner = Runner(vehicle, link, setup.clock, stop)
                 stats = await runner.run()

@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
+from tpf_offboard.compiled import fast_call
 from tpf_offboard.models import (
     cable_rhs,
     paper_rhs,
@@ -127,6 +128,8 @@ class CablePlant:
     ground_z_m: float | None = None
     motor_time_constant_s: float = 0.0
     saturate: bool = False
+    #: integrate with the RK4 steps compiled to C (tpf_offboard.compiled), where a compiler is
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         fns = _plant_functions(self.params)
@@ -136,6 +139,11 @@ class CablePlant:
         self._step_slack = _rk4(fns["slack"], "rk4_slack", dt, 2)
         self._step_anchored = _rk4(fns["anchored"], "rk4_anchored", dt, 2,
                                    fns["anchored_tension"])
+        if self.compiled:
+            self._step_paper = fast_call(self._step_paper, "plant RK4 (paper)")
+            self._step_rigid = fast_call(self._step_rigid, "plant RK4 (rigid)")
+            self._step_slack = fast_call(self._step_slack, "plant RK4 (slack)")
+            self._step_anchored = fast_call(self._step_anchored, "plant RK4 (anchored)")
         self._zero3 = np.zeros(3)
         self.state = np.asarray(self.state, dtype=float).copy()
         #: input that acted during the last step (after saturation and lag)

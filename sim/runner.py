@@ -41,6 +41,8 @@ class ClockConfig:
     tick_s: float = 0.002
     #: stop after this much plant time [s] (None: until stopped)
     duration_s: float | None = None
+    #: stop this long [s, plant time] after the vehicle disarms at the end of a flight
+    exit_after_disarm_s: float | None = None
 
 
 @dataclass
@@ -66,6 +68,8 @@ class Runner:
         self.stop = stop
         self.stats = RunStats()
         self._tick_steps = max(1, round(clock.tick_s / vehicle.dt_s))
+        self._flew = False
+        self._disarmed_at_s: float | None = None
 
     def _send(self, items: list[Outgoing]) -> None:
         for o in items:
@@ -77,6 +81,16 @@ class Runner:
 
     def _done(self) -> bool:
         d = self.clock.duration_s
+        if self.clock.exit_after_disarm_s is not None:
+            armed = self.v.autopilot.armed
+            if armed:
+                self._flew = True
+                self._disarmed_at_s = None
+            elif self._flew and self._disarmed_at_s is None:
+                self._disarmed_at_s = self.v.t_s
+            if (self._disarmed_at_s is not None
+                    and self.v.t_s - self._disarmed_at_s >= self.clock.exit_after_disarm_s):
+                return True
         return self.stop.is_set() or (d is not None and self.v.t_s >= d - 1e-12)
 
     def _drain(self) -> bool:

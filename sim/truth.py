@@ -6,7 +6,8 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Protocol
+from collections.abc import Callable
+from typing import IO, Any, Protocol
 
 import numpy as np
 
@@ -57,3 +58,28 @@ class CsvTruthRecord:
 
     def close(self) -> None:
         self._file.close()
+
+
+class TruthPublisherSink:
+    """Truth over the telemetry fan-out: ``tpf/<vehicle>/truth/state`` (schema ``tpf.Truth``),
+    decimated to ``rate_hz``; ``publish`` is the never-blocking
+    :meth:`tpf_offboard.telemetry.zenoh_io.TelemetryPublisher.publish`."""
+
+    def __init__(self, publish: Callable[[str, Any], None], rate_hz: float = 50.0) -> None:
+        from tpf_offboard.telemetry import keys
+        from tpf_offboard.telemetry.schemas import TruthMsg
+
+        self._publish = publish
+        self._key = keys.TRUTH
+        self._msg = TruthMsg
+        self._period_s = 1.0 / rate_hz
+        self._next_s = -1.0
+
+    def write(self, s: TruthSample) -> None:
+        if s.t_s + 1e-9 < self._next_s:
+            return
+        self._next_s = s.t_s + self._period_s
+        self._publish(self._key, self._msg.from_state_vector(s.t_s, s.x18, s.tension_n, s.taut))
+
+    def close(self) -> None:
+        pass

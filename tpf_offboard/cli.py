@@ -73,6 +73,15 @@ def _build_parser() -> argparse.ArgumentParser:
     ip.add_argument("mission", help="mission YAML file")
     ip.add_argument("--state", required=True, metavar="FILE.json", help='{"x": [20 numbers]}')
 
+    pl = sub.add_parser("plot", help="write the paper's figures (PNG) from a flight log",
+                        description="Read an MCAP flight log and write PNG figures like the "
+                        "paper's: the 3D path with payload and vehicle (Fig. 3, 6), eta and mu "
+                        "over time (Fig. 4), path error in the xy plane and in z (Fig. 7), "
+                        "thrust and torques against their limits (Fig. 8).")
+    pl.add_argument("log", help="MCAP flight log (tpf-offboard --log)")
+    pl.add_argument("--out", metavar="DIR", help="output folder (default: beside the log, "
+                    "<log name>-plots/)")
+
     cp = sub.add_parser("check", help="validate a mission and check its path assumptions",
                         description="Validate the mission schema and check Assumption 2 and "
                         "Lemma IV.4 at sampled points of the path.")
@@ -188,6 +197,22 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from tpf_offboard.plots import plot_log
+
+    log = FsPath(args.log)
+    if not log.is_file():
+        raise UsageError(f"{args.log}: no such flight log")
+    out = FsPath(args.out) if args.out else log.with_name(log.stem + "-plots")
+    try:
+        files = plot_log(log, out)
+    except (ValueError, KeyError, OSError) as exc:
+        raise UsageError(f"{args.log}: cannot plot: {exc}") from None
+    for f in files:
+        print(f)
+    return EXIT_OK
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     try:
         mission = load_mission(args.mission, check_path=False)
@@ -207,7 +232,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-SUBCOMMANDS = ("simulate", "inspect", "check")
+SUBCOMMANDS = ("simulate", "inspect", "check", "plot")
 
 
 def _fly_parser() -> argparse.ArgumentParser:
@@ -245,7 +270,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK
     parser = _build_parser()
     args = parser.parse_args(argv)
-    handlers = {"simulate": cmd_simulate, "inspect": cmd_inspect, "check": cmd_check}
+    handlers = {"simulate": cmd_simulate, "inspect": cmd_inspect, "check": cmd_check,
+                "plot": cmd_plot}
     if args.command is None:
         parser.print_help()
         return EXIT_USAGE

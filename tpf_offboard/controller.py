@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -193,6 +194,11 @@ class TransverseController:
     integral: bool = False
     integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
     dt_s: float = 0.005
+    #: how :meth:`step` evaluates the law: "compiled" (the whole law as C, see
+    #: :mod:`tpf_offboard.control_law`), "casadi" (the same Function on casadi's virtual
+    #: machine), "numpy" (coordinates from casadi, the rest in numpy), or "auto" (compiled where
+    #: a C compiler is available, else numpy with a logged warning)
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         self.transverse = build_transverse_function(self.path, self.params)
@@ -214,6 +220,7 @@ class TransverseController:
             self._ki = np.zeros(2)
             self._k_xi, self._k_zeta = chain_gains(self.poles.xi), chain_gains(self.poles.zeta)
         self.counters = SaturationCounters()
+        self._law = _make_law(self)
         self.reset()
 
     def reset(self, thrust_n: float | None = None) -> None:
@@ -287,6 +294,8 @@ class TransverseController:
                 f"|roll| or |pitch| = {math.degrees(tilt):.1f} deg exceeds "
                 f"{math.degrees(g.max_tilt_rad):.1f} deg (Euler singularity at 90 deg)"
             )
+        if self._law is not None:
+            return self._step_law(x)
         c = self.coordinates(x)
         cond = c.condition
         if not math.isfinite(cond) or cond > g.max_condition:
@@ -309,6 +318,51 @@ class TransverseController:
         if not np.all(np.isfinite(u)):
             raise ControllerRefusal("feedback (18) produced a non-finite input")
         return self._apply(u, c)
+
+    def _step_law(self, x: np.ndarray) -> Command:
+        """:meth:`step` after the state guards, through the one-Function law."""
+        from tpf_offboard import control_law as L
+
+        law = self._law
+        assert law is not None
+        buf = law.inputs[0]
+        buf[L.P_X] = x
+        buf[L.P_T] = self.t_s
+        buf[L.P_INTEGRATORS] = self.integrators
+        if self._transitions is None:
+            law.call()
+            self._check_condition(law.outputs[0], L)
+            self._transitions = self._plan(_law_coordinates(law.outputs[0].copy(), L))
+            buf[L.P_TRANSITIONS] = np.concatenate([L.transition_params(tr)
+                                                   for tr in self._transitions])
+        law.call()
+        y = law.outputs[0].copy()
+        c = self._check_condition(y, L)
+        if not np.all(np.isfinite(y[L.Y_U])):
+            raise ControllerRefusal("feedback (18) produced a non-finite input")
+        self.counters.steps += 1
+        sat_torque, sat_thrust = bool(y[L.Y_SAT_TORQUE]), bool(y[L.Y_SAT_THRUST])
+        z2 = float(self.z[1])
+        self.z = y[L.Y_Z]
+        self._e1 = y[L.Y_E1]
+        self.integrators += self.dt_s * self._e1
+        self.t_s += self.dt_s
+        self.counters.torque += sat_torque
+        self.counters.thrust += sat_thrust
+        return Command(thrust_n=float(y[L.Y_THRUST]), torque_nm=y[L.Y_TORQUE],
+                       thrust_rate_n_s=z2, u_d=float(y[L.Y_U][3]),
+                       saturated=sat_torque or sat_thrust, coords=c)
+
+    def _check_condition(self, y: np.ndarray, L: Any) -> Coordinates:
+        c = _law_coordinates(y, L)
+        if not float(y[L.Y_COND_BOUND]) <= self.guards.max_condition:
+            cond = c.condition  # the bound is loose: the exact 2-norm condition number decides
+            if not math.isfinite(cond) or cond > self.guards.max_condition:
+                raise ControllerRefusal(
+                    f"decoupling matrix D is near singular (condition number {cond:.3g} > "
+                    f"{self.guards.max_condition:.3g})"
+                )
+        return c
 
     def _apply(self, u: np.ndarray, c: Coordinates) -> Command:
         p, dt = self.params, self.dt_s
@@ -339,3 +393,24 @@ class TransverseController:
             saturated=sat_torque or sat_thrust,
             coords=c,
         )
+
+
+def _law_coordinates(y: np.ndarray, L: Any) -> Coordinates:
+    return Coordinates(xi=y[L.Y_XI], zeta=y[L.Y_ZETA], eta=y[L.Y_ETA], mu=y[L.Y_MU],
+                       lf_r=y[L.Y_LF_R], decoupling=y[L.Y_D].reshape(4, 4, order="F"))
+
+
+def _make_law(ctrl: TransverseController) -> Any:
+    """The law evaluator of ``ctrl.backend`` (None: the numpy path)."""
+    if ctrl.backend == "numpy":
+        return None
+    if ctrl.backend not in ("auto", "compiled", "casadi"):
+        raise ValueError(f"backend {ctrl.backend!r}: expected auto, compiled, casadi or numpy")
+    from tpf_offboard import compiled, control_law
+
+    fn = control_law.build_control_law(ctrl)
+    if ctrl.backend == "casadi":
+        return control_law.VMFunction(fn)
+    if ctrl.backend == "compiled":
+        return compiled.CompiledFunction(fn)
+    return compiled.try_compile(fn, "control law")

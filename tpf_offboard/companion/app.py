@@ -4,17 +4,24 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
+from tpf_offboard.companion.outputs import FlightOutputs, Sink, mission_message
 from tpf_offboard.companion.phases import EXIT_LINK, EXIT_USAGE
 from tpf_offboard.companion.runner import Companion, CompanionOptions
 from tpf_offboard.companion.vehicle import COMPANION_COMPONENT, VehicleLink
+from tpf_offboard.flightlog import FlightLogWriter
 from tpf_offboard.mavlink.transport import LinkError, open_link, parse_url
 from tpf_offboard.mission import MissionError, load_mission
+from tpf_offboard.telemetry import keys
+from tpf_offboard.telemetry.schemas import TruthMsg
+from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, TelemetrySubscriber, ZenohConfig
 
 
 def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
@@ -35,8 +42,22 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
                     help="step on the SITL plant's lockstep markers (TIMESYNC) instead of a "
                     "wall-clock timer")
     ap.add_argument("--summary-json", metavar="FILE", help="write the flight summary as JSON")
-    ap.add_argument("--log", metavar="FILE", help="flight log (MCAP)")
+    ap.add_argument("--log", metavar="FILE",
+                    help="flight log (MCAP; default logs/<mission>-<UTC time>.mcap); written as "
+                    "the flight goes, flushed twice a second")
+    ap.add_argument("--no-log", action="store_true", help="no flight log")
     ap.add_argument("--quiet", action="store_true", help="no live status line")
+    z = ap.add_argument_group("telemetry fan-out (Zenoh)")
+    z.add_argument("--vehicle", default="v1", metavar="NAME",
+                   help="vehicle name in the key expressions tpf/<NAME>/... (default v1)")
+    z.add_argument("--no-zenoh", action="store_true", help="do not publish telemetry")
+    z.add_argument("--zenoh-config", metavar="FILE", type=Path,
+                   help="Zenoh JSON5 configuration (routers, clients, TLS, access control); "
+                   "default: a peer listening on tcp/127.0.0.1:7447, scouting off")
+    z.add_argument("--zenoh-connect", metavar="ENDPOINT", action="append", default=[],
+                   help="also connect to this Zenoh endpoint (repeatable)")
+    z.add_argument("--zenoh-listen", metavar="ENDPOINT", action="append", default=[],
+                   help="listen on this Zenoh endpoint instead of the default (repeatable)")
 
 
 def _jsonable(v: Any) -> Any:
@@ -65,16 +86,68 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     opts = CompanionOptions(mode=args.mode, lockstep=args.lockstep, target_system=args.system,
                             payload_system=args.payload_system, status_line=not args.quiet)
     try:
-        async with open_link(args.connect, source_system=args.source_system,
-                             source_component=COMPANION_COMPONENT) as link:
+        keys.check_vehicle(args.vehicle)
+    except ValueError as exc:
+        print(f"tpf-offboard: error: --vehicle: {exc}", file=sys.stderr)
+        return EXIT_USAGE, None
+    raw_yaml = await asyncio.to_thread(Path(args.mission).read_text, encoding="utf-8")
+    try:
+        async with contextlib.AsyncExitStack() as stack:
+            sinks: list[Sink] = []
+            drop_sources: list[object] = []
+            log_path = None if args.no_log else Path(args.log) if args.log else Path(
+                "logs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}.mcap"
+            if log_path is not None:
+                await asyncio.to_thread(log_path.parent.mkdir, parents=True, exist_ok=True)
+                log = await stack.enter_async_context(FlightLogWriter(
+                    log_path, vehicle=args.vehicle, metadata={"mission": mission.name,
+                                                              "mode": args.mode}))
+                sinks.append(log.write)
+                print(f"tpf-offboard: flight log {log_path}", file=sys.stderr)
+            if not args.no_zenoh:
+                zc = (ZenohConfig.from_file(args.zenoh_config) if args.zenoh_config
+                      else ZenohConfig.hub())
+                zc = zc.with_endpoints(connect=args.zenoh_connect, listen=args.zenoh_listen)
+                pub = await stack.enter_async_context(TelemetryPublisher(args.vehicle, zc))
+                sinks.append(pub.publish)
+                drop_sources.append(pub)
+                print(f"tpf-offboard: telemetry on tpf/{args.vehicle}/** ({zc.describe()})",
+                      file=sys.stderr)
+                if log_path is not None:
+                    # in SITL the plant publishes its truth: keep it in the log beside the rest
+                    sub = await stack.enter_async_context(TelemetrySubscriber(
+                        ZenohConfig.viewer(connect=tuple(zc.listen) or ("tcp/127.0.0.1:7447",)),
+                        key_exprs=(keys.key(args.vehicle, keys.TRUTH),), liveliness=None))
+                    stack.push_async_callback(_cancel, asyncio.get_running_loop().create_task(
+                        _record_truth(sub, log)))
+            outputs = FlightOutputs(args.vehicle, sinks, drop_sources)
+            outputs.emit(keys.MISSION, mission_message(mission, raw_yaml))
+            link = await stack.enter_async_context(open_link(
+                args.connect, source_system=args.source_system,
+                source_component=COMPANION_COMPONENT))
             vehicle = VehicleLink(link, args.system, 1, args.payload_system)
-            companion = Companion(mission, vehicle, opts)
+            companion = Companion(mission, vehicle, opts, on_event=outputs.on_event,
+                                  on_step=outputs.on_step)
             status = await companion.run()
+            summary = _jsonable(companion.summary())
+            summary["log"] = str(log_path) if log_path is not None else None
     except OSError as exc:
         print(f"tpf-offboard: error: cannot open {args.connect}: {exc.strerror or exc}",
               file=sys.stderr)
         return EXIT_LINK, None
-    return status, _jsonable(companion.summary())
+    return status, summary
+
+
+async def _record_truth(sub: TelemetrySubscriber, log: FlightLogWriter) -> None:
+    async for r in sub:
+        if r.kind == "put" and r.schema == TruthMsg.SCHEMA:
+            log.write(keys.TRUTH, TruthMsg.from_json(r.payload))
+
+
+async def _cancel(task: asyncio.Task[None]) -> None:
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
 
 
 def _print_summary(s: dict[str, Any]) -> None:
@@ -92,6 +165,8 @@ def fly_main(args: argparse.Namespace) -> int:
     status, summary = asyncio.run(_fly(args))
     if summary is not None:
         _print_summary(summary)
+        if summary.get("log"):
+            print(f"flight log: {summary['log']}  (figures: tpf-offboard plot {summary['log']})")
         if args.summary_json:
             Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
     return status

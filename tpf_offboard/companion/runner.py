@@ -78,11 +78,15 @@ class Event:
 class LoopTiming:
     """Wall-clock periods between control steps [s] and the step's own duration."""
 
+    period_s: float = 0.005
     periods: list[float] = field(default_factory=list)
     compute: list[float] = field(default_factory=list)
+    overruns: int = 0  # steps whose computation took longer than the period
     _last: float | None = None
 
     def mark(self, start: float, end: float) -> None:
+        if end - start > self.period_s:
+            self.overruns += 1
         if self._last is not None:
             self.periods.append(start - self._last)
         self._last = start
@@ -141,7 +145,7 @@ class Companion:
         self.on_step = on_step
         self.failsafe_reason: str | None = None
         self.exit_status: int | None = None
-        self.timing = LoopTiming()
+        self.timing = LoopTiming(period_s=self.dt_s)
         self.t_s = 0.0
         self.last_estimate: StateEstimate | None = None
         self.last_command: dict[str, Any] = {}
@@ -149,6 +153,8 @@ class Companion:
         self._follow_start_s: float | None = None
         self._follow_start_dist = 0.0
         self.last_transverse: Any = None
+        self.last_transverse_t_s = -1.0
+        self.cross_track_m = math.nan
         self._along_start: float | None = None
         self._along_travel = 0.0
         self._along_last: float | None = None
@@ -255,6 +261,7 @@ class Companion:
         est = self.estimator.estimate(t_s)
         self.last_estimate = est
         thrust, rate, torque = 0.0, np.zeros(3), np.zeros(3)
+        saturated = False
         if self.phase not in (Phase.FAILSAFE, Phase.DONE, Phase.LAND):
             self._checks(est)
         if est is not None and self.phase in (Phase.TAKEOFF, Phase.LIFT, Phase.DAMP,
@@ -262,20 +269,21 @@ class Companion:
             thrust, rate = self._position_step(est)
             torque = self._rate_to_torque(est, rate)
         elif est is not None and self.phase is Phase.FOLLOW:
-            thrust, torque, rate = self._follow_step(est)
+            thrust, torque, rate, saturated = self._follow_step(est)
         elif est is not None and self.phase is Phase.FAILSAFE and self.vehicle.status.mode is \
                 FlightMode.OFFBOARD:
             # until the autopilot has taken over: hold position ourselves
             self.position.hold(est.x[S.QUAD_POS], est.x[S.YAW])
             thrust, rate = self._position_step(est)
             torque = self._rate_to_torque(est, rate)
-        self._send(t_s, thrust, rate, torque)
+        self._send(t_s, thrust, rate, torque, saturated)
         if self.on_step is not None:
             self.on_step(self, t_s)
         self._changed.set()
         self.timing.mark(start, time.perf_counter())
 
-    def _send(self, t_s: float, thrust_n: float, rate: np.ndarray, torque: np.ndarray) -> None:
+    def _send(self, t_s: float, thrust_n: float, rate: np.ndarray, torque: np.ndarray,
+              saturated: bool) -> None:
         p = self.params
         thrust_n = float(np.clip(np.nan_to_num(thrust_n), 0.0, p.max_thrust_n))
         rate = np.clip(np.nan_to_num(rate), -6.0, 6.0)
@@ -288,7 +296,8 @@ class Companion:
         self.estimator.add(InputSample(t_s, thrust_n, (float(torque[0]), float(torque[1]),
                                                       float(torque[2]))))
         self.last_command = {"t_s": t_s, "thrust_n": thrust_n, "rate_flu_rad_s": rate,
-                             "torque_nm": torque, "thrust_norm": thrust_norm}
+                             "torque_nm": torque, "thrust_norm": thrust_norm,
+                             "saturated": saturated}
 
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
         """Torque that the vehicle's rate loop would apply (what the plant applies in torque
@@ -302,16 +311,20 @@ class Companion:
         cmd = self.position.update(est.x, self.dt_s)
         return cmd.thrust_n, cmd.rate_sp_flu_rad_s
 
-    def _follow_step(self, est: StateEstimate) -> tuple[float, np.ndarray, np.ndarray]:
+    def _follow_step(
+        self, est: StateEstimate
+    ) -> tuple[float, np.ndarray, np.ndarray, bool]:
         try:
             cmd = self.controller.step(est.x)
         except ControllerRefusal as exc:
             self.fail(f"controller refused: {exc}")
-            return 0.0, np.zeros(3), np.zeros(3)
+            return 0.0, np.zeros(3), np.zeros(3), False
         rate = self.torque_to_rate(est.x[S.RATE], cmd.torque_nm)
         self.metrics.add(self.t_s, est.x, cmd.thrust_n, cmd.torque_nm, cmd.saturated)
+        self.cross_track_m = self.metrics.cross[-1]
         self.last_transverse = cmd.coords
-        return cmd.thrust_n, cmd.torque_nm, rate
+        self.last_transverse_t_s = self.t_s
+        return cmd.thrust_n, cmd.torque_nm, rate, cmd.saturated
 
     # --- phase logic ----------------------------------------------------------------
 
@@ -349,7 +362,8 @@ class Companion:
                       f"{f.max_payload_age_s} s)")
             return
         if ph is Phase.FOLLOW:
-            d = self.distance(x[S.LOAD_POS])
+            d = self.cross_track_m if math.isfinite(self.cross_track_m) else \
+                self.distance(x[S.LOAD_POS])
             limit = max(f.max_cross_track_m, self._follow_start_dist + 0.2)
             if d > limit:
                 self.fail(f"payload {d:.2f} m from the path (limit {limit:.2f} m)")
@@ -612,6 +626,19 @@ class Companion:
         self.event("exit", f"status {status}" + (f": {self.failsafe_reason}"
                                                  if self.failsafe_reason else ""))
         return status
+
+    def counters(self) -> dict[str, int]:
+        """Counters for the status message: rejections, saturation, link, estimator."""
+        out: dict[str, int] = {"steps": self.steps,
+                               "saturated_thrust": self.controller.counters.thrust,
+                               "saturated_torque": self.controller.counters.torque,
+                               "setpoints_sent": self.vehicle.stats.setpoints_sent,
+                               "other_system": self.vehicle.stats.other_system}
+        out.update({f"link_{k}": v for k, v in self.vehicle.link.counters.as_dict().items()})
+        out.update({f"estimator_{k}": int(v) for k, v in
+                    dataclasses.asdict(self.estimator.counters).items()})
+        out["adapter_rejected"] = sum(self.adapter.counters.rejected.values())
+        return out
 
     def summary(self) -> dict[str, Any]:
         s: dict[str, Any] = dict(self.metrics.summary() if self.metrics.t else

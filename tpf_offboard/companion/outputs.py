@@ -1,0 +1,104 @@
+"""The companion's outputs besides MAVLink: Zenoh telemetry and the MCAP flight log.
+
+Both sinks take the same messages (:mod:`tpf_offboard.telemetry.schemas`); both are optional and
+neither can delay the control step: the publisher drops its oldest sample when its queue is
+full, the log writer only queues (its thread writes and flushes at least twice a second).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, TypeAlias
+
+import numpy as np
+
+from tpf_offboard import state as S
+from tpf_offboard.telemetry import keys
+from tpf_offboard.telemetry.schemas import (
+    EventMsg,
+    MissionMsg,
+    SetpointMsg,
+    StateMsg,
+    StatusMsg,
+    TelemetryMsg,
+    TransverseMsg,
+)
+
+if TYPE_CHECKING:
+    from tpf_offboard.companion.runner import Companion, Event
+    from tpf_offboard.mission import Mission
+
+#: status messages per second
+STATUS_RATE_HZ = 4.0
+
+
+#: a publisher's or a log's write: one message for one key suffix, never blocking
+Sink: TypeAlias = Callable[[str, TelemetryMsg], None]
+
+
+def mission_message(mission: Mission, raw_yaml: str) -> MissionMsg:
+    pts = mission.path.sample(300)
+    return MissionMsg(
+        name=mission.name,
+        path_points_m=tuple((float(p[0]), float(p[1]), float(p[2])) for p in pts),
+        max_thrust_n=mission.vehicle.max_thrust_n,
+        max_torque_nm=mission.vehicle.max_torque_nm,
+        cable_length_m=mission.vehicle.cable_length_m,
+        raw=raw_yaml,
+    )
+
+
+class FlightOutputs:
+    """Turns the companion's steps and events into telemetry messages for every sink."""
+
+    def __init__(self, vehicle: str, sinks: list[Sink], drops: list[object] | None = None) -> None:
+        self.vehicle = vehicle
+        self.sinks = sinks
+        self._last_status_s = -math.inf
+        self._drop_sources = drops or []
+
+    def emit(self, suffix: str, msg: TelemetryMsg) -> None:
+        for sink in self.sinks:
+            sink(suffix, msg)
+
+    def on_event(self, ev: Event) -> None:
+        self.emit(keys.EVENT, EventMsg(ev.t_s, ev.kind, ev.text))
+
+    def on_step(self, c: Companion, t_s: float) -> None:
+        est = c.last_estimate
+        if est is not None:
+            std = math.sqrt(max(float(np.max(np.diag(est.covariance)[S.LOAD_POS])), 0.0))
+            self.emit(keys.STATE, StateMsg.from_state_vector(t_s, est.x, est.tension_n, std))
+        cmd = c.last_command
+        if cmd:
+            p = c.params
+            self.emit(keys.SETPOINT, SetpointMsg(
+                t_s=t_s, mode=c.opts.mode, thrust_n=cmd["thrust_n"],
+                thrust_norm=cmd["thrust_norm"], torque_nm=_v3(cmd["torque_nm"]),
+                rate_flu_rad_s=_v3(cmd["rate_flu_rad_s"]), saturated=bool(cmd["saturated"]),
+                max_thrust_n=p.max_thrust_n, max_torque_nm=p.max_torque_nm))
+        co = c.last_transverse
+        if co is not None and c.last_transverse_t_s == t_s and est is not None:
+            self.emit(keys.TRANSVERSE, TransverseMsg(
+                t_s=t_s, xi=_v6(co.xi), zeta=_v6(co.zeta), eta=_v6(co.eta),
+                mu=(float(co.mu[0]), float(co.mu[1])), cross_track_m=c.cross_track_m,
+                along_speed=float(co.eta[1]), condition=co.condition))
+        if t_s - self._last_status_s >= 1.0 / STATUS_RATE_HZ:
+            self._last_status_s = t_s
+            tm = c.timing.summary()
+            drops = sum(int(getattr(d, "drops", 0)) for d in self._drop_sources)
+            self.emit(keys.STATUS, StatusMsg(
+                t_s=t_s, vehicle=self.vehicle, phase=c.phase.value,
+                failsafe=c.failsafe_reason, counters=c.counters(),
+                loop={"period_p50_ms": tm["period_p50_ms"], "period_p99_ms": tm["period_p99_ms"],
+                      "period_max_ms": tm["period_max_ms"], "overruns": float(c.timing.overruns)},
+                drops=drops))
+
+
+def _v3(a: np.ndarray) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def _v6(a: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]), float(a[3]), float(a[4]), float(a[5]))

@@ -1,0 +1,233 @@
+"""casadi Functions as compiled C, called through ctypes with preallocated buffers.
+
+casadi's own Python call of a small Function costs about 15-20 us, almost all of it argument
+conversion (numpy -> DM -> numpy); the generated C of the same Function runs in about 1 us. This
+module generates C for a Function (outputs densified), compiles it with the system C compiler
+into a shared library cached by the SHA-256 of the generated source and the compiler command, and
+loads it with ctypes. A call copies the inputs into preallocated float64 buffers, calls the
+``casadi_f0``-style entry ``int f(const double** arg, double** res, long long* iw, double* w,
+int mem)`` with prebuilt pointer arrays, and returns the preallocated output buffers.
+
+Environment:
+
+* ``TPF_NO_COMPILE=1``: never compile (callers fall back to casadi's virtual machine);
+* ``CC``: the C compiler (default ``gcc``, else ``cc``);
+* ``TPF_CACHE_DIR``: where the libraries go (default ``$XDG_CACHE_HOME/tpf-offboard`` or
+  ``~/.cache/tpf-offboard``).
+
+Compilation is safe under concurrency (Monte Carlo workers): each process compiles into a
+temporary name and renames it into place atomically.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import hashlib
+import logging
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: flags: optimised, position independent, no FMA contraction (so that the results equal
+#: casadi's virtual machine to rounding: same operations in the same order)
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+
+
+class CompilerUnavailable(RuntimeError):
+    """No usable C compiler (or compilation disabled, or it failed); the message says which."""
+
+
+def cache_dir() -> Path:
+    """Directory of the compiled libraries (created on demand)."""
+    env = os.environ.get("TPF_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg else Path.home() / ".cache"
+    return base / "tpf-offboard"
+
+
+def find_compiler() -> str | None:
+    """Path of the C compiler to use, or None (none found, or ``TPF_NO_COMPILE`` set)."""
+    if os.environ.get("TPF_NO_COMPILE", "") not in ("", "0"):
+        return None
+    cc = os.environ.get("CC")
+    candidates = [cc] if cc else ["gcc", "cc"]
+    for c in candidates:
+        exe = shutil.which(shlex.split(c)[0]) if c else None
+        if exe is not None:
+            return exe
+    return None
+
+
+def dense_function(f: ca.Function, name: str | None = None) -> ca.Function:
+    """The same map with dense outputs (generated C writes nonzeros only). SX Functions only;
+    inputs must already be dense."""
+    for i in range(f.n_in()):
+        if not f.sparsity_in(i).is_dense():
+            raise ValueError(f"{f.name()}: input {f.name_in(i)} is sparse")
+    args = f.sx_in()
+    outs = f.call(args)
+    return ca.Function(name or f.name(), args, [ca.densify(o) for o in outs],
+                       f.name_in(), f.name_out(), {"cse": True})
+
+
+def generate_source(f: ca.Function) -> str:
+    """C source of ``f`` (casadi's code generator, no main, no MEX)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False, "with_mem": False,
+                                                 "casadi_int": "long long",
+                                                 "casadi_real": "double"})
+        cg.add(f)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            cg.generate()
+        finally:
+            os.chdir(cwd)
+        return (Path(tmp) / f"{f.name()}.c").read_text()
+
+
+def build_library(source: str, stem: str, cc: str | None = None) -> Path:
+    """Compile ``source`` to a shared library in :func:`cache_dir` (reused when the source and
+    the compiler command are unchanged); returns its path. Raises :class:`CompilerUnavailable`."""
+    cc = cc or find_compiler()
+    if cc is None:
+        raise CompilerUnavailable("no C compiler (TPF_NO_COMPILE set, or neither $CC nor gcc/cc "
+                                  "found)")
+    flags = list(CFLAGS)
+    key = hashlib.sha256("\0".join([source, cc, *flags]).encode()).hexdigest()[:24]
+    out_dir = cache_dir()
+    lib = out_dir / f"{stem}-{key}.so"
+    if lib.exists():
+        return lib
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd, tmp_c = tempfile.mkstemp(suffix=".c", prefix=f"{stem}-", dir=out_dir)
+    tmp_so = tmp_c[:-2] + ".so"
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(source)
+        try:
+            proc = subprocess.run([cc, *flags, "-o", tmp_so, tmp_c, "-lm"],
+                                  capture_output=True, text=True, timeout=300)
+        except OSError as exc:
+            raise CompilerUnavailable(f"cannot run {cc}: {exc}") from exc
+        if proc.returncode != 0:
+            raise CompilerUnavailable(f"{cc} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        os.replace(tmp_so, lib)
+    finally:
+        for p in (tmp_c, tmp_so):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(p)
+    return lib
+
+
+@dataclass(frozen=True)
+class Signature:
+    """Shapes of a Function's inputs and outputs (rows, columns)."""
+
+    name: str
+    inputs: tuple[tuple[int, int], ...]
+    outputs: tuple[tuple[int, int], ...]
+
+
+class CompiledFunction:
+    """A compiled casadi Function. ``f(*inputs)`` returns the outputs as numpy arrays of the
+    Function's shapes (a column vector comes back 1-D); the arrays are the preallocated output
+    buffers, overwritten by the next call: copy what you keep.
+
+    For the lowest overhead write into :attr:`inputs` yourself and call :meth:`call`.
+    """
+
+    def __init__(self, f: ca.Function, cc: str | None = None) -> None:
+        fd = dense_function(f)
+        self.signature = Signature(
+            fd.name(),
+            tuple((fd.size1_in(i), fd.size2_in(i)) for i in range(fd.n_in())),
+            tuple((fd.size1_out(i), fd.size2_out(i)) for i in range(fd.n_out())),
+        )
+        self.source = generate_source(fd)
+        self.library_path = build_library(self.source, fd.name(), cc)
+        self._lib = ctypes.CDLL(str(self.library_path))
+        entry = getattr(self._lib, fd.name())
+        entry.restype = ctypes.c_int
+        entry.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self._entry = entry
+        # Fortran order: casadi stores column-major
+        self._inputs = [np.zeros(s, order="F") for s in self.signature.inputs]
+        self._outputs = [np.zeros(s, order="F") for s in self.signature.outputs]
+        #: input buffers (a column vector as 1-D), written before :meth:`call`
+        self.inputs = [_vector_view(a) for a in self._inputs]
+        #: output buffers (a column vector as 1-D), overwritten by each call
+        self.outputs = [_vector_view(o) for o in self._outputs]
+        self._flat_in = [a.reshape(-1, order="F") for a in self._inputs]
+        n_arg, n_res = max(fd.sz_arg(), 1), max(fd.sz_res(), 1)
+        self._arg = (ctypes.c_void_p * n_arg)(*[a.ctypes.data for a in self._inputs])
+        self._res = (ctypes.c_void_p * n_res)(*[o.ctypes.data for o in self._outputs])
+        self._iw = np.zeros(max(fd.sz_iw(), 1), dtype=np.int64)
+        self._w = np.zeros(max(fd.sz_w(), 1))
+        self._args = (ctypes.cast(self._arg, ctypes.c_void_p), ctypes.cast(self._res,
+                      ctypes.c_void_p), ctypes.c_void_p(self._iw.ctypes.data),
+                      ctypes.c_void_p(self._w.ctypes.data), 0)
+
+    def call(self) -> None:
+        """Evaluate on the current contents of :attr:`inputs` into :attr:`outputs`."""
+        if self._entry(*self._args) != 0:
+            raise RuntimeError(f"{self.signature.name}: evaluation failed")
+
+    def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
+        for buf, a in zip(self._flat_in, args, strict=True):
+            buf[:] = np.ravel(a, order="F")
+        self.call()
+        return self.outputs
+
+
+def _vector_view(a: np.ndarray) -> np.ndarray:
+    """A 1x1 buffer as 0-d, a column vector as 1-D, a matrix as it is (views)."""
+    if a.shape == (1, 1):
+        return a.reshape(())
+    return a.reshape(-1, order="F") if a.shape[1] == 1 else a
+
+
+class CopyingCall:
+    """A drop-in for calling a casadi Function numerically: ``f(*args)`` returns fresh arrays
+    (one output: the array; several: a list), computed by the compiled ``cf``."""
+
+    def __init__(self, cf: CompiledFunction) -> None:
+        self._cf = cf
+        self._single = len(cf.outputs) == 1
+
+    def __call__(self, *args: np.ndarray | float) -> Any:
+        outs = self._cf(*args)
+        if self._single:
+            return outs[0].copy()
+        return [o.copy() for o in outs]
+
+
+def fast_call(f: ca.Function, what: str) -> Any:
+    """``f`` itself where it cannot be compiled (with a logged warning), else a
+    :class:`CopyingCall` of its compiled C: same call, same results, 5-10x cheaper."""
+    cf = try_compile(f, what)
+    return f if cf is None else CopyingCall(cf)
+
+
+def try_compile(f: ca.Function, what: str) -> CompiledFunction | None:
+    """:class:`CompiledFunction` of ``f``, or None with a logged warning where it cannot be
+    compiled (the caller then uses casadi's virtual machine)."""
+    try:
+        return CompiledFunction(f)
+    except CompilerUnavailable as exc:
+        log.warning("%s: not compiled, falling back to casadi's virtual machine (slower): %s",
+                    what, exc)
+        return None

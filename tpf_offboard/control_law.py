@@ -1,0 +1,196 @@
+"""The whole control step of :class:`~tpf_offboard.controller.TransverseController` as one casadi
+Function, for compiling to C (:mod:`tpf_offboard.compiled`).
+
+``law(p[N_IN]) -> y[N_OUT]`` evaluates, for one configuration of the controller (path, design
+parameters, reference mode and heading, gains, limits, ``dt_s`` baked in as constants):
+
+* the transverse coordinates (17) and the terms of the feedback (18) (the same expressions as
+  :func:`~tpf_offboard.controller.build_transverse_function`);
+* the shaped references of the three :class:`~tpf_offboard.shaping.Transition` (their Horner
+  polynomials and derivatives at the controller time);
+* the linear controllers (20)-(22) with the optional integral action;
+* ``u = D^-1 (v - L_f^r alpha)`` by casadi's ``solve``, and ``D^-1`` for a cheap bound of the
+  condition number (``4 cond_1(D) >= cond_2(D)``, so the SVD is only needed near the guard);
+* the saturation and the dynamic extension's integration of :meth:`TransverseController._apply`.
+
+The layouts of ``p`` and ``y`` are the ``P_*`` and ``Y_*`` slices below. Everything stays
+numerically the same as the controller's numpy path to rounding (same operations, same order
+where it matters); ``tests/test_compiled.py`` checks both.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, Final
+
+import casadi as ca
+import numpy as np
+
+from tpf_offboard import state as S
+from tpf_offboard.shaping import ORDER, Transition
+
+if TYPE_CHECKING:
+    from tpf_offboard.controller import TransverseController
+
+N_COEFFS: Final = 2 * ORDER + 2  # degree-13 transition polynomials
+#: per transition: coefficients, t0 [s], duration [s], start, end, constant flag
+N_TRANSITION: Final = N_COEFFS + 5
+
+P_X: Final = slice(0, 20)  # x18 + (z1 [N], z2 [N/s])
+P_T: Final = 20  # controller time [s]
+P_INTEGRATORS: Final = slice(21, 23)
+P_TRANSITIONS: Final = slice(23, 23 + 3 * N_TRANSITION)  # xi, zeta, eta
+N_IN: Final = 23 + 3 * N_TRANSITION
+
+Y_XI: Final = slice(0, 6)
+Y_ZETA: Final = slice(6, 12)
+Y_ETA: Final = slice(12, 18)
+Y_MU: Final = slice(18, 20)
+Y_LF_R: Final = slice(20, 24)
+Y_D: Final = slice(24, 40)  # column-major 4x4
+Y_U: Final = slice(40, 44)  # (tau1..3 [N m], u_d [N/s^2]) before saturation
+Y_TORQUE: Final = slice(44, 47)  # saturated [N m]
+Y_THRUST: Final = 47  # mean thrust over the period, clamped [N]
+Y_Z: Final = slice(48, 50)  # next (z1 [N], z2 [N/s])
+Y_SAT_TORQUE: Final = 50
+Y_SAT_THRUST: Final = 51
+Y_E1: Final = slice(52, 54)  # (xi1 - r, zeta1 - r) for the integrators [m]
+Y_COND_BOUND: Final = 54  # 4 cond_1(D) >= cond_2(D)
+N_OUT: Final = 55
+
+
+def _horner(c: Sequence[ca.SX], x: ca.SX) -> ca.SX:
+    """numpy.polynomial.polynomial.polyval's order of operations."""
+    acc = c[-1]
+    for ci in reversed(c[:-1]):
+        acc = ci + acc * x
+    return acc
+
+
+def _transition_at(q: ca.SX, t: ca.SX) -> list[ca.SX]:
+    """(r, r', ..., r^(6)) of :meth:`Transition.at` for the parameters ``q`` (see
+    :func:`transition_params`) at time ``t``."""
+    coeffs = [q[i] for i in range(N_COEFFS)]
+    t0, dur, start, end, const = (q[N_COEFFS + i] for i in range(5))
+    after = ca.fmax(const, t >= t0 + dur)
+    before = t < t0
+    tau = ca.fmax(t - t0, 0) / dur
+    out = []
+    c = coeffs
+    for k in range(ORDER + 1):
+        val = _horner(c, tau) / dur**k if k else _horner(c, tau)
+        at_end = end if k == 0 else 0
+        at_start = start if k == 0 else 0
+        out.append(ca.if_else(after, at_end, ca.if_else(before, at_start, val)))
+        c = [j * c[j] for j in range(1, len(c))]
+    return out
+
+
+def transition_params(tr: Transition) -> np.ndarray:
+    """The ``N_TRANSITION`` parameters of ``tr`` for :func:`build_control_law`."""
+    q = np.zeros(N_TRANSITION)
+    coeffs = getattr(tr, "_coeffs", None)
+    if coeffs is None:
+        q[N_COEFFS:] = (0.0, 1.0, tr.start, tr.end, 1.0)
+    else:
+        q[:N_COEFFS] = coeffs
+        q[N_COEFFS:] = (tr.t0_s, tr.duration_s, tr.start, tr.end, 0.0)
+    return q
+
+
+def _wrap(a: ca.SX, period: float) -> ca.SX:
+    """Python's ``(a + P/2) % P - P/2`` (floor modulo)."""
+    b = a + 0.5 * period
+    return b - period * ca.floor(b / period) - 0.5 * period
+
+
+def _dot(k: np.ndarray, e: Sequence[ca.SX]) -> ca.SX:
+    acc: ca.SX = 0
+    for ki, ei in zip(k, e, strict=True):
+        acc = acc + float(ki) * ei
+    return acc
+
+
+def _norm1(m: ca.SX) -> ca.SX:
+    """Largest absolute column sum."""
+    cols = [ca.sum1(ca.fabs(m[:, j])) for j in range(m.size2())]
+    out = cols[0]
+    for c in cols[1:]:
+        out = ca.fmax(out, c)
+    return out
+
+
+def build_control_law(ctrl: TransverseController) -> ca.Function:
+    """The casadi Function ``law(p) -> y`` of the controller's configuration (see module doc)."""
+    from tpf_offboard.controller import RefMode
+
+    p = ca.SX.sym("p", N_IN)
+    x = p[P_X]
+    t = p[P_T]
+    integ = p[P_INTEGRATORS]
+    out = ctrl.transverse(x)
+    xi, zeta, eta, mu, lf_r, D = out
+    trs = [p[P_TRANSITIONS.start + i * N_TRANSITION: P_TRANSITIONS.start + (i + 1) * N_TRANSITION]
+           for i in range(3)]
+    rx, rz, r = (_transition_at(q, t) for q in trs)
+    e1 = ca.vertcat(xi[0] - rx[0], zeta[0] - rz[0])
+    ki = ctrl._ki
+    v0 = rx[6] - _dot(ctrl._k_xi, [xi[i] - rx[i] for i in range(6)]) - float(ki[0]) * integ[0]
+    v1 = rz[6] - _dot(ctrl._k_zeta, [zeta[i] - rz[i] for i in range(6)]) \
+        - float(ki[1]) * integ[1]
+    mode = ctrl.reference.mode
+    ref: list[Any] = [0.0] * 6
+    if mode is RefMode.STOP:
+        ref[:], ff = r[:6], r[6]
+    elif mode is RefMode.SPEED:
+        ref[1:], ff = r[:5], r[5]
+    else:
+        ref[2:], ff = r[:4], r[4]
+    e = [eta[i] - ref[i] for i in range(6)]
+    if mode is RefMode.STOP and ctrl.path.along_period is not None:
+        e[0] = _wrap(e[0], ctrl.path.along_period)
+    v2 = ff - _dot(ctrl._k_eta, e)
+    mu_err = [_wrap(mu[0] - ctrl.reference.heading_rad, 2 * math.pi), mu[1]]
+    v3 = -_dot(ctrl._k_mu, mu_err)
+    v = ca.vertcat(v0, v1, v2, v3)
+    sol = ca.solve(D, ca.horzcat(v - lf_r, ca.SX.eye(4)))
+    u = sol[:, 0]
+    d_inv = sol[:, 1:]
+    cond_bound = 4.0 * _norm1(D) * _norm1(d_inv)
+    # _apply
+    par, dt = ctrl.params, ctrl.dt_s
+    tmax = par.max_torque_nm
+    torque = ca.fmin(ca.fmax(u[:3], -tmax), tmax)
+    sat_torque = ca.logic_or(ca.logic_or(torque[0] != u[0], torque[1] != u[1]),
+                             torque[2] != u[2])
+    ud = u[3]
+    z1, z2 = x[S.THRUST], x[S.THRUST_RATE]
+    thrust = z1 + z2 * dt / 2 + ud * dt * dt / 6
+    z1n = z1 + z2 * dt + ud * dt * dt / 2
+    z2n = z2 + ud * dt
+    lo, hi = ctrl.guards.min_thrust_n, par.max_thrust_n
+    sat_thrust = ca.logic_not(ca.logic_and(lo <= z1n, z1n <= hi))
+    z1n = ca.if_else(sat_thrust, ca.fmin(ca.fmax(z1n, lo), hi), z1n)
+    z2n = ca.if_else(sat_thrust, 0.0, z2n)
+    thrust = ca.fmin(ca.fmax(thrust, lo), hi)
+    y = ca.vertcat(xi, zeta, eta, mu, lf_r, ca.vec(D), u, torque, thrust, z1n, z2n,
+                   sat_torque, sat_thrust, e1, cond_bound)
+    assert y.numel() == N_OUT
+    return ca.Function("tpf_law", [p], [y], ["p"], ["y"], {"cse": True})
+
+
+class VMFunction:
+    """The interface of :class:`~tpf_offboard.compiled.CompiledFunction` (``inputs``,
+    ``outputs``, ``call()``) on casadi's virtual machine: the fallback and the benchmark's
+    reference."""
+
+    def __init__(self, f: ca.Function) -> None:
+        self._f = f
+        self.inputs = [np.zeros(f.size1_in(i) * f.size2_in(i)) for i in range(f.n_in())]
+        self.outputs = [np.zeros(f.size1_out(i) * f.size2_out(i)) for i in range(f.n_out())]
+
+    def call(self) -> None:
+        res = self._f.call(self.inputs)
+        for buf, r in zip(self.outputs, res, strict=True):
+            buf[:] = np.asarray(ca.densify(r)).ravel(order="F")
