@@ -4,9 +4,9 @@ e.g. the telemetry fan-out) and the truth-based summary."""
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Callable
 from typing import IO, Any, Protocol
 
 import numpy as np
