@@ -1,0 +1,415 @@
+"""SITL flights for tests: ``tpf-sim`` (the plant) and ``tpf-offboard`` (the companion) as two
+real processes on loopback UDP, optionally with the fault proxy (:mod:`tpf_offboard.faultproxy`)
+as a third process between them.
+
+Quick use::
+
+    r = fly(tmp_path, "circle", sim_args=["--seed", "1"], timeout=90)
+    assert r.companion_rc == 0 and r.truth["cross_track_rms_m"] < 0.01
+
+Control during the flight (kill, restart, watch the companion's log lines)::
+
+    with Flight(tmp_path, "tests/data/short_circle.yaml") as f:
+        f.start()
+        f.companion.wait_for(r"-> follow")          # the companion's phase line
+        f.companion.kill()                          # kill -9
+        r = f.finish(timeout=60)
+
+Every process is killed when the ``with`` block (or :func:`fly`) ends, pass or fail. The
+companion's stdout and stderr are one text (``companion_log``), the plant's likewise
+(``sim_log``). The truth summary (``truth``) and the companion's summary (``estimate``) are ``{}``
+when a process did not write one (killed).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSIONS = ROOT / "missions"
+DATA = Path(__file__).resolve().parent / "data"
+HOST = "127.0.0.1"
+BIN = Path(sys.executable).parent
+
+
+def _exe(name: str) -> list[str]:
+    p = BIN / name
+    if p.exists():
+        return [str(p)]
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"{name}: not installed (pip install -e '.[dev]')")
+    return [found]
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago (the kernel's pick)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((HOST, 0))
+        return int(s.getsockname()[1])
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for Zenoh endpoints)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((HOST, 0))
+        return int(s.getsockname()[1])
+
+
+def mission_path(mission: str | Path) -> Path:
+    """``"circle"`` -> missions/circle.yaml; ``"short_circle"`` -> tests/data/short_circle.yaml
+    if it exists there; otherwise the path itself."""
+    p = Path(mission)
+    if p.suffix in (".yaml", ".yml"):
+        return p if p.is_absolute() else (ROOT / p if not p.exists() else p.resolve())
+    for d in (DATA, MISSIONS):
+        if (d / f"{mission}.yaml").exists():
+            return d / f"{mission}.yaml"
+    raise FileNotFoundError(f"mission {mission!r}: not in {DATA} or {MISSIONS}")
+
+
+def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def write_mission(tmp_path: Path, mission: str | Path,
+                  overrides: Mapping[str, Any] | None = None, name: str = "mission.yaml") -> Path:
+    """A copy of ``mission`` in ``tmp_path`` with ``overrides`` merged in (nested mappings merge
+    key by key)."""
+    src = mission_path(mission)
+    dst = tmp_path / name
+    if overrides:
+        data = yaml.safe_load(src.read_text(encoding="utf-8"))
+        dst.write_text(yaml.safe_dump(_merge(data, overrides), sort_keys=False),
+                       encoding="utf-8")
+    else:
+        dst.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+    return dst
+
+
+class Proc:
+    """A child process whose merged stdout/stderr is collected line by line in a thread."""
+
+    def __init__(self, name: str, argv: Sequence[str], cwd: Path) -> None:
+        self.name = name
+        self.argv = list(argv)
+        self.started_wall_s = time.monotonic()
+        self.popen = subprocess.Popen(
+            self.argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, text=True, bufsize=1,
+        )
+        self._lines: list[tuple[float, str]] = []
+        self._cond = threading.Condition()
+        self._eof = False
+        self._reader = threading.Thread(target=self._read, name=f"{name}-output", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.popen.stdout is not None
+        for line in self.popen.stdout:
+            with self._cond:
+                self._lines.append((time.monotonic(), line))
+                self._cond.notify_all()
+        with self._cond:
+            self._eof = True
+            self._cond.notify_all()
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    @property
+    def text(self) -> str:
+        with self._cond:
+            return "".join(line for _, line in self._lines)
+
+    def tail(self, n: int = 40) -> str:
+        with self._cond:
+            return "".join(line for _, line in self._lines[-n:])
+
+    def wait_for(self, pattern: str, timeout: float = 60.0) -> re.Match[str]:
+        """The first output line matching the regex ``pattern`` (waits for it; fails with the
+        output's tail on timeout or when the process ends without it)."""
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        seen = 0
+        with self._cond:
+            while True:
+                for _, line in self._lines[seen:]:
+                    m = rx.search(line)
+                    if m:
+                        return m
+                seen = len(self._lines)
+                remaining = deadline - time.monotonic()
+                if self._eof or remaining <= 0:
+                    why = "ended" if self._eof else f"timed out after {timeout:g} s"
+                    raise AssertionError(f"{self.name} {why} before a line matching "
+                                         f"{pattern!r}:\n{''.join(x for _, x in self._lines[-40:])}")
+                self._cond.wait(remaining)
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def wait(self, timeout: float) -> int:
+        rc = self.popen.wait(timeout)
+        self._reader.join(5.0)
+        return rc
+
+    def kill(self) -> None:
+        """``kill -9``."""
+        with contextlib.suppress(ProcessLookupError):
+            self.popen.send_signal(signal.SIGKILL)
+
+    def terminate(self, grace_s: float = 10.0) -> int:
+        """SIGTERM, then SIGKILL after ``grace_s``; the exit status."""
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.popen.send_signal(signal.SIGTERM)
+            try:
+                return self.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        return self.wait(10.0)
+
+
+@dataclass
+class FlightResult:
+    """What a SITL flight left behind."""
+
+    companion_rc: int | None
+    truth: dict[str, Any]
+    estimate: dict[str, Any]
+    companion_log: str
+    sim_log: str
+    log_path: Path | None
+    sim_rc: int | None = None
+    proxy_log: str = ""
+    proxy_stats: dict[str, Any] | None = None
+    wall_s: float = 0.0
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+class Flight:
+    """One SITL flight: the plant, the companion and optionally the fault proxy.
+
+    ``proxy`` is a list of fault-proxy arguments (``[]`` for a clean proxy, ``None`` for none):
+    the plant then sends to the proxy's port, the proxy forwards to the companion's port.
+    """
+
+    def __init__(
+        self,
+        tmp_path: Path,
+        mission: str | Path,
+        *,
+        mode: str = "rates",
+        plant: str = "rigid",
+        sim_args: Sequence[str] = (),
+        companion_args: Sequence[str] = (),
+        proxy: Sequence[str] | None = None,
+        mission_overrides: Mapping[str, Any] | None = None,
+        log: bool = True,
+        zenoh: bool = False,
+        tag: str = "",
+    ) -> None:
+        self.tmp = tmp_path
+        self.tag = tag
+        self.mission = write_mission(tmp_path, mission, mission_overrides,
+                                     name=f"mission{tag}.yaml")
+        self.mode = mode
+        self.plant = plant
+        self.sim_args = list(sim_args)
+        self.companion_args = list(companion_args)
+        self.proxy_args = None if proxy is None else list(proxy)
+        self.companion_port = free_udp_port()
+        self.sim_port = free_udp_port() if proxy is not None else self.companion_port
+        self.truth_json = tmp_path / f"truth{tag}.json"
+        self.estimate_json = tmp_path / f"est{tag}.json"
+        self.proxy_json = tmp_path / f"proxy{tag}.json"
+        self.log_path: Path | None = tmp_path / f"flight{tag}.mcap" if log else None
+        self.zenoh = zenoh
+        self.sim: Proc | None = None
+        self.companion: Proc | None = None
+        self.proxy: Proc | None = None
+        self.old_sims: list[Proc] = []
+        self._t0 = time.monotonic()
+
+    # --- processes ------------------------------------------------------------------
+
+    def sim_argv(self, extra: Sequence[str] = ()) -> list[str]:
+        return [*_exe("tpf-sim"), "--mission", str(self.mission), "--lockstep",
+                "--exit-after-disarm", "1", "--plant", self.plant,
+                "--mavlink", f"udpout:{HOST}:{self.sim_port}",
+                "--summary-json", str(self.truth_json), *self.sim_args, *extra]
+
+    def companion_argv(self) -> list[str]:
+        argv = [*_exe("tpf-offboard"), "--connect", f"udpin:{HOST}:{self.companion_port}",
+                "--mission", str(self.mission), "--mode", self.mode, "--lockstep",
+                "--summary-json", str(self.estimate_json), "--quiet"]
+        if not self.zenoh:
+            argv.append("--no-zenoh")
+        argv += ["--log", str(self.log_path)] if self.log_path is not None else ["--no-log"]
+        return argv + self.companion_args
+
+    def start_proxy(self) -> Proc:
+        assert self.proxy_args is not None
+        self.proxy = Proc("faultproxy", [
+            sys.executable, "-m", "tpf_offboard.faultproxy",
+            "--listen", f"{HOST}:{self.sim_port}", "--forward", f"{HOST}:{self.companion_port}",
+            "--stats-json", str(self.proxy_json), *self.proxy_args], self.tmp)
+        self.proxy.wait_for(r"faultproxy: forwarding", timeout=20.0)
+        return self.proxy
+
+    def start_sim(self, extra: Sequence[str] = ()) -> Proc:
+        if self.sim is not None:
+            self.old_sims.append(self.sim)
+        self.sim = Proc("tpf-sim", self.sim_argv(extra), self.tmp)
+        return self.sim
+
+    def start_companion(self) -> Proc:
+        self.companion = Proc("tpf-offboard", self.companion_argv(), self.tmp)
+        return self.companion
+
+    def start(self) -> Flight:
+        """Proxy (if any), then the companion (it listens), then the plant."""
+        self._t0 = time.monotonic()
+        if self.proxy_args is not None:
+            self.start_proxy()
+        self.start_companion()
+        self.start_sim()
+        return self
+
+    def restart_sim(self, extra: Sequence[str] = ()) -> Proc:
+        """Kill the plant (``kill -9``) and start a fresh one on the same port."""
+        assert self.sim is not None
+        self.sim.kill()
+        self.sim.wait(10.0)
+        return self.start_sim(extra)
+
+    # --- the end --------------------------------------------------------------------
+
+    def finish(self, timeout: float = 120.0, sim_grace_s: float = 15.0) -> FlightResult:
+        """Wait for the companion to exit (``timeout`` wall seconds from :meth:`start`), give the
+        plant ``sim_grace_s`` to exit by itself (it does ``--exit-after-disarm``), then SIGTERM it
+        (it writes its truth summary on SIGTERM). Fails with both logs' tails on timeout."""
+        assert self.companion is not None and self.sim is not None
+        remaining = max(1.0, timeout - (time.monotonic() - self._t0))
+        try:
+            companion_rc: int | None = self.companion.wait(remaining)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(
+                f"companion still running after {timeout:g} s\n--- companion ---\n"
+                f"{self.companion.tail()}\n--- sim ---\n{self.sim.tail()}") from None
+        return self._collect(companion_rc, sim_grace_s)
+
+    def finish_without_companion(self, sim_grace_s: float = 15.0) -> FlightResult:
+        """After the companion was killed: the plant's exit or SIGTERM as in :meth:`finish`."""
+        assert self.companion is not None
+        rc = self.companion.poll()
+        if rc is None:
+            rc = self.companion.wait(10.0)
+        return self._collect(rc, sim_grace_s)
+
+    def _collect(self, companion_rc: int | None, sim_grace_s: float) -> FlightResult:
+        assert self.companion is not None and self.sim is not None
+        try:
+            sim_rc: int | None = self.sim.wait(sim_grace_s)
+        except subprocess.TimeoutExpired:
+            sim_rc = self.sim.terminate()
+        proxy_log = ""
+        if self.proxy is not None:
+            self.proxy.terminate()
+            proxy_log = self.proxy.text
+        return FlightResult(
+            companion_rc=companion_rc,
+            truth=_read_json(self.truth_json),
+            estimate=_read_json(self.estimate_json),
+            companion_log=self.companion.text,
+            sim_log="".join(p.text for p in (*self.old_sims, self.sim)),
+            log_path=self.log_path,
+            sim_rc=sim_rc,
+            proxy_log=proxy_log,
+            proxy_stats=_read_json(self.proxy_json) if self.proxy is not None else None,
+            wall_s=time.monotonic() - self._t0,
+        )
+
+    def close(self) -> None:
+        """Kill whatever still runs."""
+        for p in (self.companion, self.sim, self.proxy, *self.old_sims):
+            if p is not None and p.poll() is None:
+                p.kill()
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.wait(10.0)
+
+    def __enter__(self) -> Flight:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+def fly(
+    tmp_path: Path,
+    mission: str | Path,
+    *,
+    mode: str = "rates",
+    plant: str = "rigid",
+    sim_args: Sequence[str] = (),
+    companion_args: Sequence[str] = (),
+    timeout: float = 120.0,
+    proxy: Sequence[str] | None = None,
+    mission_overrides: Mapping[str, Any] | None = None,
+    log: bool = True,
+    zenoh: bool = False,
+) -> FlightResult:
+    """Fly ``mission`` (a name in tests/data or missions/, or a path) once, start to end.
+
+    ``timeout`` is the wall-clock budget [s] for the companion to exit; the plant then has a
+    grace period to exit after disarming and is stopped with SIGTERM otherwise (a failsafe
+    HOLD keeps it hovering). All processes are killed on the way out, pass or fail."""
+    with Flight(tmp_path, mission, mode=mode, plant=plant, sim_args=sim_args,
+                companion_args=companion_args, proxy=proxy,
+                mission_overrides=mission_overrides, log=log, zenoh=zenoh) as f:
+        f.start()
+        return f.finish(timeout=timeout)
+
+
+def event_time_s(log: str, pattern: str) -> float:
+    """Vehicle time [s] of the companion's first event line (``[   t s] kind: text``) matching
+    ``pattern``; fails if there is none."""
+    rx = re.compile(r"^\[\s*(-?[0-9.]+) s\] (.*)$")
+    want = re.compile(pattern)
+    for line in log.splitlines():
+        m = rx.match(line)
+        if m and want.search(m.group(2)):
+            return float(m.group(1))
+    raise AssertionError(f"no companion event matching {pattern!r}:\n{log[-3000:]}")
