@@ -128,7 +128,8 @@ class CablePlant:
     ground_z_m: float | None = None
     motor_time_constant_s: float = 0.0
     saturate: bool = False
-    #: integrate with the RK4 steps compiled to C (tpf_offboard.compiled), where a compiler is
+    #: integrate with the RK4 steps compiled to C (tpf_offboard.compiled) where a C compiler is
+    #: available (each step Function is compiled at its first use, cached by its source)
     compiled: bool = True
 
     def __post_init__(self) -> None:

@@ -171,7 +171,6 @@ class CompiledFunction:
         self.inputs = [_vector_view(a) for a in self._inputs]
         #: output buffers (a column vector as 1-D), overwritten by each call
         self.outputs = [_vector_view(o) for o in self._outputs]
-        self._flat_in = [a.reshape(-1, order="F") for a in self._inputs]
         n_arg, n_res = max(fd.sz_arg(), 1), max(fd.sz_res(), 1)
         self._arg = (ctypes.c_void_p * n_arg)(*[a.ctypes.data for a in self._inputs])
         self._res = (ctypes.c_void_p * n_res)(*[o.ctypes.data for o in self._outputs])
@@ -187,8 +186,8 @@ class CompiledFunction:
             raise RuntimeError(f"{self.signature.name}: evaluation failed")
 
     def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
-        for buf, a in zip(self._flat_in, args, strict=True):
-            buf[:] = np.ravel(a, order="F")
+        for buf, a in zip(self.inputs, args, strict=True):
+            buf[...] = a  # vectors (1-D) and scalars (0-d) as they come; matrices (n, m)
         self.call()
         return self.outputs
 
@@ -200,26 +199,37 @@ def _vector_view(a: np.ndarray) -> np.ndarray:
     return a.reshape(-1, order="F") if a.shape[1] == 1 else a
 
 
-class CopyingCall:
+class FastCall:
     """A drop-in for calling a casadi Function numerically: ``f(*args)`` returns fresh arrays
-    (one output: the array; several: a list), computed by the compiled ``cf``."""
+    (one output: the array; several: a list) computed by the compiled C of ``f``, compiled at
+    the first call (so that unused Functions cost nothing); ``f`` itself, on casadi's virtual
+    machine, where it cannot be compiled (warned once)."""
 
-    def __init__(self, cf: CompiledFunction) -> None:
-        self._cf = cf
-        self._single = len(cf.outputs) == 1
+    def __init__(self, f: ca.Function, what: str) -> None:
+        self._f = f
+        self._what = what
+        self._cf: CompiledFunction | None = None
+        self._fallback = False
 
     def __call__(self, *args: np.ndarray | float) -> Any:
-        outs = self._cf(*args)
-        if self._single:
+        cf = self._cf
+        if cf is None:
+            if self._fallback:
+                return self._f(*args)
+            cf = try_compile(self._f, self._what)
+            if cf is None:
+                self._fallback = True
+                return self._f(*args)
+            self._cf = cf
+        outs = cf(*args)
+        if len(outs) == 1:
             return outs[0].copy()
         return [o.copy() for o in outs]
 
 
 def fast_call(f: ca.Function, what: str) -> Any:
-    """``f`` itself where it cannot be compiled (with a logged warning), else a
-    :class:`CopyingCall` of its compiled C: same call, same results, 5-10x cheaper."""
-    cf = try_compile(f, what)
-    return f if cf is None else CopyingCall(cf)
+    """:class:`FastCall` of ``f``: same call, same results, 5-10x cheaper where compiled."""
+    return FastCall(f, what)
 
 
 def try_compile(f: ca.Function, what: str) -> CompiledFunction | None:

@@ -106,7 +106,7 @@ def _wrap(a: ca.SX, period: float) -> ca.SX:
 
 
 def _dot(k: np.ndarray, e: Sequence[ca.SX]) -> ca.SX:
-    acc: ca.SX = 0
+    acc: Any = 0
     for ki, ei in zip(k, e, strict=True):
         acc = acc + float(ki) * ei
     return acc

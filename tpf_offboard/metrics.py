@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
+from tpf_offboard.compiled import fast_call
 from tpf_offboard.controller import Reference, RefMode
 from tpf_offboard.paths import Path, PathDistance
 
@@ -40,7 +41,15 @@ class FlightMetrics:
         y = ca.SX.sym("y", 3)
         vel = ca.SX.sym("v", 3)
         rate = ca.jtimes(self.path.along(y), y, vel)
-        self._along_rate = ca.Function("along_rate", [y, vel], [rate], {"cse": True})
+        self._along_rate = fast_call(ca.Function("along_rate", [y, vel], [rate], {"cse": True}),
+                                     "along-path rate")
+
+    def reset(self) -> None:
+        """Forget every sample (a new evaluation window starts)."""
+        for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
+                       self.torque):
+            series.clear()
+        self.saturated_steps = 0
 
     def add(self, t_s: float, x18: np.ndarray, thrust_n: float, torque_nm: np.ndarray,
             saturated: bool) -> None:

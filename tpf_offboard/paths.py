@@ -16,6 +16,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from tpf_offboard.compiled import fast_call
 from tpf_offboard.expr import ExpressionError, parse_expression
 
 
@@ -332,12 +333,38 @@ class PathDistance:
         self.path = path
         self._lams = np.linspace(path.domain[0], path.domain[1], samples)
         self._pts = path.sample(samples)
+        self._pts_sq = np.sum(self._pts**2, axis=1)
         self._step = (path.domain[1] - path.domain[0]) / (samples - 1)
+        self._fast_refine = fast_call(self._refine_function(), "path distance")
 
     def __call__(self, point: np.ndarray) -> float:
         p = np.asarray(point, dtype=float)
-        idx = int(np.argmin(np.sum((self._pts - p) ** 2, axis=1)))
-        return self._refine(p, self._lams[idx])
+        # nearest sample: argmin |x|^2 - 2 x.p (the same as of |x - p|^2, 10x cheaper)
+        idx = int(np.argmin(self._pts_sq - 2.0 * (self._pts @ p)))
+        return float(self._fast_refine(p, self._lams[idx]))
+
+    def _refine_function(self) -> ca.Function:
+        """:meth:`_refine` as one casadi Function ``(p[3], lam0) -> distance`` (the same
+        golden-section steps, unrolled with ``if_else``), compiled by :func:`fast_call`."""
+        p = ca.SX.sym("p", 3)
+        lam0 = ca.SX.sym("lam0")
+        gr = (math.sqrt(5) - 1) / 2
+
+        def dist2(lv: ca.SX) -> ca.SX:
+            return ca.sumsqr(self.path.sigma(lv) - p)
+
+        a, b = lam0 - self._step, lam0 + self._step
+        c, d = b - gr * (b - a), a + gr * (b - a)
+        fc, fd = dist2(c), dist2(d)
+        for _ in range(20):
+            left = fc < fd
+            a, b = ca.if_else(left, a, c), ca.if_else(left, d, b)
+            x = ca.if_else(left, b - gr * (b - a), a + gr * (b - a))
+            fx = dist2(x)
+            c, d = ca.if_else(left, x, d), ca.if_else(left, c, x)
+            fc, fd = ca.if_else(left, fx, fd), ca.if_else(left, fc, fx)
+        return ca.Function("path_distance", [p, lam0], [ca.sqrt(ca.fmin(fc, fd))],
+                           {"cse": True})
 
     def _refine(self, p: np.ndarray, lam0: float) -> float:
         a, b = lam0 - self._step, lam0 + self._step
