@@ -165,8 +165,9 @@ class Proc:
                 remaining = deadline - time.monotonic()
                 if self._eof or remaining <= 0:
                     why = "ended" if self._eof else f"timed out after {timeout:g} s"
+                    tail = "".join(x for _, x in self._lines[-40:])
                     raise AssertionError(f"{self.name} {why} before a line matching "
-                                         f"{pattern!r}:\n{''.join(x for _, x in self._lines[-40:])}")
+                                         f"{pattern!r}:\n{tail}")
                 self._cond.wait(remaining)
 
     def poll(self) -> int | None:
