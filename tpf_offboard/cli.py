@@ -82,6 +82,23 @@ def _build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", metavar="DIR", help="output folder (default: beside the log, "
                     "<log name>-plots/)")
 
+    mc = sub.add_parser("montecarlo", help="N offline closed loops with independent seeds: "
+                        "the distribution of the summary figures",
+                        description="Run simulate N times with seeds SEED0..SEED0+N-1 (each its "
+                        "own perturbation and noise, the paper's levels) on local worker "
+                        "processes or a Dask cluster; print median, p95 and worst of the summary "
+                        "figures and the failed runs with their seeds. Exit status 1 if any "
+                        "run failed.")
+    mc.add_argument("mission", help="mission YAML file")
+    mc.add_argument("-n", type=int, default=100, help="number of runs (default 100)")
+    mc.add_argument("--plant", choices=("paper", "rigid"), default="paper")
+    mc.add_argument("--duration", type=float, metavar="S", help="simulated seconds per run")
+    mc.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
+    mc.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    mc.add_argument("--json", metavar="FILE", help="write the distribution and every run")
+    mc.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
+    mc.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     cp = sub.add_parser("check", help="validate a mission and check its path assumptions",
                         description="Validate the mission schema and check Assumption 2 and "
                         "Lemma IV.4 at sampled points of the path.")
@@ -213,6 +230,23 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    from tpf_offboard.montecarlo import MonteCarloOptions, format_table, run_montecarlo
+
+    _load(args.mission)
+    if args.n < 1:
+        raise UsageError(f"-n must be at least 1, not {args.n}")
+    opts = MonteCarloOptions(n=args.n, seed0=args.seed0, plant=args.plant,
+                             duration_s=args.duration, workers=args.workers,
+                             dask_address=args.dask, progress=not args.no_progress)
+    res = run_montecarlo(FsPath(args.mission).read_text(encoding="utf-8"), opts,
+                         FsPath(args.mission).stem)
+    print(format_table(res))
+    if args.json:
+        _write_json(args.json, res.to_dict())
+    return EXIT_OK if not res.failures else EXIT_FAILED
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     try:
         mission = load_mission(args.mission, check_path=False)
@@ -232,7 +266,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-SUBCOMMANDS = ("simulate", "inspect", "check", "plot")
+SUBCOMMANDS = ("simulate", "inspect", "check", "plot", "montecarlo")
 
 
 def _fly_parser() -> argparse.ArgumentParser:
@@ -271,7 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     handlers = {"simulate": cmd_simulate, "inspect": cmd_inspect, "check": cmd_check,
-                "plot": cmd_plot}
+                "plot": cmd_plot, "montecarlo": cmd_montecarlo}
     if args.command is None:
         parser.print_help()
         return EXIT_USAGE
