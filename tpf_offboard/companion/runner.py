@@ -82,6 +82,9 @@ class LoopTiming:
     periods: list[float] = field(default_factory=list)
     compute: list[float] = field(default_factory=list)
     overruns: int = 0  # steps whose computation took longer than the period
+    #: lockstep: from the TIMESYNC marker's datagram (parsed) to the setpoint's sendto() [s]
+    latency: list[float] = field(default_factory=list)
+    latency_follow: list[float] = field(default_factory=list)  # the same, path following only
     _last: float | None = None
 
     def mark(self, start: float, end: float) -> None:
@@ -105,6 +108,11 @@ class LoopTiming:
             "period_max_ms": float(max(self.periods) * 1000) if self.periods else float("nan"),
             "compute_p50_ms": pct(self.compute, 50),
             "compute_p99_ms": pct(self.compute, 99),
+            "e2e_n": float(len(self.latency)),
+            "e2e_p50_ms": pct(self.latency, 50),
+            "e2e_p99_ms": pct(self.latency, 99),
+            "e2e_max_ms": float(max(self.latency) * 1000) if self.latency else float("nan"),
+            "e2e_follow_p99_ms": pct(self.latency_follow, 99),
         }
 
 
@@ -166,6 +174,7 @@ class Companion:
         #: set after every control step and telemetry message (what the waits below watch)
         self._changed = asyncio.Event()
         self._pending_tick: float | None = None
+        self._tick_rx_ns = 0  # perf_counter_ns() when the last lockstep marker came in
         self._telemetry_wall_s = 0.0
         self._last_sample_t_s = -math.inf
         self._heard_payload = False
@@ -229,6 +238,7 @@ class Companion:
         if (self.opts.lockstep and kind == "TIMESYNC" and msg.tc1 == 0
                 and msg.get_srcSystem() == self.opts.target_system):
             self._pending_tick = msg.ts1 * 1e-9
+            self._tick_rx_ns = time.perf_counter_ns()
             self._tick_event.set()
             return
         for sample in self.adapter.convert(msg):
@@ -293,6 +303,14 @@ class Companion:
             self.vehicle.send_rates(t_s, thrust_norm, rate)
         else:
             self.vehicle.send_torque(t_s, thrust_norm, torque / p.max_torque_nm)
+        if self._tick_rx_ns:
+            lat = (time.perf_counter_ns() - self._tick_rx_ns) * 1e-9
+            self._tick_rx_ns = 0
+            self.timing.latency.append(lat)
+            if self.phase is Phase.FOLLOW:
+                self.timing.latency_follow.append(lat)
+            if len(self.timing.latency) > 40000:
+                del self.timing.latency[:20000]
         self.estimator.add(InputSample(t_s, thrust_n, (float(torque[0]), float(torque[1]),
                                                       float(torque[2]))))
         self.last_command = {"t_s": t_s, "thrust_n": thrust_n, "rate_flu_rad_s": rate,
