@@ -155,6 +155,9 @@ class SimVehicle:
         self.tension_min_n: float | None = None
         #: None until a client has sent an EVAL_MARKER; then whether the window is open
         self.eval_window: bool | None = None
+        #: (plant time [s], "OLD -> NEW") of every flight-mode change
+        self.mode_log: list[tuple[float, str]] = []
+        self.slack_events_before_window = 0
         self.eval_windows = 0
         self.home_enu_m = np.asarray(self.plant.state[S.QUAD_POS], dtype=float).copy()
         self._u = np.zeros(S.N_INPUT)
@@ -298,6 +301,7 @@ class SimVehicle:
     # --- physics ------------------------------------------------------------------------
 
     def _mode_changed(self, old: FlightMode, new: FlightMode) -> None:
+        self.mode_log.append((self.t_s, f"{old.name} -> {new.name}"))
         if new is FlightMode.LAND:
             x = self.plant.state
             self.pos_ctrl.land(x[S.QUAD_POS], float(x[S.YAW]), self.param_set["MPC_LAND_SPEED"])
@@ -415,6 +419,12 @@ class SimVehicle:
         elif kind == "NAMED_VALUE_INT":
             if str(msg.name).rstrip("\x00") == EVAL_MARKER:
                 opened = bool(msg.value)
+                if opened and self.eval_window is None:
+                    # the first window replaces the default (all of OFFBOARD) evaluation
+                    self.tension_min_n = None
+                    self.slack_events_before_window = self.plant.counters.slack_events
+                    if self.metrics is not None:
+                        self.metrics.reset()
                 if opened and not self.eval_window:
                     self.eval_windows += 1
                 self.eval_window = opened
@@ -536,7 +546,12 @@ class SimVehicle:
         return {
             "tension_min_n": self.tension_min_n,
             "slack_events": self.plant.counters.slack_events,
+            "slack_events_in_window": self.plant.counters.slack_events
+            - self.slack_events_before_window,
             "offboard_losses": ap.offboard_losses,
+            "final_mode": ap.mode.name,
+            "armed_at_end": ap.armed,
+            "mode_changes": [f"{t:.3f} {text}" for t, text in self.mode_log],
             "failsafe": ap.failsafe_action,
             "retaut_events": self.plant.counters.retaut_events,
             "liftoff_events": self.plant.counters.liftoff_events,

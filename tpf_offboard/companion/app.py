@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import sys
@@ -41,6 +42,8 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--lockstep", action="store_true",
                     help="step on the SITL plant's lockstep markers (TIMESYNC) instead of a "
                     "wall-clock timer")
+    ap.add_argument("--duration", type=float, metavar="S",
+                    help="seconds of path following (default: the mission's duration_s)")
     ap.add_argument("--summary-json", metavar="FILE", help="write the flight summary as JSON")
     ap.add_argument("--log", metavar="FILE",
                     help="flight log (MCAP; default logs/<mission>-<UTC time>.mcap); written as "
@@ -78,6 +81,12 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     except MissionError as exc:
         print(f"tpf-offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            print(f"tpf-offboard: error: --duration must be a positive number of seconds, not "
+                  f"{args.duration}", file=sys.stderr)
+            return EXIT_USAGE, None
+        mission = dataclasses.replace(mission, duration_s=args.duration)
     try:
         parse_url(args.connect)
     except LinkError as exc:

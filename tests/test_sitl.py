@@ -1,0 +1,131 @@
+"""The SITL loop (issue 4): ``tpf-sim`` and ``tpf-offboard`` as separate processes over real
+UDP sockets on loopback, in lockstep, with the plant's default noise, latency and a parameter
+perturbation (``--seed``). Thresholds are asserted on the plant's truth summary, which covers the
+companion's path-following window.
+
+Each mission starts on the ground with a slack cable: take-off, lift, damp, follow, put the
+payload down, LAND, disarm.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from tests.sitl_helpers import Flight, FlightResult, fly
+
+RMS_LIMIT_M = 0.03  # issue 4: within 3 cm RMS of the path after convergence
+
+
+def assert_flown(r: FlightResult, *, rms_limit_m: float = RMS_LIMIT_M) -> None:
+    """Reached path following, converged, held the path, landed and disarmed."""
+    info = f"\n--- companion ---\n{r.companion_log[-3000:]}\n--- sim ---\n{r.sim_log[-2000:]}"
+    assert r.companion_rc == 0, info
+    t = r.truth
+    assert t["evaluation_window"].startswith("marked (1 window"), info
+    assert t["converged"] is True, info
+    assert t["cross_track_rms_m"] <= rms_limit_m, info
+    assert t["offboard_losses"] == 0 and t["failsafe"] is None, info
+    assert t["armed_at_end"] is False, info  # landed and disarmed
+    assert "OFFBOARD -> LAND" in " ".join(t["mode_changes"]), info
+    e = r.estimate
+    assert e["phase"] == "done" and e["exit_status"] == 0, info
+    for phase in ("takeoff", "lift", "damp", "follow", "lower", "land", "done"):
+        assert f"-> {phase}:" in r.companion_log, (phase, info)
+    assert t["saturated_steps"] == 0, info
+    assert t["max_torque_nm"] <= 0.8 and t["max_thrust_n"] <= 16.0, info
+
+
+@pytest.mark.parametrize("mission", ["circle", "sine"])
+def test_rigid_plant_rate_mode_full_mission(tmp_path: Path, mission: str) -> None:
+    r = fly(tmp_path, mission, mode="rates", plant="rigid", sim_args=["--seed", "1"],
+            timeout=240)
+    assert_flown(r)
+    # the estimate's own figures agree with the truth to within a few millimetres
+    assert abs(r.estimate["cross_track_rms_m"] - r.truth["cross_track_rms_m"]) < 0.005
+    assert r.log_path is not None and r.log_path.stat().st_size > 100_000
+
+
+@pytest.mark.parametrize(
+    "mission, mode, plant",
+    [
+        ("circle", "torque", "rigid"),
+        ("circle", "rates", "paper"),
+        ("sine", "torque", "rigid"),
+        ("sine", "rates", "paper"),
+        ("circle", "torque", "paper"),
+        ("sine", "torque", "paper"),
+    ],
+)
+def test_other_modes_and_plants(tmp_path: Path, mission: str, mode: str, plant: str) -> None:
+    """Torque mode and the paper plant do at least as well (20 s of path following each)."""
+    r = fly(tmp_path, mission, mode=mode, plant=plant, sim_args=["--seed", "2"],
+            companion_args=["--duration", "20"], timeout=240)
+    assert_flown(r)
+
+
+# --- failsafes: each commands the configured HOLD or LAND and exits with status 3 -----------
+
+
+def assert_failsafe(r: FlightResult, reason: str, mode: str) -> None:
+    info = f"\n--- companion ---\n{r.companion_log[-3000:]}\n--- sim ---\n{r.sim_log[-2000:]}"
+    assert r.companion_rc == 3, info
+    assert re.search(reason, r.estimate["failsafe"] or ""), info
+    assert f"vehicle acknowledged {mode}" in r.companion_log, info
+    assert f"OFFBOARD -> {mode}" in " ".join(r.truth["mode_changes"]), info
+    assert r.truth["offboard_losses"] == 0, info  # the companion acted, not the plant's timer
+
+
+def test_failsafe_geofence(tmp_path: Path) -> None:
+    r = fly(tmp_path, "short_circle", mission_overrides={
+        "flight": {"geofence": {"min_m": [-0.8, -2.0, -0.5], "max_m": [2.0, 2.0, 3.0]},
+                   "failsafe_action": "land"}}, timeout=120)
+    assert_failsafe(r, r"payload left the geofence", "LAND")
+
+
+def test_failsafe_payload_too_far_from_the_path(tmp_path: Path) -> None:
+    # a 4 N push on the payload for 1 s during path following, with a 15 cm allowance
+    r = fly(tmp_path, "short_circle", sim_args=["--push", "load:12:1:4,0,0"],
+            mission_overrides={"flight": {"max_cross_track_m": 0.15, "failsafe_action": "hold"},
+                               "duration_s": 20}, timeout=120)
+    assert_failsafe(r, r"payload [0-9.]+ m from the path", "HOLD")
+
+
+def test_failsafe_large_roll_pitch(tmp_path: Path) -> None:
+    r = fly(tmp_path, "short_circle", mission_overrides={"flight": {"max_tilt_deg": 1.0}},
+            timeout=120)
+    assert_failsafe(r, r"roll/pitch [0-9.]+ deg exceeds 1.0 deg", "LAND")
+
+
+def test_failsafe_near_singular_decoupling_matrix(tmp_path: Path) -> None:
+    r = fly(tmp_path, "short_circle", mission_overrides={"guards": {"max_condition": 10.0}},
+            timeout=120)
+    assert_failsafe(r, r"controller refused: decoupling matrix D is near singular", "LAND")
+
+
+def test_failsafe_estimator_divergence(tmp_path: Path) -> None:
+    # an estimate that must be better than 0.1 mm: the filter cannot promise that in flight
+    r = fly(tmp_path, "short_circle", mission_overrides={"flight": {"max_position_std_m": 1e-4}},
+            timeout=120)
+    assert_failsafe(r, r"estimator diverged", "LAND")
+
+
+@pytest.mark.parametrize("action, mode", [("land", "LAND"), ("hold", "HOLD")])
+def test_sigterm_mid_flight_lands_or_holds(tmp_path: Path, action: str, mode: str) -> None:
+    """SIGTERM (as Ctrl-C) during path following: the configured action is commanded and
+    acknowledged, the companion exits with status 4, the plant never sees setpoints vanish."""
+    with Flight(tmp_path, "short_circle", mission_overrides={
+            "flight": {"failsafe_action": action}, "duration_s": 30}) as f:
+        f.start()
+        assert f.companion is not None
+        f.companion.wait_for(r"-> follow:", timeout=90)
+        f.companion.terminate(grace_s=30)
+        r = f.finish_without_companion()
+    info = f"\n--- companion ---\n{r.companion_log[-3000:]}\n--- sim ---\n{r.sim_log[-2000:]}"
+    assert r.companion_rc == 4, info
+    assert f"SIGTERM: commanding {mode}" in r.companion_log, info
+    assert f"vehicle acknowledged {mode}" in r.companion_log, info
+    assert f"OFFBOARD -> {mode}" in " ".join(r.truth["mode_changes"]), info
+    assert r.truth["offboard_losses"] == 0, info
