@@ -239,6 +239,7 @@ class Flight:
         mission_overrides: Mapping[str, Any] | None = None,
         log: bool = True,
         zenoh: bool = False,
+        lockstep: bool = True,
         tag: str = "",
     ) -> None:
         self.tmp = tmp_path
@@ -257,6 +258,7 @@ class Flight:
         self.proxy_json = tmp_path / f"proxy{tag}.json"
         self.log_path: Path | None = tmp_path / f"flight{tag}.mcap" if log else None
         self.zenoh = zenoh
+        self.lockstep = lockstep
         self.sim: Proc | None = None
         self.companion: Proc | None = None
         self.proxy: Proc | None = None
@@ -266,14 +268,16 @@ class Flight:
     # --- processes ------------------------------------------------------------------
 
     def sim_argv(self, extra: Sequence[str] = ()) -> list[str]:
-        return [*_exe("tpf-sim"), "--mission", str(self.mission), "--lockstep",
+        return [*_exe("tpf-sim"), "--mission", str(self.mission),
+                *(["--lockstep"] if self.lockstep else []),
                 "--exit-after-disarm", "1", "--plant", self.plant,
                 "--mavlink", f"udpout:{HOST}:{self.sim_port}",
                 "--summary-json", str(self.truth_json), *self.sim_args, *extra]
 
     def companion_argv(self) -> list[str]:
         argv = [*_exe("tpf-offboard"), "--connect", f"udpin:{HOST}:{self.companion_port}",
-                "--mission", str(self.mission), "--mode", self.mode, "--lockstep",
+                "--mission", str(self.mission), "--mode", self.mode,
+                *(["--lockstep"] if self.lockstep else []),
                 "--summary-json", str(self.estimate_json), "--quiet"]
         if not self.zenoh:
             argv.append("--no-zenoh")
@@ -391,15 +395,19 @@ def fly(
     mission_overrides: Mapping[str, Any] | None = None,
     log: bool = True,
     zenoh: bool = False,
+    lockstep: bool = True,
 ) -> FlightResult:
     """Fly ``mission`` (a name in tests/data or missions/, or a path) once, start to end.
 
     ``timeout`` is the wall-clock budget [s] for the companion to exit; the plant then has a
     grace period to exit after disarming and is stopped with SIGTERM otherwise (a failsafe
-    HOLD keeps it hovering). All processes are killed on the way out, pass or fail."""
+    HOLD keeps it hovering). ``lockstep=False`` runs both in real time (plant at speed 1, the
+    companion on its wall-clock timer): what network faults need, since lockstep assumes a
+    reliable link. All processes are killed on the way out, pass or fail."""
     with Flight(tmp_path, mission, mode=mode, plant=plant, sim_args=sim_args,
                 companion_args=companion_args, proxy=proxy,
-                mission_overrides=mission_overrides, log=log, zenoh=zenoh) as f:
+                mission_overrides=mission_overrides, log=log, zenoh=zenoh,
+                lockstep=lockstep) as f:
         f.start()
         return f.finish(timeout=timeout)
 
