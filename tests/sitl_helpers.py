@@ -268,8 +268,10 @@ class Flight:
     # --- processes ------------------------------------------------------------------
 
     def sim_argv(self, extra: Sequence[str] = ()) -> list[str]:
+        # a generous lockstep timeout: a loaded CI machine must not turn a slow step into
+        # setpoint loss (tests of setpoint loss pass a shorter one in sim_args; the last wins)
         return [*_exe("tpf-sim"), "--mission", str(self.mission),
-                *(["--lockstep"] if self.lockstep else []),
+                *(["--lockstep", "--lockstep-timeout-s", "5"] if self.lockstep else []),
                 "--exit-after-disarm", "1", "--plant", self.plant,
                 "--mavlink", f"udpout:{HOST}:{self.sim_port}",
                 "--summary-json", str(self.truth_json), *self.sim_args, *extra]
