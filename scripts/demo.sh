@@ -50,8 +50,7 @@ status=0
 wait "$companion" || status=$?
 echo
 echo "== companion summary (exit status $status)"
-head -3 "$run/companion-summary.txt"
-echo "   (all figures: $run/estimate-summary.json)"
+grep -v "^flight log:" "$run/companion-summary.txt"
 for _ in $(seq 100); do [ -s "$run/truth-summary.json" ] && break; sleep 0.1; done
 echo "== plant summary (ground truth over the path-following window)"
 python - "$run/truth-summary.json" <<'PY'

@@ -19,6 +19,15 @@ from tests.sitl_helpers import Flight, FlightResult, fly
 RMS_LIMIT_M = 0.03  # issue 4: within 3 cm RMS of the path after convergence
 
 
+def report(r: FlightResult, label: str) -> None:
+    """One line of figures for the README (``pytest -s -k sitl``)."""
+    t, e = r.truth, r.estimate
+    print(f"\nSITL {label}: truth RMS {t.get('cross_track_rms_m')}, max "
+          f"{t.get('cross_track_max_m')}, converged after {t.get('converged_after_s')} s, "
+          f"estimate RMS {e.get('cross_track_rms_m')}, plant {t.get('plant_time_s')} s in "
+          f"{r.wall_s:.1f} s wall")
+
+
 def assert_flown(r: FlightResult, *, rms_limit_m: float = RMS_LIMIT_M) -> None:
     """Reached path following, converged, held the path, landed and disarmed."""
     info = f"\n--- companion ---\n{r.companion_log[-3000:]}\n--- sim ---\n{r.sim_log[-2000:]}"
@@ -42,6 +51,7 @@ def assert_flown(r: FlightResult, *, rms_limit_m: float = RMS_LIMIT_M) -> None:
 def test_rigid_plant_rate_mode_full_mission(tmp_path: Path, mission: str) -> None:
     r = fly(tmp_path, mission, mode="rates", plant="rigid", sim_args=["--seed", "1"],
             timeout=240)
+    report(r, f"{mission} rates rigid 40 s")
     assert_flown(r)
     # the estimate's own figures agree with the truth to within a few millimetres
     assert abs(r.estimate["cross_track_rms_m"] - r.truth["cross_track_rms_m"]) < 0.005
@@ -63,6 +73,7 @@ def test_other_modes_and_plants(tmp_path: Path, mission: str, mode: str, plant: 
     """Torque mode and the paper plant do at least as well (20 s of path following each)."""
     r = fly(tmp_path, mission, mode=mode, plant=plant, sim_args=["--seed", "2"],
             companion_args=["--duration", "20"], timeout=240)
+    report(r, f"{mission} {mode} {plant} 20 s")
     assert_flown(r)
 
 

@@ -130,3 +130,28 @@ async def test_pymavlink_mavutil_peer() -> None:
             assert hb.get_srcSystem() == 1
         finally:
             conn.close()
+
+
+@run_async
+async def test_udpin_replies_to_the_vehicle_it_heard_not_the_last_sender() -> None:
+    """With ``peer_system`` set, a datagram from another system (a mocap bridge, a GCS) does
+    not steal the reply address: the companion keeps answering the vehicle."""
+    async with open_link("udpin:127.0.0.1:0", source_system=245, source_component=191) as comp:
+        comp.peer_system = 1
+        port = comp.local_port
+        async with open_link(f"udpout:127.0.0.1:{port}", source_system=1,
+                             source_component=1) as vehicle, \
+                open_link(f"udpout:127.0.0.1:{port}", source_system=7,
+                          source_component=1) as other:
+            vehicle.send(vehicle.mav.heartbeat_encode(2, 12, 0, 0, 0))
+            await comp.recv(timeout_s=2.0)
+            assert comp.peer == ("127.0.0.1", vehicle.local_port)
+            other.send(other.mav.heartbeat_encode(6, 8, 0, 0, 0))
+            msg = await comp.recv(timeout_s=2.0)
+            assert msg.get_srcSystem() == 7
+            assert comp.peer == ("127.0.0.1", vehicle.local_port)
+            comp.send(comp.mav.ping_encode(0, 1, 0, 0))
+            got = await vehicle.recv(timeout_s=2.0)
+            assert got.get_type() == "PING"
+            await asyncio.sleep(0.1)
+            assert other.recv_nowait() is None

@@ -134,6 +134,7 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
             link = await stack.enter_async_context(open_link(
                 args.connect, source_system=args.source_system,
                 source_component=COMPANION_COMPONENT))
+            link.peer_system = args.system
             vehicle = VehicleLink(link, args.system, 1, args.payload_system)
             companion = Companion(mission, vehicle, opts, on_event=outputs.on_event,
                                   on_step=outputs.on_step)
@@ -159,21 +160,30 @@ async def _cancel(task: asyncio.Task[None]) -> None:
         await task
 
 
-def _print_summary(s: dict[str, Any]) -> None:
+def _print_summary(s: dict[str, Any], json_file: str | None) -> None:
     print(f"flight summary (from the estimate): mission {s['mission']}, {s['mode']} mode, "
           f"ended in phase {s['phase']}" + (f", failsafe: {s['failsafe']}" if s["failsafe"]
                                             else ""))
     if s.get("converged_after_s") is not None:
         print(f"  converged after {s['converged_after_s']:.2f} s of path following; cross-track "
               f"RMS {s['cross_track_rms_m'] * 100:.2f} cm, max {s['cross_track_max_m'] * 100:.2f}"
-              f" cm; speed error RMS {s['speed_error_rms_mps']}")
-    print(json.dumps(s, indent=2))
+              f" cm; speed error RMS {s['speed_error_rms_mps']:.3f} m/s")
+    elif s.get("cross_track_final_m") is not None:
+        print(f"  not converged: payload {s['cross_track_final_m']:.3f} m from the path at the end")
+    loop = s.get("loop", {})
+    if loop.get("compute_p50_ms") is not None:
+        print(f"  control step p50 {loop['compute_p50_ms']:.2f} ms, p99 "
+              f"{loop['compute_p99_ms']:.2f} ms; {s['steps']} steps")
+    if json_file:
+        print(f"  all figures: {json_file}")
+    else:
+        print(json.dumps(s, indent=2))
 
 
 def fly_main(args: argparse.Namespace) -> int:
     status, summary = asyncio.run(_fly(args))
     if summary is not None:
-        _print_summary(summary)
+        _print_summary(summary, args.summary_json)
         if summary.get("log"):
             print(f"flight log: {summary['log']}  (figures: tpf-offboard plot {summary['log']})")
         if args.summary_json:

@@ -147,6 +147,10 @@ class MavLink:
         self._server: asyncio.Server | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self.peer: Address | None = None
+        #: when listening (udpin): only datagrams carrying messages of this system id set the
+        #: reply address (None: the last sender, as pymavlink does)
+        self.peer_system: int | None = None
+        self._datagram_addr: Address | None = None
         self.local_address: Address | None = None
         self._closed = False
 
@@ -308,6 +312,10 @@ class MavLink:
                 self.counters.unknown_messages += 1
                 continue
             self.counters.rx_messages += 1
+            if self._datagram_addr is not None and m.get_srcSystem() == self.peer_system:
+                # listening: reply to the address the vehicle spoke from, not to whichever
+                # sender (a mocap bridge, a ground station) sent the last datagram
+                self.peer = self._datagram_addr
             for cb in self._callbacks:
                 cb(m)
             if self._queue.full():
@@ -318,8 +326,12 @@ class MavLink:
     def _datagram(self, data: bytes, addr: Address) -> None:
         self.counters.rx_datagrams += 1
         if self.endpoint.kind == "udpin":
-            self.peer = addr
+            if self.peer_system is None:
+                self.peer = addr
+            else:
+                self._datagram_addr = addr
         self._feed(data, self._parser, datagram=True)
+        self._datagram_addr = None
 
     def _add_stream(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._tcp_writers.append(writer)
