@@ -21,9 +21,8 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
     sock = Path("/tmp") / f"tpf-dash-sitl-{os.getpid()}.sock"
     endpoint = f"unixsock-stream/{sock}"
     zc = tmp_path / "plant-zenoh.json5"
-    zc.write_text('{ mode: "client", connect: { endpoints: ["%s"] }, '
-                  'scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }'
-                  % endpoint)
+    zc.write_text(f'{{ mode: "client", connect: {{ endpoints: ["{endpoint}"] }}, '
+                  'scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }')
     dash: subprocess.Popen[str] | None = None
     errors: list[str] = []
     try:
