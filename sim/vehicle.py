@@ -19,7 +19,6 @@ from sim.autopilot import Autopilot, Decision
 from sim.disturbance import Disturbances, Push, WindConfig
 from sim.parameters import ParamError, ParameterSet, decode_value, encode_value
 from sim.physics import CablePlant, PlantModel
-from sim.position_control import PositionController
 from sim.px4 import CAPABILITIES, FLIGHT_SW_VERSION, FlightMode, base_mode
 from sim.rate_control import RateGains, RatePid
 from sim.setpoints import (
@@ -41,6 +40,7 @@ from sim.truth import TruthSample, TruthSink
 from tpf_offboard import state as S
 from tpf_offboard.mavlink.transport import mavlink2 as M
 from tpf_offboard.params import VehicleParams
+from tpf_offboard.position_control import PositionController
 
 StartKind = Literal["ground", "hover"]
 FORCE_MAGIC = 21196

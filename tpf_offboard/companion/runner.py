@@ -29,7 +29,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from sim.position_control import PositionController
 from tpf_offboard import state as S
 from tpf_offboard.companion.adapter import TelemetryAdapter
 from tpf_offboard.companion.phases import (
@@ -47,6 +46,7 @@ from tpf_offboard.mavlink.px4 import FlightMode
 from tpf_offboard.metrics import FlightMetrics
 from tpf_offboard.mission import Mission
 from tpf_offboard.paths import PathDistance
+from tpf_offboard.position_control import PositionController
 
 SetpointMode = Literal["rates", "torque"]
 GROUND_Z_M = 0.0
@@ -176,6 +176,10 @@ class Companion:
         self._pending_tick: float | None = None
         self._tick_rx_ns = 0  # perf_counter_ns() when the last lockstep marker came in
         self._telemetry_wall_s = 0.0
+        #: the evaluation window marker last sent (None: never)
+        self._eval_state: bool | None = None
+        #: wall time of the newest message of any kind from the vehicle [s, monotonic]
+        self._vehicle_heard_wall_s = 0.0
         self._last_sample_t_s = -math.inf
         self._heard_payload = False
         vehicle.on_telemetry.append(self._on_telemetry)
@@ -194,16 +198,29 @@ class Companion:
         self.phase = phase
         self.phase_since_s = self.t_s
 
-    def fail(self, reason: str) -> None:
-        """Take the failsafe: command HOLD or LAND, end with EXIT_FAILSAFE."""
+    def fail(self, reason: str, command: bool = True) -> None:
+        """Take the failsafe: command HOLD or LAND (unless ``command`` is False: the autopilot
+        has already taken over), end with EXIT_FAILSAFE."""
         if self.phase in (Phase.FAILSAFE, Phase.DONE):
             return
         if self.phase is Phase.FOLLOW:
-            self.vehicle.send_eval_marker(self.t_s, False)
+            self._mark_eval(False)
         self.failsafe_reason = reason
+        if not command:
+            self._enter(Phase.FAILSAFE, f"{reason}; the autopilot has the vehicle")
+            self.exit_status = EXIT_FAILSAFE
+            self._done.set()
+            return
         action = self.flight.failsafe_action
         self._enter(Phase.FAILSAFE, f"{reason}; commanding {action.upper()}")
         self._spawn(self._failsafe_action(action, EXIT_FAILSAFE))
+
+    def _mark_eval(self, active: bool) -> None:
+        """Open/close the SITL plant's evaluation window: sent three times now and repeated
+        with every heartbeat, so that a lossy link does not lose it."""
+        self._eval_state = active
+        for _ in range(3):
+            self.vehicle.send_eval_marker(self.t_s, active)
 
     async def _failsafe_action(self, action: str, status: int) -> None:
         mode = FlightMode.HOLD if action == "hold" else FlightMode.LAND
@@ -235,6 +252,8 @@ class Companion:
 
     def _on_telemetry(self, msg: Any) -> None:
         kind = msg.get_type()
+        if msg.get_srcSystem() == self.opts.target_system:
+            self._vehicle_heard_wall_s = time.monotonic()
         if (self.opts.lockstep and kind == "TIMESYNC" and msg.tc1 == 0
                 and msg.get_srcSystem() == self.opts.target_system):
             self._pending_tick = msg.ts1 * 1e-9
@@ -351,6 +370,14 @@ class Companion:
         t = self.t_s
         ph = self.phase
         airborne = ph in (Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.FOLLOW, Phase.LOWER)
+        vs = self.vehicle.status
+        if airborne and vs.heard and (vs.mode is not FlightMode.OFFBOARD or not vs.armed):
+            # the autopilot's own failsafe (offboard loss), a pilot, or a restarted autopilot
+            # owns the vehicle now: stop, and do not fight it with another mode change
+            mode = vs.mode.name if vs.mode is not None else hex(vs.custom_mode)
+            self.fail(f"vehicle left OFFBOARD (now {mode}, {'armed' if vs.armed else 'disarmed'})"
+                      , command=False)
+            return
         if airborne and t - self._last_sample_t_s > f.telemetry_timeout_s:
             self.fail(f"telemetry stale: nothing new for {t - self._last_sample_t_s:.2f} s "
                       f"(limit {f.telemetry_timeout_s} s)")
@@ -444,7 +471,7 @@ class Companion:
         self._follow_start_dist = self.distance(est.x[S.LOAD_POS])
         self._along_last = float(self.mission.path.along(est.x[S.LOAD_POS]))
         self._along_travel = 0.0
-        self.vehicle.send_eval_marker(self.t_s, True)
+        self._mark_eval(True)
         self._enter(Phase.FOLLOW, f"{why}; path following from "
                     f"{self._follow_start_dist:.3f} m off the path")
 
@@ -476,7 +503,7 @@ class Companion:
             self.position.reset()
             self.position.land(np.array([q[0], q[1], q[2]]), est.x[S.YAW], f.land_descent_m_s)
             self._lowered_since = None
-            self.vehicle.send_eval_marker(self.t_s, False)
+            self._mark_eval(False)
             self._enter(Phase.LOWER, f"{done}; putting the payload down")
 
     # --- the async parts: start-up sequence, landing, clock -------------------------
@@ -572,12 +599,17 @@ class Companion:
     async def _heartbeats(self) -> None:
         while True:
             self.vehicle.send_heartbeat()
+            if self._eval_state is not None:
+                self.vehicle.send_eval_marker(self.t_s, self._eval_state)
             if (self.phase not in (Phase.CONNECT, Phase.DONE, Phase.FAILSAFE)
                     and self.vehicle.status.heard
-                    and time.monotonic() - self.vehicle.status.last_heartbeat_wall_s
+                    and time.monotonic() - max(self.vehicle.status.last_heartbeat_wall_s,
+                                               self._vehicle_heard_wall_s)
                     > self.opts.link_timeout_s):
-                self.event("link", f"no HEARTBEAT for {self.opts.link_timeout_s:g} s: link "
-                           "lost; the vehicle's offboard-loss failsafe takes over")
+                # any message of the vehicle proves the link (in lockstep, HEARTBEATs come at
+                # 1 Hz of plant time, which a slow or lossy link stretches in wall time)
+                self.event("link", f"nothing from the vehicle for {self.opts.link_timeout_s:g} "
+                           "s: link lost; the vehicle's offboard-loss failsafe takes over")
                 self.failsafe_reason = "link lost"
                 self.exit_status = EXIT_LINK
                 self._done.set()

@@ -16,8 +16,9 @@ explicit names so that call sites read in the direction they mean).
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -94,17 +95,19 @@ def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
 
 
 def euler_zyx_to_rotation(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Vec:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) (body -> world), 3x3."""
-    cf, sf = math.cos(roll_rad), math.sin(roll_rad)
-    ct, st = math.cos(pitch_rad), math.sin(pitch_rad)
-    cp, sp = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array(
-        [
-            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-            [-st, ct * sf, ct * cf],
-        ]
-    )
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (body -> world), 3x3: the model's own
+    :func:`tpf_offboard.models.rotation_zyx`, evaluated numerically."""
+    return np.asarray(_rotation_fn()(roll_rad, pitch_rad, yaw_rad))
+
+
+@functools.cache
+def _rotation_fn() -> Any:
+    import casadi as ca
+
+    from tpf_offboard.models import rotation_zyx
+
+    r, p, y = ca.SX.sym("roll"), ca.SX.sym("pitch"), ca.SX.sym("yaw")
+    return ca.Function("R", [r, p, y], [rotation_zyx(r, p, y)], {"cse": True})
 
 
 def rotation_to_euler_zyx(r: ArrayLike) -> Vec:

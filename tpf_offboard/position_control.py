@@ -1,5 +1,6 @@
-"""The autopilot's own simple position controller (hold and land), used when the plant is not in
-OFFBOARD: position -> acceleration -> tilt -> body-rate setpoint + thrust, feeding the rate loop.
+"""A simple position controller (hold and land): the plant's autopilot uses it when not in
+OFFBOARD (PX4's position mode), the companion for take-off, lift and putting the payload down:
+position -> acceleration -> tilt -> body-rate setpoint + thrust, feeding the rate loop.
 
 It knows the total mass (it plays PX4's hover-thrust estimate) but nothing of the payload's
 swing: gains are soft so that the pendulum (sqrt(g/L)) is not excited. World frame ENU z-up,
