@@ -38,7 +38,9 @@ def test_parse_url() -> None:
     assert parse_url("udp:127.0.0.1:14550").kind == "udpin"
     assert parse_url("udpout:127.0.0.1:14540").kind == "udpout"
     assert parse_url("tcp:localhost:5760").port == 5760
-    for bad, what in [("serial:/dev/ttyUSB0", "KIND:HOST:PORT"), ("foo:h:1", "unknown kind"),
+    assert parse_url("serial:/dev/ttyUSB0").host == "/dev/ttyUSB0"
+    assert parse_url("/dev/ttyACM0", 115200).baud == 115200
+    for bad, what in [("udpin:h", "KIND:HOST:PORT"), ("foo:h:1", "unknown kind"),
                       ("udpout:h:x", "not a number"), ("udpout:h:0", "out of range"),
                       ("udpin::1", "empty host")]:
         with pytest.raises(LinkError, match=what):
@@ -155,3 +157,35 @@ async def test_udpin_replies_to_the_vehicle_it_heard_not_the_last_sender() -> No
             assert got.get_type() == "PING"
             await asyncio.sleep(0.1)
             assert other.recv_nowait() is None
+
+
+@run_async
+async def test_serial_device_over_a_pseudo_terminal() -> None:
+    """A serial connection string (device path + baud) on a real pty: frames both ways."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    try:
+        assert parse_url(path, 921600).kind == "serial"
+        async with open_link(path, source_system=245, source_component=191,
+                             baud=921600) as link:
+            peer = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+            os.write(master, peer.heartbeat_encode(2, 12, 0, 0, 0).pack(peer))
+            msg = await link.recv(timeout_s=2.0)
+            assert msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1
+            link.send(link.mav.ping_encode(0, 7, 1, 1))
+            parser = mavlink2.MAVLink(None)
+            got: list[object] = []
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + 2.0
+            while not got and loop.time() < deadline:
+                data = await loop.run_in_executor(None, os.read, master, 1024)
+                got = parser.parse_buffer(data) or []
+            assert got and got[0].get_type() == "PING" and got[0].seq == 7  # type: ignore[attr-defined]
+    finally:
+        os.close(master)
+        os.close(slave)
+    with pytest.raises(LinkError, match="baud"):
+        parse_url("/dev/ttyUSB0", 0)

@@ -28,7 +28,9 @@ from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, TelemetrySubscri
 def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--connect", required=True, metavar="URL",
                     help="MAVLink connection: udpin:HOST:PORT (or udp:, listen; replies go to "
-                    "the vehicle heard), udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT")
+                    "the vehicle heard), udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, or a "
+                    "serial device path such as /dev/ttyUSB0 (with --baud)")
+    ap.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
     ap.add_argument("--mission", required=True, metavar="FILE", help="mission YAML")
     ap.add_argument("--mode", choices=("rates", "torque"), default="rates",
                     help="setpoints: rates = SET_ATTITUDE_TARGET body rates + thrust (PX4), "
@@ -88,7 +90,7 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
             return EXIT_USAGE, None
         mission = dataclasses.replace(mission, duration_s=args.duration)
     try:
-        parse_url(args.connect)
+        parse_url(args.connect, args.baud)
     except LinkError as exc:
         print(f"tpf-offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
@@ -133,7 +135,7 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
             outputs.emit(keys.MISSION, mission_message(mission, raw_yaml))
             link = await stack.enter_async_context(open_link(
                 args.connect, source_system=args.source_system,
-                source_component=COMPANION_COMPONENT))
+                source_component=COMPANION_COMPONENT, baud=args.baud))
             link.peer_system = args.system
             vehicle = VehicleLink(link, args.system, 1, args.payload_system)
             companion = Companion(mission, vehicle, opts, on_event=outputs.on_event,

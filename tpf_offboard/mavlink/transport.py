@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 MAVLink = mavlink2.MAVLink
 MAVLinkMessage = mavlink2.MAVLink_message
 
-LinkKind = Literal["udpin", "udpout", "tcp", "tcpin"]
+LinkKind = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
 _KINDS: dict[str, LinkKind] = {
     "udpin": "udpin",
     "udp": "udpin",
@@ -53,23 +53,36 @@ class LinkError(ValueError):
 
 @dataclass(frozen=True)
 class Endpoint:
-    """A parsed connection string."""
+    """A parsed connection string (for ``serial``, ``host`` is the device path)."""
 
     kind: LinkKind
     host: str
     port: int
+    baud: int = 57600
 
     def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.host} at {self.baud} baud"
         return f"{self.kind}:{self.host}:{self.port}"
 
 
-def parse_url(url: str) -> Endpoint:
-    """``udpin:HOST:PORT`` (``udp:`` alias), ``udpout:``, ``tcp:``, ``tcpin:`` -> Endpoint."""
-    parts = url.strip().split(":")
+def parse_url(url: str, baud: int = 57600) -> Endpoint:
+    """``udpin:HOST:PORT`` (``udp:`` alias), ``udpout:``, ``tcp:``, ``tcpin:`` -> Endpoint; a
+    device path (``/dev/ttyUSB0``, ``/dev/serial/by-id/...``) or ``serial:PATH`` is a serial
+    port at ``baud``."""
+    text = url.strip()
+    if text.startswith("/") or text.lower().startswith("serial:"):
+        path = text.split(":", 1)[1] if text.lower().startswith("serial:") else text
+        if not path:
+            raise LinkError(f"connection string {url!r}: empty serial device path")
+        if baud <= 0:
+            raise LinkError(f"serial device {path}: baud rate {baud} must be positive")
+        return Endpoint("serial", path, 0, baud)
+    parts = text.split(":")
     if len(parts) != 3:
         raise LinkError(
             f"connection string {url!r}: expected KIND:HOST:PORT with KIND one of "
-            f"{', '.join(sorted(_KINDS))} (serial devices are not supported)"
+            f"{', '.join(sorted(_KINDS))}, or a serial device path"
         )
     kind_s, host, port_s = parts
     kind = _KINDS.get(kind_s.lower())
@@ -172,6 +185,16 @@ class MavLink:
             self.peer = (ep.host, ep.port)
         elif ep.kind == "tcp":
             reader, writer = await asyncio.open_connection(ep.host, ep.port)
+            self._add_stream(reader, writer)
+        elif ep.kind == "serial":
+            import serial
+            import serial_asyncio_fast
+
+            try:
+                reader, writer = await serial_asyncio_fast.open_serial_connection(
+                    url=ep.host, baudrate=ep.baud)
+            except serial.SerialException as exc:
+                raise OSError(f"{ep.host}: {exc}") from None
             self._add_stream(reader, writer)
         else:
             self._server = await asyncio.start_server(self._add_stream, ep.host, ep.port)
@@ -377,9 +400,11 @@ async def open_link(
     source_system: int = 255,
     source_component: int = 190,
     rx_queue_size: int = 4096,
+    baud: int = 57600,
 ) -> AsyncIterator[MavLink]:
-    """Open a :class:`MavLink` for a connection string; closed on exit."""
-    link = MavLink(parse_url(url), source_system, source_component, rx_queue_size)
+    """Open a :class:`MavLink` for a connection string (``baud`` for serial devices); closed on
+    exit."""
+    link = MavLink(parse_url(url, baud), source_system, source_component, rx_queue_size)
     await link.start()
     try:
         yield link
