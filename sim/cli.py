@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--dropout", type=float, default=0.0, help="autopilot telemetry drop prob.")
     g.add_argument("--mocap-latency-ms", type=float, default=5.0)
     g.add_argument("--mocap-dropout", type=float, default=0.0)
+    g.add_argument("--payload-fault", metavar="lost|frozen:T",
+                   help="the payload's mocap stream stops (lost) or repeats its last fix "
+                   "verbatim (frozen) from plant time T [s] (fault injection)")
     g = ap.add_argument_group("time and output")
     g.add_argument("--speed", type=float, default=1.0, help="K times real time (default 1)")
     g.add_argument("--lockstep", action="store_true",
@@ -229,6 +232,17 @@ class Setup:
                                   ("--mocap-latency-ms", args.mocap_latency_ms, 0, 1e4)):
             if not lo <= val <= hi:
                 raise CliError(f"{name} {val:g}: outside [{lo:g}, {hi:g}]")
+        payload_fault: tuple[Any, float] | None = None
+        if args.payload_fault is not None:
+            kind, _, t_text = args.payload_fault.partition(":")
+            try:
+                t_fault = float(t_text)
+            except ValueError:
+                t_fault = math.nan
+            if kind not in ("lost", "frozen") or not (math.isfinite(t_fault) and t_fault >= 0):
+                raise CliError(f"--payload-fault {args.payload_fault!r}: expected lost:T or "
+                               "frozen:T with T >= 0 seconds")
+            payload_fault = (kind, t_fault)
         self.cfg = VehicleConfig(
             plant=args.plant,
             physics_rate_hz=args.physics_rate_hz,
@@ -248,6 +262,7 @@ class Setup:
             pushes=pushes,
             param_overrides=_key_values(args.param, "--param"),
             seed=seed,
+            payload_fault=payload_fault,
         )
         self.clock = ClockConfig(speed=args.speed, lockstep=args.lockstep,
                                  lockstep_timeout_s=args.lockstep_timeout_s,

@@ -74,6 +74,10 @@ class VehicleConfig:
     pushes: tuple[Push, ...] = ()
     param_overrides: dict[str, float] = field(default_factory=dict)
     seed: int = 0
+    #: fault of the payload's mocap stream from a plant time on: ("lost", T) the stream stops,
+    #: ("frozen", T) it repeats its last fix before T verbatim (same timestamp), as a tracker
+    #: that has lost the marker and resends its last frame
+    payload_fault: tuple[Literal["lost", "frozen"], float] | None = None
 
 
 @dataclass
@@ -160,6 +164,7 @@ class SimVehicle:
         self.slack_events_before_window = 0
         self.eval_windows = 0
         self.home_enu_m = np.asarray(self.plant.state[S.QUAD_POS], dtype=float).copy()
+        self._frozen_fix: Any = None
         self._u = np.zeros(S.N_INPUT)
         self._hold_target()
         if cfg.start == "hover":
@@ -276,7 +281,9 @@ class SimVehicle:
                     self._emit(msg, mocap=mocap, component=MOCAP_COMPONENT if mocap else None)
             pay = self.cfg.payload_system_id
             self._emit(self.telemetry.payload_heartbeat(), True, pay, MOCAP_COMPONENT)
-            self._emit(self.telemetry.mocap_payload(t, x), True, pay, MOCAP_COMPONENT)
+            fix = self._payload_fix(t, x)
+            if fix is not None:
+                self._emit(fix, True, pay, MOCAP_COMPONENT)
         finally:
             self.telemetry = main
 
@@ -295,8 +302,21 @@ class SimVehicle:
                 self._emit(self.telemetry.payload_heartbeat(), mocap=True,
                            system=self.cfg.payload_system_id, component=MOCAP_COMPONENT)
             else:
-                self._emit(self.telemetry.mocap_payload(t, self.plant.state), mocap=True,
-                           system=self.cfg.payload_system_id, component=MOCAP_COMPONENT)
+                fix = self._payload_fix(t, self.plant.state)
+                if fix is not None:
+                    self._emit(fix, mocap=True, system=self.cfg.payload_system_id,
+                               component=MOCAP_COMPONENT)
+
+    def _payload_fix(self, t_us: int, x: np.ndarray) -> Any:
+        """The payload's mocap ODOMETRY at ``t_us``, or None (``payload_fault``)."""
+        fault = self.cfg.payload_fault
+        if fault is not None and t_us >= round(fault[1] * 1e6):
+            if fault[0] == "lost":
+                return None
+            return self._frozen_fix
+        msg = self.telemetry.mocap_payload(t_us, x)
+        self._frozen_fix = msg
+        return msg
 
     # --- physics ------------------------------------------------------------------------
 
@@ -553,6 +573,9 @@ class SimVehicle:
             "armed_at_end": ap.armed,
             "mode_changes": [f"{t:.3f} {text}" for t, text in self.mode_log],
             "failsafe": ap.failsafe_action,
+            "failsafe_events": [[t, a] for t, a in ap.failsafe_events],
+            "last_setpoint_s": (None if ap.last_setpoint_us is None
+                                else ap.last_setpoint_us / 1e6),
             "retaut_events": self.plant.counters.retaut_events,
             "liftoff_events": self.plant.counters.liftoff_events,
             "plant_time_s": self.t_s,

@@ -697,9 +697,13 @@ class PayloadEKF:
         d2 = float(nu @ Sinv @ nu)
         si = _STREAMS.index(stream)
         run = list(node.reject_run)
+        # the payload re-locks by time too: counted in samples alone, a run of gated fixes
+        # under packet loss outlasts max_payload_age_s and trips a false "payload lost"
+        relock = stream == "payload" and \
+            node.t_s - node.last_payload_t_s >= 0.5 * self.config.max_payload_age_s
         if d2 > self.config.gate_chi2:
             run[si] += 1
-            if run[si] <= self.config.gate_max_consecutive:
+            if run[si] <= self.config.gate_max_consecutive and not relock:
                 node.reject_run = tuple(run)
                 if first:
                     self._count.rejected_outlier += 1
