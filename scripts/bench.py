@@ -1,0 +1,373 @@
+"""One benchmark run of everything the control loop and the simulations cost on this machine,
+side by side (so that the ratios hold on a noisy machine): prints a Markdown table, writes JSON.
+
+* control law (x, references in -> saturated setpoint out, D^-1 included): casadi's Python call
+  of the one-Function law, its compiled C through ctypes, and the numpy path (coordinates from
+  casadi, references, feedback, ``np.linalg.solve``, saturation in numpy) as the naive baseline;
+  also the whole ``TransverseController.step`` (guards, bookkeeping) for each backend;
+* the estimator's add (predict + update) and estimate (scripts/bench_estimator.py);
+* the offline ``simulate`` real-time factor (sine, 40 s, paper plant);
+* the lockstep SITL (tpf-sim and tpf-offboard as two processes over loopback UDP, sine mission):
+  real-time factor and the companion's end-to-end latency (TIMESYNC marker datagram in ->
+  setpoint sendto, stamped with perf_counter_ns in the companion);
+* the 200 Hz loop's period with Zenoh publishing off, on, and with five subscriber processes
+  (scripts/bench_telemetry.py's loop);
+* Monte Carlo: 100 runs of the 40 s sine mission with 2 workers.
+
+    .venv/bin/python scripts/bench.py [--json out/bench.json] [--quick] [--skip NAME ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import importlib.util
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SINE = ROOT / "missions" / "sine.yaml"
+Row = dict[str, Any]
+
+
+def _script(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _times_us(fn: Callable[[], object], n: int, warmup: int = 200) -> np.ndarray:
+    for _ in range(warmup):
+        fn()
+    out = np.empty(n)
+    clock = time.perf_counter_ns
+    for i in range(n):
+        t0 = clock()
+        fn()
+        out[i] = clock() - t0
+    return out / 1e3
+
+
+def _stats(us: np.ndarray) -> Row:
+    return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+            "n": len(us)}
+
+
+# --- control law ----------------------------------------------------------------------------
+
+
+def bench_law(n: int) -> Row:
+    from tpf_offboard import control_law as L
+    from tpf_offboard import state as S
+    from tpf_offboard.compiled import CompiledFunction
+    from tpf_offboard.controller import TransverseController
+    from tpf_offboard.mission import load_mission
+
+    m = load_mission(SINE)
+
+    def ctrl(backend: str) -> TransverseController:
+        return TransverseController(path=m.path, params=m.vehicle, reference=m.reference,
+                                    poles=m.poles, guards=m.guards, shaping=m.shaping,
+                                    integral=m.integral, integral_poles=m.integral_poles,
+                                    dt_s=1.0 / m.control_rate_hz, backend=backend)
+
+    # states along a short closed loop (realistic, well conditioned)
+    from tpf_offboard.simulate import SimOptions, simulate
+
+    states = simulate(m, SimOptions(seed=1, duration_s=3.0)).states
+    xs = states[np.linspace(0, len(states) - 1, 64).astype(int)]
+    base = ctrl("numpy")
+    base.step(xs[0])  # plans the references
+    fn = L.build_control_law(base)
+    cf = CompiledFunction(fn)
+    p = np.zeros(L.N_IN)
+    p[L.P_X] = np.r_[xs[0], base.z]
+    p[L.P_T] = 1.0
+    assert base._transitions is not None
+    p[L.P_TRANSITIONS] = np.concatenate([L.transition_params(tr) for tr in base._transitions])
+    k = [0]
+
+    def next_p() -> np.ndarray:
+        k[0] = (k[0] + 1) % len(xs)
+        p[: S.N_PLANT] = xs[k[0]]
+        return p
+
+    def vm() -> object:
+        return np.asarray(fn(next_p())).ravel()
+
+    def compiled() -> object:
+        return cf(next_p())[0].copy()
+
+    # the numpy path's equivalent of one law evaluation: TransverseController.step with the
+    # numpy backend, its state reset each call (the same work: coordinates, references,
+    # feedback, solve, saturation)
+    idx = [0]
+
+    def next_idx() -> int:
+        idx[0] = (idx[0] + 1) % len(xs)
+        return idx[0]
+
+    def numpy_step() -> object:
+        base.t_s = 1.0
+        base.z = np.array([m.vehicle.hover_thrust_n, 0.0])
+        return base.step(xs[next_idx()])
+
+    rows: Row = {}
+    rows["law_casadi_call"] = _stats(_times_us(vm, n))
+    rows["law_compiled"] = _stats(_times_us(compiled, n))
+    rows["law_numpy"] = _stats(_times_us(numpy_step, n))
+    for backend in ("compiled", "casadi", "numpy"):
+        c = ctrl(backend)
+        c.step(xs[0])
+
+        def step(c: TransverseController = c) -> object:
+            return c.step(xs[next_idx()])
+
+        rows[f"controller_step_{backend}"] = _stats(_times_us(step, n))
+    cf_t = CompiledFunction(base.transverse)
+    x20 = np.r_[xs[0], base.z]
+    rows["transverse_only_casadi_call"] = _stats(_times_us(lambda: base.transverse(x20), n))
+    rows["transverse_only_compiled"] = _stats(_times_us(lambda: cf_t(x20), n))
+    comp = rows["law_compiled"]["median_us"]
+    rows["ratio_casadi_over_compiled"] = rows["law_casadi_call"]["median_us"] / comp
+    rows["ratio_numpy_over_compiled"] = rows["law_numpy"]["median_us"] / comp
+    return rows
+
+
+# --- estimator ------------------------------------------------------------------------------
+
+
+def bench_estimator(seconds: float) -> Row:
+    be = _script("bench_estimator")
+    add_t, est_t = be.bench(0.0, seconds)
+    return {"add": _stats(add_t * 1e6), "estimate": _stats(est_t * 1e6)}
+
+
+# --- offline simulate -------------------------------------------------------------------------
+
+
+def bench_simulate() -> Row:
+    from tpf_offboard.mission import load_mission
+    from tpf_offboard.simulate import SimOptions, simulate
+
+    m = load_mission(SINE)
+    out: Row = {}
+    for label, seed in (("cold", 12345 + os.getpid()), ("warm", 1), ("warm2", 1)):
+        t0 = time.perf_counter()
+        r = simulate(m, SimOptions(seed=seed))
+        wall = time.perf_counter() - t0
+        out[label] = {"wall_s": wall, "simulated_s": r.summary["simulated_s"],
+                      "rtf": float(r.summary["simulated_s"]) / wall}  # type: ignore[arg-type]
+    out["rtf"] = max(out["warm"]["rtf"], out["warm2"]["rtf"])
+    return out
+
+
+# --- lockstep SITL --------------------------------------------------------------------------
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def bench_lockstep(follow_s: float, mission: Path = SINE) -> Row:
+    py = sys.executable
+    port = _free_udp_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        sim_json, comp_json = Path(tmp) / "sim.json", Path(tmp) / "comp.json"
+        t0 = time.perf_counter()
+        sim = subprocess.Popen(
+            [py, "-m", "sim.cli", "--mission", str(mission), "--lockstep", "--mavlink",
+             f"udpout:127.0.0.1:{port}", "--quiet", "--exit-after-disarm", "1",
+             "--summary-json", str(sim_json)],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            comp = subprocess.run(
+                [py, "-m", "tpf_offboard.cli", "--connect", f"udpin:127.0.0.1:{port}",
+                 "--mission", str(mission), "--lockstep", "--quiet", "--no-log", "--no-zenoh",
+                 "--duration", str(follow_s), "--summary-json", str(comp_json)],
+                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=900)
+            sim.wait(timeout=120)
+        finally:
+            if sim.poll() is None:
+                sim.terminate()
+                sim.wait(10)
+        wall = time.perf_counter() - t0
+        s = json.loads(sim_json.read_text())
+        c = json.loads(comp_json.read_text())
+    loop = c["loop"]
+    plant_s = float(s["plant_time_s"])
+    dt_ms = 5.0
+    return {
+        "mission": mission.stem,
+        "follow_s": follow_s,
+        "companion_exit": comp.returncode,
+        "phase": c.get("phase"),
+        "plant_time_s": plant_s,
+        "wall_s": wall,
+        "rtf": plant_s / wall,
+        "rtf_steady": dt_ms / loop["period_p50_ms"] if loop.get("period_p50_ms") else None,
+        "e2e_p50_ms": loop.get("e2e_p50_ms"),
+        "e2e_p99_ms": loop.get("e2e_p99_ms"),
+        "e2e_max_ms": loop.get("e2e_max_ms"),
+        "e2e_follow_p99_ms": loop.get("e2e_follow_p99_ms"),
+        "compute_p50_ms": loop.get("compute_p50_ms"),
+        "compute_p99_ms": loop.get("compute_p99_ms"),
+        "cross_track_rms_m": c.get("cross_track_rms_m"),
+    }
+
+
+# --- Zenoh jitter ---------------------------------------------------------------------------
+
+
+class _NoPublisher:
+    def publish(self, suffix: str, msg: object) -> None:
+        return None
+
+
+async def _zenoh(seconds: float, subscribers: int) -> Row:
+    bt = _script("bench_telemetry")
+    periods, _ = await bt._loop(_NoPublisher(), 1.0)
+    periods, _ = await bt._loop(_NoPublisher(), seconds)
+    ms = periods * 1e3
+    off = {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+           "max_ms": float(ms.max())}
+    on = await bt._phase(f"tcp/127.0.0.1:{bt._free_port()}", 0, seconds)
+    subs = await bt._phase(f"tcp/127.0.0.1:{bt._free_port()}", subscribers, seconds)
+    return {"off": off, "on_0_subscribers": on, f"on_{subscribers}_subscribers": subs,
+            "p99_change_5subs_vs_off": subs["p99_ms"] / off["p99_ms"] - 1.0,
+            "p99_change_5subs_vs_0subs": subs["p99_ms"] / on["p99_ms"] - 1.0}
+
+
+# --- Monte Carlo ----------------------------------------------------------------------------
+
+
+def bench_montecarlo(n: int, workers: int) -> Row:
+    from tpf_offboard.montecarlo import MonteCarloOptions, run_montecarlo
+
+    res = run_montecarlo(SINE.read_text(), MonteCarloOptions(n=n, workers=workers,
+                                                             progress=False), "sine")
+    return {"runs": n, "workers": workers, "wall_s": res.wall_s, "failed": len(res.failures),
+            "rtf_aggregate": res.simulated_s / res.wall_s,
+            "cross_track_rms_m_median": res.stats["cross_track_rms_m"].median,
+            "cross_track_rms_m_p95": res.stats["cross_track_rms_m"].p95}
+
+
+# --- report ---------------------------------------------------------------------------------
+
+
+def _f(v: Any, nd: int = 2) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def table(r: Row) -> str:
+    lines = ["| measure | figure | target |", "|---|---|---|"]
+    law = r.get("law")
+    if law:
+        for k, label in (("law_casadi_call", "control law, casadi Python call"),
+                         ("law_compiled", "control law, compiled C (ctypes)"),
+                         ("law_numpy", "control law, numpy path (baseline)"),
+                         ("controller_step_compiled", "TransverseController.step, compiled"),
+                         ("controller_step_casadi", "TransverseController.step, casadi VM"),
+                         ("controller_step_numpy", "TransverseController.step, numpy")):
+            s = law[k]
+            tgt = "<= 5 us" if k == "law_compiled" else ""
+            lines.append(f"| {label} | median {_f(s['median_us'])} us, p99 "
+                         f"{_f(s['p99_us'])} us | {tgt} |")
+        lines.append(f"| ratio casadi call / compiled | {_f(law['ratio_casadi_over_compiled'], 1)}"
+                     "x | >= 4x |")
+        lines.append(f"| ratio numpy path / compiled | {_f(law['ratio_numpy_over_compiled'], 1)}x"
+                     " | |")
+    est = r.get("estimator")
+    if est:
+        lines.append(f"| estimator add (predict + update) | median {_f(est['add']['median_us'], 1)}"
+                     f" us, p99 {_f(est['add']['p99_us'], 1)} us | |")
+        lines.append(f"| estimator estimate() | median {_f(est['estimate']['median_us'], 1)} us, "
+                     f"p99 {_f(est['estimate']['p99_us'], 1)} us | |")
+    ls = r.get("lockstep")
+    if ls:
+        lines.append(f"| companion e2e latency, lockstep (all phases) | "
+                     f"p50 {_f(ls['e2e_p50_ms'], 3)}"
+                     f" ms, p99 {_f(ls['e2e_p99_ms'], 3)} ms, max {_f(ls['e2e_max_ms'], 1)} ms "
+                     "| p99 <= 1 ms |")
+        lines.append(f"| companion e2e latency p99, path following | "
+                     f"{_f(ls['e2e_follow_p99_ms'], 3)} ms | p99 <= 1 ms |")
+        lines.append(f"| lockstep SITL real-time factor ({ls['mission']}, whole flight) | "
+                     f"{_f(ls['rtf'], 1)}x ({_f(ls['plant_time_s'], 1)} s in "
+                     f"{_f(ls['wall_s'], 1)} s); steady {_f(ls['rtf_steady'], 1)}x | >= 20x |")
+    sm = r.get("simulate")
+    if sm:
+        lines.append(f"| offline simulate real-time factor (sine 40 s) | {_f(sm['rtf'], 0)}x warm, "
+                     f"{_f(sm['cold']['rtf'], 0)}x cold (compiling) | >= 100x |")
+    z = r.get("zenoh")
+    if z:
+        subs = next(v for k, v in z.items() if k.startswith("on_") and k != "on_0_subscribers")
+        lines.append(f"| 200 Hz loop period p99: Zenoh off / on / 5 subscribers | "
+                     f"{_f(z['off']['p99_ms'], 3)} / {_f(z['on_0_subscribers']['p99_ms'], 3)} / "
+                     f"{_f(subs['p99_ms'], 3)} ms ({z['p99_change_5subs_vs_off'] * 100:+.1f} % vs "
+                     "off) | < 10 % |")
+    mc = r.get("montecarlo")
+    if mc:
+        lines.append(f"| Monte Carlo {mc['runs']} x 40 s sine, {mc['workers']} workers | "
+                     f"{_f(mc['wall_s'], 1)} s ({mc['failed']} failed) | < 60 s |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", default=str(ROOT / "out" / "bench.json"))
+    ap.add_argument("--quick", action="store_true", help="fewer samples, shorter runs")
+    ap.add_argument("--skip", nargs="*", default=[],
+                    choices=["law", "estimator", "simulate", "lockstep", "zenoh", "montecarlo"])
+    ap.add_argument("--follow-s", type=float, default=10.0,
+                    help="lockstep: seconds of path following (the flight adds take-off, lift, "
+                    "damping and landing)")
+    args = ap.parse_args()
+    q = args.quick
+    r: Row = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                          "platform": platform.platform(),
+                          "loadavg_at_start": os.getloadavg()}}
+    steps: list[tuple[str, Callable[[], Row]]] = [
+        ("law", lambda: bench_law(5000 if q else 20000)),
+        ("estimator", lambda: bench_estimator(3.0 if q else 10.0)),
+        ("simulate", bench_simulate),
+        ("lockstep", lambda: bench_lockstep(5.0 if q else args.follow_s)),
+        ("zenoh", lambda: asyncio.run(_zenoh(3.0 if q else 10.0, 5))),
+        ("montecarlo", lambda: bench_montecarlo(20 if q else 100, 2)),
+    ]
+    for name, fn in steps:
+        if name in args.skip:
+            continue
+        t0 = time.perf_counter()
+        print(f"[bench] {name} ...", file=sys.stderr, flush=True)
+        r[name] = fn()
+        print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr,
+              flush=True)
+    r["machine"]["loadavg_at_end"] = os.getloadavg()
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(r, indent=2, default=float) + "\n")
+    print(table(r))
+    print(f"\nJSON: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
