@@ -70,11 +70,15 @@ def test_rigid_plant_rate_mode_full_mission(tmp_path: Path, mission: str) -> Non
     ],
 )
 def test_other_modes_and_plants(tmp_path: Path, mission: str, mode: str, plant: str) -> None:
-    """Torque mode and the paper plant do at least as well (20 s of path following each)."""
+    """Torque mode and the paper plant hold the same 3 cm bound (20 s of path following on the
+    circle, 30 s on the sine, whose approach from 9 m takes about 12 s)."""
+    follow_s = 20 if mission == "circle" else 30
     r = fly(tmp_path, mission, mode=mode, plant=plant, sim_args=["--seed", "2"],
-            companion_args=["--duration", "20"], timeout=240)
-    report(r, f"{mission} {mode} {plant} 20 s")
+            companion_args=["--duration", str(follow_s)], timeout=240)
+    report(r, f"{mission} {mode} {plant} {follow_s} s")
     assert_flown(r)
+    # converged early enough that the RMS covers at least 10 s of following
+    assert r.truth["converged_after_s"] <= follow_s - 10
 
 
 # --- failsafes: each commands the configured HOLD or LAND and exits with status 3 -----------

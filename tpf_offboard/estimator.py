@@ -46,6 +46,10 @@ EstimatorModel = Literal["rigid", "paper"]
 BIAS_LOAD: Final = slice(18, 21)
 BIAS_QUAD: Final = slice(21, 24)
 N_BIAS: Final = 6
+#: the cable length is learnt from the fused positions while taut, within this fraction of the
+#: nominal length, with this gain per position update (about 1 s at 120 Hz mocap)
+CABLE_LENGTH_TOLERANCE: Final = 0.05
+CABLE_LENGTH_GAIN: Final = 0.01
 
 _LOAD_POS_IDX: Final = np.arange(S.LOAD_POS.start, S.LOAD_POS.stop)
 _QUAD_POS_IDX: Final = np.arange(S.QUAD_POS.start, S.QUAD_POS.stop)
@@ -359,6 +363,9 @@ class _Node:
     taut: bool
     last_payload_t_s: float
     reject_run: tuple[int, ...]
+    #: the cable length [m] the constraint projection uses, learnt while taut (part of the
+    #: node so that a rewind replays it too)
+    cable_m: float = 0.0
 
 
 @dataclass
@@ -606,13 +613,13 @@ class PayloadEKF:
         if self._last_gyro is not None:
             x[S.RATE] = self._last_gyro.rate_flu_rad_s
             sig[S.RATE] = cfg.gyro_std_rad_s
-        taut = self._taut_after_update(x)
+        taut, cable = self._taut_after_update(x, self.params.cable_length_m)
         if taut:
-            x = project_on_cable(x, self.params)
+            x = project_on_cable(x, self.params, cable)
         t0 = max(float(pose.t_s), float(payload.t_s))
         node = _Node(
             t_s=t0, x=x, P=np.diag(sig**2), taut=taut, last_payload_t_s=float(payload.t_s),
-            reject_run=(0,) * len(_STREAMS),
+            reject_run=(0,) * len(_STREAMS), cable_m=cable,
         )
         self._times = [t0]
         self._keys = [(t0, -1)]
@@ -620,11 +627,23 @@ class PayloadEKF:
         self._nodes = [node]
         self._trim_inputs(t0)
 
-    def _taut_after_update(self, x: np.ndarray) -> bool:
+    def _taut_after_update(self, x: np.ndarray, cable_m: float) -> tuple[bool, float]:
+        """Whether the cable is taut after a position update, and the learnt cable length."""
         if self.model != "rigid":
-            return True
+            return True, cable_m
         d = float(np.linalg.norm(x[S.LOAD_POS] - x[S.QUAD_POS]))
-        return d >= self.params.cable_length_m - self.config.taut_band_m
+        taut = d >= cable_m - self.config.taut_band_m
+        if taut and abs(d / self.params.cable_length_m - 1.0) < CABLE_LENGTH_TOLERANCE:
+            # the true cable is known to about 1 %: learn it from the fused positions, or the
+            # projection onto the nominal length fights the mocap and biases the velocities
+            cable_m += CABLE_LENGTH_GAIN * (d - cable_m)
+        return taut, cable_m
+
+    @property
+    def cable_length_m(self) -> float:
+        """The cable length [m] learnt so far (the nominal one before initialisation)."""
+        nodes = getattr(self, "_nodes", None)
+        return nodes[-1].cable_m if nodes else self.params.cable_length_m
 
     def _trim(self) -> None:
         horizon = self._times[-1] - self.config.history_s
@@ -678,9 +697,9 @@ class PayloadEKF:
         if ok and first:
             self._count.fused += 1
         if ok and self.model == "rigid" and not isinstance(s, GyroSample):
-            node.taut = self._taut_after_update(node.x)
+            node.taut, node.cable_m = self._taut_after_update(node.x, node.cable_m)
             if node.taut:
-                node.x = project_on_cable(node.x, self.params)
+                node.x = project_on_cable(node.x, self.params, node.cable_m)
         return node, ok
 
     def _update(
@@ -733,14 +752,14 @@ class PayloadEKF:
                 steps = max(1, math.ceil(dt / self.config.max_step_s - 1e-9))
                 h = dt / steps
                 for _ in range(steps):
-                    x, P, taut = self._step(x, P, u, taut, h)
+                    x, P, taut = self._step(x, P, u, taut, h, prev.cable_m)
             t = t_end
             k += 1
         return _Node(t_s=t_s, x=x, P=P, taut=taut, last_payload_t_s=prev.last_payload_t_s,
-                     reject_run=prev.reject_run)
+                     reject_run=prev.reject_run, cable_m=prev.cable_m)
 
     def _step(
-        self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float
+        self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float, cable_m: float
     ) -> tuple[np.ndarray, np.ndarray, bool]:
         n = self._n
         rigid = self.model == "rigid"
@@ -757,9 +776,9 @@ class PayloadEKF:
         F = self._eye + hA + 0.5 * (hA @ hA)
         if rigid:
             if taut:
-                xn = project_on_cable(xn, self.params)
-            elif np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS]) >= self.params.cable_length_m:
-                xn = project_on_cable(xn, self.params)  # inelastic jerk
+                xn = project_on_cable(xn, self.params, cable_m)
+            elif np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS]) >= cable_m:
+                xn = project_on_cable(xn, self.params, cable_m)  # inelastic jerk
                 taut = True
         gz = self.config.ground_z_m
         if gz is not None:

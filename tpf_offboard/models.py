@@ -196,11 +196,14 @@ def hover_state(
     return x
 
 
-def project_on_cable(x: np.ndarray, p: VehicleParams) -> np.ndarray:
+def project_on_cable(
+    x: np.ndarray, p: VehicleParams, length_m: float | None = None
+) -> np.ndarray:
     """Copy of the state (18 or more) put back on ``|x_l - x_q| = L`` with no radial relative
     velocity, keeping the centre of mass and the total momentum (the plant and the estimator
-    apply it after each taut step)."""
-    ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
+    apply it after each taut step). ``length_m`` defaults to the parameters' cable length."""
+    ml, mq = p.payload_mass_kg, p.quad_mass_kg
+    L = p.cable_length_m if length_m is None else length_m
     m = ml + mq
     xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
     vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
