@@ -32,7 +32,15 @@ from sim.telemetry import NO_NOISE, SensorNoise
 from sim.truth import CsvTruthRecord, TruthSink
 from sim.vehicle import SimVehicle, VehicleConfig
 from tpf_offboard import state as S
-from tpf_offboard.mavlink.transport import LinkError, MavLink, mavlink2, open_link, parse_url
+from tpf_offboard.mavlink.transport import (
+    LinkError,
+    MavLink,
+    SigningKeyError,
+    load_signing_key,
+    mavlink2,
+    open_link,
+    parse_url,
+)
 from tpf_offboard.models import hover_state
 from tpf_offboard.params import VEHICLE_FIELDS, VehicleParams, default_vehicle
 
@@ -69,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--sysid", type=int, default=1, help="vehicle system id (default 1)")
     g.add_argument("--payload-sysid", type=int, default=2,
                    help="system id of the payload's mocap sender (default 2)")
+    g.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing: a 32-byte key (raw, or 64 hex digits); sign every "
+                   "message sent, reject received ones without a good signature (except "
+                   "HEARTBEAT and RADIO_STATUS, as PX4)")
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="PX4 parameter override, e.g. COM_OBL_RC_ACT=4 (repeatable)")
     g = ap.add_argument_group("physics")
@@ -202,7 +214,9 @@ class Setup:
                        else nominal.perturbed(np.random.default_rng(args.seed)))
         try:
             parse_url(args.mavlink)
-        except LinkError as exc:
+            self.signing_key = (load_signing_key(args.signing_key) if args.signing_key
+                                else None)
+        except (LinkError, SigningKeyError) as exc:
             raise CliError(str(exc)) from None
         rate = args.control_rate_hz or (self.mission.control_rate_hz if self.mission else 200.0)
         ids = _stream_ids()
@@ -358,7 +372,7 @@ async def _serve(setup: Setup) -> int:
                     vehicle.truth_sinks = (*vehicle.truth_sinks, TruthPublisherSink(pub.publish))
                 link = await stack.enter_async_context(open_link(
                     setup.args.mavlink, source_system=setup.cfg.system_id,
-                    source_component=setup.cfg.component_id))
+                    source_component=setup.cfg.component_id, signing_key=setup.signing_key))
                 link_ref = link
                 runner = Runner(vehicle, link, setup.clock, stop)
                 stats = await runner.run()

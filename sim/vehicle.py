@@ -165,6 +165,8 @@ class SimVehicle:
         self.eval_windows = 0
         self.home_enu_m = np.asarray(self.plant.state[S.QUAD_POS], dtype=float).copy()
         self._frozen_fix: Any = None
+        #: newest setpoint time stamp [us] (time_boot_ms or time_usec; 0 = none)
+        self._last_setpoint_stamp_us = 0
         self._u = np.zeros(S.N_INPUT)
         self._hold_target()
         if cfg.start == "hover":
@@ -410,11 +412,19 @@ class SimVehicle:
             return False
         if not self._for_me(msg):
             return kind in ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")
-        if kind == "SET_ATTITUDE_TARGET":
-            self._setpoint(msg, decode_attitude_target)
-            return True
-        if kind == "SET_ACTUATOR_CONTROL_TARGET":
-            self._setpoint(msg, decode_actuator_target)
+        if kind in ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET"):
+            # a setpoint stamped no later than the last one is a duplicated or reordered
+            # datagram: ignored and counted (a zero stamp, as MAVSDK sends, is never stale);
+            # in lockstep it does not count as this period's setpoint either
+            stamp = (int(msg.time_boot_ms) * 1000 if kind == "SET_ATTITUDE_TARGET"
+                     else int(msg.time_usec))
+            if stamp != 0 and stamp <= self._last_setpoint_stamp_us:
+                self.counters.setpoints_rejected["stale"] += 1
+                return False
+            if stamp != 0:
+                self._last_setpoint_stamp_us = stamp
+            self._setpoint(msg, decode_attitude_target if kind == "SET_ATTITUDE_TARGET"
+                           else decode_actuator_target)
             return True
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._command(msg)

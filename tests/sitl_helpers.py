@@ -240,6 +240,7 @@ class Flight:
         log: bool = True,
         zenoh: bool = False,
         lockstep: bool = True,
+        sim_listens: bool = False,
         tag: str = "",
     ) -> None:
         self.tmp = tmp_path
@@ -259,6 +260,10 @@ class Flight:
         self.log_path: Path | None = tmp_path / f"flight{tag}.mcap" if log else None
         self.zenoh = zenoh
         self.lockstep = lockstep
+        #: the plant listens (udpin) on the port and the companion sends to it (udpout)
+        self.sim_listens = sim_listens
+        if sim_listens and proxy is not None:
+            raise ValueError("sim_listens and a proxy do not go together")
         self.sim: Proc | None = None
         self.companion: Proc | None = None
         self.proxy: Proc | None = None
@@ -273,11 +278,12 @@ class Flight:
         return [*_exe("tpf-sim"), "--mission", str(self.mission),
                 *(["--lockstep", "--lockstep-timeout-s", "5"] if self.lockstep else []),
                 "--exit-after-disarm", "1", "--plant", self.plant,
-                "--mavlink", f"udpout:{HOST}:{self.sim_port}",
+                "--mavlink", f"{'udpin' if self.sim_listens else 'udpout'}:{HOST}:{self.sim_port}",
                 "--summary-json", str(self.truth_json), *self.sim_args, *extra]
 
     def companion_argv(self) -> list[str]:
-        argv = [*_exe("tpf-offboard"), "--connect", f"udpin:{HOST}:{self.companion_port}",
+        kind = "udpout" if self.sim_listens else "udpin"
+        argv = [*_exe("tpf-offboard"), "--connect", f"{kind}:{HOST}:{self.companion_port}",
                 "--mission", str(self.mission), "--mode", self.mode,
                 *(["--lockstep"] if self.lockstep else []),
                 "--summary-json", str(self.estimate_json), "--quiet"]
@@ -306,12 +312,16 @@ class Flight:
         return self.companion
 
     def start(self) -> Flight:
-        """Proxy (if any), then the companion (it listens), then the plant."""
+        """Proxy (if any), then whichever listens, then the other."""
         self._t0 = time.monotonic()
         if self.proxy_args is not None:
             self.start_proxy()
-        self.start_companion()
-        self.start_sim()
+        if self.sim_listens:  # the companion's next HEARTBEAT (1 Hz) introduces it
+            self.start_sim()
+            self.start_companion()
+        else:
+            self.start_companion()
+            self.start_sim()
         return self
 
     def restart_sim(self, extra: Sequence[str] = ()) -> Proc:

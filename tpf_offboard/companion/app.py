@@ -18,7 +18,13 @@ from tpf_offboard.companion.phases import EXIT_LINK, EXIT_USAGE
 from tpf_offboard.companion.runner import Companion, CompanionOptions
 from tpf_offboard.companion.vehicle import COMPANION_COMPONENT, VehicleLink
 from tpf_offboard.flightlog import FlightLogWriter
-from tpf_offboard.mavlink.transport import LinkError, open_link, parse_url
+from tpf_offboard.mavlink.transport import (
+    LinkError,
+    SigningKeyError,
+    load_signing_key,
+    open_link,
+    parse_url,
+)
 from tpf_offboard.mission import MissionError, load_mission
 from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.schemas import TruthMsg
@@ -41,6 +47,10 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
                     help="system id of the payload's motion-capture sender (default 2)")
     ap.add_argument("--source-system", type=int, default=245,
                     help="this companion's own MAVLink system id (default 245)")
+    ap.add_argument("--signing-key", metavar="FILE",
+                    help="MAVLink 2 signing: a 32-byte key (raw, or 64 hex digits); sign every "
+                    "message sent, reject received ones without a good signature (except "
+                    "HEARTBEAT and RADIO_STATUS, as PX4)")
     ap.add_argument("--lockstep", action="store_true",
                     help="step on the SITL plant's lockstep markers (TIMESYNC) instead of a "
                     "wall-clock timer")
@@ -91,7 +101,8 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         mission = dataclasses.replace(mission, duration_s=args.duration)
     try:
         parse_url(args.connect, args.baud)
-    except LinkError as exc:
+        signing_key = load_signing_key(args.signing_key) if args.signing_key else None
+    except (LinkError, SigningKeyError) as exc:
         print(f"tpf-offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
     opts = CompanionOptions(mode=args.mode, lockstep=args.lockstep, target_system=args.system,
@@ -135,7 +146,8 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
             outputs.emit(keys.MISSION, mission_message(mission, raw_yaml))
             link = await stack.enter_async_context(open_link(
                 args.connect, source_system=args.source_system,
-                source_component=COMPANION_COMPONENT, baud=args.baud))
+                source_component=COMPANION_COMPONENT, baud=args.baud,
+                signing_key=signing_key))
             link.peer_system = args.system
             vehicle = VehicleLink(link, args.system, 1, args.payload_system)
             companion = Companion(mission, vehicle, opts, on_event=outputs.on_event,

@@ -27,8 +27,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
+import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 # the v2 dialect module directly: MAVLink 2 framing without depending on MAVLINK20 in os.environ
@@ -114,12 +117,56 @@ class LinkCounters:
     tx_bytes: int = 0
     tx_no_peer: int = 0
     tx_errors: int = 0
+    #: MAVLink 2 signing (only with a key): good signatures; unsigned messages accepted
+    #: (HEARTBEAT, RADIO_STATUS); rejected (unsigned, wrong key, replayed or stale timestamps;
+    #: these are not counted in bad_frames)
+    signed_ok: int = 0
+    unsigned_accepted: int = 0
+    signing_rejected: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
 
 
 Address = tuple[Any, ...]
+
+#: messages accepted unsigned on a signed link (as PX4 does)
+UNSIGNED_OK: frozenset[int] = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+                                         mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
+#: MAVLink 2 signing timestamps count 10 us since 2015-01-01 00:00 UTC
+_SIGNING_EPOCH_S = 1420070400.0
+
+
+class SigningKeyError(ValueError):
+    """A signing key file that cannot be used; the message says why."""
+
+
+def load_signing_key(path: str | os.PathLike[str]) -> bytes:
+    """A 32-byte MAVLink 2 signing key from a file: 32 raw bytes, or 64 hex digits (surrounding
+    whitespace ignored)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise SigningKeyError(f"signing key {path}: {exc.strerror or exc}") from None
+    if len(data) == 32:
+        return data
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise SigningKeyError(f"signing key {path}: expected 32 raw bytes or 64 hex digits, got "
+                          f"{len(data)} bytes")
+
+
+def signing_timestamp_now() -> int:
+    """The current MAVLink 2 signing timestamp (10 us units since 2015-01-01)."""
+    return int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+
+
+def _allow_unsigned(_mav: Any, msg_id: int) -> bool:
+    return msg_id in UNSIGNED_OK
 
 
 class _Writer:
@@ -141,17 +188,23 @@ class MavLink:
         source_system: int = 255,
         source_component: int = 190,
         rx_queue_size: int = 4096,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
     ) -> None:
+        if signing_key is not None and len(signing_key) != 32:
+            raise SigningKeyError(f"signing key: {len(signing_key)} bytes, expected 32")
         self.endpoint = endpoint
         self.counters = LinkCounters()
+        self.signing_key = signing_key
+        self._signing_link_id = signing_link_id
         self._writer = _Writer(self)
         self.mav: Any = MAVLink(self._writer, srcSystem=source_system,
                                 srcComponent=source_component)
+        self._sign(self.mav, outgoing=True)
         self._encoders: dict[tuple[int, int], Any] = {
             (source_system, source_component): self.mav
         }
-        self._parser: Any = MAVLink(None)
-        self._parser.robust_parsing = True
+        self._parser: Any = self._new_parser()
         self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=rx_queue_size)
         self._callbacks: list[Callable[[Any], None]] = []
         self._udp: asyncio.DatagramTransport | None = None
@@ -235,6 +288,7 @@ class MavLink:
         enc = self._encoders.get(key)
         if enc is None:
             enc = MAVLink(self._writer, srcSystem=source_system, srcComponent=source_component)
+            self._sign(enc, outgoing=True)
             self._encoders[key] = enc
         return enc
 
@@ -312,14 +366,39 @@ class MavLink:
         while not self._closed:
             yield await self._queue.get()
 
+    def _sign(self, mav: Any, outgoing: bool) -> None:
+        """MAVLink 2 signing on one pymavlink object: encoders sign what they send; parsers
+        verify (and reject unsigned messages other than :data:`UNSIGNED_OK`)."""
+        if self.signing_key is None:
+            return
+        mav.signing.secret_key = self.signing_key
+        mav.signing.link_id = self._signing_link_id
+        mav.signing.timestamp = signing_timestamp_now()
+        mav.signing.sign_outgoing = outgoing
+        if not outgoing:
+            mav.signing.allow_unsigned_callback = _allow_unsigned
+
+    def _new_parser(self) -> Any:
+        parser: Any = MAVLink(None)
+        parser.robust_parsing = True
+        self._sign(parser, outgoing=False)
+        return parser
+
     def _feed(self, data: bytes, parser: Any, datagram: bool) -> None:
         self.counters.rx_bytes += len(data)
+        sg = parser.signing
+        rejected0 = sg.reject_count
         try:
             msgs = parser.parse_buffer(data) or []
         except mavlink2.MAVError:
             # robust parsing reports most faults as BAD_DATA; this catches the rest
             self.counters.bad_frames += 1
             msgs = []
+        signing_rejects = sg.reject_count - rejected0
+        if self.signing_key is not None:
+            self.counters.signed_ok = sg.goodsig_count
+            self.counters.unsigned_accepted = sg.unsigned_count
+            self.counters.signing_rejected = sg.reject_count
         if datagram and parser.buf_len() > 0:
             # a datagram never continues in the next one: a leftover is a truncated frame
             self.counters.bad_frames += 1
@@ -329,13 +408,18 @@ class MavLink:
         for m in msgs:
             mid = m.get_msgId()
             if mid == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
-                self.counters.bad_frames += 1
+                if signing_rejects > 0 and "signature" in str(getattr(m, "reason", "")):
+                    signing_rejects -= 1  # counted in signing_rejected
+                else:
+                    self.counters.bad_frames += 1
                 continue
             if mid == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
                 self.counters.unknown_messages += 1
                 continue
             self.counters.rx_messages += 1
-            if self._datagram_addr is not None and m.get_srcSystem() == self.peer_system:
+            if (self._datagram_addr is not None
+                    and self.peer_system in (None, m.get_srcSystem())
+                    and (self.signing_key is None or m.get_signed())):
                 # listening: reply to the address the vehicle spoke from, not to whichever
                 # sender (a mocap bridge, a ground station) sent the last datagram
                 self.peer = self._datagram_addr
@@ -349,17 +433,18 @@ class MavLink:
     def _datagram(self, data: bytes, addr: Address) -> None:
         self.counters.rx_datagrams += 1
         if self.endpoint.kind == "udpin":
-            if self.peer_system is None:
+            if self.peer_system is None and self.signing_key is None:
                 self.peer = addr
             else:
+                # signed link: only a datagram with a good signature may move the reply
+                # address (a forger's garbage must not divert our traffic to itself)
                 self._datagram_addr = addr
         self._feed(data, self._parser, datagram=True)
         self._datagram_addr = None
 
     def _add_stream(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._tcp_writers.append(writer)
-        parser: Any = MAVLink(None)
-        parser.robust_parsing = True
+        parser = self._new_parser()
         task = asyncio.get_running_loop().create_task(self._read_stream(reader, writer, parser))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
@@ -401,10 +486,14 @@ async def open_link(
     source_component: int = 190,
     rx_queue_size: int = 4096,
     baud: int = 57600,
+    signing_key: bytes | None = None,
 ) -> AsyncIterator[MavLink]:
     """Open a :class:`MavLink` for a connection string (``baud`` for serial devices); closed on
-    exit."""
-    link = MavLink(parse_url(url, baud), source_system, source_component, rx_queue_size)
+    exit. With ``signing_key`` (32 bytes) every message sent is MAVLink 2 signed and every
+    message received must carry a good signature with a fresh timestamp, except HEARTBEAT and
+    RADIO_STATUS (:data:`UNSIGNED_OK`); rejections are counted in ``counters.signing_rejected``."""
+    link = MavLink(parse_url(url, baud), source_system, source_component, rx_queue_size,
+                   signing_key=signing_key)
     await link.start()
     try:
         yield link
