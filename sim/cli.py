@@ -382,7 +382,7 @@ async def _serve(setup: Setup) -> int:
             if setup.args.summary_json is not None:
                 text = json.dumps(truth_summary(setup, vehicle), indent=2, default=float)
                 setup.args.summary_json.write_text(text + "\n", encoding="utf-8")
-            if not setup.args.quiet:
+            if not setup.args.quiet and link_ref is not None:
                 print(_counters_text(link_ref, vehicle, stats), file=sys.stderr)
     finally:
         for s in sinks:

@@ -14,6 +14,7 @@ of plant time) until a setpoint arrives again.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -28,6 +29,8 @@ class Link(Protocol):
              source_component: int | None = None) -> None: ...
 
     def recv_nowait(self) -> object | None: ...
+
+    def batch(self) -> contextlib.AbstractContextManager[None]: ...
 
     async def recv(self, timeout_s: float | None = None) -> object: ...
 
@@ -72,9 +75,10 @@ class Runner:
         self._disarmed_at_s: float | None = None
 
     def _send(self, items: list[Outgoing]) -> None:
-        for o in items:
-            self.link.send(o.msg, source_system=o.source_system,
-                           source_component=o.source_component)
+        with self.link.batch():
+            for o in items:
+                self.link.send(o.msg, source_system=o.source_system,
+                               source_component=o.source_component)
 
     def _flush(self) -> None:
         self._send(self.v.pop_due())

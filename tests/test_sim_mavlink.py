@@ -439,7 +439,8 @@ def test_cli_bad_input_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[st
     bad = tmp_path / "v.yaml"
     bad.write_text("quad_mass_kg: 0.9\nwingspan_m: 2\n")
     cases = [
-        (["--mavlink", "serial:/dev/ttyUSB0"], "KIND:HOST:PORT"),
+        (["--mavlink", "udpout:127.0.0.1"], "KIND:HOST:PORT"),
+        (["--mavlink", "/nonexistent/tty"], "could not open port /nonexistent/tty"),
         (["--vehicle", str(bad)], "wingspan_m: unknown key"),
         (["--vehicle", str(tmp_path / "none.yaml")], "no such vehicle file"),
         (["--push", "wing:1:1:0,0,0"], "push 'wing:1:1:0,0,0'"),

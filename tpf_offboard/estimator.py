@@ -35,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
+from tpf_offboard.compiled import FastCall, fast_call
 from tpf_offboard.models import cable_rhs, paper_rhs, project_on_cable, rigid_tension
 from tpf_offboard.params import VehicleParams
 
@@ -261,8 +262,8 @@ class _FilterFunctions:
     the paper model)."""
 
     n: int
-    steps: dict[str, ca.Function]
-    tension: ca.Function
+    steps: dict[str, FastCall]
+    tension: FastCall
     #: (row, column) of each structural non-zero of A, in the order of the output
     jac_rows: np.ndarray
     jac_cols: np.ndarray
@@ -340,8 +341,11 @@ def _build_filter_functions(
         steps = {"taut": rk4(rhs_paper, spring_T, "ekf_paper_step")}
         tension = ca.Function("ekf_tension", [xa, u], [spring_T(xa)], opts)
     rows, cols = sparsity.get_triplet()
+    # compiled to C where a compiler is available (the filter calls these thousands of times a
+    # second; casadi's virtual machine costs several times the arithmetic)
     return _FilterFunctions(
-        n=n, steps=steps, tension=tension,
+        n=n, steps={k: fast_call(f, f"estimator {k} step") for k, f in steps.items()},
+        tension=fast_call(tension, "estimator tension"),
         jac_rows=np.asarray(rows, dtype=np.intp), jac_cols=np.asarray(cols, dtype=np.intp),
     )
 
@@ -765,11 +769,11 @@ class PayloadEKF:
         rigid = self.model == "rigid"
         mode = "taut" if (taut or not rigid) else "slack"
         z = np.concatenate((x, u, (h,)))
-        out = np.array(self._fns.steps[mode](z).nonzeros())
+        out = np.asarray(self._fns.steps[mode](z), dtype=float).ravel()
         if rigid and taut and out[-1] < 0.0:
             # the cable would push: it goes slack, like the plant
             taut = False
-            out = np.array(self._fns.steps["slack"](z).nonzeros())
+            out = np.asarray(self._fns.steps["slack"](z), dtype=float).ravel()
         xn = out[:n]
         hA = np.zeros((n, n))
         hA[self._fns.jac_rows, self._fns.jac_cols] = h * out[n:-1]
@@ -794,7 +798,8 @@ class PayloadEKF:
         x, P, cfg = node.x, node.P, self.config
         tension = 0.0
         if node.taut:
-            tension = max(float(self._fns.tension(x, self._input_at(t_s))), 0.0)
+            tension = max(float(np.asarray(self._fns.tension(x, self._input_at(t_s))).ravel()[0]),
+                          0.0)
         std = np.sqrt(np.diag(P))
         converged = bool(
             np.all(std[_POS_VEL_IDX] < cfg.converged_pos_std_m)

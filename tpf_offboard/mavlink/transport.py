@@ -29,10 +29,10 @@ import asyncio
 import contextlib
 import os
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 # the v2 dialect module directly: MAVLink 2 framing without depending on MAVLINK20 in os.environ
 from pymavlink.dialects.v20 import common as mavlink2
@@ -48,6 +48,10 @@ _KINDS: dict[str, LinkKind] = {
     "tcp": "tcp",
     "tcpin": "tcpin",
 }
+
+
+#: largest UDP datagram a batch builds [bytes]: fits an Ethernet MTU with IP and UDP headers
+MAX_DATAGRAM_BYTES: Final = 1472
 
 
 class LinkError(ValueError):
@@ -217,6 +221,7 @@ class MavLink:
         #: reply address (None: the last sender, as pymavlink does)
         self.peer_system: int | None = None
         self._datagram_addr: Address | None = None
+        self._batch: list[bytes] | None = None
         self.local_address: Address | None = None
         self._closed = False
 
@@ -247,7 +252,7 @@ class MavLink:
                 reader, writer = await serial_asyncio_fast.open_serial_connection(
                     url=ep.host, baudrate=ep.baud)
             except serial.SerialException as exc:
-                raise OSError(f"{ep.host}: {exc}") from None
+                raise OSError(str(exc)) from None
             self._add_stream(reader, writer)
         else:
             self._server = await asyncio.start_server(self._add_stream, ep.host, ep.port)
@@ -313,22 +318,40 @@ class MavLink:
         """Send raw bytes as one datagram / stream write (forwarding, fault injection)."""
         self._write(frame)
 
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Over UDP, the frames sent inside go out together: as few datagrams of at most
+        :data:`MAX_DATAGRAM_BYTES` as they fit in (several frames per datagram, as PX4 packs
+        them), which saves a system call and a wake-up of the peer per message."""
+        if self._batch is not None or self._udp is None:
+            yield
+            return
+        self._batch = []
+        try:
+            yield
+        finally:
+            frames, self._batch = self._batch, None
+            chunk: list[bytes] = []
+            size = 0
+            for f in frames:
+                if chunk and size + len(f) > MAX_DATAGRAM_BYTES:
+                    self._send_datagram(b"".join(chunk), len(chunk))
+                    chunk, size = [], 0
+                chunk.append(f)
+                size += len(f)
+            if chunk:
+                self._send_datagram(b"".join(chunk), len(chunk))
+
     def _write(self, frame: bytes) -> None:
         if self._closed:
             return
+        if self._batch is not None:
+            self._batch.append(frame)
+            return
         if self._udp is not None:
-            if self.peer is None:
-                self.counters.tx_no_peer += 1
-                return
-            try:
-                if self.endpoint.kind == "udpout":
-                    self._udp.sendto(frame)
-                else:
-                    self._udp.sendto(frame, self.peer)
-            except OSError:
-                self.counters.tx_errors += 1
-                return
-        elif self._tcp_writers:
+            self._send_datagram(frame, 1)
+            return
+        if self._tcp_writers:
             for w in self._tcp_writers:
                 w.write(frame)
         else:
@@ -336,6 +359,22 @@ class MavLink:
             return
         self.counters.tx_messages += 1
         self.counters.tx_bytes += len(frame)
+
+    def _send_datagram(self, data: bytes, n_messages: int) -> None:
+        assert self._udp is not None
+        if self.peer is None:
+            self.counters.tx_no_peer += n_messages
+            return
+        try:
+            if self.endpoint.kind == "udpout":
+                self._udp.sendto(data)
+            else:
+                self._udp.sendto(data, self.peer)
+        except OSError:
+            self.counters.tx_errors += n_messages
+            return
+        self.counters.tx_messages += n_messages
+        self.counters.tx_bytes += len(data)
 
     # --- receiving ---------------------------------------------------------------------
 
