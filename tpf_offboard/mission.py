@@ -262,14 +262,30 @@ class Mission:
 # YAML with line numbers
 
 
+#: a mission is a few hundred nodes; more than this (alias bombs) is refused
+MAX_YAML_NODES = 20_000
+MAX_YAML_DEPTH = 32
+
+
 class _Located:
     """Maps key paths (tuples of keys / indices) to 1-based line numbers."""
 
     def __init__(self) -> None:
         self.lines: dict[tuple[Any, ...], int] = {}
+        self._nodes = 0
 
     def walk(self, node: yaml.Node, where: tuple[Any, ...], source: str) -> None:
         self.lines[where] = node.start_mark.line + 1
+        self._nodes += 1
+        if len(where) > MAX_YAML_DEPTH:  # also a recursive alias (a: &a [*a])
+            dotted = ".".join(str(p) for p in where[:3])
+            raise MissionError(f"{source}:{node.start_mark.line + 1}: {dotted}: nested more "
+                               f"than {MAX_YAML_DEPTH} levels deep")
+        if self._nodes > MAX_YAML_NODES:
+            # aliases expand: a few lines of anchors can stand for billions of nodes
+            dotted = ".".join(str(p) for p in where[:3]) or "(top level)"
+            raise MissionError(f"{source}:{node.start_mark.line + 1}: {dotted}: more than "
+                               f"{MAX_YAML_NODES} YAML nodes (after expanding aliases)")
         if isinstance(node, yaml.MappingNode):
             seen: dict[Any, int] = {}
             for k, v in node.value:
@@ -338,11 +354,12 @@ def parse_mission(text: str, source: str = "<mission>", check_path: bool = True)
         line = mark.line + 1 if mark is not None else 1
         raise MissionError(f"{source}:{line}: YAML syntax error: {exc.problem}") from None
     except yaml.YAMLError as exc:
-        raise MissionError(f"{source}: YAML error: {exc}") from None
+        raise MissionError(f"{source}:1: YAML error: {str(exc).splitlines()[0]}") from None
     except RecursionError:
-        raise MissionError(f"{source}: YAML nested too deeply") from None
+        raise MissionError(f"{source}:1: YAML error: nested too deeply") from None
     if node is None or not isinstance(data, dict):
-        raise MissionError(f"{source}:1: a mission file must be a YAML mapping (key: value)")
+        raise MissionError(f"{source}:1: (top level): a mission file must be a YAML mapping "
+                           "(key: value)")
     located = _Located()
     located.walk(node, (), source)
     try:
