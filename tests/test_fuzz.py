@@ -131,7 +131,7 @@ async def _fuzz() -> dict[str, Any]:
     mission = load_mission(MISSIONS / "circle.yaml")
     link = MavLink(parse_url("udpin:127.0.0.1:0"), 245, 191)
     wire: list[bytes] = []
-    link._write = wire.append  # type: ignore[method-assign]  # capture instead of sending
+    link._write = wire.append  # type: ignore[method-assign, assignment]  # capture, not send
     vehicle = VehicleLink(link, 1, 1, 2)
     c = Companion(mission, vehicle, CompanionOptions(lockstep=True, status_line=False))
     f = Feeder()
@@ -156,15 +156,15 @@ async def _fuzz() -> dict[str, Any]:
                 frames = [bytes([0xFD, n & 0xFF, 0, 0]) + frames[0]]
             expected["random"] += 1
         elif r < 0.68:
-            fr = bytearray(templates[int(rng.integers(len(templates)))])
+            flipped = bytearray(templates[int(rng.integers(len(templates)))])
             for _ in range(int(rng.integers(1, 4))):
-                i = int(rng.integers(len(fr)))
-                fr[i] ^= 1 << int(rng.integers(8))
-            frames = [bytes(fr)]
+                i = int(rng.integers(len(flipped)))
+                flipped[i] ^= 1 << int(rng.integers(8))
+            frames = [bytes(flipped)]
             expected["bitflip"] += 1
         else:
-            fr, why = _hostile(f, int(rng.integers(8)), t_s, rng)
-            frames = [fr]
+            one, why = _hostile(f, int(rng.integers(8)), t_s, rng)
+            frames = [one]
             expected[why] += 1
         for fr in frames:
             link._datagram(fr, ("127.0.0.1", 14550))

@@ -39,7 +39,7 @@ NOMINAL_RMS_M = 0.02
 def _signed_frames(key: bytes, n: int) -> list[bytes]:
     out: list[bytes] = []
     link = MavLink(parse_url("udpout:127.0.0.1:9"), 1, 1, signing_key=key)
-    link._write = out.append  # type: ignore[method-assign]
+    link._write = out.append  # type: ignore[method-assign, assignment]
     for i in range(n):
         link.send(link.mav.command_long_encode(1, 1, 400, i, 0, 21196, 0, 0, 0, 0, 0))
     return out
@@ -217,3 +217,19 @@ def test_forger_cannot_inject_telemetry(tmp_path: Path, forger_key: bytes | None
     print(f"\nforger -> companion ({'unsigned' if forger_key is None else 'wrong key'}): "
           f"{sent} sent, {link['signing_rejected']} rejected by the companion; truth RMS "
           f"{r.truth['cross_track_rms_m'] * 100:.2f} cm")
+
+
+def test_wrong_key_frames_do_not_poison_the_replay_window() -> None:
+    """A forger with the wrong key speaking as the genuine sender, with timestamps far ahead:
+    genuine frames sent afterwards still pass (pymavlink alone records the forged timestamp
+    before it checks the signature, and then refuses every genuine frame as a replay)."""
+    rx, got = _rx(KEY)
+    forger = MavLink(parse_url("udpout:127.0.0.1:9"), 1, 1, signing_key=b"\x55" * 32)
+    forged: list[bytes] = []
+    forger._write = forged.append  # type: ignore[method-assign, assignment]
+    forger.mav.signing.timestamp += 10**9  # hours ahead
+    for i in range(20):
+        forger.send(forger.mav.command_long_encode(1, 1, 400, i, 0, 21196, 0, 0, 0, 0, 0))
+    _feed(rx, forged)
+    _feed(rx, _signed_frames(KEY, 10))
+    assert len(got) == 10 and rx.counters.signing_rejected == 20

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import os
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
@@ -171,6 +172,22 @@ def signing_timestamp_now() -> int:
 
 def _allow_unsigned(_mav: Any, msg_id: int) -> bool:
     return msg_id in UNSIGNED_OK
+
+
+class _VerifyingParser(mavlink2.MAVLink):
+    """pymavlink's parser, but the signature is checked before the timestamp is recorded.
+
+    pymavlink's ``check_signature`` stores a frame's timestamp as its stream's newest before it
+    compares the signature: a forger with the wrong key who speaks as our peer's (link, system,
+    component) with a timestamp ahead of it makes every later genuine frame look replayed,
+    which kills a signed link (found by tests/test_signing.py)."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        if key is None or hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != \
+                bytes(msgbuf[-6:]):
+            return False
+        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
 
 
 class _Writer:
@@ -418,7 +435,7 @@ class MavLink:
             mav.signing.allow_unsigned_callback = _allow_unsigned
 
     def _new_parser(self) -> Any:
-        parser: Any = MAVLink(None)
+        parser: Any = _VerifyingParser(None) if self.signing_key is not None else MAVLink(None)
         parser.robust_parsing = True
         self._sign(parser, outgoing=False)
         return parser
