@@ -144,3 +144,13 @@ def test_sigterm_mid_flight_lands_or_holds(tmp_path: Path, action: str, mode: st
     assert f"vehicle acknowledged {mode}" in r.companion_log, info
     assert f"OFFBOARD -> {mode}" in " ".join(r.truth["mode_changes"]), info
     assert r.truth["offboard_losses"] == 0, info
+
+
+def test_real_time_flight_without_lockstep(tmp_path: Path) -> None:
+    """As with a real vehicle: the plant runs on its own clock (real time), the companion steps
+    on its wall-clock timer at 200 Hz with the vehicle time taken from telemetry."""
+    r = fly(tmp_path, "short_circle", sim_args=["--seed", "1"], lockstep=False, timeout=120)
+    report(r, "short circle rates rigid, real time")
+    assert_flown(r)
+    loop = r.estimate["loop"]
+    assert 4.5 < loop["period_p50_ms"] < 5.5  # the 200 Hz timer held
