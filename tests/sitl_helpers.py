@@ -379,12 +379,12 @@ class Flight:
         )
 
     def close(self) -> None:
-        """Kill whatever still runs."""
+        """Stop whatever still runs: SIGTERM (the plant then writes its summary and counters,
+        useful after a failure), SIGKILL after 3 s."""
         for p in (self.companion, self.sim, self.proxy, *self.old_sims):
             if p is not None and p.poll() is None:
-                p.kill()
                 with contextlib.suppress(subprocess.TimeoutExpired):
-                    p.wait(10.0)
+                    p.terminate(grace_s=3.0)
 
     def __enter__(self) -> Flight:
         return self

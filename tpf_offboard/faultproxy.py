@@ -20,8 +20,8 @@ lockstep flight however fast it runs; ``wall`` is seconds since the first datagr
 length is on the same clock. Random faults start at ``--faults-from`` [s, same clock].
 
 Every datagram is counted (``stats``); on SIGTERM/SIGINT the figures go to ``--stats-json`` and
-one line to stderr. One datagram carries one MAVLink frame (as :mod:`..mavlink.transport` sends
-them); the proxy never alters bytes.
+one line to stderr. Faults act on whole datagrams (a plant may batch a period's frames into one);
+the proxy never alters bytes.
 """
 
 from __future__ import annotations
@@ -141,20 +141,29 @@ class ProxyStats:
                 "plant_time_s": self.plant_time_s, "blackout_windows": self.blackout_windows}
 
 
-def plant_time_of(frame: bytes) -> float | None:
-    """Plant time [s] if ``frame`` is a MAVLink 2 lockstep marker (TIMESYNC, tc1 = 0), else
-    None. Reads the header and payload only (no CRC check: the proxy never alters bytes)."""
-    if len(frame) < 12 or frame[0] != _MAGIC_V2:
-        return None
-    msgid = frame[7] | frame[8] << 8 | frame[9] << 16
-    if msgid != _TIMESYNC_ID:
-        return None
-    n = frame[1]
-    payload = bytes(frame[10:10 + n]).ljust(16, b"\0")  # MAVLink 2 trims trailing zeros
-    tc1, ts1 = struct.unpack_from("<qq", payload)
-    if tc1 != 0:
-        return None
-    return ts1 * 1e-9
+def plant_time_of(datagram: bytes) -> float | None:
+    """Plant time [s] of the last lockstep marker (TIMESYNC, tc1 = 0) among the MAVLink 2
+    frames of ``datagram`` (a plant may batch a period's messages into one), else None. Reads
+    headers and payloads only (no CRC check: the proxy never alters bytes)."""
+    found: float | None = None
+    i = 0
+    while i + 12 <= len(datagram):
+        if datagram[i] == 0xFE:  # MAVLink 1: no TIMESYNC marker of ours, skip the frame
+            i += 8 + datagram[i + 1]
+            continue
+        if datagram[i] != _MAGIC_V2:
+            break
+        n = datagram[i + 1]
+        signed = datagram[i + 2] & 0x01
+        msgid = datagram[i + 7] | datagram[i + 8] << 8 | datagram[i + 9] << 16
+        if msgid == _TIMESYNC_ID:
+            # MAVLink 2 trims trailing zeros of a payload
+            payload = bytes(datagram[i + 10:i + 10 + n]).ljust(16, b"\0")
+            tc1, ts1 = struct.unpack_from("<qq", payload)
+            if tc1 == 0:
+                found = ts1 * 1e-9
+        i += 12 + n + (13 if signed else 0)
+    return found
 
 
 class FaultProxy:

@@ -49,6 +49,12 @@ from tpf_offboard.paths import PathDistance
 from tpf_offboard.position_control import PositionController
 
 SetpointMode = Literal["rates", "torque"]
+#: the estimate's position std must exceed flight.max_position_std_m this long [s] to count as a
+#: divergence (the first fixes after a telemetry gap shrink it within a few periods)
+DIVERGED_AFTER_S = 0.1
+#: a lockstep marker up to this much [s] older than the last step is a duplicate or reordered
+#: datagram and is not stepped on (further back: a restarted plant)
+STALE_TICK_WINDOW_S = 0.1
 GROUND_Z_M = 0.0
 #: streams the companion asks for [Hz]
 STREAMS_HZ = {31: 250.0, 105: 250.0, 331: 120.0, 245: 5.0}
@@ -158,6 +164,8 @@ class Companion:
         self.last_estimate: StateEstimate | None = None
         self.last_command: dict[str, Any] = {}
         self.steps = 0
+        #: lockstep markers not stepped on (duplicated or reordered datagrams)
+        self.ticks_ignored = 0
         self._follow_start_s: float | None = None
         self._follow_start_dist = 0.0
         self.last_transverse: Any = None
@@ -176,6 +184,8 @@ class Companion:
         self._pending_tick: float | None = None
         self._tick_rx_ns = 0  # perf_counter_ns() when the last lockstep marker came in
         self._telemetry_wall_s = 0.0
+        #: since when [s, vehicle time] the position std has exceeded its limit
+        self._std_large_since: float | None = None
         #: the evaluation window marker last sent (None: never)
         self._eval_state: bool | None = None
         #: wall time of the newest message of any kind from the vehicle [s, monotonic]
@@ -256,7 +266,10 @@ class Companion:
             self._vehicle_heard_wall_s = time.monotonic()
         if (self.opts.lockstep and kind == "TIMESYNC" and msg.tc1 == 0
                 and msg.get_srcSystem() == self.opts.target_system):
-            self._pending_tick = msg.ts1 * 1e-9
+            t_tick = msg.ts1 * 1e-9
+            if (self._pending_tick is None or t_tick > self._pending_tick
+                    or t_tick < self._pending_tick - STALE_TICK_WINDOW_S):
+                self._pending_tick = t_tick  # the newest of several pending markers
             self._tick_rx_ns = time.perf_counter_ns()
             self._tick_event.set()
             return
@@ -387,9 +400,16 @@ class Companion:
         x = est.x
         if airborne:
             std = math.sqrt(max(float(np.max(np.diag(est.covariance)[S.QUAD_POS])), 0.0))
-            if not np.all(np.isfinite(x)) or std > f.max_position_std_m:
+            # a large std right after a gap in the telemetry is the gap, not a divergence: the
+            # first fixes after it shrink it again; diverged means large for DIVERGED_AFTER_S
+            if std <= f.max_position_std_m:
+                self._std_large_since = None
+            elif self._std_large_since is None:
+                self._std_large_since = t
+            if not np.all(np.isfinite(x)) or (self._std_large_since is not None
+                                              and t - self._std_large_since >= DIVERGED_AFTER_S):
                 self.fail(f"estimator diverged (position std {std:.3f} m > "
-                          f"{f.max_position_std_m} m)")
+                          f"{f.max_position_std_m} m for {DIVERGED_AFTER_S} s)")
                 return
             tilt = math.degrees(max(abs(x[S.ROLL]), abs(x[S.PITCH])))
             if tilt > f.max_tilt_deg:
@@ -576,6 +596,15 @@ class Companion:
         self.exit_status = EXIT_OK
         self._done.set()
 
+    def _stale_tick(self, t_s: float) -> bool:
+        """A lockstep marker no later than the last step, in flight: a duplicated or reordered
+        datagram (stepping on it would run the controller's integrators twice). Before take-off
+        the plant repeats its marker while its clock stands still, and a jump back of more than
+        STALE_TICK_WINDOW_S is a restarted plant: those are stepped on."""
+        airborne = self.phase in (Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.FOLLOW,
+                                  Phase.LOWER)
+        return airborne and self.steps > 0 and self.t_s - STALE_TICK_WINDOW_S < t_s <= self.t_s
+
     async def _clock(self) -> None:
         if self.opts.lockstep:
             while True:
@@ -583,6 +612,9 @@ class Companion:
                 self._tick_event.clear()
                 if self._pending_tick is not None:
                     t, self._pending_tick = self._pending_tick, None
+                    if self._stale_tick(t):
+                        self.ticks_ignored += 1
+                        continue
                     self.step(t)
         else:
             next_t = time.monotonic()
@@ -701,6 +733,7 @@ class Companion:
             failsafe=self.failsafe_reason,
             exit_status=self.exit_status,
             steps=self.steps,
+            ticks_ignored=self.ticks_ignored,
             estimator=dataclasses.asdict(self.estimator.counters),
             link=self.vehicle.link.counters.as_dict(),
             adapter_rejected=dict(self.adapter.counters.rejected),

@@ -1,0 +1,273 @@
+"""Fault injection in the SITL loop: the plant (``tpf-sim``), the companion (``tpf-offboard``) and,
+for the link faults, the fault proxy (``python -m tpf_offboard.faultproxy``) as real processes on
+loopback UDP, flying ``tests/data/short_circle.yaml`` (8 s of path following; ~24 s plant time).
+
+Each test states its expected outcome in its docstring and asserts it: either the flight goes on
+(the truth's cross-track RMS over the path-following window within a stated bound; nominal is
+0.9 cm) or a failsafe is taken within a stated time; the companion's MCAP log holds every step
+and every event (or, after ``kill -9``, everything up to its last flush).
+
+Link faults run in lockstep with a short plant lockstep timeout (5 ms): a lost lockstep marker or
+setpoint then costs the plant one short wait and a free-running period (it holds the last
+setpoint, as PX4 does), so the faults act on the plant's own clock.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly
+from tpf_offboard.flightlog import iter_log, read_log
+from tpf_offboard.telemetry import keys
+
+MISSION = "short_circle"
+#: a lost marker or setpoint costs the plant this long a wait [s, wall]
+FAST_TIMEOUT = ["--lockstep-timeout-s", "0.005"]
+#: on a lossy link the last HEARTBEATs after disarming can be lost: the plant stays a little
+LINGER = ["--exit-after-disarm", "4"]
+#: the nominal flight's truth cross-track RMS is 0.9 cm; faults that the loop rides through
+#: must keep it within this [m]
+RIDE_THROUGH_RMS_M = 0.02
+EVENT_LINE = re.compile(r"^\[\s*-?[0-9.]+ s\] ", re.M)
+#: COM_OF_LOSS_T of the plant [s]
+OF_LOSS_T = 1.0
+
+
+def _events(log: str) -> int:
+    return len(EVENT_LINE.findall(log))
+
+
+def assert_log_complete(r: FlightResult) -> dict[str, list[dict[str, Any]]]:
+    """The companion's MCAP log has one setpoint per control step and every event it printed."""
+    assert r.log_path is not None
+    log = read_log(r.log_path)
+    steps = int(r.estimate["steps"])
+    n_sp = len(log.get(keys.SETPOINT, []))
+    assert steps > 1000 and n_sp >= steps - 1, (n_sp, steps)
+    assert len(log.get(keys.EVENT, [])) == _events(r.companion_log), r.companion_log[-2000:]
+    return log
+
+
+def _stale_setpoints(r: FlightResult) -> int:
+    """Setpoints the plant ignored as stale (from its exit counters)."""
+    m = re.findall(r'"setpoints_rejected": \{[^}]*"stale": (\d+)', r.sim_log)
+    return int(m[-1]) if m else 0
+
+
+def assert_rides_through(r: FlightResult, rms_m: float = RIDE_THROUGH_RMS_M) -> None:
+    t = r.truth
+    assert r.companion_rc == 0, r.companion_log[-3000:]
+    assert r.estimate["phase"] == "done" and r.estimate["failsafe"] is None
+    assert t["failsafe"] is None and t["offboard_losses"] == 0, t
+    assert t["duration_s"] > 7.9, t  # the whole 8 s path-following window was evaluated
+    assert t["cross_track_rms_m"] < rms_m, t
+    assert t["final_mode"] == "LAND" and t["armed_at_end"] is False, t
+    assert_log_complete(r)
+
+
+def assert_landed_safely(r: FlightResult) -> None:
+    """The failsafe LAND was taken: the plant ended in LAND, disarmed on the ground."""
+    t = r.truth
+    assert r.companion_rc == 3, r.companion_log[-3000:]
+    assert t["final_mode"] == "LAND" and t["armed_at_end"] is False, t
+
+
+# --- link faults through the proxy -----------------------------------------------------------
+
+
+def test_random_loss_20_percent(tmp_path: Path) -> None:
+    """20 % of the datagrams lost, both ways: keeps following; truth RMS < 2 cm."""
+    r = fly(tmp_path, MISSION, proxy=["--loss", "0.2", "--seed", "7"],
+            sim_args=[*FAST_TIMEOUT, *LINGER], timeout=120)
+    ps = r.proxy_stats
+    assert ps is not None
+    for d in ("up", "down"):
+        frac = ps[d]["lost"] / ps[d]["received"]
+        assert 0.17 < frac < 0.23, ps
+    assert_rides_through(r)
+    print(f"\nloss 20 %: lost up {ps['up']['lost']} / down {ps['down']['lost']}; truth RMS "
+          f"{r.truth['cross_track_rms_m'] * 100:.2f} cm; wall {r.wall_s:.1f} s")
+
+
+def test_latency_50ms_with_jitter(tmp_path: Path) -> None:
+    """50 ms +- 10 ms added each way (about 100 ms round trip): the transverse controller has no
+    delay compensation and its poles are too fast for that; the loop goes unstable and the
+    companion takes its failsafe (tilt, cross-track or estimator) and LANDs within 5 s of the
+    start of path following; the vehicle ends on the ground, disarmed, without the plant's
+    offboard-loss failsafe (the companion kept streaming)."""
+    r = fly(tmp_path, MISSION, proxy=["--latency-ms", "50", "--jitter-ms", "10", "--seed", "3"],
+            sim_args=[*FAST_TIMEOUT, *LINGER], timeout=120)
+    assert r.proxy_stats is not None and r.proxy_stats["up"]["delayed"] > 1000
+    assert_landed_safely(r)
+    t_follow = event_time_s(r.companion_log, r"-> follow")
+    t_fail = event_time_s(r.companion_log, r"-> failsafe")
+    assert 0 < t_fail - t_follow < 5.0, (t_follow, t_fail)
+    assert r.truth["offboard_losses"] == 0
+    assert re.search(r"roll/pitch|from the path|estimator", r.estimate["failsafe"]), r.estimate
+    assert_log_complete(r)
+    print(f"\nlatency 50+-10 ms: failsafe {t_fail - t_follow:.2f} s into following: "
+          f"{r.estimate['failsafe']}")
+
+
+def test_reordering(tmp_path: Path) -> None:
+    """10 % of the datagrams held back 20 ms (overtaken by later ones), both ways: keeps
+    following, truth RMS < 2 cm (late telemetry is fused in order by the estimator's rewind;
+    a late setpoint or marker only holds the lockstep plant for 20 ms of wall time)."""
+    r = fly(tmp_path, MISSION, proxy=["--reorder", "0.1", "--seed", "5"], sim_args=LINGER,
+            timeout=120)
+    assert r.proxy_stats is not None and r.proxy_stats["up"]["reordered"] > 1000
+    assert_rides_through(r)
+    print(f"\nreorder 10 %: truth RMS {r.truth['cross_track_rms_m'] * 100:.2f} cm; markers "
+          f"ignored {r.estimate['ticks_ignored']}, stale setpoints {_stale_setpoints(r)}")
+
+
+def test_duplication(tmp_path: Path) -> None:
+    """10 % of the datagrams sent twice, both ways: keeps following, truth RMS < 2 cm; the
+    estimator counts the duplicate samples, the companion the duplicate markers, the plant the
+    duplicate (stale) setpoints."""
+    r = fly(tmp_path, MISSION, proxy=["--duplicate", "0.1", "--seed", "9"], sim_args=LINGER,
+            timeout=120)
+    assert r.proxy_stats is not None and r.proxy_stats["up"]["duplicated"] > 1000
+    assert r.estimate["estimator"]["duplicates"] > 1000
+    assert_rides_through(r)
+    assert _stale_setpoints(r) > 100
+    print(f"\nduplicate 10 %: truth RMS {r.truth['cross_track_rms_m'] * 100:.2f} cm; duplicates "
+          f"counted {r.estimate['estimator']['duplicates']}, markers ignored "
+          f"{r.estimate['ticks_ignored']}, stale setpoints {_stale_setpoints(r)}")
+
+
+def test_telemetry_blackout_half_second(tmp_path: Path) -> None:
+    """Nothing from the vehicle for 0.5 s of plant time during path following (plant time 12 s).
+    Shorter than COM_OF_LOSS_T: the plant stays in OFFBOARD holding the last body-rate setpoint
+    (no plant failsafe). Longer than the mission's max_payload_age_s (0.3 s): stepping on the
+    plant's markers, the companion sees the gap on its first step after the link comes back and
+    takes its failsafe within 0.3 s (payload track lost, telemetry stale, or what the held
+    setpoint did: tilt, cross-track) and LANDs; the vehicle ends on the ground, disarmed;
+    nothing lost from the log."""
+    r = fly(tmp_path, MISSION, proxy=["--blackout", "12:0.5:up"],
+            sim_args=[*FAST_TIMEOUT, *LINGER], timeout=120)
+    ps = r.proxy_stats
+    assert ps is not None and ps["up"]["blacked_out"] > 100
+    (w0, w1), = ps["blackout_windows"]
+    assert 12.0 <= w0 < 12.01 and 12.48 < w1 < 12.5, ps["blackout_windows"]
+    assert_landed_safely(r)
+    assert r.truth["offboard_losses"] == 0
+    t_fail = event_time_s(r.companion_log, r"-> failsafe")
+    assert 12.5 <= t_fail < 12.8, t_fail
+    assert re.search(r"payload track lost|telemetry stale|roll/pitch|estimator|from the path",
+                     r.estimate["failsafe"]), r.estimate
+    assert_log_complete(r)
+    print(f"\nblackout 0.5 s: {ps['up']['blacked_out']} datagrams dropped; failsafe at "
+          f"{t_fail:.3f} s: {r.estimate['failsafe']}")
+
+
+def test_telemetry_blackout_three_seconds(tmp_path: Path) -> None:
+    """Nothing from the vehicle for 3 s of plant time during path following: the companion,
+    stepping on the plant's markers, sends nothing; the plant's offboard-loss failsafe takes
+    the vehicle 1.0 s (COM_OF_LOSS_T) after the last setpoint; when the link comes back the
+    companion's first step takes its failsafe (telemetry stale, payload lost, or the vehicle out
+    of OFFBOARD: exit 3), or, if 3 s of wall time passed first, it declares the link lost
+    (exit 5). The vehicle is never back in OFFBOARD."""
+    r = fly(tmp_path, MISSION, proxy=["--blackout", "12:3:up"],
+            sim_args=[*FAST_TIMEOUT, *LINGER], timeout=120)
+    t = r.truth
+    assert t["offboard_losses"] == 1 and t["failsafe"] in ("hold", "land"), t
+    (t_loss, _), = t["failsafe_events"]
+    # the last setpoint came up to a few periods after 12 s (those in flight), the failsafe
+    # COM_OF_LOSS_T after it
+    assert 12.0 + OF_LOSS_T < t_loss < 12.0 + OF_LOSS_T + 0.15, t
+    assert r.companion_rc in (3, 5), r.companion_log[-3000:]
+    assert re.search(r"vehicle left OFFBOARD|link lost|telemetry stale|payload track lost",
+                     r.estimate["failsafe"]), r.estimate
+    assert t["mode_changes"][-1].split()[-1] != "OFFBOARD", t
+    assert t["final_mode"] != "OFFBOARD", t
+    print(f"\nblackout 3 s: plant failsafe {t['failsafe']} at {t_loss:.3f} s (last setpoint "
+          f"{t['last_setpoint_s']:.3f} s); companion: {r.estimate['failsafe']}")
+
+
+# --- plant-side faults -------------------------------------------------------------------------
+
+
+def _payload_fault(tmp_path: Path, kind: str) -> tuple[FlightResult, float]:
+    t_fault = 12.0
+    r = fly(tmp_path, MISSION, sim_args=["--payload-fault", f"{kind}:{t_fault}"], timeout=90)
+    assert_landed_safely(r)
+    assert re.search(r"payload track lost", r.estimate["failsafe"]), r.estimate
+    t_fail = event_time_s(r.companion_log, r"-> failsafe")
+    assert_log_complete(r)
+    return r, t_fail - t_fault
+
+
+def test_payload_track_lost(tmp_path: Path) -> None:
+    """The payload's mocap stream stops at plant time 12 s (path following): the companion's
+    'payload track lost' failsafe within max_payload_age_s (0.3 s) + the mocap latency and
+    one period (0.05 s), then LAND; the vehicle ends on the ground, disarmed."""
+    _, dt = _payload_fault(tmp_path, "lost")
+    assert 0.28 <= dt < 0.35, dt
+    print(f"\npayload track lost: failsafe {dt:.3f} s after the fault")
+
+
+def test_payload_track_frozen(tmp_path: Path) -> None:
+    """From plant time 12 s the mocap resends its last payload fix verbatim (same timestamp):
+    the estimator counts the repeats as duplicates, the fix ages, and the companion takes the
+    'payload track lost' failsafe within 0.35 s, then LANDs."""
+    r, dt = _payload_fault(tmp_path, "frozen")
+    assert 0.28 <= dt < 0.35, dt
+    assert r.estimate["estimator"]["duplicates"] > 20
+    print(f"\npayload track frozen: failsafe {dt:.3f} s after the fault; duplicates "
+          f"{r.estimate['estimator']['duplicates']}")
+
+
+def test_plant_restarted_mid_flight(tmp_path: Path) -> None:
+    """The plant is killed (``kill -9``) when path following starts and a fresh one (on the
+    ground, disarmed, POSITION) starts on the same port: the companion sees the vehicle
+    disarmed and out of OFFBOARD and stops (exit 3) without commanding anything, within 5 s of
+    wall time; its log holds every step and event."""
+    with Flight(tmp_path, MISSION, sim_args=FAST_TIMEOUT) as f:
+        f.start()
+        assert f.companion is not None
+        f.companion.wait_for(r"-> follow", timeout=60)
+        f.restart_sim()
+        f.companion.wait_for(r"-> failsafe", timeout=5)
+        r = f.finish(timeout=60, sim_grace_s=2)
+    assert r.companion_rc == 3, r.companion_log[-3000:]
+    assert re.search(r"vehicle left OFFBOARD \(now POSITION, disarmed\)", r.estimate["failsafe"])
+    assert not re.search(r"commanding (LAND|HOLD)", r.companion_log)
+    assert_log_complete(r)
+    print(f"\nplant restart: {r.estimate['failsafe']}")
+
+
+def test_companion_killed(tmp_path: Path) -> None:
+    """``kill -9`` of the companion when path following starts: the plant's offboard-loss
+    failsafe 1.0 s (COM_OF_LOSS_T, +- one physics step) of plant time after the last setpoint;
+    the companion's MCAP log is readable and holds its data up to 1 s (wall time; the flusher
+    writes every 0.5 s) before the kill."""
+    with Flight(tmp_path, MISSION, sim_args=["--lockstep-timeout-s", "0.05"]) as f:
+        f.start()
+        assert f.companion is not None
+        m = f.companion.wait_for(r"^\[\s*([0-9.]+) s\] phase: damp -> follow", timeout=60)
+        t_follow = float(m.group(1))
+        killed_ns = time.time_ns()
+        f.companion.kill()
+        r = f.finish_without_companion(sim_grace_s=5)
+    assert r.companion_rc == -9
+    t = r.truth
+    assert t["offboard_losses"] == 1, t
+    (t_loss, action), = t["failsafe_events"]
+    dt = t_loss - t["last_setpoint_s"]
+    assert OF_LOSS_T < dt <= OF_LOSS_T + 0.002, t
+    assert t["last_setpoint_s"] >= t_follow, t
+    assert action == "hold" and t["final_mode"] != "OFFBOARD" and t["armed_at_end"], t
+    assert r.log_path is not None
+    records = list(iter_log(r.log_path))
+    setpoints = [rec for rec in records if rec.topic == keys.SETPOINT]
+    assert len(setpoints) > 1000
+    lost_s = (killed_ns - max(rec.log_time_ns for rec in records)) / 1e9
+    assert 0 <= lost_s < 1.0, lost_s
+    last_t = max(rec.data["t_s"] for rec in setpoints)
+    print(f"\ncompanion kill -9: plant failsafe {action} {dt:.3f} s after the last setpoint; "
+          f"log complete up to {lost_s:.3f} s (wall) before the kill (plant time "
+          f"{t_follow - last_t:.2f} s)")
