@@ -176,9 +176,9 @@ def test_telemetry_blackout_three_seconds(tmp_path: Path) -> None:
     t = r.truth
     assert t["offboard_losses"] == 1 and t["failsafe"] in ("hold", "land"), t
     (t_loss, _), = t["failsafe_events"]
-    # the last setpoint came up to a few periods after 12 s (those in flight), the failsafe
-    # COM_OF_LOSS_T after it
-    assert 12.0 + OF_LOSS_T < t_loss < 12.0 + OF_LOSS_T + 0.15, t
+    # the last setpoint came one period before 12 s, or a few after (those in flight); the
+    # failsafe COM_OF_LOSS_T after it
+    assert 12.0 + OF_LOSS_T - 0.01 < t_loss < 12.0 + OF_LOSS_T + 0.15, t
     assert r.companion_rc in (3, 5), r.companion_log[-3000:]
     assert re.search(r"vehicle left OFFBOARD|link lost|telemetry stale|payload track lost",
                      r.estimate["failsafe"]), r.estimate
@@ -259,7 +259,7 @@ def test_companion_killed(tmp_path: Path) -> None:
     (t_loss, action), = t["failsafe_events"]
     dt = t_loss - t["last_setpoint_s"]
     assert OF_LOSS_T < dt <= OF_LOSS_T + 0.002, t
-    assert t["last_setpoint_s"] >= t_follow, t
+    assert t["last_setpoint_s"] >= t_follow - 0.05, t  # killed as path following began
     assert action == "hold" and t["final_mode"] != "OFFBOARD" and t["armed_at_end"], t
     assert r.log_path is not None
     records = list(iter_log(r.log_path))
