@@ -255,6 +255,14 @@ class TransverseController:
             eta = Transition(ref.acceleration, ref.acceleration, 0.0, 0.0)
         return xi, zeta, eta
 
+    def planned_offset(self) -> float:
+        """Where the shaped approach wants the payload now: hypot of the xi and zeta references
+        (about metres from the path; 0 once the approach is over or before the first step)."""
+        if self._transitions is None:
+            return 0.0
+        tx, tz, _ = self._transitions
+        return math.hypot(float(tx.at(self.t_s)[0]), float(tz.at(self.t_s)[0]))
+
     def _eta_feedback(self, eta: np.ndarray, r: np.ndarray) -> float:
         """v_eta of eq. (21) with the reference r = (r, r', ..., r^(6)) of the shaped target."""
         mode = self.reference.mode

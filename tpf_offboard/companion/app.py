@@ -149,6 +149,7 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
                 source_component=COMPANION_COMPONENT, baud=args.baud,
                 signing_key=signing_key))
             link.peer_system = args.system
+            link.queue_messages = False  # the vehicle link reads through callbacks
             vehicle = VehicleLink(link, args.system, 1, args.payload_system)
             companion = Companion(mission, vehicle, opts, on_event=outputs.on_event,
                                   on_step=outputs.on_step)

@@ -429,7 +429,9 @@ class Companion:
         if ph is Phase.FOLLOW:
             d = self.cross_track_m if math.isfinite(self.cross_track_m) else \
                 self.distance(x[S.LOAD_POS])
-            limit = max(f.max_cross_track_m, self._follow_start_dist + 0.2)
+            # measured from where the shaped approach wants the payload now, not from the path:
+            # a payload that starts 9 m off is not "too far" while it is on its way in
+            limit = f.max_cross_track_m + self.controller.planned_offset()
             if d > limit:
                 self.fail(f"payload {d:.2f} m from the path (limit {limit:.2f} m)")
                 return

@@ -239,6 +239,9 @@ class MavLink:
         self.peer_system: int | None = None
         self._datagram_addr: Address | None = None
         self._batch: list[bytes] | None = None
+        #: False for a reader that only uses callbacks: nothing piles up (or is counted as
+        #: dropped) in the receive queue
+        self.queue_messages = True
         self.local_address: Address | None = None
         self._closed = False
 
@@ -481,6 +484,8 @@ class MavLink:
                 self.peer = self._datagram_addr
             for cb in self._callbacks:
                 cb(m)
+            if not self.queue_messages:
+                continue
             if self._queue.full():
                 self._queue.get_nowait()
                 self.counters.rx_queue_drops += 1
