@@ -64,7 +64,8 @@ print(f"  converged (within 2 cm for good) after {conv:.2f} s" if conv is not No
       else "  NOT converged")
 print(f"  cross-track RMS {cm('cross_track_rms_m')}, max {cm('cross_track_max_m')}, "
       f"settled {cm('cross_track_settled_m')}")
-print(f"  min tension {s.get('tension_min_n')} N, slack events {s.get('slack_events_in_window')}, "
+tmin = s.get("tension_min_n")
+print(f"  min tension {'-' if tmin is None else f'{tmin:.2f}'} N, slack events {s.get('slack_events_in_window')}, "
       f"offboard losses {s.get('offboard_losses')}, failsafe {s.get('failsafe')}")
 print(f"   (all figures: {sys.argv[1]})")
 PY
