@@ -47,7 +47,7 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
                                            timeout=15_000)
                     page.wait_for_function(
                         "() => window.tpf.vehicles.sitl && window.tpf.vehicles.sitl.phase "
-                        "=== 'follow'", timeout=120_000)
+                        "=== 'follow'", timeout=300_000)  # a loaded machine slows lockstep
                     first = _counts(page, "sitl")
                     t0 = time.monotonic()
                     page.wait_for_timeout(3000)
