@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 from playwright.sync_api import sync_playwright
 
 from tests.sitl_helpers import Flight
@@ -21,7 +22,8 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
     sock = Path("/tmp") / f"tpf-dash-sitl-{os.getpid()}.sock"
     endpoint = f"unixsock-stream/{sock}"
     zc = tmp_path / "plant-zenoh.json5"
-    zc.write_text(f'{{ mode: "client", connect: {{ endpoints: ["{endpoint}"] }}, '
+    # the plant joins as a client of the companion's session; it retries until that is up
+    zc.write_text(f'{{ mode: "client", connect: {{ endpoints: ["{endpoint}"], timeout_ms: 5000 }}, '
                   'scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }')
     dash: subprocess.Popen[str] | None = None
     errors: list[str] = []
@@ -30,7 +32,10 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
                     companion_args=["--vehicle", "sitl", "--zenoh-listen", endpoint],
                     sim_args=["--zenoh", "--zenoh-config", str(zc), "--vehicle-name", "sitl"]
                     ) as f:
-            f.start()
+            # the companion first (it hosts the Zenoh session), the plant once it listens
+            companion = f.start_companion()
+            companion.wait_for(r"telemetry on tpf/sitl", timeout=60)
+            f.start_sim()
             dash = subprocess.Popen(
                 [sys.executable, "-m", "tpf_offboard.dashboard.server", "--port", "0",
                  "--connect", endpoint], text=True, stdout=subprocess.PIPE,
@@ -45,9 +50,16 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
                     page.goto(url)
                     page.wait_for_function("window.tpf && window.tpf.connected",
                                            timeout=15_000)
-                    page.wait_for_function(
-                        "() => window.tpf.vehicles.sitl && window.tpf.vehicles.sitl.phase "
-                        "=== 'follow'", timeout=300_000)  # a loaded machine slows lockstep
+                    try:
+                        page.wait_for_function(
+                            "() => window.tpf.vehicles.sitl && window.tpf.vehicles.sitl.phase "
+                            "=== 'follow'", timeout=180_000)  # a loaded machine slows lockstep
+                    except PlaywrightTimeout:
+                        assert f.companion is not None and f.sim is not None
+                        raise AssertionError(
+                            f"no follow phase on the page: {page.evaluate('window.tpf')}\n"
+                            f"--- companion ---\n{f.companion.tail()}\n--- sim ---\n"
+                            f"{f.sim.tail()}") from None
                     first = _counts(page, "sitl")
                     t0 = time.monotonic()
                     page.wait_for_timeout(3000)
