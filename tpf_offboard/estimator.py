@@ -26,6 +26,8 @@ tension would go negative or the measured distance is clearly shorter than the c
 from __future__ import annotations
 
 import bisect
+import collections
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -372,20 +374,6 @@ class _Node:
     cable_m: float = 0.0
 
 
-@dataclass
-class _Count:
-    fused: int = 0
-    inputs: int = 0
-    rejected_nonfinite: int = 0
-    rejected_outlier: int = 0
-    rejected_too_old: int = 0
-    duplicates: int = 0
-    before_init: int = 0
-    forced_accepts: int = 0
-    rewinds: int = 0
-    replayed_events: int = 0
-
-
 Measurement: TypeAlias = QuadPoseSample | PayloadPositionSample | AttitudeSample | GyroSample
 _RANK: Final[dict[type, int]] = {
     QuadPoseSample: 0, PayloadPositionSample: 1, AttitudeSample: 2, GyroSample: 3,
@@ -451,7 +439,8 @@ class PayloadEKF:
         # the last forward prediction of estimate(), continued while no event comes in
         self._forecast: _Node | None = None
         self._forecast_base: _Node | None = None
-        self._count = _Count()
+        #: the counts behind :attr:`counters`, by EstimatorCounters field name
+        self._count: collections.Counter[str] = collections.Counter()
 
     # -- public API ----------------------------------------------------------------------------
 
@@ -461,8 +450,8 @@ class PayloadEKF:
 
     @property
     def counters(self) -> EstimatorCounters:
-        c = self._count
-        return EstimatorCounters(**{k: getattr(c, k) for k in c.__dataclass_fields__})
+        return EstimatorCounters(**{f.name: self._count[f.name]
+                                    for f in dataclasses.fields(EstimatorCounters)})
 
     @property
     def state_size(self) -> int:
@@ -472,7 +461,7 @@ class PayloadEKF:
     def add(self, sample: Sample) -> bool:
         """Offer one sample (any order, any delay within ``history_s``). True if it was used."""
         if not self._is_finite(sample):
-            self._count.rejected_nonfinite += 1
+            self._count["rejected_nonfinite"] += 1
             return False
         if isinstance(sample, InputSample):
             return self._add_input(sample)
@@ -480,14 +469,14 @@ class PayloadEKF:
             return self._add_before_init(sample)
         t = float(sample.t_s)
         if t < self._times[0]:
-            self._count.rejected_too_old += 1
+            self._count["rejected_too_old"] += 1
             return False
         # samples with equal timestamps are processed in a fixed order of kinds, so that the
         # result does not depend on the order of arrival (the cable projection is nonlinear)
         key = (t, _RANK[type(sample)])
         i = bisect.bisect_left(self._keys, key)
         if i < len(self._keys) and self._keys[i] == key and i > 0:
-            self._count.duplicates += 1
+            self._count["duplicates"] += 1
             return False
         i = max(i, 1)  # never before the base
         self._keys.insert(i, key)
@@ -536,15 +525,15 @@ class PayloadEKF:
     def _add_input(self, s: InputSample) -> bool:
         t = float(s.t_s)
         if self._nodes and t < self._times[0]:
-            self._count.rejected_too_old += 1
+            self._count["rejected_too_old"] += 1
             return False
         i = bisect.bisect_left(self._u_times, t)
         if i < len(self._u_times) and self._u_times[i] == t:
-            self._count.duplicates += 1
+            self._count["duplicates"] += 1
             return False
         self._u_times.insert(i, t)
         self._u_values.insert(i, _input_vector(s))
-        self._count.inputs += 1
+        self._count["inputs"] += 1
         if self._nodes and t < self._times[-1]:
             # nodes after t were predicted with the old input: replay them
             k = bisect.bisect_right(self._times, t)
@@ -557,7 +546,7 @@ class PayloadEKF:
     def _replay(self, i: int, first: bool) -> bool:
         """Recompute nodes ``i..`` from node ``i-1``; ``first``: sample ``i`` is new."""
         if i < len(self._times) - (1 if first else 0):
-            self._count.rewinds += 1
+            self._count["rewinds"] += 1
         used = True
         for k in range(i, len(self._times)):
             s = self._samples[k]
@@ -568,7 +557,7 @@ class PayloadEKF:
             if is_new:
                 used = ok
             else:
-                self._count.replayed_events += 1
+                self._count["replayed_events"] += 1
         self._forecast = None
         return used
 
@@ -586,10 +575,10 @@ class PayloadEKF:
             pose.quat_wxyz is None and pose.euler_zyx_rad is None and self._last_attitude is None
         ):
             # an attitude is needed too: a yaw guessed wrong by pi would be gated for ever
-            self._count.before_init += 1
+            self._count["before_init"] += 1
             return False
         self._initialize(pose, payload)
-        self._count.fused += 1
+        self._count["fused"] += 1
         return True
 
     def _initialize(self, pose: QuadPoseSample, payload: PayloadPositionSample) -> None:
@@ -699,7 +688,7 @@ class PayloadEKF:
             ok = self._update(node, "gyro", _RATE_IDX, np.asarray(s.rate_flu_rad_s, float),
                               self._r_gyro, False, first)
         if ok and first:
-            self._count.fused += 1
+            self._count["fused"] += 1
         if ok and self.model == "rigid" and not isinstance(s, GyroSample):
             node.taut, node.cable_m = self._taut_after_update(node.x, node.cable_m)
             if node.taut:
@@ -729,10 +718,10 @@ class PayloadEKF:
             if run[si] <= self.config.gate_max_consecutive and not relock:
                 node.reject_run = tuple(run)
                 if first:
-                    self._count.rejected_outlier += 1
+                    self._count["rejected_outlier"] += 1
                 return False
             if first:
-                self._count.forced_accepts += 1
+                self._count["forced_accepts"] += 1
         run[si] = 0
         node.reject_run = tuple(run)
         K = Pxz @ Sinv
