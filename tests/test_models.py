@@ -10,9 +10,11 @@ from sim.physics import CablePlant
 from tpf_offboard import state as S
 from tpf_offboard.models import (
     build_model_functions,
+    cable_projection,
     euler_rate_matrix,
     hover_state,
     paper_extended_rhs,
+    project_on_cable,
     rotation_zyx,
 )
 from tpf_offboard.params import VehicleParams, default_vehicle
@@ -115,3 +117,21 @@ def test_plant_integrator_uses_the_same_model() -> None:
     for _ in range(100000):
         x = x + 1e-6 * np.asarray(fns.paper(x, u)).ravel()
     assert np.max(np.abs(plant.state - x)) < 1e-5
+
+
+def test_symbolic_cable_projection_matches_the_numeric_one() -> None:
+    p = default_vehicle()
+    x, length = ca.SX.sym("x", S.N_PLANT + 6), ca.SX.sym("L")
+    f = ca.Function("projection", [x, length], [cable_projection(x, p, length)])
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        xv = rng.normal(size=S.N_PLANT + 6)
+        out = np.asarray(f(xv, 0.93)).ravel()
+        np.testing.assert_allclose(out, project_on_cable(xv, p, 0.93), rtol=0, atol=1e-12)
+        # on the constraint, no radial relative velocity, centre of mass kept
+        d = out[S.LOAD_POS] - out[S.QUAD_POS]
+        assert abs(np.linalg.norm(d) - 0.93) < 1e-12
+        assert abs(np.dot(out[S.LOAD_VEL] - out[S.QUAD_VEL], d)) < 1e-12
+        m = p.payload_mass_kg, p.quad_mass_kg
+        np.testing.assert_allclose(m[0] * out[S.LOAD_POS] + m[1] * out[S.QUAD_POS],
+                                   m[0] * xv[S.LOAD_POS] + m[1] * xv[S.QUAD_POS], atol=1e-12)

@@ -219,3 +219,24 @@ def project_on_cable(
     out[S.LOAD_VEL] = vc + (mq / m) * w
     out[S.QUAD_VEL] = vc - (ml / m) * w
     return out
+
+
+def cable_projection(x: ca.SX, p: VehicleParams, length_m: ca.SX | float) -> ca.SX:
+    """:func:`project_on_cable` as a casadi expression of ``x`` (18 or more) and the cable length
+    [m], to be folded into compiled steps (the plant's and the estimator's taut steps)."""
+    ml, mq = p.payload_mass_kg, p.quad_mass_kg
+    m = ml + mq
+    xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
+    vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
+    d = xl - xq
+    rho = d / ca.norm_2(d)
+    c = (ml * xl + mq * xq) / m
+    vc = (ml * vl + mq * vq) / m
+    w = vl - vq
+    w = w - ca.dot(w, rho) * rho
+    out = ca.SX(x)
+    out[S.LOAD_POS] = c + (mq / m) * length_m * rho
+    out[S.QUAD_POS] = c - (ml / m) * length_m * rho
+    out[S.LOAD_VEL] = vc + (mq / m) * w
+    out[S.QUAD_VEL] = vc - (ml / m) * w
+    return out
