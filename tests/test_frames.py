@@ -87,3 +87,31 @@ def test_bad_quaternion_names_problem() -> None:
         F.quat_normalize([0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="3-vector"):
         F.ned_to_enu([1.0, 2.0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(angles, small, angles)
+def test_float_rotation_is_the_model_rotation(roll: float, pitch: float, yaw: float) -> None:
+    # the plain-float R is the casadi model's R to the last bit (same products, same order)
+    import casadi as ca
+
+    from tpf_offboard.models import rotation_zyx
+
+    r, p, y = ca.SX.sym("r"), ca.SX.sym("p"), ca.SX.sym("y")
+    model = np.asarray(ca.Function("R", [r, p, y], [rotation_zyx(r, p, y)])(roll, pitch, yaw))
+    np.testing.assert_array_equal(F.euler_zyx_to_rotation(roll, pitch, yaw), model)
+
+
+@settings(max_examples=200, deadline=None)
+@given(angles, small, angles)
+def test_float_paths_equal_the_matrix_forms(roll: float, pitch: float, yaw: float) -> None:
+    # the telemetry's float paths are the matrix compositions, bit for bit
+    R = F.euler_zyx_to_rotation(roll, pitch, yaw)
+    r_ned = F.R_ENU_NED @ R @ F.R_FLU_FRD
+    e_ned = F.euler_ned_frd_of_enu_flu(roll, pitch, yaw)
+    q_ned = F.quat_ned_frd_of_euler_enu_flu(roll, pitch, yaw)
+    assert np.array_equal(np.array(e_ned), F.rotation_to_euler_zyx(r_ned))
+    assert np.array_equal(np.array(q_ned), F.rotation_to_quat(r_ned))
+    np.testing.assert_array_equal(F.euler_enu_flu_to_ned_frd([roll, pitch, yaw]), e_ned)
+    np.testing.assert_array_equal(F.quat_ned_frd_from_euler_enu_flu([roll, pitch, yaw]), q_ned)
+    np.testing.assert_allclose(F.quat_to_rotation(q_ned), r_ned, atol=1e-12)
