@@ -65,22 +65,75 @@ def _upper_triangle_diag(variances: list[float]) -> list[float]:
     return out
 
 
+#: normal deviates drawn from the generator at a time (a multiple of 3: draws are 3-vectors)
+_NOISE_BLOCK: Final = 3 * 256
+
+Vec3 = tuple[float, float, float]
+_ZERO3: Final = (0.0, 0.0, 0.0)
+
+
 class TelemetryBuilder:
     """Encodes messages with the pymavlink encoder ``mav`` (any source; only the message object
-    is built here, the link sets the header)."""
+    is built here, the link sets the header).
+
+    The attitude streams run at 250 Hz, so the messages are built from python floats (cheaper
+    than numpy for 3-vectors) with the same operations in the same order as the vector forms.
+    """
 
     def __init__(self, mav: Any, noise: SensorNoise, seed: int) -> None:
         self._mav = mav
-        self.noise = noise
+        self.noise = noise  # also sets the vehicle's ODOMETRY covariances
         self._rng = np.random.default_rng(seed)
+        # deviates drawn in blocks: numpy's Generator draws normals one after another without
+        # any carried state, so a block yields the same sequence as one call per 3-vector
+        self._normals: list[float] = []
+        self._next_normal = 0
+        self._nan_cov = [math.nan] + [0.0] * 20
 
-    def _n(self, sigma: float, n: int = 3) -> np.ndarray:
+    @property
+    def noise(self) -> SensorNoise:
+        """Standard deviations of the noise added to every message built from now on."""
+        return self._noise
+
+    @noise.setter
+    def noise(self, noise: SensorNoise) -> None:
+        self._noise = noise
+        # the vehicle ODOMETRY's (pose, velocity) covariances, 21-float upper triangles
+        self._pose_cov = _upper_triangle_diag([noise.mocap_position_m**2] * 3
+                                              + [noise.attitude_rad**2] * 3)
+        self._vel_cov = _upper_triangle_diag([noise.mocap_velocity_m_s**2] * 3
+                                             + [noise.gyro_rad_s**2] * 3)
+
+    def _n(self, sigma: float) -> Vec3:
+        """White noise 3-vector of standard deviation ``sigma`` (zeros, drawing nothing, for
+        ``sigma <= 0``)."""
         if sigma <= 0.0:
-            return np.zeros(n)
-        return sigma * self._rng.standard_normal(n)
+            return _ZERO3
+        k = self._next_normal
+        if k >= len(self._normals):
+            self._normals = self._rng.standard_normal(_NOISE_BLOCK).tolist()
+            k = 0
+        z = self._normals
+        self._next_normal = k + 3
+        return (sigma * z[k], sigma * z[k + 1], sigma * z[k + 2])
 
-    def _noisy_euler_enu(self, x: np.ndarray) -> np.ndarray:
-        return x[S.EULER] + self._n(self.noise.attitude_rad)
+    def _noisy_euler_enu(self, x: np.ndarray) -> Vec3:
+        """Internal ZYX Euler angles (FLU->ENU) [rad] plus attitude noise."""
+        e = x[S.EULER].tolist()
+        n = self._n(self.noise.attitude_rad)
+        return (e[0] + n[0], e[1] + n[1], e[2] + n[2])
+
+    def _gyro_frd(self, x: np.ndarray) -> Vec3:
+        """Body rates FRD [rad/s] plus gyro noise."""
+        r = x[S.RATE].tolist()
+        n = self._n(self.noise.gyro_rad_s)
+        return (r[0] + n[0], -r[1] + n[1], -r[2] + n[2])
+
+    def _noisy_ned(self, v_enu: np.ndarray, sigma: float) -> Vec3:
+        """World vector ENU plus noise (drawn in ENU), as NED."""
+        v = v_enu.tolist()
+        n = self._n(sigma)
+        return (v[1] + n[1], v[0] + n[0], -(v[2] + n[2]))
 
     # --- autopilot ----------------------------------------------------------------------
 
@@ -96,29 +149,38 @@ class TelemetryBuilder:
         return self._mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, st.landed_state)
 
     def attitude(self, t_us: int, x: np.ndarray) -> Any:
-        e = F.euler_enu_flu_to_ned_frd(self._noisy_euler_enu(x))
-        w = F.flu_to_frd(x[S.RATE]) + self._n(self.noise.gyro_rad_s)
+        """ATTITUDE: Euler angles of FRD->NED [rad], body rates FRD [rad/s]."""
+        e = F.euler_ned_frd_of_enu_flu(*self._noisy_euler_enu(x))
+        w = self._gyro_frd(x)
         return self._mav.attitude_encode(t_us // 1000, e[0], e[1], e[2], w[0], w[1], w[2])
 
     def attitude_quaternion(self, t_us: int, x: np.ndarray) -> Any:
-        q = F.quat_ned_frd_from_euler_enu_flu(self._noisy_euler_enu(x))
-        w = F.flu_to_frd(x[S.RATE]) + self._n(self.noise.gyro_rad_s)
+        """ATTITUDE_QUATERNION: w-first quaternion FRD->NED, body rates FRD [rad/s]."""
+        q = F.quat_ned_frd_of_euler_enu_flu(*self._noisy_euler_enu(x))
+        w = self._gyro_frd(x)
         return self._mav.attitude_quaternion_encode(t_us // 1000, q[0], q[1], q[2], q[3],
                                                     w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0])
 
     def highres_imu(self, t_us: int, x: np.ndarray, accel_enu_m_s2: np.ndarray,
                     gravity_m_s2: float) -> Any:
-        """Accelerometer: specific force (a + g e3) in body FRD; gyro: body rates FRD."""
-        R = F.euler_zyx_to_rotation(x[S.ROLL], x[S.PITCH], x[S.YAW])
-        f_flu = R.T @ (accel_enu_m_s2 + np.array([0.0, 0.0, gravity_m_s2]))
-        a = F.flu_to_frd(f_flu) + self._n(self.noise.accel_m_s2)
-        w = F.flu_to_frd(x[S.RATE]) + self._n(self.noise.gyro_rad_s)
+        """Accelerometer: specific force (a + g e3) in body FRD [m/s^2]; gyro: body rates FRD
+        [rad/s]."""
+        R = F.rotation_zyx_rows(*x[S.EULER].tolist())
+        acc = accel_enu_m_s2.tolist()
+        f0, f1, f2 = acc[0] + 0.0, acc[1] + 0.0, acc[2] + gravity_m_s2
+        # R^T f (world -> body FLU), then FLU -> FRD
+        fx = R[0][0] * f0 + R[1][0] * f1 + R[2][0] * f2
+        fy = R[0][1] * f0 + R[1][1] * f1 + R[2][1] * f2
+        fz = R[0][2] * f0 + R[1][2] * f1 + R[2][2] * f2
+        n = self._n(self.noise.accel_m_s2)
+        a = (fx + n[0], -fy + n[1], -fz + n[2])
+        w = self._gyro_frd(x)
         return self._mav.highres_imu_encode(t_us, a[0], a[1], a[2], w[0], w[1], w[2],
                                             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0x3F)
 
     def local_position_ned(self, t_us: int, x: np.ndarray) -> Any:
-        p = F.enu_to_ned(x[S.QUAD_POS] + self._n(self.noise.mocap_position_m))
-        v = F.enu_to_ned(x[S.QUAD_VEL] + self._n(self.noise.mocap_velocity_m_s))
+        p = self._noisy_ned(x[S.QUAD_POS], self.noise.mocap_position_m)
+        v = self._noisy_ned(x[S.QUAD_VEL], self.noise.mocap_velocity_m_s)
         return self._mav.local_position_ned_encode(t_us // 1000, p[0], p[1], p[2],
                                                    v[0], v[1], v[2])
 
@@ -138,28 +200,22 @@ class TelemetryBuilder:
     def mocap_vehicle(self, t_us: int, x: np.ndarray) -> Any:
         """ODOMETRY of the vehicle: pose NED, velocity NED (child frame LOCAL_NED), rates FRD."""
         nz = self.noise
-        p = F.enu_to_ned(x[S.QUAD_POS] + self._n(nz.mocap_position_m))
-        v = F.enu_to_ned(x[S.QUAD_VEL] + self._n(nz.mocap_velocity_m_s))
-        q = F.quat_ned_frd_from_euler_enu_flu(self._noisy_euler_enu(x))
-        w = F.flu_to_frd(x[S.RATE]) + self._n(nz.gyro_rad_s)
-        pos_var = nz.mocap_position_m**2
-        att_var = nz.attitude_rad**2
-        vel_var = nz.mocap_velocity_m_s**2
-        gyro_var = nz.gyro_rad_s**2
+        p = self._noisy_ned(x[S.QUAD_POS], nz.mocap_position_m)
+        v = self._noisy_ned(x[S.QUAD_VEL], nz.mocap_velocity_m_s)
+        q = list(F.quat_ned_frd_of_euler_enu_flu(*self._noisy_euler_enu(x)))
+        w = self._gyro_frd(x)
         return self._mav.odometry_encode(
             t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, p[0], p[1], p[2], q,
-            v[0], v[1], v[2], w[0], w[1], w[2],
-            _upper_triangle_diag([pos_var] * 3 + [att_var] * 3),
-            _upper_triangle_diag([vel_var] * 3 + [gyro_var] * 3),
+            v[0], v[1], v[2], w[0], w[1], w[2], self._pose_cov, self._vel_cov,
             0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)
 
     def mocap_payload(self, t_us: int, x: np.ndarray) -> Any:
         """ODOMETRY of the payload (its own system): position and velocity NED; a point mass has
         no attitude, so q is identity and the pose covariance is marked unknown (NaN first)."""
         nz = self.noise
-        p = F.enu_to_ned(x[S.LOAD_POS] + self._n(nz.mocap_position_m))
-        v = F.enu_to_ned(x[S.LOAD_VEL] + self._n(nz.mocap_velocity_m_s))
-        nan_cov = [math.nan] + [0.0] * 20
+        p = self._noisy_ned(x[S.LOAD_POS], nz.mocap_position_m)
+        v = self._noisy_ned(x[S.LOAD_VEL], nz.mocap_velocity_m_s)
+        nan_cov = self._nan_cov
         return self._mav.odometry_encode(
             t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, p[0], p[1], p[2],
             [1.0, 0.0, 0.0, 0.0], v[0], v[1], v[2], 0.0, 0.0, 0.0, nan_cov, nan_cov,
