@@ -36,11 +36,15 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 log = logging.getLogger(__name__)
 
 #: flags: optimised, position independent, no FMA contraction (so that the results equal
 #: casadi's virtual machine to rounding: same operations in the same order)
+#: what a compiled Function takes: arrays, sequences of floats, scalars
+ArrayLike = npt.ArrayLike
+
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 
 
@@ -185,7 +189,7 @@ class CompiledFunction:
         if self._entry(*self._args) != 0:
             raise RuntimeError(f"{self.signature.name}: evaluation failed")
 
-    def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
+    def __call__(self, *args: ArrayLike) -> list[np.ndarray]:
         for buf, a in zip(self.inputs, args, strict=True):
             buf[...] = a  # vectors (1-D) and scalars (0-d) as they come; matrices (n, m)
         self.call()
@@ -211,20 +215,28 @@ class FastCall:
         self._cf: CompiledFunction | None = None
         self._fallback = False
 
-    def __call__(self, *args: np.ndarray | float) -> Any:
+    def __call__(self, *args: ArrayLike) -> Any:
         cf = self._cf
         if cf is None:
             if self._fallback:
-                return self._f(*args)
+                return self._virtual(args)
             cf = try_compile(self._f, self._what)
             if cf is None:
                 self._fallback = True
-                return self._f(*args)
+                return self._virtual(args)
             self._cf = cf
         outs = cf(*args)
         if len(outs) == 1:
             return outs[0].copy()
         return [o.copy() for o in outs]
+
+    def _virtual(self, args: tuple[ArrayLike, ...]) -> Any:
+        """casadi's virtual machine, with the compiled path's argument and result types (numpy
+        arrays: a column vector 1-D, a scalar 0-d)."""
+        res = self._f(*[np.asarray(a, dtype=float) for a in args])
+        outs = [_vector_view(np.array(r, dtype=float, order="F"))
+                for r in (res if isinstance(res, (list, tuple)) else [res])]
+        return outs[0] if len(outs) == 1 else outs
 
 
 def fast_call(f: ca.Function, what: str) -> Any:

@@ -31,14 +31,19 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Final, Literal, Protocol, TypeAlias, cast
+from typing import Final, Literal, Protocol, TypeAlias
 
 import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
 from tpf_offboard.compiled import FastCall, fast_call
-from tpf_offboard.models import cable_rhs, paper_rhs, project_on_cable, rigid_tension
+from tpf_offboard.models import (
+    cable_projection,
+    cable_rhs,
+    paper_rhs,
+    rigid_tension,
+)
 from tpf_offboard.params import VehicleParams
 
 Vec3: TypeAlias = tuple[float, float, float]
@@ -56,8 +61,6 @@ CABLE_LENGTH_GAIN: Final = 0.01
 
 _LOAD_POS_IDX: Final = np.arange(S.LOAD_POS.start, S.LOAD_POS.stop)
 _QUAD_POS_IDX: Final = np.arange(S.QUAD_POS.start, S.QUAD_POS.stop)
-_EULER_IDX: Final = np.arange(S.EULER.start, S.EULER.stop)
-_RATE_IDX: Final = np.arange(S.RATE.start, S.RATE.stop)
 _POS_VEL_IDX: Final = np.r_[_LOAD_POS_IDX, _QUAD_POS_IDX]
 _VEL_IDX: Final = np.r_[
     np.arange(S.LOAD_VEL.start, S.LOAD_VEL.stop), np.arange(S.QUAD_VEL.start, S.QUAD_VEL.stop)
@@ -247,6 +250,14 @@ def _finite(*values: object) -> bool:
     for v in values:
         if v is None:
             continue
+        if isinstance(v, tuple):
+            # the samples' usual form: a tuple of floats is checked 10x faster in pure Python
+            try:
+                if not all(map(math.isfinite, v)):
+                    return False
+                continue
+            except TypeError:
+                pass
         arr = np.asarray(v, dtype=float)
         if not np.all(np.isfinite(arr)):
             return False
@@ -258,26 +269,41 @@ def _finite(*values: object) -> bool:
 
 @dataclass(frozen=True)
 class _FilterFunctions:
-    """``step_<mode>([x (n); u (4); h]) -> [x_next (n); nz(A); T]``: one RK4 step, the structural
-    non-zeros of the Jacobian A = df/dx of the right-hand side and the tension T, both at the
-    start; and ``tension(x[n], u[4]) -> T [N]`` of the taut rigid cable (the spring force for
-    the paper model)."""
+    """The filter's numerical kernels, each one compiled casadi Function (C where a compiler is
+    available: the filter calls them thousands of times a second, and one call per event step
+    costs less than a dozen numpy operations).
+
+    * ``steps["taut"](x[n], u[4], h, L) -> (x_next[n], F[n, n], T)``: one RK4 step (rigid model:
+      then projected onto the cable of length ``L`` [m]), the covariance transition
+      ``F = I + hA + (hA)^2/2`` with ``A = df/dx`` at the start, and the tension ``T`` [N] at the
+      start (the spring force for the paper model);
+    * ``steps["slack"](x, u, h, L) -> (x_next, F, distance, x_next_projected)`` (rigid model): free
+      flight; ``distance`` = |x_l - x_q| after the step [m], and the state projected onto the
+      cable for when that reaches ``L`` (the inelastic jerk);
+    * ``updates[stream](x[n], P[n, n], z[3]) -> (x_new, P_new, d2)``: the linear update of the
+      stream's three states with its noise (angles wrapped to [-pi, pi)), and the squared
+      Mahalanobis distance ``d2`` of the innovation for the gate;
+    * ``constrain(x[n], L) -> (x_out, taut, L_new)`` (rigid model): after a position update,
+      whether the cable is taut, the learnt length, and the state projected when taut;
+    * ``tension(x[n], u[4]) -> T [N]``.
+    """
 
     n: int
     steps: dict[str, FastCall]
+    updates: dict[str, FastCall]
+    constrain: FastCall | None
     tension: FastCall
-    #: (row, column) of each structural non-zero of A, in the order of the output
-    jac_rows: np.ndarray
-    jac_cols: np.ndarray
 
 
 def _build_filter_functions(
-    p: VehicleParams, model: EstimatorModel, with_bias: bool, bias_tau_s: float
+    p: VehicleParams, model: EstimatorModel, cfg: EstimatorConfig
 ) -> _FilterFunctions:
+    with_bias, bias_tau_s = cfg.estimate_force_bias, cfg.force_bias_time_constant_s
     n = S.N_PLANT + (N_BIAS if with_bias else 0)
     xa = ca.SX.sym("x", n)
     u = ca.SX.sym("u", S.N_INPUT)
     h = ca.SX.sym("h")
+    length = ca.SX.sym("L")
     ml, mq, L = p.payload_mass_kg, p.quad_mass_kg, p.cable_length_m
     zero3 = ca.SX.zeros(3)
 
@@ -313,43 +339,91 @@ def _build_filter_functions(
         d = x[S.LOAD_POS] - x[S.QUAD_POS]
         return p.hover_tension_n * ca.norm_2(d) / L
 
+    def distance(x: ca.SX) -> ca.SX:
+        return ca.norm_2(x[S.LOAD_POS] - x[S.QUAD_POS])
+
     opts = {"cse": True}
 
-    # the Jacobian of the right-hand side at the start of the step, not of the RK4 step: 4x
-    # fewer instructions, and F = I + hA + (hA)^2/2 is accurate enough for the covariance
-    sparsity = ca.jacobian(rhs_rigid(xa) if model == "rigid" else rhs_paper(xa), xa).sparsity()
-    # one packed input and one output: the Python call overhead dominates the evaluation
-    packed = ca.vertcat(xa, u, h)
-
-    def rk4(
-        rhs: Callable[[ca.SX], ca.SX], t_fn: Callable[[ca.SX], ca.SX], name: str
-    ) -> ca.Function:
+    def rk4(rhs: Callable[[ca.SX], ca.SX]) -> tuple[ca.SX, ca.SX]:
+        """The RK4 step and F; the Jacobian is that of the right-hand side at the start of the
+        step, not of the RK4 step: 4x fewer instructions, and accurate enough for P."""
         k1 = rhs(xa)
         k2 = rhs(xa + h / 2 * k1)
         k3 = rhs(xa + h / 2 * k2)
         k4 = rhs(xa + h * k3)
-        xn = xa + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        jac = ca.project(ca.jacobian(k1, xa), sparsity)  # a common pattern for all modes
-        out = ca.vertcat(xn, ca.vertcat(*cast(list[ca.SX], jac.nonzeros())), t_fn(xa))
-        return ca.Function(name, [packed], [out], opts)
+        hA = h * ca.jacobian(k1, xa)
+        F = ca.SX.eye(n) + hA + 0.5 * ca.mtimes(hA, hA)
+        return xa + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), ca.densify(F)
 
+    step_in = [xa, u, h, length]
     if model == "rigid":
+        xn, F = rk4(rhs_rigid)
+        xs, Fs = rk4(rhs_slack)
         steps = {
-            "taut": rk4(rhs_rigid, rigid_T, "ekf_rigid_step"),
-            "slack": rk4(rhs_slack, lambda _x: ca.SX(0), "ekf_slack_step"),
+            "taut": ca.Function("ekf_rigid_step", step_in,
+                                [cable_projection(xn, p, length), F, rigid_T(xa)], opts),
+            "slack": ca.Function("ekf_slack_step", step_in,
+                                 [xs, Fs, distance(xs), cable_projection(xs, p, length)], opts),
         }
         tension = ca.Function("ekf_tension", [xa, u], [rigid_T(xa)], opts)
+        # taut after a position update when |x_l - x_q| >= L - band; the length is learnt
+        # while taut within the tolerance of the nominal one (see CABLE_LENGTH_GAIN)
+        d = distance(xa)
+        taut = d >= length - cfg.taut_band_m
+        learn = ca.logic_and(taut, ca.fabs(d / L - 1.0) < CABLE_LENGTH_TOLERANCE)
+        new_length = ca.if_else(learn, length + CABLE_LENGTH_GAIN * (d - length), length)
+        x_out = ca.if_else(taut, cable_projection(xa, p, new_length), xa)
+        constrain: ca.Function | None = ca.Function(
+            "ekf_constrain", [xa, length], [x_out, taut, new_length], opts)
     else:
-        steps = {"taut": rk4(rhs_paper, spring_T, "ekf_paper_step")}
+        xn, F = rk4(rhs_paper)
+        steps = {"taut": ca.Function("ekf_paper_step", step_in, [xn, F, spring_T(xa)], opts)}
         tension = ca.Function("ekf_tension", [xa, u], [spring_T(xa)], opts)
-    rows, cols = sparsity.get_triplet()
-    # compiled to C where a compiler is available (the filter calls these thousands of times a
-    # second; casadi's virtual machine costs several times the arithmetic)
+        constrain = None
+
+    P = ca.SX.sym("P", n, n)
+    z = ca.SX.sym("z", 3)
+
+    def update(name: str, idx: slice, std: float, angles: bool) -> ca.Function:
+        nu = z - xa[idx]
+        if angles:
+            # yaw (and roll) wrap: the state keeps a continuous yaw
+            nu = nu - 2.0 * math.pi * ca.floor((nu + math.pi) / (2.0 * math.pi))
+        Pxz = P[:, idx]
+        Sm = Pxz[idx, :] + std**2 * ca.SX.eye(3)
+        Sinv = _inv3(Sm)
+        d2 = ca.dot(nu, ca.mtimes(Sinv, nu))
+        K = ca.mtimes(Pxz, Sinv)
+        Pn = P - ca.mtimes(K, Pxz.T)
+        return ca.Function(f"ekf_update_{name}", [xa, P, z],
+                           [xa + ca.mtimes(K, nu), 0.5 * (Pn + Pn.T), d2], opts)
+
+    updates = {
+        "quad_pos": update("quad_pos", S.QUAD_POS, cfg.mocap_pos_std_m, False),
+        "quad_att": update("quad_att", S.EULER, cfg.mocap_angle_std_rad, True),
+        "payload": update("payload", S.LOAD_POS, cfg.mocap_pos_std_m, False),
+        "attitude": update("attitude", S.EULER, cfg.attitude_std_rad, True),
+        "gyro": update("gyro", S.RATE, cfg.gyro_std_rad_s, False),
+    }
     return _FilterFunctions(
         n=n, steps={k: fast_call(f, f"estimator {k} step") for k, f in steps.items()},
+        updates={k: fast_call(f, f"estimator {k} update") for k, f in updates.items()},
+        constrain=None if constrain is None else fast_call(constrain, "estimator constraint"),
         tension=fast_call(tension, "estimator tension"),
-        jac_rows=np.asarray(rows, dtype=np.intp), jac_cols=np.asarray(cols, dtype=np.intp),
     )
+
+
+def _inv3(m: ca.SX) -> ca.SX:
+    """Inverse of a 3x3 matrix by cofactors (closed form: no pivoting branches in the C)."""
+    c = ca.SX(3, 3)
+    for i in range(3):
+        for j in range(3):
+            r = [k for k in range(3) if k != i]
+            q = [k for k in range(3) if k != j]
+            c[j, i] = (-1) ** (i + j) * (m[r[0], q[0]] * m[r[1], q[1]]
+                                         - m[r[0], q[1]] * m[r[1], q[0]])
+    det = m[0, 0] * c[0, 0] + m[0, 1] * c[1, 0] + m[0, 2] * c[2, 0]
+    return c / det
 
 
 # --- the filter ----------------------------------------------------------------------------------
@@ -399,12 +473,9 @@ class PayloadEKF:
 
     def __post_init__(self) -> None:
         cfg = self.config
-        self._fns = _build_filter_functions(
-            self.params, self.model, cfg.estimate_force_bias, cfg.force_bias_time_constant_s
-        )
+        self._fns = _build_filter_functions(self.params, self.model, cfg)
         n = self._fns.n
         self._n = n
-        self._eye = np.eye(n)
         q = np.zeros(n)
         q[S.LOAD_POS] = q[S.QUAD_POS] = cfg.pos_noise_m_rt_hz**2
         q[S.LOAD_VEL] = q[S.QUAD_VEL] = cfg.accel_noise_m_s2_rt_hz**2
@@ -415,10 +486,7 @@ class PayloadEKF:
             q[BIAS_QUAD] = cfg.quad_force_bias_noise_n_rt_hz**2
         #: continuous process-noise density (diagonal), Q_d = diag(q) h
         self._q_density = q
-        self._r_pos = np.eye(3) * cfg.mocap_pos_std_m**2
-        self._r_mocap_angle = np.eye(3) * cfg.mocap_angle_std_rad**2
-        self._r_attitude = np.eye(3) * cfg.attitude_std_rad**2
-        self._r_gyro = np.eye(3) * cfg.gyro_std_rad_s**2
+        self._diag = np.arange(n) * (n + 1)  # flat indices of P's diagonal
         thrust0 = (
             self.params.hover_thrust_n if cfg.initial_thrust_n is None else cfg.initial_thrust_n
         )
@@ -513,11 +581,11 @@ class PayloadEKF:
         if isinstance(s, QuadPoseSample):
             if not _finite(s.pos_m, s.quat_wxyz, s.euler_zyx_rad):
                 return False
-            return s.quat_wxyz is None or float(np.linalg.norm(s.quat_wxyz)) > 1e-6
+            return s.quat_wxyz is None or math.hypot(*s.quat_wxyz) > 1e-6
         if isinstance(s, PayloadPositionSample):
             return _finite(s.pos_m)
         if isinstance(s, AttitudeSample):
-            return _finite(s.quat_wxyz) and float(np.linalg.norm(s.quat_wxyz)) > 1e-6
+            return _finite(s.quat_wxyz) and math.hypot(*s.quat_wxyz) > 1e-6
         if isinstance(s, GyroSample):
             return _finite(s.rate_flu_rad_s)
         return _finite(s.thrust_n, s.torque_nm)
@@ -606,9 +674,7 @@ class PayloadEKF:
         if self._last_gyro is not None:
             x[S.RATE] = self._last_gyro.rate_flu_rad_s
             sig[S.RATE] = cfg.gyro_std_rad_s
-        taut, cable = self._taut_after_update(x, self.params.cable_length_m)
-        if taut:
-            x = project_on_cable(x, self.params, cable)
+        x, taut, cable = self._constrain(x, self.params.cable_length_m)
         t0 = max(float(pose.t_s), float(payload.t_s))
         node = _Node(
             t_s=t0, x=x, P=np.diag(sig**2), taut=taut, last_payload_t_s=float(payload.t_s),
@@ -620,17 +686,16 @@ class PayloadEKF:
         self._nodes = [node]
         self._trim_inputs(t0)
 
-    def _taut_after_update(self, x: np.ndarray, cable_m: float) -> tuple[bool, float]:
-        """Whether the cable is taut after a position update, and the learnt cable length."""
-        if self.model != "rigid":
-            return True, cable_m
-        d = float(np.linalg.norm(x[S.LOAD_POS] - x[S.QUAD_POS]))
-        taut = d >= cable_m - self.config.taut_band_m
-        if taut and abs(d / self.params.cable_length_m - 1.0) < CABLE_LENGTH_TOLERANCE:
-            # the true cable is known to about 1 %: learn it from the fused positions, or the
-            # projection onto the nominal length fights the mocap and biases the velocities
-            cable_m += CABLE_LENGTH_GAIN * (d - cable_m)
-        return taut, cable_m
+    def _constrain(self, x: np.ndarray, cable_m: float) -> tuple[np.ndarray, bool, float]:
+        """After a position update: the state (projected onto the cable when taut), whether the
+        cable is taut, and the learnt cable length [m] (the true cable is known to about 1 %:
+        learnt from the fused positions, or the projection onto the nominal length fights the
+        mocap and biases the velocities)."""
+        fn = self._fns.constrain
+        if fn is None:
+            return x, True, cable_m
+        xo, taut, cable = fn(x, cable_m)
+        return np.asarray(xo, dtype=float).ravel(), bool(float(taut)), float(cable)
 
     @property
     def cable_length_m(self) -> float:
@@ -665,55 +730,40 @@ class PayloadEKF:
         node = self._predict(prev, float(s.t_s))
         ok = True
         if isinstance(s, QuadPoseSample):
-            ok = self._update(node, "quad_pos", _QUAD_POS_IDX, np.asarray(s.pos_m, float),
-                              self._r_pos, False, first)
-            euler = None
+            ok = self._update(node, "quad_pos", s.pos_m, first)
+            euler: Vec3 | np.ndarray | None = None
             if s.quat_wxyz is not None:
                 euler = quat_wxyz_to_euler_zyx(s.quat_wxyz)
             elif s.euler_zyx_rad is not None:
-                euler = np.asarray(s.euler_zyx_rad, dtype=float)
+                euler = s.euler_zyx_rad
             if euler is not None:
-                ok_att = self._update(node, "quad_att", _EULER_IDX, euler, self._r_mocap_angle,
-                                      True, first)
+                ok_att = self._update(node, "quad_att", euler, first)
                 ok = ok or ok_att
         elif isinstance(s, PayloadPositionSample):
-            ok = self._update(node, "payload", _LOAD_POS_IDX, np.asarray(s.pos_m, float),
-                              self._r_pos, False, first)
+            ok = self._update(node, "payload", s.pos_m, first)
             if ok:
                 node.last_payload_t_s = max(node.last_payload_t_s, float(s.t_s))
         elif isinstance(s, AttitudeSample):
-            ok = self._update(node, "attitude", _EULER_IDX, quat_wxyz_to_euler_zyx(s.quat_wxyz),
-                              self._r_attitude, True, first)
+            ok = self._update(node, "attitude", quat_wxyz_to_euler_zyx(s.quat_wxyz), first)
         else:
-            ok = self._update(node, "gyro", _RATE_IDX, np.asarray(s.rate_flu_rad_s, float),
-                              self._r_gyro, False, first)
+            ok = self._update(node, "gyro", s.rate_flu_rad_s, first)
         if ok and first:
             self._count["fused"] += 1
         if ok and self.model == "rigid" and not isinstance(s, GyroSample):
-            node.taut, node.cable_m = self._taut_after_update(node.x, node.cable_m)
-            if node.taut:
-                node.x = project_on_cable(node.x, self.params, node.cable_m)
+            node.x, node.taut, node.cable_m = self._constrain(node.x, node.cable_m)
         return node, ok
 
-    def _update(
-        self, node: _Node, stream: str, idx: np.ndarray, z: np.ndarray, R: np.ndarray,
-        angles: bool, first: bool,
-    ) -> bool:
-        """Linear update of ``x[idx]`` with ``z`` (3), gated; replaces ``node``'s arrays."""
-        P, x = node.P, node.x
-        nu = z - x[idx]
-        if angles:
-            nu = _wrap_pi(nu)  # yaw (and roll) wrap: the state keeps a continuous yaw
-        Pxz = P[:, idx]
-        Sinv = np.linalg.inv(Pxz[idx, :] + R)
-        d2 = float(nu @ Sinv @ nu)
+    def _update(self, node: _Node, stream: str, z: Vec3 | np.ndarray, first: bool) -> bool:
+        """Linear update of the stream's three states with ``z`` (3), gated; replaces
+        ``node``'s arrays."""
+        x_new, P_new, d2 = self._fns.updates[stream](node.x, node.P, z)
         si = _STREAMS.index(stream)
         run = list(node.reject_run)
         # the payload re-locks by time too: counted in samples alone, a run of gated fixes
         # under packet loss outlasts max_payload_age_s and trips a false "payload lost"
         relock = stream == "payload" and \
             node.t_s - node.last_payload_t_s >= 0.5 * self.config.max_payload_age_s
-        if d2 > self.config.gate_chi2:
+        if float(d2) > self.config.gate_chi2:
             run[si] += 1
             if run[si] <= self.config.gate_max_consecutive and not relock:
                 node.reject_run = tuple(run)
@@ -724,10 +774,8 @@ class PayloadEKF:
                 self._count["forced_accepts"] += 1
         run[si] = 0
         node.reject_run = tuple(run)
-        K = Pxz @ Sinv
-        node.x = x + K @ nu
-        Pn = P - K @ Pxz.T
-        node.P = 0.5 * (Pn + Pn.T)
+        node.x = np.asarray(x_new, dtype=float).ravel()
+        node.P = np.asarray(P_new, dtype=float)
         return True
 
     def _predict(self, prev: _Node, t_s: float) -> _Node:
@@ -754,33 +802,30 @@ class PayloadEKF:
     def _step(
         self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float, cable_m: float
     ) -> tuple[np.ndarray, np.ndarray, bool]:
-        n = self._n
         rigid = self.model == "rigid"
-        mode = "taut" if (taut or not rigid) else "slack"
-        z = np.concatenate((x, u, (h,)))
-        out = np.asarray(self._fns.steps[mode](z), dtype=float).ravel()
-        if rigid and taut and out[-1] < 0.0:
-            # the cable would push: it goes slack, like the plant
-            taut = False
-            out = np.asarray(self._fns.steps["slack"](z), dtype=float).ravel()
-        xn = out[:n]
-        hA = np.zeros((n, n))
-        hA[self._fns.jac_rows, self._fns.jac_cols] = h * out[n:-1]
-        F = self._eye + hA + 0.5 * (hA @ hA)
-        if rigid:
-            if taut:
-                xn = project_on_cable(xn, self.params, cable_m)
-            elif np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS]) >= cable_m:
-                xn = project_on_cable(xn, self.params, cable_m)  # inelastic jerk
-                taut = True
+        steps = self._fns.steps
+        xn: np.ndarray | None = None
+        if taut or not rigid:
+            xt, F, tension = steps["taut"](x, u, h, cable_m)
+            if not rigid or float(tension) >= 0.0:
+                xn = xt
+            else:
+                taut = False  # the cable would push: it goes slack, like the plant
+        if xn is None:
+            xs, F, dist, xp = steps["slack"](x, u, h, cable_m)
+            xn = xs
+            if float(dist) >= cable_m:
+                xn, taut = xp, True  # inelastic jerk
+        xn = np.asarray(xn, dtype=float).ravel()
         gz = self.config.ground_z_m
         if gz is not None:
             for pos, vel in ((S.LOAD_POS, S.LOAD_VEL), (S.QUAD_POS, S.QUAD_VEL)):
                 if xn[pos.start + 2] < gz:
                     xn[pos.start + 2] = gz
                     xn[vel.start + 2] = max(xn[vel.start + 2], 0.0)
+        F = np.asarray(F, dtype=float)
         Pn = F @ P @ F.T
-        Pn[np.diag_indices(n)] += self._q_density * h
+        Pn.flat[self._diag] += self._q_density * h
         return xn, Pn, taut
 
     def _output(self, node: _Node, t_s: float) -> StateEstimate:
