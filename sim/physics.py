@@ -21,6 +21,7 @@ External forces (world frame [N], held over one step) enter the taut tension con
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, cast
 
@@ -30,6 +31,7 @@ import numpy as np
 from tpf_offboard import state as S
 from tpf_offboard.compiled import fast_call
 from tpf_offboard.models import (
+    cable_projection,
     cable_rhs,
     paper_rhs,
     project_on_cable,
@@ -41,10 +43,17 @@ from tpf_offboard.params import VehicleParams
 PlantModel = Literal["paper", "rigid"]
 
 def _rk4(
-    rhs: ca.Function, name: str, dt: float, n_extra: int, extra_out: ca.Function | None = None
+    rhs: ca.Function,
+    name: str,
+    dt: float,
+    n_extra: int,
+    extra_out: ca.Function | None = None,
+    post: Callable[[ca.SX], ca.SX] | None = None,
 ) -> ca.Function:
     """One RK4 step ``(x, u, *forces) -> xn`` (and ``extra_out(x, u, *forces)`` evaluated at the
-    start of the step, e.g. the tension) built as a single casadi Function."""
+    start of the step, e.g. the tension) built as a single casadi Function; ``post`` maps the
+    RK4 result (e.g. the cable projection after a taut step, so that it runs in the same
+    compiled call)."""
     x = ca.SX.sym("x", S.N_PLANT)
     u = ca.SX.sym("u", S.N_INPUT)
     extra = [ca.SX.sym(f"f{i}", 3) for i in range(n_extra)]
@@ -52,7 +61,8 @@ def _rk4(
     k2 = rhs(x + dt / 2 * k1, u, *extra)
     k3 = rhs(x + dt / 2 * k2, u, *extra)
     k4 = rhs(x + dt * k3, u, *extra)
-    outs = [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]
+    xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    outs = [xn if post is None else post(xn)]
     if extra_out is not None:
         outs.append(extra_out(x, u, *extra))
     return ca.Function(name, [x, u, *extra], outs, {"cse": True})
@@ -136,7 +146,12 @@ class CablePlant:
         fns = _plant_functions(self.params)
         dt = self.dt_s
         self._step_paper = _rk4(fns["paper"], "rk4_paper", dt, 2)
-        self._step_rigid = _rk4(fns["rigid"], "rk4_rigid", dt, 2, fns["rigid_tension"])
+        # the taut step ends on the constraint: RK4, then the projection (keeping the centre of
+        # mass and the momentum), in one Function; the tension is the one at the step's start
+        L = self.params.cable_length_m
+        self._step_rigid = _rk4(fns["rigid"], "rk4_rigid_projected", dt, 2,
+                                fns["rigid_tension"],
+                                lambda xn: cable_projection(xn, self.params, L))
         self._step_slack = _rk4(fns["slack"], "rk4_slack", dt, 2)
         self._step_anchored = _rk4(fns["anchored"], "rk4_anchored", dt, 2,
                                    fns["anchored_tension"])
@@ -174,19 +189,28 @@ class CablePlant:
         self.applied_input = np.asarray(u, dtype=float).copy()
 
     def _actuate(self, u: np.ndarray) -> np.ndarray:
-        cmd = np.asarray(u, dtype=float)
+        """The input that acts over this step: ``u`` saturated (if enabled) and lagged (if a
+        motor time constant is set). Python floats: four numbers do not pay numpy's per-call
+        overhead; the operations are numpy's (clip = min of max) in the same order."""
+        c0, c1, c2, c3 = np.asarray(u, dtype=float).tolist()
         if self.saturate:
             p = self.params
-            sat = cmd.copy()
-            sat[S.TORQUE] = np.clip(cmd[S.TORQUE], -p.max_torque_nm, p.max_torque_nm)
-            sat[S.U_THRUST] = min(max(cmd[S.U_THRUST], 0.0), p.max_thrust_n)
-            self.saturated = bool(np.any(sat != cmd))
+            lim = p.max_torque_nm
+            s0 = min(max(c0, -lim), lim)
+            s1 = min(max(c1, -lim), lim)
+            s2 = min(max(c2, -lim), lim)
+            s3 = min(max(c3, 0.0), p.max_thrust_n)
+            # "!=" as numpy's: a NaN counts as changed
+            self.saturated = s0 != c0 or s1 != c1 or s2 != c2 or s3 != c3
             self.counters.saturated_steps += int(self.saturated)
-            cmd = sat
-        if self._lag_alpha < 1.0:
-            self.applied_input = self.applied_input + self._lag_alpha * (cmd - self.applied_input)
-        else:
-            self.applied_input = cmd.copy()
+            c0, c1, c2, c3 = s0, s1, s2, s3
+        a = self._lag_alpha
+        if a < 1.0:
+            p0, p1, p2, p3 = self.applied_input.tolist()
+            c0, c1, c2, c3 = (p0 + a * (c0 - p0), p1 + a * (c1 - p1), p2 + a * (c2 - p2),
+                              p3 + a * (c3 - p3))
+        # a new array every step: samples taken earlier may hold views of the previous one
+        self.applied_input = np.array((c0, c1, c2, c3))
         return self.applied_input
 
     def step(
@@ -228,7 +252,7 @@ class CablePlant:
                 self.load_grounded = False
                 self.counters.liftoff_events += 1
                 self.tension_n = tension
-                xn = self._project(np.asarray(out[0]).ravel())
+                xn = np.asarray(out[0]).ravel()  # projected already
             else:
                 out = self._step_anchored(x, u, fl, fq)
                 tension = float(out[1])
@@ -244,7 +268,7 @@ class CablePlant:
                 self._go_slack()
             else:
                 self.tension_n = tension
-                xn = self._project(np.asarray(out[0]).ravel())
+                xn = np.asarray(out[0]).ravel()  # projected already
         if xn is None:
             self.tension_n = 0.0
             xn = np.asarray(self._step_slack(x, u, fl, fq)).ravel()

@@ -204,3 +204,49 @@ def test_disturbance_forces() -> None:
         Push.parse("wing:1:1:0,0,0")
     with pytest.raises(ValueError, match="numbers"):
         Push.parse("load:x:1:0,0,0")
+
+
+def test_taut_step_is_rk4_then_projection() -> None:
+    # the compiled taut step folds the cable projection in: the same state as the bare RK4
+    # step followed by the numeric projection, and the tension at the step's start
+    from sim.physics import _plant_functions, _rk4
+    from tpf_offboard.models import project_on_cable
+
+    rng = np.random.default_rng(4)
+    plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 5.0)))
+    fns = _plant_functions(P)
+    bare = _rk4(fns["rigid"], "rk4_rigid", plant.dt_s, 2, fns["rigid_tension"])
+    for _ in range(20):
+        x = hover_state(P, (0.0, 0.0, 5.0))
+        x[S.LOAD_VEL] = rng.normal(0.0, 0.5, 3)
+        x[S.QUAD_VEL] = rng.normal(0.0, 0.5, 3)
+        x[S.EULER] = rng.normal(0.0, 0.2, 3)
+        x[S.RATE] = rng.normal(0.0, 1.0, 3)
+        u = hover_input(P) + np.r_[rng.normal(0.0, 0.1, 3), 0.0]
+        fl, fq = rng.normal(0.0, 0.1, 3), rng.normal(0.0, 0.1, 3)
+        xn, tension = plant._step_rigid(x, u, fl, fq)
+        xb, tb = bare(x, u, fl, fq)
+        np.testing.assert_allclose(xn, project_on_cable(np.asarray(xb).ravel(), P),
+                                   rtol=0, atol=1e-12)
+        assert float(tension) == pytest.approx(float(tb), rel=1e-12)
+        d = np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS])
+        assert d == pytest.approx(P.cable_length_m, abs=1e-12)
+
+
+def test_actuation_is_the_vector_form() -> None:
+    # the float saturation and lag equal numpy's clip and first-order lag
+    rng = np.random.default_rng(5)
+    plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 5.0)),
+                       motor_time_constant_s=0.02, saturate=True)
+    prev = plant.applied_input.copy()
+    alpha = 1.0 - math.exp(-plant.dt_s / 0.02)
+    for _ in range(200):
+        u = np.r_[rng.normal(0.0, 1.0, 3), rng.uniform(-5.0, 25.0)]
+        sat = u.copy()
+        sat[S.TORQUE] = np.clip(u[S.TORQUE], -P.max_torque_nm, P.max_torque_nm)
+        sat[S.U_THRUST] = min(max(u[S.U_THRUST], 0.0), P.max_thrust_n)
+        want = prev + alpha * (sat - prev)
+        got = plant._actuate(u)
+        np.testing.assert_array_equal(got, want)
+        assert plant.saturated == bool(np.any(sat != u))
+        prev = got.copy()
