@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from tpf_offboard import state as S
-from tpf_offboard.mavlink.frames import euler_zyx_to_rotation
 from tpf_offboard.params import VehicleParams
 
 
@@ -66,36 +65,74 @@ class PositionController:
     def update(self, x18: np.ndarray, dt_s: float) -> PositionCommand:
         """Thrust [N] and body-rate setpoint (FLU) [rad/s] for the true state; ``dt_s`` is the
         time since the last call (for the vertical integral)."""
+        # plain floats: numpy's per-call overhead on 3-vectors is most of the cost here, and the
+        # companion runs this every control period of take-off, lift and landing
         g = self.gains
         p = self.params
-        pos, vel = x18[S.QUAD_POS], x18[S.QUAD_VEL]
-        err = self.target_m - pos
-        a = np.empty(3)
-        a[:2] = g.kp_xy * err[:2] - g.kd_xy * vel[:2]
+        px, py, pz, vx, vy, vz, roll, pitch, yaw = (
+            float(v) for v in x18[_POS_VEL_EULER])
+        tx, ty, tz = (float(v) for v in self.target_m)
+        ax = g.kp_xy * (tx - px) - g.kd_xy * vx
+        ay = g.kp_xy * (ty - py) - g.kd_xy * vy
         if self.descend_m_s is None:
-            vz_sp = min(max(g.kp_z * err[2], -g.max_climb_m_s), g.max_climb_m_s)
+            vz_sp = min(max(g.kp_z * (tz - pz), -g.max_climb_m_s), g.max_climb_m_s)
         else:
             vz_sp = -self.descend_m_s
-        ev = vz_sp - vel[2]
+        ev = vz_sp - vz
         self._int_z = min(max(self._int_z + g.ki_z * ev * dt_s, -3.0), 3.0)
-        a[2] = g.kv_z * ev + self._int_z
-        a = np.clip(a, -g.max_accel_m_s2, g.max_accel_m_s2)
-        f = p.total_mass_kg * (a + np.array([0.0, 0.0, p.gravity_m_s2]))
+        az = g.kv_z * ev + self._int_z
+        am = g.max_accel_m_s2
+        m = p.total_mass_kg
+        fx = m * min(max(ax, -am), am)
+        fy = m * min(max(ay, -am), am)
+        fz = m * (min(max(az, -am), am) + p.gravity_m_s2)
         # limit the tilt of the thrust direction
-        horiz = math.hypot(f[0], f[1])
-        max_h = f[2] * math.tan(g.max_tilt_rad)
+        horiz = math.hypot(fx, fy)
+        max_h = fz * math.tan(g.max_tilt_rad)
         if horiz > max_h > 0:
-            f[:2] *= max_h / horiz
-        b3d = f / np.linalg.norm(f)
-        R = euler_zyx_to_rotation(x18[S.ROLL], x18[S.PITCH], x18[S.YAW])
-        thrust = float(np.dot(f, R[:, 2]))
-        c = np.array([math.cos(self.yaw_rad), math.sin(self.yaw_rad), 0.0])
-        b2d = np.cross(b3d, c)
-        b2d /= np.linalg.norm(b2d)
-        Rd = np.column_stack([np.cross(b2d, b3d), b2d, b3d])
-        e_mat = Rd.T @ R - R.T @ Rd
-        e_r = 0.5 * np.array([e_mat[2, 1], e_mat[0, 2], e_mat[1, 0]])
-        rate = -np.array([g.k_att, g.k_att, g.k_yaw]) * e_r
-        rate = np.clip(rate, -g.max_rate_rad_s, g.max_rate_rad_s)
+            fx *= max_h / horiz
+            fy *= max_h / horiz
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        b3 = (fx / fn, fy / fn, fz / fn)
+        R = _rotation_zyx(roll, pitch, yaw)
+        thrust = fx * R[0][2] + fy * R[1][2] + fz * R[2][2]
+        c = (math.cos(self.yaw_rad), math.sin(self.yaw_rad), 0.0)
+        b2 = _cross(b3, c)
+        n2 = math.sqrt(b2[0] ** 2 + b2[1] ** 2 + b2[2] ** 2)
+        b2 = (b2[0] / n2, b2[1] / n2, b2[2] / n2)
+        b1 = _cross(b2, b3)
+        # columns of the desired attitude Rd: b1, b2, b3; e_R = vee(Rd^T R - R^T Rd) / 2
+        Rd = ((b1[0], b2[0], b3[0]), (b1[1], b2[1], b3[1]), (b1[2], b2[2], b3[2]))
+
+        def rtr(a: _Mat3, b: _Mat3, i: int, j: int) -> float:
+            return a[0][i] * b[0][j] + a[1][i] * b[1][j] + a[2][i] * b[2][j]
+
+        e = (0.5 * (rtr(Rd, R, 2, 1) - rtr(R, Rd, 2, 1)),
+             0.5 * (rtr(Rd, R, 0, 2) - rtr(R, Rd, 0, 2)),
+             0.5 * (rtr(Rd, R, 1, 0) - rtr(R, Rd, 1, 0)))
+        mr = g.max_rate_rad_s
+        rate = np.array([min(max(-k * ei, -mr), mr)
+                         for k, ei in zip((g.k_att, g.k_att, g.k_yaw), e, strict=True)])
         thrust = min(max(thrust, 0.0), p.max_thrust_n)
         return PositionCommand(thrust, rate)
+
+
+_Mat3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+_POS_VEL_EULER = np.r_[np.arange(S.QUAD_POS.start, S.QUAD_POS.stop),
+                       np.arange(S.QUAD_VEL.start, S.QUAD_VEL.stop),
+                       np.arange(S.EULER.start, S.EULER.stop)]
+
+
+def _cross(a: tuple[float, float, float], b: tuple[float, float, float]
+           ) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _rotation_zyx(roll: float, pitch: float, yaw: float) -> _Mat3:
+    """R = Rz(yaw) Ry(pitch) Rx(roll), body FLU -> world ENU, as nested row tuples."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr))

@@ -1,0 +1,76 @@
+"""The hold/land position controller (used by the plant's autopilot and the companion's
+take-off, lift and landing phases): equilibrium, directions, limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tpf_offboard import state as S
+from tpf_offboard.mavlink.frames import euler_zyx_to_rotation
+from tpf_offboard.params import default_vehicle
+from tpf_offboard.position_control import PositionController, PositionGains, _rotation_zyx
+
+
+def _state(pos: tuple[float, float, float], euler: tuple[float, float, float] = (0, 0, 0),
+           vel: tuple[float, float, float] = (0, 0, 0)) -> np.ndarray:
+    x = np.zeros(S.N_PLANT)
+    x[S.QUAD_POS], x[S.QUAD_VEL], x[S.EULER] = pos, vel, euler
+    return x
+
+
+def test_rotation_matches_the_frames_module() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        r, p, y = rng.uniform(-3, 3, 3)
+        np.testing.assert_allclose(np.array(_rotation_zyx(r, p, y)),
+                                   euler_zyx_to_rotation(r, p, y), atol=1e-14)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 1.0, -2.5])
+def test_hover_at_the_target_is_an_equilibrium(yaw: float) -> None:
+    p = default_vehicle()
+    c = PositionController(p)
+    c.hold(np.array([1.0, 2.0, 3.0]), yaw)
+    cmd = c.update(_state((1.0, 2.0, 3.0), (0.0, 0.0, yaw)), 0.005)
+    assert cmd.thrust_n == pytest.approx(p.total_mass_kg * p.gravity_m_s2, rel=1e-12)
+    assert np.abs(cmd.rate_sp_flu_rad_s).max() < 1e-12
+
+
+def test_a_target_ahead_tilts_towards_it_and_a_heading_error_turns() -> None:
+    p = default_vehicle()
+    c = PositionController(p)
+    c.hold(np.array([2.0, 0.0, 1.0]), 0.0)
+    cmd = c.update(_state((0.0, 0.0, 1.0)), 0.005)
+    # +x world (= +x body at zero yaw) needs a nose-down pitch: positive FLU pitch rate
+    assert cmd.rate_sp_flu_rad_s[1] > 0.1
+    assert abs(cmd.rate_sp_flu_rad_s[0]) < 1e-12 and abs(cmd.rate_sp_flu_rad_s[2]) < 1e-12
+    c.hold(np.array([0.0, 0.0, 1.0]), 0.3)
+    cmd = c.update(_state((0.0, 0.0, 1.0)), 0.005)
+    np.testing.assert_allclose(cmd.rate_sp_flu_rad_s, [0.0, 0.0, PositionGains().k_yaw
+                                                       * math.sin(0.3)], atol=1e-12)
+
+
+def test_limits_hold_far_from_the_target() -> None:
+    p = default_vehicle()
+    g = PositionGains()
+    c = PositionController(p, g)
+    c.hold(np.array([100.0, -80.0, 50.0]), math.pi)
+    for euler in [(0.0, 0.0, 0.0), (0.5, -0.4, 2.0)]:
+        cmd = c.update(_state((0.0, 0.0, 1.0), euler), 0.005)
+        assert np.abs(cmd.rate_sp_flu_rad_s).max() <= g.max_rate_rad_s + 1e-12
+        assert 0.0 <= cmd.thrust_n <= p.max_thrust_n
+
+
+def test_landing_descends_at_the_set_speed() -> None:
+    p = default_vehicle()
+    c = PositionController(p)
+    c.land(np.array([0.0, 0.0, 0.0]), 0.0, 0.4)
+    sinking = c.update(_state((0.0, 0.0, 2.0), vel=(0.0, 0.0, -0.4)), 0.005)
+    c.reset()
+    still = c.update(_state((0.0, 0.0, 2.0)), 0.005)
+    # descending at the set speed needs hover thrust; at rest it starts the descent
+    assert sinking.thrust_n == pytest.approx(p.total_mass_kg * p.gravity_m_s2, rel=1e-9)
+    assert still.thrust_n < sinking.thrust_n
