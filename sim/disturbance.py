@@ -89,19 +89,33 @@ class Disturbances:
         return self._steady + self._gust
 
     def forces(self, t_s: float, x18: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(force on the load, force on the quad) [N] for this step; advances the gusts by dt."""
-        if self._b > 0:
-            self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
+        """(force on the load, force on the quad) [N] for this step; advances the gusts by dt.
+
+        The two arrays are this object's, overwritten by the next call. Called every physics
+        step, so the drag is computed on python floats (numpy's operations, same order)."""
         fl = self._f_load
         fq = self._f_quad
-        fl[:] = 0.0
-        fq[:] = 0.0
+        if self._b > 0:
+            self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
+        elif not self._drag and not self.pushes:
+            # no gusts, no drag, no pushes: nothing ever acts
+            fl[:] = 0.0
+            fq[:] = 0.0
+            return fl, fq
         if self._drag:
-            w = self.wind_m_s
-            rl = x18[S.LOAD_VEL] - w
-            rq = x18[S.QUAD_VEL] - w
-            fl -= self.wind.load_drag_n_s2_m2 * float(np.linalg.norm(rl)) * rl
-            fq -= self.wind.quad_drag_n_s2_m2 * float(np.linalg.norm(rq)) * rq
+            w0, w1, w2 = (self._steady + self._gust).tolist()
+            vl = x18[S.LOAD_VEL].tolist()
+            vq = x18[S.QUAD_VEL].tolist()
+            l0, l1, l2 = vl[0] - w0, vl[1] - w1, vl[2] - w2
+            q0, q1, q2 = vq[0] - w0, vq[1] - w1, vq[2] - w2
+            cl = self.wind.load_drag_n_s2_m2 * math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+            cq = self.wind.quad_drag_n_s2_m2 * math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+            # 0.0 - f rather than -f: a zero force stays +0.0, as numpy's in-place subtraction
+            fl[:] = (0.0 - cl * l0, 0.0 - cl * l1, 0.0 - cl * l2)
+            fq[:] = (0.0 - cq * q0, 0.0 - cq * q1, 0.0 - cq * q2)
+        else:
+            fl[:] = 0.0
+            fq[:] = 0.0
         for p in self.pushes:
             if p.active(t_s):
                 (fl if p.body == "load" else fq)[:] += p.force_n

@@ -32,39 +32,58 @@ class RateGains:
 
 
 class RatePid:
-    """Discrete PID at the physics rate; :meth:`update` gives torque [N m], body FLU."""
+    """Discrete PID at the physics rate; :meth:`update` gives torque [N m], body FLU.
+
+    It runs every physics step, so the three axes are python floats (cheaper than numpy for
+    3-vectors), with numpy's operations (clip = min of max) in the vector form's order."""
 
     def __init__(self, gains: RateGains, max_torque_nm: float, dt_s: float) -> None:
         self.set_gains(gains)
         self.max_torque_nm = max_torque_nm
         self.dt_s = dt_s
-        self._integral = np.zeros(3)
-        self._last_rate: np.ndarray | None = None
+        self._integral: Vec3 = (0.0, 0.0, 0.0)
+        self._last_rate: Vec3 | None = None
 
     def set_gains(self, gains: RateGains) -> None:
         self.gains = gains
-        self._p = np.asarray(gains.p, dtype=float)
-        self._i = np.asarray(gains.i, dtype=float)
-        self._d = np.asarray(gains.d, dtype=float)
-        self._ff = np.asarray(gains.ff, dtype=float)
-        self._lim = np.asarray(gains.int_limit, dtype=float)
+        self._p = _floats(gains.p)
+        self._i = _floats(gains.i)
+        self._d = _floats(gains.d)
+        self._ff = _floats(gains.ff)
+        self._lim = _floats(gains.int_limit)
 
     def reset(self) -> None:
-        self._integral[:] = 0.0
+        self._integral = (0.0, 0.0, 0.0)
         self._last_rate = None
 
     def update(
         self, rate_sp_flu_rad_s: np.ndarray, rate_flu_rad_s: np.ndarray, freeze_integral: bool
     ) -> np.ndarray:
         """Torque [N m] (FLU, 3) for a rate setpoint and the measured rate (FLU) [rad/s]."""
-        e = rate_sp_flu_rad_s - rate_flu_rad_s
-        if self._last_rate is None:
-            rate_dot = np.zeros(3)
+        sp = _floats(rate_sp_flu_rad_s)
+        rate = _floats(rate_flu_rad_s)
+        e = (sp[0] - rate[0], sp[1] - rate[1], sp[2] - rate[2])
+        last = self._last_rate
+        dt = self.dt_s
+        if last is None:
+            rate_dot = (0.0, 0.0, 0.0)
         else:
-            rate_dot = (rate_flu_rad_s - self._last_rate) / self.dt_s
-        self._last_rate = rate_flu_rad_s.copy()
-        out = self._p * e + self._integral - self._d * rate_dot + self._ff * rate_sp_flu_rad_s
+            rate_dot = ((rate[0] - last[0]) / dt, (rate[1] - last[1]) / dt,
+                        (rate[2] - last[2]) / dt)
+        self._last_rate = rate
+        kp, ki, kd, kff, lim, integral = self._p, self._i, self._d, self._ff, self._lim, \
+            self._integral
+        out = [kp[k] * e[k] + integral[k] - kd[k] * rate_dot[k] + kff[k] * sp[k]
+               for k in range(3)]
         if not freeze_integral:
-            self._integral = np.clip(self._integral + self._i * e * self.dt_s,
-                                     -self._lim, self._lim)
-        return np.clip(out, -1.0, 1.0) * self.max_torque_nm
+            i0, i1, i2 = (min(max(integral[k] + ki[k] * e[k] * dt, -lim[k]), lim[k])
+                          for k in range(3))
+            self._integral = (i0, i1, i2)
+        m = self.max_torque_nm
+        return np.array([min(max(o, -1.0), 1.0) * m for o in out])
+
+
+def _floats(v: np.ndarray | tuple[float, ...]) -> Vec3:
+    """A 3-vector as a tuple of python floats."""
+    a, b, c = np.asarray(v, dtype=float).tolist()
+    return (a, b, c)

@@ -250,3 +250,40 @@ def test_actuation_is_the_vector_form() -> None:
         np.testing.assert_array_equal(got, want)
         assert plant.saturated == bool(np.any(sat != u))
         prev = got.copy()
+
+
+def test_rate_pid_is_the_vector_form() -> None:
+    # the float PID equals the numpy vector form (clip = min of max) to the last bit
+    g = RateGains(d=(0.005, 0.004, 0.001), ff=(0.1, 0.0, 0.2), int_limit=(0.02, 0.3, 0.01))
+    pid = RatePid(g, P.max_torque_nm, 0.001)
+    p, i, d, ff, lim = (np.asarray(v, dtype=float) for v in (g.p, g.i, g.d, g.ff, g.int_limit))
+    integral, last = np.zeros(3), None
+    rng = np.random.default_rng(6)
+    for k in range(300):
+        sp, rate, freeze = rng.normal(0.0, 2.0, 3), rng.normal(0.0, 2.0, 3), k % 7 == 0
+        e = sp - rate
+        rate_dot = np.zeros(3) if last is None else (rate - last) / 0.001
+        last = rate.copy()
+        out = p * e + integral - d * rate_dot + ff * sp
+        if not freeze:
+            integral = np.clip(integral + i * e * 0.001, -lim, lim)
+        want = np.clip(out, -1.0, 1.0) * P.max_torque_nm
+        np.testing.assert_array_equal(pid.update(sp, rate, freeze_integral=freeze), want)
+
+
+def test_drag_is_the_vector_form() -> None:
+    wind = WindConfig(steady_m_s=(1.0, -0.5, 0.2), quad_drag_n_s2_m2=0.02,
+                      load_drag_n_s2_m2=0.003)
+    d = Disturbances(wind, (Push("quad", 0.0, 1.0, (0.1, 0.0, 0.0)),), dt_s=0.001)
+    rng = np.random.default_rng(7)
+    w = np.asarray(wind.steady_m_s)
+    for _ in range(100):
+        x = rng.normal(0.0, 2.0, S.N_PLANT)
+        rl, rq = x[S.LOAD_VEL] - w, x[S.QUAD_VEL] - w
+        fl, fq = d.forces(0.5, x)
+        np.testing.assert_array_equal(fl, -0.003 * float(np.linalg.norm(rl)) * rl)
+        np.testing.assert_array_equal(fq, -0.02 * float(np.linalg.norm(rq)) * rq
+                                      + np.array([0.1, 0.0, 0.0]))
+    still = Disturbances(WindConfig(quad_drag_n_s2_m2=0.0, load_drag_n_s2_m2=0.0))
+    fl, fq = still.forces(0.0, rng.normal(0.0, 2.0, S.N_PLANT))
+    assert not fl.any() and not fq.any()
