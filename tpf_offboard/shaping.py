@@ -86,29 +86,39 @@ class Transition:
         T = self.duration_s
         if T <= 0.0:
             object.__setattr__(self, "_coeffs", None)
+            object.__setattr__(self, "_derivs", ())
             return
         b = np.zeros(2 * ORDER + 2)
         b[0] = self.start
         for k, dk in enumerate(self.start_derivs[:ORDER], start=1):
             b[k] = dk * T**k  # d^k/dtau^k = T^k d^k/dt^k
         b[ORDER + 1] = self.end
-        object.__setattr__(self, "_coeffs", np.linalg.solve(_jet_matrix(), b))
+        coeffs = np.linalg.solve(_jet_matrix(), b)
+        object.__setattr__(self, "_coeffs", coeffs)
+        # the k-th time derivative's coefficients in tau, once (at() runs every control step)
+        derivs: list[tuple[float, ...]] = []
+        c = coeffs
+        for k in range(ORDER + 1):
+            derivs.append(tuple(float(v) / T**k for v in c))
+            c = np.polynomial.polynomial.polyder(c)
+        object.__setattr__(self, "_derivs", tuple(derivs))
 
     def at(self, t_s: float) -> np.ndarray:
         """(r, r', ..., r^(6)), shape (7,)."""
         out = np.zeros(ORDER + 1)
-        coeffs = self._coeffs  # type: ignore[attr-defined]
-        if coeffs is None or t_s >= self.t0_s + self.duration_s:
+        derivs: tuple[tuple[float, ...], ...] = self._derivs  # type: ignore[attr-defined]
+        if not derivs or t_s >= self.t0_s + self.duration_s:
             out[0] = self.end
             return out
-        tau = max(t_s - self.t0_s, 0.0) / self.duration_s
-        c = coeffs
-        for k in range(ORDER + 1):
-            out[k] = np.polynomial.polynomial.polyval(tau, c) / self.duration_s**k
-            c = np.polynomial.polynomial.polyder(c)
         if t_s < self.t0_s:
-            out[1:] = 0.0
             out[0] = self.start
+            return out
+        tau = (t_s - self.t0_s) / self.duration_s
+        for k, c in enumerate(derivs):
+            acc = 0.0
+            for ck in reversed(c):  # Horner
+                acc = acc * tau + ck
+            out[k] = acc
         return out
 
 
