@@ -166,8 +166,8 @@ class CablePlant:
         self.applied_input = np.zeros(S.N_INPUT)
         #: the last commanded input was clamped by the saturation
         self.saturated = False
-        #: vehicle acceleration over the last step [m/s^2], world z-up (for an accelerometer)
-        self.quad_accel_m_s2 = np.zeros(3)
+        # (state before, state after) the last step, for quad_accel_m_s2
+        self._last_step: tuple[np.ndarray, np.ndarray] | None = None
         self.load_grounded = False
         self.quad_grounded = False
         self._lag_alpha = (
@@ -180,6 +180,15 @@ class CablePlant:
             z0 = self.ground_z_m + 1e-9
             self.load_grounded = bool(self.state[S.LOAD_POS][2] <= z0)
             self.quad_grounded = bool(self.state[S.QUAD_POS][2] <= z0)
+
+    @property
+    def quad_accel_m_s2(self) -> np.ndarray:
+        """Vehicle acceleration over the last step [m/s^2], world z-up (for an accelerometer);
+        zero before the first step. Computed on demand: the IMU samples it every few steps."""
+        if self._last_step is None:
+            return np.zeros(3)
+        x, xn = self._last_step
+        return (xn[S.QUAD_VEL] - x[S.QUAD_VEL]) / self.dt_s
 
     def cable_distance_m(self) -> float:
         return float(np.linalg.norm(self.state[S.LOAD_POS] - self.state[S.QUAD_POS]))
@@ -232,7 +241,9 @@ class CablePlant:
             xn = self._step_rigid_hybrid(x, ua, fl, fq)
         if self.ground_z_m is not None:
             xn = self._ground_quad(xn)
-        self.quad_accel_m_s2 = (xn[S.QUAD_VEL] - x[S.QUAD_VEL]) / self.dt_s
+        # both arrays stay as they are (each step makes a new state), so the acceleration can
+        # be computed from them later
+        self._last_step = (x, xn)
         self.state = xn
         self.t_s += self.dt_s
         self.counters.steps += 1
@@ -281,7 +292,7 @@ class CablePlant:
                 self.taut = True
                 self.counters.retaut_events += 1
         if self.ground_z_m is not None and not self.load_grounded:
-            zl = xn[S.LOAD_POS][2]
+            zl = xn[S.LOAD_POS.start + 2]
             if zl < self.ground_z_m:
                 xn[S.LOAD_POS.start + 2] = self.ground_z_m
                 xn[S.LOAD_VEL] = 0.0
@@ -311,7 +322,8 @@ class CablePlant:
     def _ground_quad(self, xn: np.ndarray) -> np.ndarray:
         """Floor for the vehicle: it stops and rests level (yaw kept)."""
         assert self.ground_z_m is not None
-        if xn[S.QUAD_POS][2] < self.ground_z_m:
+        zq = xn[S.QUAD_POS.start + 2]
+        if zq < self.ground_z_m:
             xn[S.QUAD_POS.start + 2] = self.ground_z_m
             xn[S.QUAD_VEL] = 0.0
             xn[S.ROLL] = 0.0
@@ -322,7 +334,7 @@ class CablePlant:
                 d = np.linalg.norm(xn[S.LOAD_POS] - xn[S.QUAD_POS])
                 if d < self.params.cable_length_m - 1e-6:
                     self._go_slack()
-        elif xn[S.QUAD_POS][2] > self.ground_z_m:
+        elif zq > self.ground_z_m:
             self.quad_grounded = False
         return xn
 

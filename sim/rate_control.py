@@ -60,27 +60,28 @@ class RatePid:
         self, rate_sp_flu_rad_s: np.ndarray, rate_flu_rad_s: np.ndarray, freeze_integral: bool
     ) -> np.ndarray:
         """Torque [N m] (FLU, 3) for a rate setpoint and the measured rate (FLU) [rad/s]."""
-        sp = _floats(rate_sp_flu_rad_s)
-        rate = _floats(rate_flu_rad_s)
-        e = (sp[0] - rate[0], sp[1] - rate[1], sp[2] - rate[2])
+        s0, s1, s2 = _floats(rate_sp_flu_rad_s)
+        r0, r1, r2 = rate = _floats(rate_flu_rad_s)
+        e0, e1, e2 = s0 - r0, s1 - r1, s2 - r2
         last = self._last_rate
         dt = self.dt_s
         if last is None:
-            rate_dot = (0.0, 0.0, 0.0)
+            d0 = d1 = d2 = 0.0
         else:
-            rate_dot = ((rate[0] - last[0]) / dt, (rate[1] - last[1]) / dt,
-                        (rate[2] - last[2]) / dt)
+            d0, d1, d2 = (r0 - last[0]) / dt, (r1 - last[1]) / dt, (r2 - last[2]) / dt
         self._last_rate = rate
-        kp, ki, kd, kff, lim, integral = self._p, self._i, self._d, self._ff, self._lim, \
-            self._integral
-        out = [kp[k] * e[k] + integral[k] - kd[k] * rate_dot[k] + kff[k] * sp[k]
-               for k in range(3)]
+        kp, kd, kff, i = self._p, self._d, self._ff, self._integral
+        o0 = kp[0] * e0 + i[0] - kd[0] * d0 + kff[0] * s0
+        o1 = kp[1] * e1 + i[1] - kd[1] * d1 + kff[1] * s1
+        o2 = kp[2] * e2 + i[2] - kd[2] * d2 + kff[2] * s2
         if not freeze_integral:
-            i0, i1, i2 = (min(max(integral[k] + ki[k] * e[k] * dt, -lim[k]), lim[k])
-                          for k in range(3))
-            self._integral = (i0, i1, i2)
+            ki, lim = self._i, self._lim
+            self._integral = (min(max(i[0] + ki[0] * e0 * dt, -lim[0]), lim[0]),
+                              min(max(i[1] + ki[1] * e1 * dt, -lim[1]), lim[1]),
+                              min(max(i[2] + ki[2] * e2 * dt, -lim[2]), lim[2]))
         m = self.max_torque_nm
-        return np.array([min(max(o, -1.0), 1.0) * m for o in out])
+        return np.array((min(max(o0, -1.0), 1.0) * m, min(max(o1, -1.0), 1.0) * m,
+                         min(max(o2, -1.0), 1.0) * m))
 
 
 def _floats(v: np.ndarray | tuple[float, ...]) -> Vec3:

@@ -50,6 +50,13 @@ class StreamScheduler:
         self._streams = {
             mid: _Stream(_interval_us(hz), _interval_us(hz)) for mid, hz in rates_hz.items()
         }
+        self._update_next()
+
+    def _update_next(self) -> None:
+        """The earliest due time of an enabled stream [us] (None: all off): :meth:`due` runs at
+        the physics rate, and most steps nothing is due."""
+        self._next_us = min((s.next_due_us for s in self._streams.values() if s.interval_us > 0),
+                            default=None)
 
     def __contains__(self, msg_id: int) -> bool:
         return msg_id in self._streams
@@ -63,12 +70,18 @@ class StreamScheduler:
         s.interval_us = 0 if interval_us < 0 else (s.default_us if interval_us == 0
                                                     else interval_us)
         s.next_due_us = now_us
+        self._update_next()
 
     def enabled(self) -> list[int]:
         """Message ids with an interval > 0."""
         return [mid for mid, s in self._streams.items() if s.interval_us > 0]
 
     def due(self, now_us: int) -> list[int]:
+        """Message ids due at ``now_us`` (in the order of the rates given), each then scheduled
+        one interval later."""
+        nxt = self._next_us
+        if nxt is None or now_us < nxt:
+            return []
         out = []
         for mid, s in self._streams.items():
             if s.interval_us > 0 and now_us >= s.next_due_us:
@@ -76,6 +89,7 @@ class StreamScheduler:
                 s.next_due_us += s.interval_us
                 if s.next_due_us <= now_us:  # fell behind (e.g. a new interval): resync
                     s.next_due_us = now_us + s.interval_us
+        self._update_next()
         return out
 
 

@@ -289,8 +289,8 @@ class SimVehicle:
         finally:
             self.telemetry = main
 
-    def _telemetry(self) -> None:
-        t = self.t_us
+    def _telemetry(self, t: int) -> None:
+        """Emit the streams due at plant time ``t`` [us] (now)."""
         for mid in self.streams.due(t):
             msg = self._stream_message(mid)
             if msg is None:
@@ -339,6 +339,7 @@ class SimVehicle:
         ap = self.autopilot
         u = self._u
         x = self.plant.state
+        in_air = not self.plant.quad_grounded
         if not ap.armed:
             u[:] = 0.0
             self.rate_pid.reset()
@@ -356,36 +357,42 @@ class SimVehicle:
         else:
             if self.steps % self._pos_every == 0:
                 self._pos_cmd = self.pos_ctrl.update(x, self._pos_every * self.dt_s)
-            if not self.in_air and ap.mode is not FlightMode.OFFBOARD:
+            if not in_air and ap.mode is not FlightMode.OFFBOARD:
                 # armed on the ground outside offboard: motors idle (PX4 needs sticks to lift)
                 u[:] = 0.0
                 self.rate_pid.reset()
                 self.pos_ctrl.reset()
                 return u
             rate_sp, thrust = self._pos_cmd.rate_sp_flu_rad_s, self._pos_cmd.thrust_n
-        u[S.TORQUE] = self.rate_pid.update(rate_sp, x[S.RATE], freeze_integral=not self.in_air)
+        u[S.TORQUE] = self.rate_pid.update(rate_sp, x[S.RATE], freeze_integral=not in_air)
         u[S.U_THRUST] = thrust
         return u
 
     def advance(self, n_steps: int) -> None:
         """Run ``n_steps`` physics steps: control, disturbances, physics, telemetry, truth."""
+        plant = self.plant
+        forces = self.disturbances.forces
+        check = self.autopilot.check
         for _ in range(n_steps):
             u = self._control()
-            fl, fq = self.disturbances.forces(self.plant.t_s, self.plant.state)
-            self.plant.step(u, fl, fq)
+            fl, fq = forces(plant.t_s, plant.state)
+            plant.step(u, fl, fq)
             self.steps += 1
-            self.autopilot.check(self.t_us, self.in_air)
-            self._telemetry()
+            t_us = self.steps * self.dt_us
+            check(t_us, not plant.quad_grounded)
+            self._telemetry(t_us)
             if self.steps % self.control_steps == 0:
                 self._record()
 
     def _record(self) -> None:
         p = self.plant
         ap = self.autopilot
-        sample = TruthSample(self.t_s, p.state.copy(), p.applied_input.copy(), p.tension_n,
-                             p.taut, p.load_grounded, p.quad_grounded, ap.armed, ap.mode.name)
-        for sink in self.truth_sinks:
-            sink.write(sample)
+        if self.truth_sinks:
+            sample = TruthSample(self.t_s, p.state.copy(), p.applied_input.copy(), p.tension_n,
+                                 p.taut, p.load_grounded, p.quad_grounded, ap.armed,
+                                 ap.mode.name)
+            for sink in self.truth_sinks:
+                sink.write(sample)
         in_window = self.eval_window is None or self.eval_window
         if ap.armed and ap.mode is FlightMode.OFFBOARD and in_window:
             self.tension_min_n = (p.tension_n if self.tension_min_n is None
