@@ -21,6 +21,12 @@ sends as another system with its own sequence counter. Received messages are par
 ``parse_buffer``; malformed frames (bad CRC, bad prefix, truncated datagrams) are counted in
 ``link.counters.bad_frames``, messages of ids unknown to the dialect in ``unknown_messages``;
 neither reaches the receiver.
+
+Speed: the encoders are :class:`codec.FastEncoder` (unsigned frames packed with precompiled
+structs, byte for byte pymavlink's), and a datagram of good unsigned frames is decoded by
+:func:`codec.parse_datagram` into the message objects pymavlink would make; any other datagram
+(and everything on a signed link or a stream) goes through pymavlink, so every counter is as
+pymavlink's parser makes it. ``link.fast_codec = False`` parses all datagrams with pymavlink.
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ from typing import Any, Final, Literal
 
 # the v2 dialect module directly: MAVLink 2 framing without depending on MAVLINK20 in os.environ
 from pymavlink.dialects.v20 import common as mavlink2
+
+from tpf_offboard.mavlink import codec
 
 MAVLink = mavlink2.MAVLink
 MAVLinkMessage = mavlink2.MAVLink_message
@@ -219,13 +227,17 @@ class MavLink:
         self.signing_key = signing_key
         self._signing_link_id = signing_link_id
         self._writer = _Writer(self)
-        self.mav: Any = MAVLink(self._writer, srcSystem=source_system,
-                                srcComponent=source_component)
+        self.mav: Any = codec.FastEncoder(self._writer, srcSystem=source_system,
+                                          srcComponent=source_component)
         self._sign(self.mav, outgoing=True)
         self._encoders: dict[tuple[int, int], Any] = {
             (source_system, source_component): self.mav
         }
         self._parser: Any = self._new_parser()
+        #: datagrams of good unsigned frames are decoded by :func:`codec.parse_datagram`
+        #: (the same messages as pymavlink's, faster); anything else, and every datagram of a
+        #: signed link, by pymavlink
+        self.fast_codec = codec.ENABLED and signing_key is None
         self._queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=rx_queue_size)
         self._callbacks: list[Callable[[Any], None]] = []
         self._udp: asyncio.DatagramTransport | None = None
@@ -312,7 +324,8 @@ class MavLink:
         key = (source_system, source_component)
         enc = self._encoders.get(key)
         if enc is None:
-            enc = MAVLink(self._writer, srcSystem=source_system, srcComponent=source_component)
+            enc = codec.FastEncoder(self._writer, srcSystem=source_system,
+                                    srcComponent=source_component)
             self._sign(enc, outgoing=True)
             self._encoders[key] = enc
         return enc
@@ -445,6 +458,11 @@ class MavLink:
 
     def _feed(self, data: bytes, parser: Any, datagram: bool) -> None:
         self.counters.rx_bytes += len(data)
+        if datagram and self.fast_codec and self.signing_key is None:
+            fast = codec.parse_datagram(data)
+            if fast is not None:
+                self._deliver_fast(fast, parser, len(data))
+                return
         sg = parser.signing
         rejected0 = sg.reject_count
         try:
@@ -490,6 +508,28 @@ class MavLink:
                 self._queue.get_nowait()
                 self.counters.rx_queue_drops += 1
             self._queue.put_nowait(m)
+
+    def _deliver_fast(self, msgs: list[Any], parser: Any, n_bytes: int) -> None:
+        """:meth:`_feed` for the messages :func:`codec.parse_datagram` decoded (all good, none
+        signed: the link has no key)."""
+        parser.total_bytes_received += n_bytes  # as pymavlink's parse_char counts
+        parser.total_packets_received += len(msgs)
+        counters = self.counters
+        callbacks = self._callbacks
+        queue = self._queue
+        for m in msgs:
+            counters.rx_messages += 1
+            if (self._datagram_addr is not None
+                    and self.peer_system in (None, m._header.srcSystem)):
+                self.peer = self._datagram_addr
+            for cb in callbacks:
+                cb(m)
+            if not self.queue_messages:
+                continue
+            if queue.full():
+                queue.get_nowait()
+                counters.rx_queue_drops += 1
+            queue.put_nowait(m)
 
     def _datagram(self, data: bytes, addr: Address) -> None:
         self.counters.rx_datagrams += 1
