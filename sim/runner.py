@@ -75,6 +75,8 @@ class Runner:
         self._disarmed_at_s: float | None = None
 
     def _send(self, items: list[Outgoing]) -> None:
+        if not items:
+            return
         with self.link.batch():
             for o in items:
                 self.link.send(o.msg, source_system=o.source_system,

@@ -79,17 +79,20 @@ class StreamScheduler:
     def due(self, now_us: int) -> list[int]:
         """Message ids due at ``now_us`` (in the order of the rates given), each then scheduled
         one interval later."""
-        nxt = self._next_us
-        if nxt is None or now_us < nxt:
+        if self._next_us is None or now_us < self._next_us:
             return []
         out = []
+        nxt: int | None = None  # the new earliest due time
         for mid, s in self._streams.items():
-            if s.interval_us > 0 and now_us >= s.next_due_us:
-                out.append(mid)
-                s.next_due_us += s.interval_us
-                if s.next_due_us <= now_us:  # fell behind (e.g. a new interval): resync
-                    s.next_due_us = now_us + s.interval_us
-        self._update_next()
+            if s.interval_us > 0:
+                if now_us >= s.next_due_us:
+                    out.append(mid)
+                    s.next_due_us += s.interval_us
+                    if s.next_due_us <= now_us:  # fell behind (e.g. a new interval): resync
+                        s.next_due_us = now_us + s.interval_us
+                if nxt is None or s.next_due_us < nxt:
+                    nxt = s.next_due_us
+        self._next_us = nxt
         return out
 
 
