@@ -148,7 +148,7 @@ class Runner:
             if remaining <= 0:
                 return False
             try:
-                m = await self.link.recv(timeout_s=min(remaining, 0.1))
+                m = await self._recv(min(remaining, 0.1))
             except TimeoutError:
                 continue
             is_setpoint = self.v.handle(m)
@@ -156,6 +156,16 @@ class Runner:
             if is_setpoint:
                 return True
         return False
+
+    async def _recv(self, timeout_s: float) -> object:
+        """The next message: a queued one at once, else the next to arrive within
+        ``timeout_s`` [s] (``TimeoutError``). Awaited under :func:`asyncio.timeout` rather than
+        the link's ``wait_for``, which costs a task per message (twice per lockstep period)."""
+        m = self.link.recv_nowait()
+        if m is not None:
+            return m
+        async with asyncio.timeout(timeout_s):
+            return await self.link.recv()
 
     def _end_period(self) -> None:
         self._flush()
