@@ -168,9 +168,11 @@ def run_filter(
     params: VehicleParams | None = None,
     model: str = "rigid",
     restamp: Callable[[Sample, float], Sample] | None = None,
+    batch: bool = False,
 ) -> Run:
     """Deliver ``samples`` at ``delivery_s`` (default: their timestamps) to a filter running with
-    the control loop: at each control tick, the due samples, the commanded input, estimate()."""
+    the control loop: at each control tick, the due samples (``batch``: in one add_batch), the
+    commanded input, estimate()."""
     p = params or VehicleParams()
     ekf = PayloadEKF(p, config or EstimatorConfig(), model)  # type: ignore[arg-type]
     deliv = list(delivery_s) if delivery_s is not None else [s.t_s for s in samples]
@@ -178,10 +180,16 @@ def run_filter(
     j = 0
     ts, errs, ests, terr = [], [], [], []
     for k, tc in enumerate(truth.u_t_s):
+        due: list[Sample] = []
         while j < len(order) and deliv[order[j]] <= tc + 1e-9:
             s = samples[order[j]]
-            ekf.add(restamp(s, deliv[order[j]]) if restamp else s)
+            due.append(restamp(s, deliv[order[j]]) if restamp else s)
             j += 1
+        if batch:
+            ekf.add_batch(due)  # type: ignore[arg-type]
+        else:
+            for s in due:
+                ekf.add(s)
         u = truth.u[k]
         ekf.add(InputSample(float(tc), float(u[3]), _v3(u[:3])))
         est = ekf.estimate(float(tc))
@@ -323,6 +331,26 @@ def test_out_of_order_delivery_gives_the_in_order_result(truths: dict[str, Truth
     assert a is not None and b is not None
     assert float(np.max(np.abs(a.x - b.x))) < 1e-9
     assert float(np.max(np.abs(a.covariance - b.covariance))) < 1e-12
+
+
+def test_batches_give_the_one_by_one_result_with_fewer_replays(
+        truths: dict[str, Truth]) -> None:
+    """The plant's datagrams: each control period's samples together, the mocap 5 ms late."""
+    truth = truths["maneuver"]
+    rng = np.random.default_rng(8)
+    samples = sensor_samples(truth, rng)
+    deliv = [s.t_s + (0.005 if isinstance(s, (QuadPoseSample, PayloadPositionSample)) else 0.0)
+             for s in samples]
+    one = run_filter(truth, samples, deliv)
+    many = run_filter(truth, samples, deliv, batch=True)
+    a, b = one.ekf.counters, many.ekf.counters
+    assert a.fused == b.fused > 0.9 * len(samples)
+    assert (a.rejected_outlier, a.duplicates, a.rejected_too_old) == \
+        (b.rejected_outlier, b.duplicates, b.rejected_too_old)
+    assert float(np.max(np.abs(one.err - many.err))) < 1e-9
+    assert b.rewinds < a.rewinds
+    # each late fix replayed the newer attitude/gyro events one by one; a batch replays once
+    assert b.replayed_events < 0.6 * a.replayed_events, (a, b)
 
 
 # --- dropouts ------------------------------------------------------------------------------------

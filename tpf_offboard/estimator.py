@@ -29,7 +29,7 @@ import bisect
 import collections
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Final, Literal, Protocol, TypeAlias
 
@@ -217,6 +217,10 @@ class Estimator(Protocol):
 
     def add(self, sample: Sample) -> bool:
         """Offer one sample; True if it was used."""
+        ...
+
+    def add_batch(self, samples: Sequence[Measurement]) -> int:
+        """Offer measurements that arrived together; how many were used."""
         ...
 
     def estimate(self, t_s: float) -> StateEstimate | None:
@@ -535,25 +539,60 @@ class PayloadEKF:
             return self._add_input(sample)
         if not self._nodes:
             return self._add_before_init(sample)
+        i = self._insert(sample)
+        if i is None:
+            return False
+        used = self._replay(i, new={id(sample)})
+        self._trim()
+        return bool(used)
+
+    def add_batch(self, samples: Sequence[Measurement]) -> int:
+        """Offer measurements that arrived together (one datagram's); returns how many were used.
+
+        The filter ends where adding them one by one would (its result never depends on the
+        order of arrival), but replays the history once, from the oldest of them, instead of once
+        per late sample: a mocap fix that is 5 ms late then costs one replay per datagram, not
+        one per fix and per attitude sample that came before it."""
+        if not self._nodes or len(samples) < 2:
+            return sum(self.add(s) for s in samples)
+        first: int | None = None
+        new: set[int] = set()
+        for s in samples:
+            if not self._is_finite(s):
+                self._count["rejected_nonfinite"] += 1
+                continue
+            i = self._insert(s)
+            if i is None:
+                continue
+            new.add(id(s))
+            # an insertion before an earlier one's index shifts it: the oldest wins either way
+            first = i if first is None else min(first, i)
+        if first is None:
+            return 0
+        used = self._replay(first, new=new)
+        self._trim()
+        return used
+
+    def _insert(self, sample: Measurement) -> int | None:
+        """Put ``sample`` into the history (with a placeholder node); its index, or None if it
+        is too old or a duplicate (counted)."""
         t = float(sample.t_s)
         if t < self._times[0]:
             self._count["rejected_too_old"] += 1
-            return False
+            return None
         # samples with equal timestamps are processed in a fixed order of kinds, so that the
         # result does not depend on the order of arrival (the cable projection is nonlinear)
         key = (t, _RANK[type(sample)])
         i = bisect.bisect_left(self._keys, key)
         if i < len(self._keys) and self._keys[i] == key and i > 0:
             self._count["duplicates"] += 1
-            return False
+            return None
         i = max(i, 1)  # never before the base
         self._keys.insert(i, key)
         self._times.insert(i, t)
         self._samples.insert(i, sample)
         self._nodes.insert(i, self._nodes[i - 1])  # placeholder, recomputed by _replay
-        used = self._replay(i, first=True)
-        self._trim()
-        return used
+        return i
 
     def estimate(self, t_s: float) -> StateEstimate | None:
         """The estimate at ``t_s`` [s]: the newest node at or before ``t_s`` predicted forward
@@ -605,25 +644,27 @@ class PayloadEKF:
         if self._nodes and t < self._times[-1]:
             # nodes after t were predicted with the old input: replay them
             k = bisect.bisect_right(self._times, t)
-            self._replay(k, first=False)
+            self._replay(k)
         if not self._nodes:
             self._trim_inputs(t - self.config.history_s)
         self._forecast = None
         return True
 
-    def _replay(self, i: int, first: bool) -> bool:
-        """Recompute nodes ``i..`` from node ``i-1``; ``first``: sample ``i`` is new."""
-        if i < len(self._times) - (1 if first else 0):
+    def _replay(self, i: int, new: frozenset[int] | set[int] = frozenset()) -> int:
+        """Recompute nodes ``i..`` from node ``i-1``; ``new``: ids of the samples offered now
+        (counted as fused or rejected; the others as replayed). Returns how many of the new ones
+        were used."""
+        if i < len(self._times) - len(new):
             self._count["rewinds"] += 1
-        used = True
+        used = 0
         for k in range(i, len(self._times)):
             s = self._samples[k]
             assert s is not None
-            is_new = first and k == i
+            is_new = id(s) in new
             node, ok = self._process(self._nodes[k - 1], s, first=is_new)
             self._nodes[k] = node
             if is_new:
-                used = ok
+                used += ok
             else:
                 self._count["replayed_events"] += 1
         self._forecast = None

@@ -18,9 +18,9 @@ import numpy as np
 from tpf_offboard.estimator import (
     AttitudeSample,
     GyroSample,
+    Measurement,
     PayloadPositionSample,
     QuadPoseSample,
-    Sample,
 )
 from tpf_offboard.mavlink import frames
 
@@ -56,7 +56,7 @@ class TelemetryAdapter:
     #: newest vehicle timestamp seen [s]
     latest_t_s: float = -math.inf
 
-    def convert(self, msg: Any) -> list[Sample]:
+    def convert(self, msg: Any) -> list[Measurement]:
         src = msg.get_srcSystem()
         kind = msg.get_type()
         try:
@@ -75,7 +75,7 @@ class TelemetryAdapter:
             self.counters.converted[kind] += 1
         return out
 
-    def _vehicle(self, kind: str, m: Any) -> list[Sample]:
+    def _vehicle(self, kind: str, m: Any) -> list[Measurement]:
         if kind == "ATTITUDE_QUATERNION":
             t = m.time_boot_ms * 1e-3
             q = [m.q1, m.q2, m.q3, m.q4]
@@ -109,7 +109,7 @@ class TelemetryAdapter:
                                    euler_zyx_rad=_vec(eu))]
         return []
 
-    def _payload(self, kind: str, m: Any) -> list[Sample]:
+    def _payload(self, kind: str, m: Any) -> list[Measurement]:
         if kind == "ODOMETRY":
             p, t = [m.x, m.y, m.z], m.time_usec * 1e-6
         elif kind == "VISION_POSITION_ESTIMATE":

@@ -41,7 +41,13 @@ from tpf_offboard.companion.phases import (
 from tpf_offboard.companion.rates import TorqueToRate
 from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
 from tpf_offboard.controller import ControllerRefusal, TransverseController
-from tpf_offboard.estimator import EstimatorConfig, InputSample, PayloadEKF, StateEstimate
+from tpf_offboard.estimator import (
+    EstimatorConfig,
+    InputSample,
+    Measurement,
+    PayloadEKF,
+    StateEstimate,
+)
 from tpf_offboard.mavlink.px4 import FlightMode
 from tpf_offboard.metrics import FlightMetrics
 from tpf_offboard.mission import Mission
@@ -192,6 +198,10 @@ class Companion:
         self._vehicle_heard_wall_s = 0.0
         self._last_sample_t_s = -math.inf
         self._heard_payload = False
+        #: samples of the messages received since the last flush (one datagram's, typically),
+        #: offered to the estimator together: one replay per datagram for late mocap fixes
+        self._pending: list[Measurement] = []
+        self._flush_scheduled = False
         vehicle.on_telemetry.append(self._on_telemetry)
 
     # --- events and phases ----------------------------------------------------------
@@ -273,12 +283,26 @@ class Companion:
             self._tick_rx_ns = time.perf_counter_ns()
             self._tick_event.set()
             return
-        for sample in self.adapter.convert(msg):
+        samples = self.adapter.convert(msg)
+        if samples:
             if msg.get_srcSystem() == self.opts.payload_system:
                 self._heard_payload = True
-            self.estimator.add(sample)
-            self._last_sample_t_s = max(self._last_sample_t_s, sample.t_s)
-            self._telemetry_wall_s = time.monotonic()
+            self._pending.extend(samples)
+            if not self._flush_scheduled:
+                # after the rest of this datagram's messages (the transport delivers a
+                # datagram's messages in one callback of the event loop)
+                self._flush_scheduled = True
+                asyncio.get_running_loop().call_soon(self._flush_samples)
+        self._changed.set()
+
+    def _flush_samples(self) -> None:
+        self._flush_scheduled = False
+        if not self._pending:
+            return
+        batch, self._pending = self._pending, []
+        self.estimator.add_batch(batch)
+        self._last_sample_t_s = max(self._last_sample_t_s, max(s.t_s for s in batch))
+        self._telemetry_wall_s = time.monotonic()
         self._changed.set()
 
     async def _wait_until(self, predicate: Callable[[], bool]) -> None:
@@ -298,6 +322,7 @@ class Companion:
     def step(self, t_s: float) -> None:
         """One control period at vehicle time ``t_s``: estimate -> phase logic -> setpoint."""
         start = time.perf_counter()
+        self._flush_samples()  # everything received before this step
         self.t_s = t_s
         self.steps += 1
         est = self.estimator.estimate(t_s)
@@ -327,9 +352,10 @@ class Companion:
     def _send(self, t_s: float, thrust_n: float, rate: np.ndarray, torque: np.ndarray,
               saturated: bool) -> None:
         p = self.params
-        thrust_n = float(np.clip(np.nan_to_num(thrust_n), 0.0, p.max_thrust_n))
-        rate = np.clip(np.nan_to_num(rate), -6.0, 6.0)
-        torque = np.clip(np.nan_to_num(torque), -p.max_torque_nm, p.max_torque_nm)
+        thrust_n = _clamp_finite(float(thrust_n), 0.0, p.max_thrust_n)
+        rate = np.array([_clamp_finite(float(v), -6.0, 6.0) for v in rate])
+        torque = np.array([_clamp_finite(float(v), -p.max_torque_nm, p.max_torque_nm)
+                           for v in torque])
         thrust_norm = thrust_n / p.max_thrust_n
         if self.opts.mode == "rates":
             self.vehicle.send_rates(t_s, thrust_norm, rate)
@@ -352,10 +378,12 @@ class Companion:
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
         """Torque that the vehicle's rate loop would apply (what the plant applies in torque
         mode, and the estimator's input model in rate mode)."""
-        J = np.asarray(self.params.inertia_kg_m2)
-        w = est.x[S.RATE]
+        jx, jy, jz = self.params.inertia_kg_m2
+        wx, wy, wz = (float(v) for v in est.x[S.RATE])
         gain = self.params.max_torque_nm * np.asarray(self.flight.rate_p)
-        return np.asarray(gain * (rate_sp - w) + np.cross(w, J * w))
+        # gyroscopic term w x (J w), on floats (np.cross costs ten times this whole function)
+        gyro = ((jz - jy) * wy * wz, (jx - jz) * wz * wx, (jy - jx) * wx * wy)
+        return np.asarray(gain * (rate_sp - (wx, wy, wz)) + gyro)
 
     def _position_step(self, est: StateEstimate) -> tuple[float, np.ndarray]:
         cmd = self.position.update(est.x, self.dt_s)
@@ -744,3 +772,11 @@ class Companion:
             loop=self.timing.summary(),
         )
         return s
+
+
+def _clamp_finite(v: float, lo: float, hi: float) -> float:
+    """``v`` clamped to [lo, hi], NaN as 0 and +-inf as the bounds (what np.nan_to_num and
+    np.clip give, on a float)."""
+    if v != v:  # NaN
+        v = 0.0
+    return min(max(v, lo), hi)
