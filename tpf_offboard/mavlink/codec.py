@@ -48,7 +48,7 @@ _BASE_ATTRS: Final = frozenset({"_header", "_payload", "_msgbuf", "_crc", "_fiel
                                 "_signed", "_link_id", "_instances", "_instance_field",
                                 "_instance_offset"})
 #: of those, the ones ``decode`` sets from the frame (the builder's arguments)
-_DECODED: Final = {"_header": "header", "_payload": "msgbuf[6:-2]", "_msgbuf": "msgbuf",
+_DECODED: Final = {"_header": "h", "_payload": "msgbuf[6:-2]", "_msgbuf": "msgbuf",
                    "_crc": "crc"}
 
 
@@ -117,25 +117,14 @@ def _plain_constructor(cls: type) -> dict[str, Any] | None:
     return template
 
 
-class RxPlan:
-    """How to decode one message id: payload size, CRC extra, unpacker and object builder."""
-
-    __slots__ = ("build", "crc_extra", "size", "unpack", "unpack_from", "zeros")
-
-    def __init__(self, cls: type) -> None:
-        unpacker: struct.Struct = cls.unpacker  # type: ignore[attr-defined]
-        self.size = unpacker.size
-        self.crc_extra = bytes((cls.crc_extra,))  # type: ignore[attr-defined]
-        self.unpack = unpacker.unpack
-        self.unpack_from = unpacker.unpack_from
-        self.zeros = bytes(self.size)
-        self.build = _rx_builder(cls, unpacker)
-
-
-def _rx_builder(cls: type, unpacker: struct.Struct) -> Any:
-    """``build(t, header, msgbuf, crc)``: the message object pymavlink's ``decode`` makes from
-    the unpacked tuple ``t`` (generated code: fields in declaration order, arrays as lists,
-    strings stripped of trailing NULs)."""
+def _rx_decoder(cls: type) -> Any:
+    """``decode(data, i, end, p, hdr)``: the message object pymavlink's ``decode`` makes of the
+    frame ``data[i:end]`` (payload from ``p``; ``hdr`` = length, incompat flags, compat flags,
+    seq, system, component), or None for a bad CRC. Generated code: CRC with the message's
+    CRC extra, truncated payload zero-extended, one precompiled unpack, the fields set in the
+    constructor's order (arrays as lists, strings stripped of trailing NULs), the frame's
+    attributes as ``decode`` sets them."""
+    unpacker: struct.Struct = cls.unpacker  # type: ignore[attr-defined]
     orders: list[int] = cls.orders  # type: ignore[attr-defined]
     lengths: list[int] = cls.lengths  # type: ignore[attr-defined]
     names: list[str] = cls.fieldnames  # type: ignore[attr-defined]
@@ -150,12 +139,33 @@ def _rx_builder(cls: type, unpacker: struct.Struct) -> Any:
             args.append(f"t[{tip}]")
         else:
             args.append(f"list(t[{tip}:{tip + n}])")
-    ns: dict[str, Any] = {"_cls": cls, "_new": _new}
+    ns: dict[str, Any] = {"_cls": cls, "_new": _new, "_Header": _Header, "_crc16": _crc,
+                          "_extra": bytes((cls.crc_extra,)),  # type: ignore[attr-defined]
+                          "_unpack": unpacker.unpack, "_unpack_from": unpacker.unpack_from,
+                          "_zeros": bytes(unpacker.size)}
+    msg_id: int = cls.id  # type: ignore[attr-defined]
+    lines = ["def decode(data, i, end, p, hdr):",
+             "    mlen = hdr[0]",
+             "    crc = data[end - 2] | data[end - 1] << 8",
+             "    if _crc16(_extra, _crc16(data[i + 1:end - 2], 0xFFFF)) != crc:",
+             "        return None",
+             f"    if mlen >= {unpacker.size}:",
+             "        t = _unpack_from(data, p)",
+             "    else:  # MAVLink 2 trailing-zero truncation",
+             "        t = _unpack(data[p:p + mlen] + _zeros[mlen:])"]
+    if _PLAIN_HEADER:  # MAVLink_header(...) without its __init__: attribute stores, same order
+        lines += ["    h = _new(_Header)", "    h.mlen = mlen", "    h.seq = hdr[3]",
+                  "    h.srcSystem = hdr[4]", "    h.srcComponent = hdr[5]",
+                  f"    h.msgId = {msg_id}", "    h.incompat_flags = hdr[1]",
+                  "    h.compat_flags = hdr[2]"]
+    else:
+        lines.append(f"    h = _Header({msg_id}, hdr[1], hdr[2], mlen, hdr[3], hdr[4], hdr[5])")
+    lines.append("    msgbuf = bytearray(data[i:end])")
     template = _plain_constructor(cls)
     if template is not None:
         # attribute stores in the constructor's order: the same __dict__, and faster than
-        # making one (CPython keeps such instances' values inline)
-        lines = ["    m = _new(_cls)"]
+        # running __init__ or making a dict (CPython keeps such instances' values inline)
+        lines.append("    m = _new(_cls)")
         for k, v in template.items():
             if k in _DECODED:
                 value = _DECODED[k]
@@ -165,33 +175,30 @@ def _rx_builder(cls: type, unpacker: struct.Struct) -> Any:
                 value = "_c" + k
                 ns[value] = v
             lines.append(f"    m.{k} = {value}")
-        body = "\n".join([*lines, "    return m\n"])
     else:
         # as decode: construct, then the frame's attributes in decode's order
-        body = (f"    m = _cls({', '.join(args)})\n"
-                "    m._signed = False\n"
-                "    m._msgbuf = msgbuf\n"
-                "    m._payload = msgbuf[6:-2]\n"
-                "    m._crc = crc\n"
-                "    m._header = header\n"
-                "    return m\n")
-    src = f"def build(t, header, msgbuf, crc):\n{body}"
+        lines += [f"    m = _cls({', '.join(args)})", "    m._signed = False",
+                  "    m._msgbuf = msgbuf", "    m._payload = msgbuf[6:-2]", "    m._crc = crc",
+                  "    m._header = h"]
+    lines.append("    return m\n")
+    src = "\n".join(lines)
     exec(compile(src, f"<mavlink rx {cls.msgname}>", "exec"), ns)  # type: ignore[attr-defined]
-    return ns["build"]
+    return ns["decode"]
 
 
-_rx_plans: dict[int, RxPlan | None] = {}
+_decoders: dict[int, Any] = {}
 
 
-def rx_plan(msg_id: int) -> RxPlan | None:
-    """The decoding plan of a message id (None: not in the dialect)."""
-    try:
-        return _rx_plans[msg_id]
-    except KeyError:
+def rx_decoder(msg_id: int) -> Any:
+    """The decoder of a message id (None: not in the dialect; not cached, so that garbage
+    with random ids cannot grow the cache)."""
+    dec = _decoders.get(msg_id)
+    if dec is None:
         cls = mavlink2.mavlink_map.get(msg_id)
-        plan = RxPlan(cls) if cls is not None else None
-        _rx_plans[msg_id] = plan
-        return plan
+        if cls is None:
+            return None
+        dec = _decoders[msg_id] = _rx_decoder(cls)
+    return dec
 
 
 #: pymavlink's MAV_IGNORE_CRC: bad CRCs accepted; left to pymavlink
@@ -205,61 +212,42 @@ def parse_datagram(data: bytes) -> list[Any] | None:
     n = len(data)
     i = 0
     out: list[Any] = []
-    plans = _rx_plans
-    crc16f = _crc
+    decoders = _decoders
     while i < n:
         stx = data[i]
         if stx == STX_V2:
             if i + 1 >= n:
                 return None
-            mlen = data[i + 1]
-            end = i + 12 + mlen
+            end = i + 12 + data[i + 1]
             if end > n:
                 return None
-            _, iflags, cflags, seq, sysid, compid, idlo, idhi = _H2.unpack_from(data, i + 1)
-            if iflags:
+            hdr = _H2.unpack_from(data, i + 1)
+            if hdr[1]:  # incompat flags: signed, or unknown to this parser
                 return None
-            msg_id = idlo | idhi << 16
+            msg_id = hdr[6] | hdr[7] << 16
             p = i + 10
         elif stx == STX_V1:
             if i + 1 >= n:
                 return None
-            mlen = data[i + 1]
-            end = i + 8 + mlen
+            end = i + 8 + data[i + 1]
             if end > n:
                 return None
-            _, seq, sysid, compid, msg_id = _H1.unpack_from(data, i + 1)
-            iflags = cflags = 0
+            mlen, seq, sysid, compid, msg_id = _H1.unpack_from(data, i + 1)
+            hdr = (mlen, 0, 0, seq, sysid, compid)
             p = i + 6
         else:
             return None
-        plan = plans.get(msg_id)
-        if plan is None:
-            plan = rx_plan(msg_id)
-            if plan is None:
+        dec = decoders.get(msg_id)
+        if dec is None:
+            dec = rx_decoder(msg_id)
+            if dec is None:
                 return None
-        crc = data[end - 2] | data[end - 1] << 8
-        if crc16f(plan.crc_extra, crc16f(data[i + 1:end - 2], 0xFFFF)) != crc:
-            return None
-        if mlen >= plan.size:
-            t = plan.unpack_from(data, p)
-        else:  # MAVLink 2 trailing-zero truncation
-            t = plan.unpack(data[p:p + mlen] + plan.zeros[mlen:])
-        if _PLAIN_HEADER:  # make_header, inline
-            header = _new(_Header)
-            header.mlen = mlen
-            header.seq = seq
-            header.srcSystem = sysid
-            header.srcComponent = compid
-            header.msgId = msg_id
-            header.incompat_flags = iflags
-            header.compat_flags = cflags
-        else:
-            header = _Header(msg_id, iflags, cflags, mlen, seq, sysid, compid)
         try:
-            m = plan.build(t, header, bytearray(data[i:end]), crc)
+            m = dec(data, i, end, p, hdr)
         except Exception:
             return None  # pymavlink reports it ("Unable to instantiate ...")
+        if m is None:  # bad CRC
+            return None
         out.append(m)
         i = end
     return out
@@ -268,24 +256,13 @@ def parse_datagram(data: bytes) -> list[Any] | None:
 # --- sending -----------------------------------------------------------------------------
 
 
-class TxPlan:
-    """How to pack one message class: its payload function (pymavlink's own ``pack`` argument
-    expressions, compiled), CRC extra and id bytes."""
-
-    __slots__ = ("crc_extra", "id_hi", "id_lo", "msg_id", "payload")
-
-    def __init__(self, cls: type, payload: Any) -> None:
-        self.msg_id: int = cls.id  # type: ignore[attr-defined]
-        self.id_lo = self.msg_id & 0xFFFF
-        self.id_hi = self.msg_id >> 16
-        self.crc_extra = bytes((cls.crc_extra,))  # type: ignore[attr-defined]
-        self.payload = payload
-
-
-def _tx_payload(cls: type) -> Any:
-    """``payload(msg) -> bytes``: the ``self.unpacker.pack(...)`` call of the class's ``pack``
-    (``return self._pack(mav, self.crc_extra, self.unpacker.pack(...), force_mavlink1=...)``),
-    compiled on its own; None if ``pack`` is not of that form."""
+def _tx_packer(cls: type) -> Any:
+    """``pack(msg, mav) -> bytes``: what pymavlink's ``msg.pack(mav)`` does for an unsigned
+    MAVLink 2 frame, as one generated function: the payload from the ``self.unpacker.pack(...)``
+    argument expressions of the class's own ``pack`` (``return self._pack(mav,
+    self.crc_extra, self.unpacker.pack(...), force_mavlink1=force_mavlink1)``; None if it is
+    not of that form), trailing zeros stripped (one byte kept), header, CRC, and the same
+    attributes set on ``msg`` in the same order as ``MAVLink_message._pack``."""
     pack = cls.__dict__.get("pack")
     if pack is None:
         return None
@@ -310,10 +287,38 @@ def _tx_payload(cls: type) -> Any:
     if not (isinstance(inner, ast.Call) and ast.unparse(inner.func) == "self.unpacker.pack"
             and not inner.keywords):
         return None
-    ns: dict[str, Any] = {"_pack": cls.unpacker.pack}  # type: ignore[attr-defined]
-    src = f"def payload(self):\n    return _pack({', '.join(_array_runs(inner.args, ns))})\n"
-    exec(compile(src, f"<mavlink tx {cls.__name__}>", "exec"), ns)
-    return ns["payload"]
+    msg_id: int = cls.id  # type: ignore[attr-defined]
+    ns: dict[str, Any] = {"_pack": cls.unpacker.pack,  # type: ignore[attr-defined]
+                          "_extra": bytes((cls.crc_extra,)),  # type: ignore[attr-defined]
+                          "_crc16": _crc, "_new": _new, "_Header": _Header,
+                          "_hpack": _H2_TX.pack, "_cpack": _CRC.pack}
+    lines = ["def pack(self, mav):",
+             f"    payload = _pack({', '.join(_array_runs(inner.args, ns))})",
+             "    stripped = payload.rstrip(b'\\x00')",
+             "    plen = len(stripped)",
+             "    if plen == 0:  # pymavlink keeps one byte of an all-zero payload",
+             "        plen = min(len(payload), 1)",
+             "        stripped = payload[:plen]",
+             "    self._payload = stripped",
+             "    seq = mav.seq",
+             "    src_system = mav.srcSystem",
+             "    src_component = mav.srcComponent"]
+    if _PLAIN_HEADER:
+        lines += ["    h = _new(_Header)", "    h.mlen = plen", "    h.seq = seq",
+                  "    h.srcSystem = src_system", "    h.srcComponent = src_component",
+                  f"    h.msgId = {msg_id}", "    h.incompat_flags = 0", "    h.compat_flags = 0"]
+    else:
+        lines.append(f"    h = _Header({msg_id}, 0, 0, plen, seq, src_system, src_component)")
+    lines += ["    self._header = h",
+              f"    body = _hpack(253, plen, 0, 0, seq, src_system, src_component, "
+              f"{msg_id & 0xFFFF}, {msg_id >> 16}) + stripped",
+              "    crc = _crc16(_extra, _crc16(body[1:], 0xFFFF))",
+              "    frame = body + _cpack(crc)",
+              "    self._msgbuf = bytearray(frame)",
+              "    self._crc = crc",
+              "    return frame\n"]
+    exec(compile("\n".join(lines), f"<mavlink tx {cls.__name__}>", "exec"), ns)
+    return ns["pack"]
 
 
 def _element(node: ast.expr) -> tuple[str, int] | None:
@@ -348,50 +353,32 @@ def _array_runs(args: list[ast.expr], ns: dict[str, Any]) -> list[str]:
     return out
 
 
-_tx_plans: dict[type, TxPlan | None] = {}
+_packers: dict[type, Any] = {}
 
 
-def tx_plan(cls: type) -> TxPlan | None:
-    """The packing plan of a message class (None: leave it to pymavlink)."""
+def tx_packer(cls: type) -> Any:
+    """The packer of a message class (None: leave it to pymavlink)."""
     try:
-        return _tx_plans[cls]
+        return _packers[cls]
     except KeyError:
-        plan = None
+        packer = None
         if mavlink2.mavlink_map.get(getattr(cls, "id", -1)) is cls:
-            payload = _tx_payload(cls)
-            if payload is not None:
-                plan = TxPlan(cls, payload)
-        _tx_plans[cls] = plan
-        return plan
+            packer = _tx_packer(cls)
+        _packers[cls] = packer
+        return packer
 
 
 def pack_frame(msg: Any, mav: Any) -> bytes | None:
     """The unsigned MAVLink 2 frame pymavlink's ``msg.pack(mav)`` makes, leaving the same
     ``_payload``, ``_header``, ``_msgbuf`` and ``_crc`` on ``msg``; None if the message class
-    has no plan (the caller then uses pymavlink)."""
+    has no packer (the caller then uses pymavlink)."""
     cls = type(msg)
-    plan = _tx_plans.get(cls)
-    if plan is None:
-        plan = tx_plan(cls)
-        if plan is None:
+    packer = _packers.get(cls)
+    if packer is None:
+        packer = tx_packer(cls)
+        if packer is None:
             return None
-    payload: bytes = plan.payload(msg)
-    stripped = payload.rstrip(b"\x00")
-    plen = len(stripped)
-    if plen == 0:  # pymavlink keeps one byte of an all-zero payload
-        plen = min(len(payload), 1)
-        stripped = payload[:plen]
-    seq = mav.seq
-    src_system = mav.srcSystem
-    src_component = mav.srcComponent
-    body = _H2_TX.pack(STX_V2, plen, 0, 0, seq, src_system, src_component, plan.id_lo,
-                       plan.id_hi) + stripped
-    crc = _crc(plan.crc_extra, _crc(body[1:], 0xFFFF))
-    frame = body + _CRC.pack(crc)
-    msg._payload = stripped
-    msg._header = make_header(plan.msg_id, 0, 0, plen, seq, src_system, src_component)
-    msg._msgbuf = bytearray(frame)
-    msg._crc = crc
+    frame: bytes = packer(msg, mav)
     return frame
 
 
