@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
@@ -87,6 +88,40 @@ class Disturbances:
     def wind_m_s(self) -> np.ndarray:
         """The current wind vector (steady + gust) [m/s]."""
         return self._steady + self._gust
+
+    def wind_and_pushes(self, t_s: float) -> tuple[list[float], list[float], list[float]] | None:
+        """For :meth:`drag_expression`: (wind [m/s], push on the load [N], push on the quad [N])
+        for this step, advancing the gusts by dt as :meth:`forces` does; None (nothing
+        advanced) while two pushes act on one body (:meth:`forces` adds them one by one)."""
+        pl, pq = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        n_load = n_quad = 0
+        for p in self.pushes:
+            if p.active(t_s):
+                if p.body == "load":
+                    n_load += 1
+                    pl = list(p.force_n)
+                else:
+                    n_quad += 1
+                    pq = list(p.force_n)
+        if n_load > 1 or n_quad > 1:
+            return None
+        if self._b > 0:
+            self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
+        return (self._steady + self._gust).tolist(), pl, pq
+
+    def drag_expression(
+        self, v_load: ca.SX, v_quad: ca.SX, wind: ca.SX, push_load: ca.SX, push_quad: ca.SX
+    ) -> tuple[ca.SX, ca.SX]:
+        """:meth:`forces` as casadi expressions of the two velocities, the wind and the pushes
+        (all world, 3 each; :meth:`wind_and_pushes`): (force on the load, force on the quad)
+        [N], the same operations in the same order (to the sign of a zero)."""
+        out = []
+        for v, c, push in ((v_load, self.wind.load_drag_n_s2_m2, push_load),
+                           (v_quad, self.wind.quad_drag_n_s2_m2, push_quad)):
+            r = v - wind
+            k = c * ca.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            out.append(-(k * r) + push if self._drag else push)
+        return out[0], out[1]
 
     def forces(self, t_s: float, x18: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(force on the load, force on the quad) [N] for this step; advances the gusts by dt.

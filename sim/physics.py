@@ -152,6 +152,9 @@ class CablePlant:
         self._step_rigid = _rk4(fns["rigid"], "rk4_rigid_projected", dt, 2,
                                 fns["rigid_tension"],
                                 lambda xn: cable_projection(xn, self.params, L))
+        #: the taut step ``(x, u, f_load, f_quad) -> (xn projected, tension)`` as a casadi
+        #: Function, to be composed into larger compiled steps (the vehicle's fused step)
+        self.taut_step_function: ca.Function = self._step_rigid
         self._step_slack = _rk4(fns["slack"], "rk4_slack", dt, 2)
         self._step_anchored = _rk4(fns["anchored"], "rk4_anchored", dt, 2,
                                    fns["anchored_tension"])
@@ -230,7 +233,58 @@ class CablePlant:
     ) -> None:
         fl = self._zero3 if force_load_n is None else force_load_n
         fq = self._zero3 if force_quad_n is None else force_quad_n
-        ua = self._actuate(u)
+        self._advance(self._actuate(u), fl, fq, None)
+
+    def step_evaluated(
+        self,
+        applied_input: np.ndarray,
+        saturated: bool,
+        force_load_n: np.ndarray,
+        force_quad_n: np.ndarray,
+        taut: tuple[np.ndarray, float],
+    ) -> None:
+        """The same step as :meth:`step` for an actuation (``applied_input``, ``saturated``:
+        :meth:`actuation_expression`) and a taut RK4 step (``taut`` = (projected next state,
+        tension): :attr:`taut_step_function`) evaluated by the caller, e.g. in one compiled call
+        with the rate loop. Only for a taut cable over an airborne payload (:meth:`taut_free`);
+        the hybrid logic (slack, floor) is :meth:`step`'s."""
+        if self.saturate:
+            self.saturated = saturated
+            self.counters.saturated_steps += int(saturated)
+        self.applied_input = applied_input
+        self._advance(applied_input, force_load_n, force_quad_n, taut)
+
+    def taut_free(self) -> bool:
+        """The rigid cable is taut and the payload airborne: a step starts with the taut RK4."""
+        return self.model == "rigid" and self.taut and not self.load_grounded
+
+    def actuation_expression(self, u: ca.SX, applied_input: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """:meth:`_actuate` as casadi expressions of the commanded input ``u`` (4) and the
+        last applied input (4): (applied input (4), saturated (0/1))."""
+        parts = [u[k] for k in range(S.N_INPUT)]
+        saturated = ca.SX(0)
+        if self.saturate:
+            p = self.params
+            lim = p.max_torque_nm
+            bounds = [(-lim, lim)] * 3 + [(0.0, p.max_thrust_n)]
+            clamped = [ca.fmin(ca.fmax(c, lo), hi) for c, (lo, hi) in zip(parts, bounds,
+                                                                            strict=True)]
+            for c, sat in zip(parts, clamped, strict=True):
+                saturated = ca.logic_or(saturated, sat != c)
+            parts = clamped
+        a = self._lag_alpha
+        if a < 1.0:
+            parts = [applied_input[k] + a * (c - applied_input[k]) for k, c in enumerate(parts)]
+        return ca.vertcat(*parts), saturated
+
+    def _advance(
+        self,
+        ua: np.ndarray,
+        fl: np.ndarray,
+        fq: np.ndarray,
+        taut: tuple[np.ndarray, float] | None,
+    ) -> None:
+        """One step with the acting input ``ua``; ``taut``: the taut RK4 step, if evaluated."""
         x = self.state
         if self.model == "paper":
             self.tension_n = self.params.hover_tension_n
@@ -238,7 +292,7 @@ class CablePlant:
             if self.ground_z_m is not None:
                 xn = self._ground_load_free(xn)
         else:
-            xn = self._step_rigid_hybrid(x, ua, fl, fq)
+            xn = self._step_rigid_hybrid(x, ua, fl, fq, taut)
         if self.ground_z_m is not None:
             xn = self._ground_quad(xn)
         # both arrays stay as they are (each step makes a new state), so the acceleration can
@@ -249,7 +303,12 @@ class CablePlant:
         self.counters.steps += 1
 
     def _step_rigid_hybrid(
-        self, x: np.ndarray, u: np.ndarray, fl: np.ndarray, fq: np.ndarray
+        self,
+        x: np.ndarray,
+        u: np.ndarray,
+        fl: np.ndarray,
+        fq: np.ndarray,
+        taut: tuple[np.ndarray, float] | None = None,
     ) -> np.ndarray:
         p = self.params
         xn: np.ndarray | None = None
@@ -273,13 +332,16 @@ class CablePlant:
                     self.tension_n = tension
                     xn = self._project_anchored(np.asarray(out[0]).ravel())
         if xn is None and self.taut and not self.load_grounded:
-            out = self._step_rigid(x, u, fl, fq)
-            tension = float(out[1])
+            if taut is None:
+                out = self._step_rigid(x, u, fl, fq)
+                xt, tension = np.asarray(out[0]).ravel(), float(out[1])
+            else:
+                xt, tension = taut
             if tension < 0.0:
                 self._go_slack()
             else:
                 self.tension_n = tension
-                xn = np.asarray(out[0]).ravel()  # projected already
+                xn = xt  # projected already
         if xn is None:
             self.tension_n = 0.0
             xn = np.asarray(self._step_slack(x, u, fl, fq)).ravel()

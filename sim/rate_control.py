@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 Vec3 = tuple[float, float, float]
@@ -51,6 +52,7 @@ class RatePid:
         self._d = _floats(gains.d)
         self._ff = _floats(gains.ff)
         self._lim = _floats(gains.int_limit)
+        self._parameters = [*self._p, *self._i, *self._d, *self._ff, *self._lim]
 
     def reset(self) -> None:
         self._integral = (0.0, 0.0, 0.0)
@@ -82,6 +84,45 @@ class RatePid:
         m = self.max_torque_nm
         return np.array((min(max(o0, -1.0), 1.0) * m, min(max(o1, -1.0), 1.0) * m,
                          min(max(o2, -1.0), 1.0) * m))
+
+
+    # --- the same loop as a casadi expression (compiled into the vehicle's fused step) -----
+
+    #: length of :meth:`parameters`: gains p, i, d, ff, int_limit (3 each)
+    N_PARAMETERS = 15
+    #: length of :meth:`state`: integral (3), last rate (3), whether there is a last rate
+    N_STATE = 7
+
+    def parameters(self) -> list[float]:
+        """The gains as the parameter vector of :meth:`expression` (not to be modified)."""
+        return self._parameters
+
+    def state(self) -> list[float]:
+        """The loop's memory as the state vector of :meth:`expression`."""
+        last = self._last_rate
+        return [*self._integral, *(last or (0.0, 0.0, 0.0)), 0.0 if last is None else 1.0]
+
+    def set_state(self, integral: Vec3, last_rate: Vec3) -> None:
+        """Memory after an update evaluated elsewhere (by :meth:`expression`)."""
+        self._integral = integral
+        self._last_rate = last_rate
+
+    def expression(
+        self, rate_sp: ca.SX, rate: ca.SX, freeze_integral: ca.SX, params: ca.SX, state: ca.SX
+    ) -> tuple[ca.SX, ca.SX]:
+        """:meth:`update` as casadi expressions, the same operations in the same order:
+        (torque [N m] FLU (3), new integral (3)) for the rate setpoint and rate FLU [rad/s] (3
+        each), ``freeze_integral`` (0/1), :meth:`parameters` and :meth:`state`."""
+        kp, ki, kd, kff, lim = (params[3 * k:3 * k + 3] for k in range(5))
+        integral, last, has_last = state[0:3], state[3:6], state[6]
+        dt = self.dt_s
+        e = rate_sp - rate
+        rate_dot = ca.if_else(has_last, (rate - last) / dt, ca.SX.zeros(3))
+        out = kp * e + integral - kd * rate_dot + kff * rate_sp
+        updated = ca.fmin(ca.fmax(integral + ki * e * dt, -lim), lim)
+        new_integral = ca.if_else(freeze_integral, integral, updated)
+        torque = ca.fmin(ca.fmax(out, -1.0), 1.0) * self.max_torque_nm
+        return torque, new_integral
 
 
 def _floats(v: np.ndarray | tuple[float, ...]) -> Vec3:

@@ -13,6 +13,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import casadi as ca
 import numpy as np
 
 from sim.autopilot import Autopilot, Decision
@@ -38,6 +39,7 @@ from sim.streams import (
 from sim.telemetry import MOCAP_COMPONENT, SensorNoise, TelemetryBuilder, VehicleStatus
 from sim.truth import TruthSample, TruthSink
 from tpf_offboard import state as S
+from tpf_offboard.compiled import CompiledFunction, try_compile
 from tpf_offboard.mavlink.transport import mavlink2 as M
 from tpf_offboard.params import VehicleParams
 from tpf_offboard.position_control import PositionController
@@ -105,6 +107,90 @@ class VehicleCounters:
         }
 
 
+class FusedStep:
+    """One physics step over a taut cable with an airborne payload -- rate loop, actuation,
+    drag and pushes, taut RK4 and cable projection -- as one compiled call.
+
+    The plant spends most of a flight in that regime, where the step's Python parts (a few
+    numpy calls each) cost several times the arithmetic. The pieces are the expressions of
+    :meth:`RatePid.expression`, :meth:`CablePlant.actuation_expression`,
+    :meth:`Disturbances.drag_expression` and :attr:`CablePlant.taut_step_function`, so the
+    results are those of the step by step path (the same operations in the same order); the
+    plant's hybrid logic (slack, floor, counters) runs on the result in
+    :meth:`CablePlant.step_evaluated`. Compiled at its first use; without a C compiler every
+    step takes the step by step path.
+    """
+
+    def __init__(self, plant: CablePlant, pid: RatePid, disturbances: Disturbances) -> None:
+        self._plant = plant
+        self._pid = pid
+        self._disturbances = disturbances
+        sizes = {"x": S.N_PLANT, "rate_sp": 3, "thrust": 1, "freeze": 1,
+                 "pid_params": RatePid.N_PARAMETERS, "pid_state": RatePid.N_STATE,
+                 "applied": S.N_INPUT, "wind": 3, "push_load": 3, "push_quad": 3}
+        z = ca.SX.sym("z", sum(sizes.values()))
+        parts: dict[str, ca.SX] = {}
+        k = 0
+        for name, n in sizes.items():
+            parts[name] = z[k:k + n]
+            k += n
+        x = parts["x"]
+        torque, integral = pid.expression(parts["rate_sp"], x[S.RATE], parts["freeze"],
+                                          parts["pid_params"], parts["pid_state"])
+        ua, saturated = plant.actuation_expression(ca.vertcat(torque, parts["thrust"]),
+                                                   parts["applied"])
+        fl, fq = disturbances.drag_expression(x[S.LOAD_VEL], x[S.QUAD_VEL], parts["wind"],
+                                              parts["push_load"], parts["push_quad"])
+        xn, tension = plant.taut_step_function(x, ua, fl, fq)
+        self._function = ca.Function(
+            "fused_taut_step", [z], [ca.vertcat(xn, tension, ua, integral, saturated, fl, fq)],
+            {"cse": True})
+        self._compiled: CompiledFunction | None = None
+        self._unavailable = not plant.compiled
+
+    @classmethod
+    def build(cls, plant: CablePlant, pid: RatePid,
+              disturbances: Disturbances) -> FusedStep | None:
+        """The fused step of a rigid-cable plant integrated in compiled C, else None."""
+        if plant.model != "rigid" or not plant.compiled:
+            return None
+        return cls(plant, pid, disturbances)
+
+    def step(self, rate_sp_flu_rad_s: Any, thrust_n: float) -> bool:
+        """One plant step under the rate loop's demand (rate setpoint FLU [rad/s], thrust
+        [N]); False, with nothing changed, where the fused step does not apply (then the
+        caller takes the step by step path)."""
+        plant = self._plant
+        if self._unavailable or not plant.taut_free():
+            return False
+        cf = self._compiled
+        if cf is None:
+            cf = try_compile(self._function, "plant fused taut step (steps go one by one)")
+            if cf is None:
+                self._unavailable = True
+                return False
+            self._compiled = cf
+        wind_pushes = self._disturbances.wind_and_pushes(plant.t_s)
+        if wind_pushes is None:
+            return False
+        wind, push_load, push_quad = wind_pushes
+        x = plant.state.tolist()
+        pid = self._pid
+        cf.inputs[0][:] = [*x, *rate_sp_flu_rad_s, thrust_n, float(plant.quad_grounded),
+                           *pid.parameters(), *pid.state(), *plant.applied_input.tolist(),
+                           *wind, *push_load, *push_quad]
+        cf.call()
+        out = cf.outputs[0]
+        r = out[S.N_PLANT + 5:S.N_PLANT + 8].tolist()
+        rate = x[S.RATE]
+        pid.set_state((r[0], r[1], r[2]), (rate[0], rate[1], rate[2]))
+        plant.step_evaluated(out[S.N_PLANT + 1:S.N_PLANT + 5].copy(), bool(out[S.N_PLANT + 8]),
+                             out[S.N_PLANT + 9:S.N_PLANT + 12].copy(),
+                             out[S.N_PLANT + 12:S.N_PLANT + 15].copy(),
+                             (out[:S.N_PLANT].copy(), float(out[S.N_PLANT])))
+        return True
+
+
 _IGNORED_QUIETLY = frozenset({"HEARTBEAT", "TIMESYNC", "MISSION_ACK", "SYSTEM_TIME"})
 
 
@@ -135,6 +221,7 @@ class SimVehicle:
         self.disturbances = Disturbances(cfg.wind, cfg.pushes, self.dt_s, cfg.seed + 1)
         self.param_set = ParameterSet(cfg.param_overrides)
         self.rate_pid = RatePid(self._gains_from_params(), params.max_torque_nm, self.dt_s)
+        self._fused = FusedStep.build(self.plant, self.rate_pid, self.disturbances)
         self.pos_ctrl = PositionController(params)
         self._pos_every = 4  # position loop at physics_rate / 4 (250 Hz by default)
         self._pos_cmd = self.pos_ctrl.update(self.plant.state, self._pos_every * self.dt_s)
@@ -334,55 +421,67 @@ class SimVehicle:
         x = self.plant.state
         self.pos_ctrl.hold(x[S.QUAD_POS], float(x[S.YAW]))
 
-    def _control(self) -> np.ndarray:
-        """Input (tau FLU [N m], thrust [N]) for this physics step."""
+    def _demand(self) -> tuple[Any, float] | None:
+        """The rate loop's demand for this physics step: (rate setpoint FLU [rad/s], thrust
+        [N]); None when the input is set directly (disarmed, idle on the ground, torque
+        setpoints), then ``self._u`` holds it."""
         ap = self.autopilot
         u = self._u
-        x = self.plant.state
-        in_air = not self.plant.quad_grounded
         if not ap.armed:
             u[:] = 0.0
             self.rate_pid.reset()
             self.pos_ctrl.reset()
-            return u
+            return None
         sp: Setpoint | None = ap.last_setpoint if ap.mode is FlightMode.OFFBOARD else None
         if sp is not None and sp.kind == "torque":
             assert sp.torque_flu_nm is not None
             u[S.TORQUE] = sp.torque_flu_nm
             u[S.U_THRUST] = sp.thrust_n
-            return u
+            return None
         if sp is not None:
             assert sp.rate_sp_flu_rad_s is not None
-            rate_sp, thrust = sp.rate_sp_flu_rad_s, sp.thrust_n
-        else:
-            if self.steps % self._pos_every == 0:
-                self._pos_cmd = self.pos_ctrl.update(x, self._pos_every * self.dt_s)
-            if not in_air and ap.mode is not FlightMode.OFFBOARD:
-                # armed on the ground outside offboard: motors idle (PX4 needs sticks to lift)
-                u[:] = 0.0
-                self.rate_pid.reset()
-                self.pos_ctrl.reset()
-                return u
-            rate_sp, thrust = self._pos_cmd.rate_sp_flu_rad_s, self._pos_cmd.thrust_n
-        u[S.TORQUE] = self.rate_pid.update(rate_sp, x[S.RATE], freeze_integral=not in_air)
-        u[S.U_THRUST] = thrust
-        return u
+            return sp.rate_sp_flu_rad_s, sp.thrust_n
+        if self.steps % self._pos_every == 0:
+            self._pos_cmd = self.pos_ctrl.update(self.plant.state, self._pos_every * self.dt_s)
+        if self.plant.quad_grounded and ap.mode is not FlightMode.OFFBOARD:
+            # armed on the ground outside offboard: motors idle (PX4 needs sticks to lift)
+            u[:] = 0.0
+            self.rate_pid.reset()
+            self.pos_ctrl.reset()
+            return None
+        return self._pos_cmd.rate_sp_flu_rad_s, self._pos_cmd.thrust_n
+
+    def _control(self) -> np.ndarray:
+        """Input (tau FLU [N m], thrust [N]) for this physics step."""
+        return self._control_of(self._demand())
 
     def advance(self, n_steps: int) -> None:
         """Run ``n_steps`` physics steps: control, disturbances, physics, telemetry, truth."""
         plant = self.plant
         forces = self.disturbances.forces
         check = self.autopilot.check
+        fused = self._fused
         for _ in range(n_steps):
-            u = self._control()
-            fl, fq = forces(plant.t_s, plant.state)
-            plant.step(u, fl, fq)
+            demand = self._demand()
+            if demand is None or fused is None or not fused.step(demand[0], demand[1]):
+                u = self._control_of(demand)
+                fl, fq = forces(plant.t_s, plant.state)
+                plant.step(u, fl, fq)
             self.steps += 1
             t_us = self.steps * self.dt_us
             check(t_us, not plant.quad_grounded)
             self._telemetry(t_us)
             if self.steps % self.control_steps == 0:
                 self._record()
+
+    def _control_of(self, demand: tuple[Any, float] | None) -> np.ndarray:
+        """The input for a demand of :meth:`_demand` (through the rate loop), or ``self._u``."""
+        u = self._u
+        if demand is not None:
+            u[S.TORQUE] = self.rate_pid.update(demand[0], self.plant.state[S.RATE],
+                                               freeze_integral=self.plant.quad_grounded)
+            u[S.U_THRUST] = demand[1]
+        return u
 
     def _record(self) -> None:
         p = self.plant

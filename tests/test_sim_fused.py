@@ -1,0 +1,75 @@
+"""The vehicle's fused taut step (rate loop, actuation, drag, RK4 and projection in one compiled
+call) against the step by step path: the same flight to the last bit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.disturbance import Push, WindConfig
+from sim.px4 import FlightMode
+from sim.setpoints import Setpoint
+from sim.vehicle import SimVehicle, VehicleConfig
+from tpf_offboard.compiled import find_compiler
+from tpf_offboard.models import hover_state
+from tpf_offboard.params import default_vehicle
+
+P = default_vehicle()
+
+pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+
+
+def _fly(cfg: VehicleConfig, fused: bool) -> tuple[list[np.ndarray], list[tuple], dict]:
+    v = SimVehicle(cfg, P, hover_state(P, (0.0, 0.0, 2.0)))
+    if not fused:
+        v._fused = None
+    assert (v._fused is not None) == fused
+    v.autopilot.mode = FlightMode.OFFBOARD
+    states, msgs = [], []
+    hover = P.hover_thrust_n
+    for k in range(1500):  # 7.5 s at 200 Hz
+        t = k * 0.005
+        thrust = 0.05 * hover if 2.0 < t < 2.12 else hover * (1.0 + 0.1 * math.sin(3 * t))
+        rates = np.array([0.8 * math.sin(2 * t), 0.8 * math.cos(1.7 * t), 0.3])
+        v.autopilot.on_setpoint(Setpoint("rates", thrust, rate_sp_flu_rad_s=rates), v.t_us)
+        if k == 700:  # new gains mid-flight
+            v.param_set.set("MC_ROLLRATE_P", 0.3)
+            v.rate_pid.set_gains(v._gains_from_params())
+        v.advance(v.control_steps)
+        states.append(np.r_[v.plant.state, v.plant.applied_input, v.plant.tension_n,
+                            v.rate_pid.state()])
+        msgs += [(o.msg.get_type(), *[repr(getattr(o.msg, f)) for f in o.msg.get_fieldnames()])
+                 for o in v.pop_due()]
+    return states, msgs, {**v.plant_summary(), **vars(v.plant.counters)}
+
+
+@pytest.mark.parametrize("cfg", [
+    VehicleConfig(start="hover"),
+    VehicleConfig(start="hover", motor_time_constant_s=0.02, saturate=True,
+                  wind=WindConfig(steady_m_s=(2.0, -1.0, 0.0), gust_std_m_s=0.8),
+                  pushes=(Push("load", 1.0, 0.5, (0.4, 0.0, 0.1)),
+                          Push("quad", 1.2, 0.5, (0.0, -0.5, 0.0)),
+                          Push("quad", 1.4, 0.1, (0.2, 0.0, 0.0))), seed=5),
+    VehicleConfig(start="hover", motor_time_constant_s=0.0, saturate=False,
+                  wind=WindConfig(quad_drag_n_s2_m2=0.0, load_drag_n_s2_m2=0.0)),
+], ids=["default", "wind-pushes-lag", "bare"])
+def test_fused_step_is_the_step_by_step_path(cfg: VehicleConfig) -> None:
+    a_states, a_msgs, a_sum = _fly(cfg, fused=True)
+    b_states, b_msgs, b_sum = _fly(cfg, fused=False)
+    assert a_sum == b_sum
+    assert a_sum["slack_events"] >= 1 and a_sum["retaut_events"] >= 1  # the hybrid logic ran
+    for k, (a, b) in enumerate(zip(a_states, b_states, strict=True)):
+        np.testing.assert_array_equal(a, b, err_msg=f"period {k}")
+    assert a_msgs == b_msgs
+
+
+def test_fused_step_declines_outside_its_regime() -> None:
+    v = SimVehicle(VehicleConfig(start="hover"), P, hover_state(P, (0.0, 0.0, 2.0)))
+    assert v._fused is not None
+    v.plant.taut = False
+    x0 = v.plant.state.copy()
+    assert not v._fused.step(np.zeros(3), P.hover_thrust_n)
+    np.testing.assert_array_equal(v.plant.state, x0)
+    assert v.plant.counters.steps == 0
