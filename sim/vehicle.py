@@ -142,9 +142,16 @@ class FusedStep:
         fl, fq = disturbances.drag_expression(x[S.LOAD_VEL], x[S.QUAD_VEL], parts["wind"],
                                               parts["push_load"], parts["push_quad"])
         xn, tension = plant.taut_step_function(x, ua, fl, fq)
-        self._function = ca.Function(
-            "fused_taut_step", [z], [ca.vertcat(xn, tension, ua, integral, saturated, fl, fq)],
-            {"cse": True})
+        outputs = {"x": xn, "tension": tension, "applied": ua, "integral": integral,
+                   "saturated": saturated, "f_load": fl, "f_quad": fq}
+        self._out: dict[str, slice] = {}
+        k = 0
+        for name, e in outputs.items():
+            self._out[name] = slice(k, k + e.numel())
+            k += e.numel()
+        # one packed input and one packed output: a single buffer copy each way per step
+        self._function = ca.Function("fused_taut_step", [z], [ca.vertcat(*outputs.values())],
+                                     {"cse": True})
         self._compiled: CompiledFunction | None = None
         self._unavailable = not plant.compiled
 
@@ -180,14 +187,14 @@ class FusedStep:
                            *pid.parameters(), *pid.state(), *plant.applied_input.tolist(),
                            *wind, *push_load, *push_quad]
         cf.call()
-        out = cf.outputs[0]
-        r = out[S.N_PLANT + 5:S.N_PLANT + 8].tolist()
+        out, o = cf.outputs[0], self._out
+        i = out[o["integral"]].tolist()
         rate = x[S.RATE]
-        pid.set_state((r[0], r[1], r[2]), (rate[0], rate[1], rate[2]))
-        plant.step_evaluated(out[S.N_PLANT + 1:S.N_PLANT + 5].copy(), bool(out[S.N_PLANT + 8]),
-                             out[S.N_PLANT + 9:S.N_PLANT + 12].copy(),
-                             out[S.N_PLANT + 12:S.N_PLANT + 15].copy(),
-                             (out[:S.N_PLANT].copy(), float(out[S.N_PLANT])))
+        pid.set_state((i[0], i[1], i[2]), (rate[0], rate[1], rate[2]))
+        # copies: the output buffer is overwritten by the next call
+        plant.step_evaluated(out[o["applied"]].copy(), bool(out[o["saturated"]][0]),
+                             out[o["f_load"]].copy(), out[o["f_quad"]].copy(),
+                             (out[o["x"]].copy(), float(out[o["tension"]][0])))
         return True
 
 
@@ -451,10 +458,6 @@ class SimVehicle:
             return None
         return self._pos_cmd.rate_sp_flu_rad_s, self._pos_cmd.thrust_n
 
-    def _control(self) -> np.ndarray:
-        """Input (tau FLU [N m], thrust [N]) for this physics step."""
-        return self._control_of(self._demand())
-
     def advance(self, n_steps: int) -> None:
         """Run ``n_steps`` physics steps: control, disturbances, physics, telemetry, truth."""
         plant = self.plant
@@ -475,7 +478,8 @@ class SimVehicle:
                 self._record()
 
     def _control_of(self, demand: tuple[Any, float] | None) -> np.ndarray:
-        """The input for a demand of :meth:`_demand` (through the rate loop), or ``self._u``."""
+        """Input (tau FLU [N m], thrust [N]) for this physics step: the rate loop's output for
+        a demand of :meth:`_demand`, or ``self._u`` as :meth:`_demand` set it."""
         u = self._u
         if demand is not None:
             u[S.TORQUE] = self.rate_pid.update(demand[0], self.plant.state[S.RATE],
