@@ -83,6 +83,9 @@ class Disturbances:
         self._f_load = np.zeros(3)
         self._f_quad = np.zeros(3)
         self._drag = self.wind.quad_drag_n_s2_m2 > 0 or self.wind.load_drag_n_s2_m2 > 0
+        #: the wind as floats while there are no gusts (it never changes then)
+        self._steady_wind: list[float] | None = (
+            self._steady.tolist() if self._b <= 0 else None)
 
     @property
     def wind_m_s(self) -> np.ndarray:
@@ -105,8 +108,9 @@ class Disturbances:
                     pq = list(p.force_n)
         if n_load > 1 or n_quad > 1:
             return None
-        if self._b > 0:
-            self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
+        if self._steady_wind is not None:
+            return self._steady_wind, pl, pq
+        self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
         return (self._steady + self._gust).tolist(), pl, pq
 
     def drag_expression(
@@ -138,7 +142,8 @@ class Disturbances:
             fq[:] = 0.0
             return fl, fq
         if self._drag:
-            w0, w1, w2 = (self._steady + self._gust).tolist()
+            wind = self._steady_wind
+            w0, w1, w2 = (self._steady + self._gust).tolist() if wind is None else wind
             vl = x18[S.LOAD_VEL].tolist()
             vq = x18[S.QUAD_VEL].tolist()
             l0, l1, l2 = vl[0] - w0, vl[1] - w1, vl[2] - w2
