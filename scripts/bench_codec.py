@@ -16,6 +16,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from tpf_offboard.mavlink import codec
+from tpf_offboard.mavlink.transport import MavLink, parse_url
 
 
 def _messages(mav: Any) -> list[Any]:
@@ -74,6 +75,29 @@ def main() -> None:
     fast = codec.FastEncoder(_Sink(), 1, 1)
     rows.append(("send (encoder.send) 8 msgs", per_msg(lambda: [slow.send(m) for m in msgs], 8),
                  per_msg(lambda: [fast.send(m) for m in msgs], 8)))
+    # the whole link: MavLink._datagram (one callback, no queue) and MavLink.send in a batch
+    links = []
+    for fast_codec in (False, True):
+        link = MavLink(parse_url("udpin:127.0.0.1:0"), 1, 1)
+        link.fast_codec = fast_codec
+        link.queue_messages = False
+        link.add_callback(lambda m: None)
+        if not fast_codec:
+            link.mav = mavlink2.MAVLink(link._writer, 1, 1)
+        links.append(link)
+
+    def rx(link: MavLink) -> None:
+        link._datagram(datagram, ("127.0.0.1", 14540))
+
+    def tx(link: MavLink) -> None:
+        link._batch = []  # as inside link.batch(), without a socket
+        for m in msgs[:6]:
+            link.send(m)
+
+    rows.append(("link: receive datagram of 6 msgs", per_msg(lambda: rx(links[0]), 6),
+                 per_msg(lambda: rx(links[1]), 6)))
+    rows.append(("link: send 6 telemetry msgs", per_msg(lambda: tx(links[0]), 6),
+                 per_msg(lambda: tx(links[1]), 6)))
     for name, a, b in rows:
         print(f"{name:<34} {a:>10.2f} {b:>8.2f} {a / b:>8.1f}x")
 
