@@ -187,24 +187,64 @@ def _free_udp_port() -> int:
         return port
 
 
-def bench_lockstep(follow_s: float, mission: Path = SINE) -> Row:
+def _cpu_s(ru: Any) -> float:
+    return float(ru.ru_utime + ru.ru_stime)
+
+
+def _top_functions(prof: Path, n: int = 12) -> list[dict[str, Any]]:
+    """The ``n`` functions with the most own time in a cProfile file (waiting in the event
+    loop's select left out: that is the other process's turn)."""
+    import pstats
+
+    st = pstats.Stats(str(prof))
+    rows = []
+    for (file, line, fn), (_cc, nc, tt, ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+        if fn in ("<method 'poll' of 'select.epoll' objects>",
+                  "<method 'select' of 'select.epoll' objects>"):
+            continue
+        rows.append({"function": f"{Path(file).name}:{line}({fn})", "calls": nc,
+                     "own_s": round(tt, 3), "cumulative_s": round(ct, 3)})
+    rows.sort(key=lambda r: -r["own_s"])
+    return rows[:n]
+
+
+def bench_lockstep(follow_s: float, mission: Path = SINE, profile: bool = False) -> Row:
+    """One lockstep flight, plant and companion as two processes: wall time, each process's CPU
+    time (so the cost per control period splits between them), the companion's latencies;
+    ``profile``: both under cProfile (slower), with their top functions."""
+    import resource
+
     py = sys.executable
     port = _free_udp_port()
     with tempfile.TemporaryDirectory() as tmp:
         sim_json, comp_json = Path(tmp) / "sim.json", Path(tmp) / "comp.json"
+        sim_prof, comp_prof = Path(tmp) / "sim.prof", Path(tmp) / "comp.prof"
+        sim_pre = ["-m", "cProfile", "-o", str(sim_prof)] if profile else []
+        comp_pre = ["-m", "cProfile", "-o", str(comp_prof)] if profile else []
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         sim = subprocess.Popen(
-            [py, "-m", "sim.cli", "--mission", str(mission), "--lockstep", "--mavlink",
+            [py, *sim_pre, "-m", "sim.cli", "--mission", str(mission), "--lockstep", "--mavlink",
              f"udpout:127.0.0.1:{port}", "--quiet", "--exit-after-disarm", "1",
              "--summary-json", str(sim_json)],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        sim_cpu = float("nan")
         try:
             comp = subprocess.run(
-                [py, "-m", "tpf_offboard.cli", "--connect", f"udpin:127.0.0.1:{port}",
-                 "--mission", str(mission), "--lockstep", "--quiet", "--no-log", "--no-zenoh",
-                 "--duration", str(follow_s), "--summary-json", str(comp_json)],
+                [py, *comp_pre, "-m", "tpf_offboard.cli", "--connect",
+                 f"udpin:127.0.0.1:{port}", "--mission", str(mission), "--lockstep", "--quiet",
+                 "--no-log", "--no-zenoh", "--duration", str(follow_s), "--summary-json",
+                 str(comp_json)],
                 cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=900)
-            sim.wait(timeout=120)
+            comp_cpu = _cpu_s(resource.getrusage(resource.RUSAGE_CHILDREN)) - _cpu_s(ru0)
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                pid, status, ru = os.wait4(sim.pid, os.WNOHANG)
+                if pid:
+                    sim.returncode = os.waitstatus_to_exitcode(status)
+                    sim_cpu = _cpu_s(ru)
+                    break
+                time.sleep(0.01)
         finally:
             if sim.poll() is None:
                 sim.terminate()
@@ -212,18 +252,28 @@ def bench_lockstep(follow_s: float, mission: Path = SINE) -> Row:
         wall = time.perf_counter() - t0
         s = json.loads(sim_json.read_text())
         c = json.loads(comp_json.read_text())
+        tops = ({"plant": _top_functions(sim_prof), "companion": _top_functions(comp_prof)}
+                if profile else None)
     loop = c["loop"]
     plant_s = float(s["plant_time_s"])
     dt_ms = 5.0
-    return {
+    periods = plant_s / (dt_ms * 1e-3)
+    row: Row = {
         "mission": mission.stem,
         "follow_s": follow_s,
+        "profiled": profile,
         "companion_exit": comp.returncode,
         "phase": c.get("phase"),
         "plant_time_s": plant_s,
         "wall_s": wall,
         "rtf": plant_s / wall,
         "rtf_steady": dt_ms / loop["period_p50_ms"] if loop.get("period_p50_ms") else None,
+        # CPU per 5 ms control period (start-up included: imports, casadi, compiling)
+        "plant_cpu_s": sim_cpu,
+        "companion_cpu_s": comp_cpu,
+        "wall_us_per_period": wall / periods * 1e6,
+        "plant_cpu_us_per_period": sim_cpu / periods * 1e6,
+        "companion_cpu_us_per_period": comp_cpu / periods * 1e6,
         "e2e_p50_ms": loop.get("e2e_p50_ms"),
         "e2e_p99_ms": loop.get("e2e_p99_ms"),
         "e2e_max_ms": loop.get("e2e_max_ms"),
@@ -232,6 +282,9 @@ def bench_lockstep(follow_s: float, mission: Path = SINE) -> Row:
         "compute_p99_ms": loop.get("compute_p99_ms"),
         "cross_track_rms_m": c.get("cross_track_rms_m"),
     }
+    if tops is not None:
+        row["top_functions"] = tops
+    return row
 
 
 # --- Zenoh jitter ---------------------------------------------------------------------------
@@ -312,6 +365,9 @@ def table(r: Row) -> str:
         lines.append(f"| lockstep SITL real-time factor ({ls['mission']}, whole flight) | "
                      f"{_f(ls['rtf'], 1)}x ({_f(ls['plant_time_s'], 1)} s in "
                      f"{_f(ls['wall_s'], 1)} s); steady {_f(ls['rtf_steady'], 1)}x | >= 20x |")
+        lines.append(f"| lockstep cost per 5 ms period: wall / plant CPU / companion CPU | "
+                     f"{_f(ls['wall_us_per_period'], 0)} / {_f(ls['plant_cpu_us_per_period'], 0)}"
+                     f" / {_f(ls['companion_cpu_us_per_period'], 0)} us | 250 us wall |")
     sm = r.get("simulate")
     if sm:
         lines.append(f"| offline simulate real-time factor (sine 40 s) | {_f(sm['rtf'], 0)}x warm, "
@@ -339,6 +395,9 @@ def main() -> int:
     ap.add_argument("--follow-s", type=float, default=10.0,
                     help="lockstep: seconds of path following (the flight adds take-off, lift, "
                     "damping and landing)")
+    ap.add_argument("--profile", action="store_true",
+                    help="also fly the lockstep SITL once with both processes under cProfile and "
+                    "record their top functions (lockstep_profile in the JSON)")
     args = ap.parse_args()
     q = args.quick
     r: Row = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
@@ -349,11 +408,13 @@ def main() -> int:
         ("estimator", lambda: bench_estimator(3.0 if q else 10.0)),
         ("simulate", bench_simulate),
         ("lockstep", lambda: bench_lockstep(5.0 if q else args.follow_s)),
+        ("lockstep_profile", lambda: bench_lockstep(5.0 if q else args.follow_s, profile=True)),
         ("zenoh", lambda: asyncio.run(_zenoh(3.0 if q else 10.0, 5))),
         ("montecarlo", lambda: bench_montecarlo(20 if q else 100, 2)),
     ]
     for name, fn in steps:
-        if name in args.skip:
+        if name in args.skip or (name == "lockstep_profile"
+                                 and (not args.profile or "lockstep" in args.skip)):
             continue
         t0 = time.perf_counter()
         print(f"[bench] {name} ...", file=sys.stderr, flush=True)
@@ -365,6 +426,11 @@ def main() -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(r, indent=2, default=float) + "\n")
     print(table(r))
+    for proc, rows in (r.get("lockstep_profile") or {}).get("top_functions", {}).items():
+        print(f"\nlockstep, {proc} under cProfile: top functions by own time")
+        for row in rows:
+            print(f"  {row['own_s']:7.3f} s own, {row['cumulative_s']:7.3f} s cum, "
+                  f"{row['calls']:8d} calls  {row['function']}")
     print(f"\nJSON: {out}")
     return 0
 

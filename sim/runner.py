@@ -168,8 +168,10 @@ class Runner:
             return await self.link.recv()
 
     def _end_period(self) -> None:
-        self._flush()
-        self._send([self.v.lockstep_marker()])
+        # the marker goes out in the period's last telemetry datagram: one send and one wake-up
+        # of the companion per period (it follows the telemetry in the datagram, so the
+        # companion has the whole period's samples when it sees the marker)
+        self._send([*self.v.pop_due(), self.v.lockstep_marker()])
 
     async def _run_lockstep(self) -> None:
         v = self.v

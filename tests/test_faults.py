@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly
 from tpf_offboard.flightlog import iter_log, read_log
 from tpf_offboard.telemetry import keys
@@ -34,6 +36,8 @@ RIDE_THROUGH_RMS_M = 0.02
 EVENT_LINE = re.compile(r"^\[\s*-?[0-9.]+ s\] ", re.M)
 #: COM_OF_LOSS_T of the plant [s]
 OF_LOSS_T = 1.0
+#: the companion's control period [s] (200 Hz)
+DT_S = 0.005
 
 
 def _events(log: str) -> int:
@@ -118,7 +122,9 @@ def test_reordering(tmp_path: Path) -> None:
     a late setpoint or marker only holds the lockstep plant for 20 ms of wall time)."""
     r = fly(tmp_path, MISSION, proxy=["--reorder", "0.1", "--seed", "5"], sim_args=LINGER,
             timeout=120)
-    assert r.proxy_stats is not None and r.proxy_stats["up"]["reordered"] > 1000
+    ps = r.proxy_stats
+    # the plant sends one datagram per control period (its telemetry and the marker)
+    assert ps is not None and ps["up"]["reordered"] > 0.07 * ps["up"]["received"] > 300, ps
     assert_rides_through(r)
     print(f"\nreorder 10 %: truth RMS {r.truth['cross_track_rms_m'] * 100:.2f} cm; markers "
           f"ignored {r.estimate['ticks_ignored']}, stale setpoints {_stale_setpoints(r)}")
@@ -130,7 +136,8 @@ def test_duplication(tmp_path: Path) -> None:
     duplicate (stale) setpoints."""
     r = fly(tmp_path, MISSION, proxy=["--duplicate", "0.1", "--seed", "9"], sim_args=LINGER,
             timeout=120)
-    assert r.proxy_stats is not None and r.proxy_stats["up"]["duplicated"] > 1000
+    ps = r.proxy_stats
+    assert ps is not None and ps["up"]["duplicated"] > 0.07 * ps["up"]["received"] > 300, ps
     assert r.estimate["estimator"]["duplicates"] > 1000
     assert_rides_through(r)
     assert _stale_setpoints(r) > 100
@@ -150,7 +157,8 @@ def test_telemetry_blackout_half_second(tmp_path: Path) -> None:
     r = fly(tmp_path, MISSION, proxy=["--blackout", "12:0.5:up"],
             sim_args=[*FAST_TIMEOUT, *LINGER], timeout=120)
     ps = r.proxy_stats
-    assert ps is not None and ps["up"]["blacked_out"] > 100
+    # a datagram a control period: the 0.5 s window (on the 5 ms plant grid) took about 100
+    assert ps is not None and ps["up"]["blacked_out"] >= 0.5 / DT_S - 2, ps
     (w0, w1), = ps["blackout_windows"]
     assert 12.0 <= w0 < 12.01 and 12.48 < w1 < 12.5, ps["blackout_windows"]
     assert_landed_safely(r)
@@ -264,10 +272,15 @@ def test_companion_killed(tmp_path: Path) -> None:
     assert r.log_path is not None
     records = list(iter_log(r.log_path))
     setpoints = [rec for rec in records if rec.topic == keys.SETPOINT]
-    assert len(setpoints) > 1000
+    # what was flushed is whole: one setpoint per control period from the first on, no gap
+    # (how much plant time the unflushed last 0.5 s of wall time held depends on the lockstep
+    # speed; the wall-time bound is the flusher's contract)
+    t_sp = np.array(sorted(rec.data["t_s"] for rec in setpoints))
+    assert t_sp[-1] - t_sp[0] > 2.0, t_sp[-1] - t_sp[0]
+    assert float(np.max(np.diff(t_sp))) < 2.5 * DT_S, float(np.max(np.diff(t_sp)))
     lost_s = (killed_ns - max(rec.log_time_ns for rec in records)) / 1e9
     assert 0 <= lost_s < 1.0, lost_s
-    last_t = max(rec.data["t_s"] for rec in setpoints)
+    last_t = float(t_sp[-1])
     print(f"\ncompanion kill -9: plant failsafe {action} {dt:.3f} s after the last setpoint; "
           f"log complete up to {lost_s:.3f} s (wall) before the kill (plant time "
           f"{t_follow - last_t:.2f} s)")

@@ -147,6 +147,10 @@ def test_key_files(tmp_path: Path) -> None:
 # --- SITL: a forging third process -------------------------------------------------------------
 
 
+#: path following [s, plant time] of the forged flights
+FORGED_FOLLOW_S = 40.0
+
+
 def _link_counters(sim_log: str) -> dict[str, int]:
     m = re.findall(r"^tpf-sim: link (\{.*\})$", sim_log, re.M)
     assert m, sim_log[-2000:]
@@ -163,7 +167,10 @@ def _signed_flight(tmp_path: Path, target: str, forger_key: bytes | None) -> tup
         (tmp_path / "forger.key").write_text(forger_key.hex())
         fkey = ["--key", str(tmp_path / "forger.key")]
     report = tmp_path / "forger.json"
-    with Flight(tmp_path, "short_circle", sim_args=args, companion_args=args,
+    # 40 s of path following (plant time) so that the forger's 1.5 s of wall time fall inside
+    # it however fast the lockstep flight runs (checked below: the attack must meet a flight)
+    with Flight(tmp_path, "short_circle", sim_args=args,
+                companion_args=[*args, "--duration", str(FORGED_FOLLOW_S)],
                 sim_listens=target == "vehicle") as f:
         f.start()
         assert f.companion is not None
@@ -171,12 +178,14 @@ def _signed_flight(tmp_path: Path, target: str, forger_key: bytes | None) -> tup
         port = f.sim_port if target == "vehicle" else f.companion_port
         forger = subprocess.run(
             [sys.executable, str(DATA / "forger.py"), "--to", f"{HOST}:{port}", "--target",
-             target, "--seconds", "3", "--report", str(report), *fkey],
+             target, "--seconds", "1.5", "--report", str(report), *fkey],
             capture_output=True, text=True, timeout=30)
         assert forger.returncode == 0, forger.stderr
+        assert "follow -> " not in f.companion.text, "the flight left path following before " \
+            "the forger was done: raise FORGED_FOLLOW_S"
         r = f.finish(timeout=90)
     sent = int(json.loads(report.read_text())["sent"])
-    assert sent > 500
+    assert sent > 250
     return r, sent
 
 
@@ -192,8 +201,8 @@ def _assert_nominal(r: FlightResult) -> None:
 
 @pytest.mark.parametrize("forger_key", [None, b"\x55" * 32], ids=["unsigned", "wrong-key"])
 def test_forger_cannot_disarm_the_vehicle(tmp_path: Path, forger_key: bytes | None) -> None:
-    """The forger sends disarm (forced), LAND and zero-thrust setpoints to the plant for 3 s of
-    path following: all refused by the plant's signature check and counted; the flight is
+    """The forger sends disarm (forced), LAND and zero-thrust setpoints to the plant for 1.5 s
+    (wall) of path following: all refused by the plant's signature check and counted; the flight is
     nominal (exit 0, truth RMS < 2 cm, no mode change but the companion's final LAND)."""
     r, sent = _signed_flight(tmp_path, "vehicle", forger_key)
     lc = _link_counters(r.sim_log)
@@ -207,7 +216,7 @@ def test_forger_cannot_disarm_the_vehicle(tmp_path: Path, forger_key: bytes | No
 @pytest.mark.parametrize("forger_key", [None, b"\x55" * 32], ids=["unsigned", "wrong-key"])
 def test_forger_cannot_inject_telemetry(tmp_path: Path, forger_key: bytes | None) -> None:
     """The forger feeds the companion (as the vehicle and the payload) a payload 5 m off, a
-    60 deg roll, far-future lockstep markers and a COMMAND_ACK for 3 s of path following: all
+    60 deg roll, far-future lockstep markers and a COMMAND_ACK for 1.5 s of path following: all
     refused by the companion's signature check and counted; the flight is nominal."""
     r, sent = _signed_flight(tmp_path, "companion", forger_key)
     link = r.estimate["link"]

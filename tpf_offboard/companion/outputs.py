@@ -66,6 +66,8 @@ class FlightOutputs:
         self.emit(keys.EVENT, EventMsg(ev.t_s, ev.kind, ev.text))
 
     def on_step(self, c: Companion, t_s: float) -> None:
+        if not self.sinks:
+            return  # no log, no Zenoh: nothing to build the messages for
         est = c.last_estimate
         if est is not None:
             std = math.sqrt(max(float(np.max(np.diag(est.covariance)[S.LOAD_POS])), 0.0))

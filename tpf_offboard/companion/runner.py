@@ -94,7 +94,7 @@ class LoopTiming:
     periods: list[float] = field(default_factory=list)
     compute: list[float] = field(default_factory=list)
     overruns: int = 0  # steps whose computation took longer than the period
-    #: lockstep: from the TIMESYNC marker's datagram (parsed) to the setpoint's sendto() [s]
+    #: lockstep: from the TIMESYNC marker's datagram (parsed) to the setpoint's sendto() call [s]
     latency: list[float] = field(default_factory=list)
     latency_follow: list[float] = field(default_factory=list)  # the same, path following only
     _last: float | None = None
@@ -357,12 +357,15 @@ class Companion:
         torque = np.array([_clamp_finite(float(v), -p.max_torque_nm, p.max_torque_nm)
                            for v in torque])
         thrust_norm = thrust_n / p.max_thrust_n
+        # the latency ends as the setpoint is handed to the socket: on a loopback with the plant
+        # on the same core, sendto() itself can return only after the woken plant has run
+        sent_ns = time.perf_counter_ns()
         if self.opts.mode == "rates":
             self.vehicle.send_rates(t_s, thrust_norm, rate)
         else:
             self.vehicle.send_torque(t_s, thrust_norm, torque / p.max_torque_nm)
         if self._tick_rx_ns:
-            lat = (time.perf_counter_ns() - self._tick_rx_ns) * 1e-9
+            lat = (sent_ns - self._tick_rx_ns) * 1e-9
             self._tick_rx_ns = 0
             self.timing.latency.append(lat)
             if self.phase is Phase.FOLLOW:
