@@ -31,5 +31,9 @@ class TorqueToRate:
 
     def __call__(self, rate_flu_rad_s: np.ndarray, torque_flu_nm: np.ndarray) -> np.ndarray:
         w = rate_flu_rad_s
-        acc = (torque_flu_nm - np.cross(w, self.J * w)) / self.J
+        wx, wy, wz = (float(v) for v in w)
+        jx, jy, jz = (float(v) for v in self.J)
+        # Omega x J Omega on floats (np.cross costs more than the rest of this together)
+        gyro = ((jz - jy) * wy * wz, (jx - jz) * wz * wx, (jy - jx) * wx * wy)
+        acc = (torque_flu_nm - gyro) / self.J
         return np.clip(w + self.lead_s * acc, -self.max_rate_rad_s, self.max_rate_rad_s)

@@ -40,6 +40,7 @@ from tpf_offboard.companion.phases import (
 )
 from tpf_offboard.companion.rates import TorqueToRate
 from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
+from tpf_offboard.compiled import fast_call
 from tpf_offboard.controller import ControllerRefusal, TransverseController
 from tpf_offboard.estimator import (
     EstimatorConfig,
@@ -158,6 +159,9 @@ class Companion:
         self.torque_to_rate = TorqueToRate(p, self.flight.rate_p)
         self.metrics = FlightMetrics(mission.path, mission.reference)
         self.distance = PathDistance(mission.path)
+        #: the along-path coordinate alpha3 of a payload position [m], compiled (every step of
+        #: path following reads it)
+        self._along_of = fast_call(mission.path.along, "along-path coordinate")
         self.phase = Phase.CONNECT
         self.phase_since_s = 0.0
         self.events: list[Event] = []
@@ -522,7 +526,7 @@ class Companion:
         self.controller.reset(thrust_n=self.last_command.get("thrust_n"))
         self._follow_start_s = self.t_s
         self._follow_start_dist = self.distance(est.x[S.LOAD_POS])
-        self._along_last = float(self.mission.path.along(est.x[S.LOAD_POS]))
+        self._along_last = float(self._along_of(est.x[S.LOAD_POS]))
         self._along_travel = 0.0
         self._mark_eval(True)
         self._enter(Phase.FOLLOW, f"{why}; path following from "
@@ -531,7 +535,7 @@ class Companion:
     def _follow_progress(self, est: StateEstimate) -> None:
         f = self.flight
         path = self.mission.path
-        along = float(path.along(est.x[S.LOAD_POS]))
+        along = float(self._along_of(est.x[S.LOAD_POS]))
         if self._along_last is not None:
             d = along - self._along_last
             if path.along_period is not None:
