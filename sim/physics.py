@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, cast
+from typing import Any, Literal, cast
 
 import casadi as ca
 import numpy as np
@@ -49,14 +49,18 @@ def _rk4(
     n_extra: int,
     extra_out: ca.Function | None = None,
     post: Callable[[ca.SX], ca.SX] | None = None,
+    n_params: int = 0,
 ) -> ca.Function:
     """One RK4 step ``(x, u, *forces) -> xn`` (and ``extra_out(x, u, *forces)`` evaluated at the
     start of the step, e.g. the tension) built as a single casadi Function; ``post`` maps the
     RK4 result (e.g. the cable projection after a taut step, so that it runs in the same
-    compiled call)."""
+    compiled call). ``n_params`` > 0: ``rhs`` takes a last input of that many run-time
+    parameters, and so does the step."""
     x = ca.SX.sym("x", S.N_PLANT)
     u = ca.SX.sym("u", S.N_INPUT)
     extra = [ca.SX.sym(f"f{i}", 3) for i in range(n_extra)]
+    if n_params:
+        extra.append(ca.SX.sym("params", n_params))
     k1 = rhs(x, u, *extra)
     k2 = rhs(x + dt / 2 * k1, u, *extra)
     k3 = rhs(x + dt / 2 * k2, u, *extra)
@@ -71,6 +75,58 @@ def _rk4(
 def _sx(e: object) -> ca.SX:
     """The models are typed ``SX | MX``; everything built here is SX."""
     return cast(ca.SX, e)
+
+
+#: the plant parameters the paper step takes at run time (:func:`paper_parameters`), so that one
+#: compiled library serves every perturbation of them
+PAPER_PARAMETERS = ("quad_mass_kg", "payload_mass_kg", "cable_length_m", "gravity_m_s2",
+                    "inertia_x_kg_m2", "inertia_y_kg_m2", "inertia_z_kg_m2")
+
+
+def paper_parameters(p: VehicleParams) -> np.ndarray:
+    """The values of :data:`PAPER_PARAMETERS` of ``p``."""
+    return np.array([p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m, p.gravity_m_s2,
+                     *p.inertia_kg_m2], dtype=float)
+
+
+def paper_forced_rhs() -> ca.Function:
+    """The paper model's right-hand side with the external forces,
+    ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xdot``, the parameters
+    (:data:`PAPER_PARAMETERS`) as an input: ``models.paper_rhs`` of symbolic masses, length and
+    gravity; the rate dynamics ``J^-1 (tau - Omega x J Omega)`` (models._attitude_rhs, which
+    takes the inertia as a constant matrix) with a symbolic diagonal J. The same operations in
+    the same order as :func:`_plant_functions`'s ``paper`` of numeric parameters, so the same
+    results to the last bit (tests/test_sim_physics.py)."""
+    x = ca.SX.sym("x", S.N_PLANT)
+    u = ca.SX.sym("u", S.N_INPUT)
+    fl = ca.SX.sym("f_load", 3)
+    fq = ca.SX.sym("f_quad", 3)
+    prm = ca.SX.sym("params", len(PAPER_PARAMETERS))
+    mq, ml, L, g = (cast(float, prm[i]) for i in range(4))
+    sym = VehicleParams(quad_mass_kg=mq, payload_mass_kg=ml, cable_length_m=L, gravity_m_s2=g,
+                        inertia_kg_m2=(1.0, 1.0, 1.0))  # the inertia enters below
+    xdot = _sx(paper_rhs(x, u, sym))
+    J = ca.diag(prm[4:7])
+    rate = x[S.RATE]
+    xdot[S.RATE] = ca.solve(J, u[S.TORQUE] - ca.cross(rate, J @ rate))
+    xdot[S.LOAD_VEL] += fl / ml
+    xdot[S.QUAD_VEL] += fq / mq
+    return ca.Function("paper_forced_parametric", [x, u, fl, fq, prm], [xdot], {"cse": True})
+
+
+def paper_step_function(dt: float) -> ca.Function:
+    """One RK4 step of the paper model ``(x, u, f_load, f_quad, params) -> xn``."""
+    return _rk4(paper_forced_rhs(), "rk4_paper_parametric", dt, 2, n_params=len(PAPER_PARAMETERS))
+
+
+def held_steps_function(step: ca.Function, n: int) -> ca.Function:
+    """``n`` successive calls of ``step`` (``(x, *held) -> xn``) unrolled into one Function
+    ``(x, *held) -> (x after n steps, x after n - 1 steps)``."""
+    args = step.sx_in()
+    xn = prev = args[0]
+    for _ in range(n):
+        prev, xn = xn, step(xn, *args[1:])
+    return ca.Function(f"{step.name()}_held{n}", args, [xn, prev], {"cse": True})
 
 
 def _plant_functions(p: VehicleParams) -> dict[str, ca.Function]:
@@ -143,26 +199,18 @@ class CablePlant:
     compiled: bool = True
 
     def __post_init__(self) -> None:
-        fns = _plant_functions(self.params)
         dt = self.dt_s
-        self._step_paper = _rk4(fns["paper"], "rk4_paper", dt, 2)
-        # the taut step ends on the constraint: RK4, then the projection (keeping the centre of
-        # mass and the momentum), in one Function; the tension is the one at the step's start
-        L = self.params.cable_length_m
-        self._step_rigid = _rk4(fns["rigid"], "rk4_rigid_projected", dt, 2,
-                                fns["rigid_tension"],
-                                lambda xn: cable_projection(xn, self.params, L))
-        #: the taut step ``(x, u, f_load, f_quad) -> (xn projected, tension)`` as a casadi
-        #: Function, to be composed into larger compiled steps (the vehicle's fused step)
-        self.taut_step_function: ca.Function = self._step_rigid
-        self._step_slack = _rk4(fns["slack"], "rk4_slack", dt, 2)
-        self._step_anchored = _rk4(fns["anchored"], "rk4_anchored", dt, 2,
-                                   fns["anchored_tension"])
+        # the paper step takes the parameters at run time: one compiled library (cached by its
+        # source) serves every perturbation of them
+        self._paper_params = paper_parameters(self.params)
+        self._step_paper = paper_step_function(dt)
         if self.compiled:
             self._step_paper = fast_call(self._step_paper, "plant RK4 (paper)")
-            self._step_rigid = fast_call(self._step_rigid, "plant RK4 (rigid)")
-            self._step_slack = fast_call(self._step_slack, "plant RK4 (slack)")
-            self._step_anchored = fast_call(self._step_anchored, "plant RK4 (anchored)")
+        #: the held steps of :meth:`step_held`, by their number (built at their first use)
+        self._held: dict[int, Any] = {}
+        self._taut_step_function: ca.Function | None = None
+        if self.model == "rigid":
+            self._build_rigid()
         self._zero3 = np.zeros(3)
         self.state = np.asarray(self.state, dtype=float).copy()
         #: input that acted during the last step (after saturation and lag)
@@ -183,6 +231,34 @@ class CablePlant:
             z0 = self.ground_z_m + 1e-9
             self.load_grounded = bool(self.state[S.LOAD_POS][2] <= z0)
             self.quad_grounded = bool(self.state[S.QUAD_POS][2] <= z0)
+
+    def _build_rigid(self) -> None:
+        """The steps of the rigid cable's modes (only a rigid plant uses them)."""
+        fns = _plant_functions(self.params)
+        dt = self.dt_s
+        # the taut step ends on the constraint: RK4, then the projection (keeping the centre of
+        # mass and the momentum), in one Function; the tension is the one at the step's start
+        L = self.params.cable_length_m
+        self._step_rigid = _rk4(fns["rigid"], "rk4_rigid_projected", dt, 2,
+                                fns["rigid_tension"],
+                                lambda xn: cable_projection(xn, self.params, L))
+        self._taut_step_function = self._step_rigid
+        self._step_slack = _rk4(fns["slack"], "rk4_slack", dt, 2)
+        self._step_anchored = _rk4(fns["anchored"], "rk4_anchored", dt, 2,
+                                   fns["anchored_tension"])
+        if self.compiled:
+            self._step_rigid = fast_call(self._step_rigid, "plant RK4 (rigid)")
+            self._step_slack = fast_call(self._step_slack, "plant RK4 (slack)")
+            self._step_anchored = fast_call(self._step_anchored, "plant RK4 (anchored)")
+
+    @property
+    def taut_step_function(self) -> ca.Function:
+        """The taut step ``(x, u, f_load, f_quad) -> (xn projected, tension)`` as a casadi
+        Function, to be composed into larger compiled steps (the vehicle's fused step)."""
+        if self._taut_step_function is None:
+            self._build_rigid()
+        assert self._taut_step_function is not None
+        return self._taut_step_function
 
     @property
     def quad_accel_m_s2(self) -> np.ndarray:
@@ -234,6 +310,43 @@ class CablePlant:
         fl = self._zero3 if force_load_n is None else force_load_n
         fq = self._zero3 if force_quad_n is None else force_quad_n
         self._advance(self._actuate(u), fl, fq, None)
+
+    def step_held(
+        self,
+        u: np.ndarray,
+        n: int,
+        force_load_n: np.ndarray | None = None,
+        force_quad_n: np.ndarray | None = None,
+    ) -> None:
+        """``n`` steps with ``u`` and the forces held: the same as ``n`` calls of :meth:`step`
+        (the same states to the last bit), in one compiled call where nothing acts between the
+        steps (the paper model without floor, saturation or motor lag), else step by step."""
+        if n < 2 or not self._holds_steps():
+            for _ in range(n):
+                self.step(u, force_load_n, force_quad_n)
+            return
+        fn = self._held.get(n)
+        if fn is None:
+            fn = fast_call(held_steps_function(paper_step_function(self.dt_s), n),
+                           f"plant RK4 (paper, {n} held steps)")
+            self._held[n] = fn
+        fl = self._zero3 if force_load_n is None else force_load_n
+        fq = self._zero3 if force_quad_n is None else force_quad_n
+        # what _actuate gives without saturation and lag: the input as it comes, a new array
+        ua = np.array(u, dtype=float)
+        self.applied_input = ua
+        xn, prev = fn(self.state, ua, fl, fq, self._paper_params)
+        self.tension_n = self.params.hover_tension_n
+        self._last_step = (prev, xn)
+        self.state = xn
+        for _ in range(n):  # the same sum as n steps'
+            self.t_s += self.dt_s
+        self.counters.steps += n
+
+    def _holds_steps(self) -> bool:
+        """Nothing acts between steps of a held input: :meth:`step_held` may fuse them."""
+        return (self.model == "paper" and self.compiled and self.ground_z_m is None
+                and not self.saturate and self._lag_alpha >= 1.0)
 
     def step_evaluated(
         self,
@@ -288,7 +401,7 @@ class CablePlant:
         x = self.state
         if self.model == "paper":
             self.tension_n = self.params.hover_tension_n
-            xn = np.asarray(self._step_paper(x, ua, fl, fq)).ravel()
+            xn = np.asarray(self._step_paper(x, ua, fl, fq, self._paper_params)).ravel()
             if self.ground_z_m is not None:
                 xn = self._ground_load_free(xn)
         else:

@@ -4,6 +4,7 @@ actuators, the rate loop and the disturbance forces."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -287,3 +288,83 @@ def test_drag_is_the_vector_form() -> None:
     still = Disturbances(WindConfig(quad_drag_n_s2_m2=0.0, load_drag_n_s2_m2=0.0))
     fl, fq = still.forces(0.0, rng.normal(0.0, 2.0, S.N_PLANT))
     assert not fl.any() and not fq.any()
+
+
+def _paper_constant_step(p: VehicleParams, dt: float) -> Any:
+    """The paper RK4 step of numeric parameters (the model's constants folded in)."""
+    from sim.physics import _plant_functions, _rk4
+
+    return _rk4(_plant_functions(p)["paper"], "rk4_paper", dt, 2)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_paper_step_of_run_time_parameters_is_the_constant_one(compiled: bool) -> None:
+    """The paper step takes the parameters as an input (one compiled library for every
+    perturbation): the same results, to the last bit, as the step built with them as
+    constants."""
+    from sim.physics import paper_parameters, paper_step_function
+    from tpf_offboard.compiled import fast_call, find_compiler
+
+    if compiled and find_compiler() is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(11)
+    dt = 0.001
+    par = paper_step_function(dt)
+    par_c = fast_call(par, "test") if compiled else par
+    for _ in range(4):
+        p = P.perturbed(rng, 0.2, 0.2, 0.3)
+        const = _paper_constant_step(p, dt)
+        const_c = fast_call(const, "test") if compiled else const
+        prm = paper_parameters(p)
+        for _ in range(200):
+            x = rng.normal(0.0, 1.0, S.N_PLANT)
+            u = np.r_[rng.normal(0.0, 0.1, 3), p.hover_thrust_n * rng.uniform(0.5, 1.5)]
+            fl, fq = rng.normal(0.0, 0.3, 3), rng.normal(0.0, 0.3, 3)
+            a = np.asarray(const_c(x, u, fl, fq)).ravel()
+            b = np.asarray(par_c(x, u, fl, fq, prm)).ravel()
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("forces", [False, True])
+def test_held_steps_are_the_step_by_step_path(forces: bool) -> None:
+    """``step_held(u, n)`` (one compiled call for the paper model) leaves the plant as ``n``
+    calls of ``step(u)``: state, time, counters, acceleration, applied input, to the last bit."""
+    rng = np.random.default_rng(3)
+    p = P.perturbed(rng)
+    x0 = hover_state(p, (0.5, -1.0, 3.0), yaw_rad=0.4)
+    x0[S.LOAD_VEL] = (0.3, -0.1, 0.05)
+    a = CablePlant(p, model="paper", dt_s=0.001, state=x0)
+    b = CablePlant(p, model="paper", dt_s=0.001, state=x0)
+    for k in range(300):
+        u = np.r_[rng.normal(0.0, 0.02, 3), p.hover_thrust_n * (1.0 + 0.1 * math.sin(0.1 * k))]
+        fl = rng.normal(0.0, 0.1, 3) if forces else None
+        fq = rng.normal(0.0, 0.1, 3) if forces else None
+        n = 1 + k % 7
+        a.step_held(u, n, fl, fq)
+        for _ in range(n):
+            b.step(u, fl, fq)
+        np.testing.assert_array_equal(a.state, b.state, err_msg=f"period {k}")
+        np.testing.assert_array_equal(a.quad_accel_m_s2, b.quad_accel_m_s2)
+        np.testing.assert_array_equal(a.applied_input, b.applied_input)
+        assert a.t_s == b.t_s and a.tension_n == b.tension_n
+        assert vars(a.counters) == vars(b.counters)
+        assert a.saturated == b.saturated
+
+
+def test_held_steps_go_one_by_one_where_something_acts_between_them() -> None:
+    """Rigid cable, floor, saturation or motor lag: ``step_held`` is ``n`` calls of ``step``."""
+    x0 = hover_state(P, (0.0, 0.0, 1.0))
+    u = np.r_[0.01, -0.01, 0.0, P.hover_thrust_n * 1.2]
+    for kw in ({"model": "rigid"}, {"model": "paper", "ground_z_m": 0.0},
+               {"model": "paper", "saturate": True},
+               {"model": "paper", "motor_time_constant_s": 0.02}):
+        a = CablePlant(P, dt_s=0.001, state=x0, **kw)  # type: ignore[arg-type]
+        b = CablePlant(P, dt_s=0.001, state=x0, **kw)  # type: ignore[arg-type]
+        assert not a._holds_steps()
+        for _ in range(20):
+            a.step_held(u, 5)
+            for _ in range(5):
+                b.step(u)
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(a.applied_input, b.applied_input)
+        assert vars(a.counters) == vars(b.counters) and a.t_s == b.t_s

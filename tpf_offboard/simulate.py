@@ -78,8 +78,7 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
         tq.append(cmd.torque_nm.copy())
         etas.append(cmd.coords.eta)
         mus.append(cmd.coords.mu)
-        for _ in range(opts.plant_substeps):
-            plant.step(u)
+        plant.step_held(u, opts.plant_substeps)
         if not np.all(np.isfinite(plant.state)):
             refusal = f"t = {k * dt:.3f} s: plant state diverged"
             break
