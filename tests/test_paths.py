@@ -108,3 +108,25 @@ def test_safe_parser_builds_casadi_expressions() -> None:
     v = 0.8
     want = 2 * np.sin(v) ** 2 + np.sqrt(v) - np.arctan2(v, 1) / np.pi + np.e
     assert float(f(v)) == pytest.approx(want)
+
+
+@pytest.mark.parametrize("name", sorted(P.BUILTIN_PATHS))
+def test_windowed_nearest_sample_is_the_global_one(name: str) -> None:
+    """The warm-started (windowed) nearest-sample search gives the global search's answer for
+    points moving along and near the path, with jumps (across the domain, off the path) and
+    across the seam of closed curves."""
+    path = P.BUILTIN_PATHS[name]()
+    d = P.PathDistance(path)
+    rng = np.random.default_rng(7)
+    lo, hi = path.domain
+    lams = np.concatenate([np.linspace(lo, hi, 1500), np.linspace(hi, lo, 300),
+                           rng.uniform(lo, hi, 100)])
+    for k, lv in enumerate(lams):
+        q = np.asarray(path.sigma(lv)).ravel() + rng.normal(0.0, 0.01 if k % 50 else 1.0, 3)
+        if k % 97 == 0:
+            q = q + rng.normal(0.0, 5.0, 3)  # a jump off the path
+        assert d.nearest_lam(q) == d.global_nearest_lam(q), f"sample {k}"
+    assert d.global_searches < len(lams) / 2  # the window served most calls
+    for q in path.sample(30) + rng.normal(0.0, 0.2, (30, 3)):
+        lam0 = d.global_nearest_lam(q)
+        assert d(q) == pytest.approx(d._refine(q, lam0), rel=1e-12, abs=1e-12)

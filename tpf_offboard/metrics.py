@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard import state as S
-from tpf_offboard.compiled import fast_call
+from tpf_offboard.compiled import CompiledFunction, try_compile
 from tpf_offboard.controller import Reference, RefMode
 from tpf_offboard.paths import Path, PathDistance
 
@@ -38,11 +38,18 @@ class FlightMetrics:
 
     def __post_init__(self) -> None:
         self._dist = PathDistance(self.path)
-        y = ca.SX.sym("y", 3)
-        vel = ca.SX.sym("v", 3)
+        # one Function (x[18], lam0) -> (distance to the path, along-path rate): the payload's
+        # refined distance from the nearest sample lam0 (PathDistance's) and d along/dt
+        x = ca.SX.sym("x", S.N_PLANT)
+        lam0 = ca.SX.sym("lam0")
+        y, vel = x[S.LOAD_POS], x[S.LOAD_VEL]
         rate = ca.jtimes(self.path.along(y), y, vel)
-        self._along_rate = fast_call(ca.Function("along_rate", [y, vel], [rate], {"cse": True}),
-                                     "along-path rate")
+        self._figures = ca.Function("flight_figures", [x, lam0],
+                                    [ca.vertcat(self._dist.refine_expression(y, lam0), rate)],
+                                    {"cse": True})
+        self._compiled: CompiledFunction | None = None
+        self._unavailable = False
+        self._speed_mode = self.reference.mode is RefMode.SPEED
 
     def reset(self) -> None:
         """Forget every sample (a new evaluation window starts)."""
@@ -51,17 +58,38 @@ class FlightMetrics:
             series.clear()
         self.saturated_steps = 0
 
+    def _evaluate(self, x18: np.ndarray, lam0: float) -> tuple[float, float]:
+        """(distance, along-path rate) by the compiled figures (compiled at the first call;
+        casadi's virtual machine without a compiler)."""
+        cf = self._compiled
+        if cf is None and not self._unavailable:
+            cf = self._compiled = try_compile(self._figures, "flight figures")
+            self._unavailable = cf is None
+        if cf is None:
+            out = np.asarray(self._figures(np.asarray(x18, dtype=float), lam0)).ravel()
+        else:
+            cf.inputs[0][:] = x18
+            cf.inputs[1][...] = lam0
+            cf.call()
+            out = cf.outputs[0]
+        d, rate = out.tolist()
+        return d, rate
+
     def add(self, t_s: float, x18: np.ndarray, thrust_n: float, torque_nm: np.ndarray,
             saturated: bool) -> None:
         self.t.append(t_s)
-        self.cross.append(self._dist(x18[S.LOAD_POS]))
-        if self.reference.mode is RefMode.SPEED:
-            speed = float(self._along_rate(x18[S.LOAD_POS], x18[S.LOAD_VEL]))
+        dist, speed = self._evaluate(x18, self._dist.nearest_lam(x18[S.LOAD_POS]))
+        self.cross.append(dist)
+        if self._speed_mode:
             self.speed_err.append(speed - self.reference.speed)
-        err = (x18[S.YAW] - self.reference.heading_rad + math.pi) % (2 * math.pi) - math.pi
+        err = (float(x18[S.YAW]) - self.reference.heading_rad + math.pi) % (2 * math.pi) - math.pi
         self.heading_err.append(err)
         self.thrust.append(thrust_n)
-        self.torque.append(float(np.max(np.abs(torque_nm))))
+        # max |torque| (a NaN wins, as numpy's max)
+        t0, t1, t2 = np.asarray(torque_nm, dtype=float).ravel().tolist()
+        a0, a1, a2 = abs(t0), abs(t1), abs(t2)
+        peak = max(a0, a1, a2)
+        self.torque.append(peak if not math.isnan(a0 + a1 + a2) else math.nan)
         self.saturated_steps += int(saturated)
 
     def converged_index(self) -> int | None:

@@ -327,27 +327,96 @@ def check_path(path: Path, samples: int = 200, tol: float = 1e-6) -> PathCheck:
 
 class PathDistance:
     """Distance [m] from a point to the curve: nearest of a dense sample of the domain, refined
-    by golden-section minimisation between its neighbours."""
+    by golden-section minimisation between its neighbours.
 
-    def __init__(self, path: Path, samples: int = 4000) -> None:
+    The nearest sample is searched in a window of ``window`` samples either side of the one
+    nearest to an anchor point (a point of an earlier call), which is exact while no sample
+    outside the window can be nearer: while the window's best distance is below ``d_out -
+    |p - anchor|``, ``d_out`` the distance from the anchor to the nearest sample outside the
+    window (triangle inequality, with a margin for rounding). Otherwise (the first call, a
+    jump, the end of the window) the global search runs and the window moves there. Both score
+    the samples with the same elementwise operations, so the window finds the global answer.
+    """
+
+    def __init__(self, path: Path, samples: int = 4000, window: int = 50) -> None:
         self.path = path
         self._lams = np.linspace(path.domain[0], path.domain[1], samples)
         self._pts = path.sample(samples)
         self._pts_sq = np.sum(self._pts**2, axis=1)
+        self._cols = [np.ascontiguousarray(self._pts[:, i]) for i in range(3)]
         self._step = (path.domain[1] - path.domain[0]) / (samples - 1)
         self._fast_refine = fast_call(self._refine_function(), "path distance")
+        self._window = window
+        # the window: its first sample, its columns, and the anchor and d_out (margin taken)
+        self._lo = 0
+        self._win: list[np.ndarray] | None = None
+        self._anchor = (0.0, 0.0, 0.0)
+        self._d_out = -math.inf
+        # the rounding margin of a score (|x|^2 - 2 x.p, terms up to max |x|^2 + |p|^2)
+        self._tol_scale = 1e-9 * (1.0 + float(np.max(self._pts_sq)))
+        #: how many calls took the global search (the others the window)
+        self.global_searches = 0
+
+    @staticmethod
+    def _scores(cols: list[np.ndarray], sq: np.ndarray, px: float, py: float,
+                pz: float) -> np.ndarray:
+        """|x|^2 - 2 x.p of the samples (argmin = nearest; elementwise, so the same value of a
+        sample whatever the slice)."""
+        return sq - 2.0 * ((cols[0] * px + cols[1] * py) + cols[2] * pz)
+
+    def nearest_lam(self, point: np.ndarray) -> float:
+        """The parameter of the sample nearest to ``point`` (the first of equally near ones)."""
+        px, py, pz = np.asarray(point, dtype=float).ravel().tolist()
+        win = self._win
+        if win is not None:
+            ax, ay, az = self._anchor
+            moved = math.sqrt((px - ax) ** 2 + (py - ay) ** 2 + (pz - az) ** 2)
+            sc = self._scores(win, win[3], px, py, pz)
+            i = int(sc.argmin())
+            p2 = px * px + py * py + pz * pz
+            bound = self._d_out - moved
+            if bound > 0.0 and bound * bound > float(sc[i]) + p2 + self._tol_scale * (1.0 + p2):
+                return float(self._lams[self._lo + i])
+        return float(self._lams[self._global(px, py, pz)])
+
+    def _global(self, px: float, py: float, pz: float) -> int:
+        """The global search; the window moves to its answer."""
+        self.global_searches += 1
+        sc = self._scores(self._cols, self._pts_sq, px, py, pz)
+        idx = int(sc.argmin())
+        n = len(sc)
+        lo, hi = max(idx - self._window, 0), min(idx + self._window + 1, n)
+        outside = min(float(sc[:lo].min()) if lo > 0 else math.inf,
+                      float(sc[hi:].min()) if hi < n else math.inf)
+        p2 = px * px + py * py + pz * pz
+        d2 = outside + p2 - self._tol_scale * (1.0 + p2)
+        self._d_out = math.sqrt(d2) if d2 > 0.0 else -math.inf
+        self._lo = lo
+        self._win = [c[lo:hi].copy() for c in self._cols] + [self._pts_sq[lo:hi].copy()]
+        self._anchor = (px, py, pz)
+        return idx
+
+    def global_nearest_lam(self, point: np.ndarray) -> float:
+        """:meth:`nearest_lam` by the global search alone (no window; nothing remembered)."""
+        px, py, pz = np.asarray(point, dtype=float).ravel().tolist()
+        sc = self._scores(self._cols, self._pts_sq, px, py, pz)
+        return float(self._lams[int(sc.argmin())])
 
     def __call__(self, point: np.ndarray) -> float:
         p = np.asarray(point, dtype=float)
-        # nearest sample: argmin |x|^2 - 2 x.p (the same as of |x - p|^2, 10x cheaper)
-        idx = int(np.argmin(self._pts_sq - 2.0 * (self._pts @ p)))
-        return float(self._fast_refine(p, self._lams[idx]))
+        return float(self._fast_refine(p, self.nearest_lam(p)))
 
     def _refine_function(self) -> ca.Function:
         """:meth:`_refine` as one casadi Function ``(p[3], lam0) -> distance`` (the same
         golden-section steps, unrolled with ``if_else``), compiled by :func:`fast_call`."""
         p = ca.SX.sym("p", 3)
         lam0 = ca.SX.sym("lam0")
+        return ca.Function("path_distance", [p, lam0], [self.refine_expression(p, lam0)],
+                           {"cse": True})
+
+    def refine_expression(self, p: ca.SX, lam0: ca.SX) -> ca.SX:
+        """The refined distance from ``p`` (3) given the nearest sample's parameter ``lam0``, as
+        an expression (to be composed into a larger compiled Function)."""
         gr = (math.sqrt(5) - 1) / 2
 
         def dist2(lv: ca.SX) -> ca.SX:
@@ -363,8 +432,7 @@ class PathDistance:
             fx = dist2(x)
             c, d = ca.if_else(left, x, d), ca.if_else(left, c, x)
             fc, fd = ca.if_else(left, fx, fd), ca.if_else(left, fc, fx)
-        return ca.Function("path_distance", [p, lam0], [ca.sqrt(ca.fmin(fc, fd))],
-                           {"cse": True})
+        return ca.sqrt(ca.fmin(fc, fd))
 
     def _refine(self, p: np.ndarray, lam0: float) -> float:
         a, b = lam0 - self._step, lam0 + self._step
