@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,12 +59,22 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
     duration = mission.duration_s if opts.duration_s is None else opts.duration_s
     n = round(duration / dt)
     sig = noise.sigma_vector()
-    ts, xs, th, tq, etas, mus = [], [], [], [], [], []
+    # the records, preallocated (rows 0..done-1 are kept)
+    xs = np.empty((n, S.N_PLANT))
+    th = np.empty(n)
+    tq = np.empty((n, 3))
+    etas = np.empty((n, 6))
+    mus = np.empty((n, 2))
+    done = 0
     refusal: str | None = None
     u = np.zeros(S.N_INPUT)
+    seen = np.empty(S.N_PLANT)
+    substeps = opts.plant_substeps
     for k in range(n):
         x = plant.state
-        seen = x + sig * rng.standard_normal(S.N_PLANT)
+        rng.standard_normal(S.N_PLANT, out=seen)
+        np.multiply(sig, seen, out=seen)
+        np.add(x, seen, out=seen)  # x + sig * N(0, 1)
         try:
             cmd = ctrl.step(seen)
         except ControllerRefusal as exc:
@@ -72,14 +83,17 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
         u[S.TORQUE] = cmd.torque_nm
         u[S.U_THRUST] = cmd.thrust_n
         metrics.add(k * dt, x, cmd.thrust_n, cmd.torque_nm, cmd.saturated)
-        ts.append(k * dt)
-        xs.append(x.copy())
-        th.append(cmd.thrust_n)
-        tq.append(cmd.torque_nm.copy())
-        etas.append(cmd.coords.eta)
-        mus.append(cmd.coords.mu)
-        plant.step_held(u, opts.plant_substeps)
-        if not np.all(np.isfinite(plant.state)):
+        xs[k] = x
+        th[k] = cmd.thrust_n
+        tq[k] = cmd.torque_nm
+        etas[k] = cmd.coords.eta
+        mus[k] = cmd.coords.mu
+        done = k + 1
+        plant.step_held(u, substeps)
+        xn = plant.state
+        # a finite x.x means every element is finite (a NaN or inf would propagate); the
+        # elementwise check only where it overflows or is not
+        if not math.isfinite(xn @ xn) and not np.all(np.isfinite(xn)):
             refusal = f"t = {k * dt:.3f} s: plant state diverged"
             break
     summary = metrics.summary()
@@ -88,7 +102,7 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
         mission=mission.name,
         seed=opts.seed,
         ideal=opts.ideal,
-        simulated_s=len(ts) * dt,
+        simulated_s=done * dt,
         refusal=refusal,
         tension_min_n=None,
         slack_events=plant.counters.slack_events,
@@ -97,11 +111,11 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
         summary["converged"] = False
     return SimResult(
         summary=summary,
-        t_s=np.asarray(ts),
-        states=np.asarray(xs),
-        thrust_n=np.asarray(th),
-        torque_nm=np.asarray(tq),
-        eta=np.asarray(etas),
-        mu=np.asarray(mus),
+        t_s=np.arange(done) * dt,
+        states=xs[:done].copy(),
+        thrust_n=th[:done].copy(),
+        torque_nm=tq[:done].copy(),
+        eta=etas[:done].copy(),
+        mu=mus[:done].copy(),
         refusal=refusal,
     )
