@@ -92,23 +92,20 @@ def paper_parameters(p: VehicleParams) -> np.ndarray:
 def paper_forced_rhs() -> ca.Function:
     """The paper model's right-hand side with the external forces,
     ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xdot``, the parameters
-    (:data:`PAPER_PARAMETERS`) as an input: ``models.paper_rhs`` of symbolic masses, length and
-    gravity; the rate dynamics ``J^-1 (tau - Omega x J Omega)`` (models._attitude_rhs, which
-    takes the inertia as a constant matrix) with a symbolic diagonal J. The same operations in
-    the same order as :func:`_plant_functions`'s ``paper`` of numeric parameters, so the same
-    results to the last bit (tests/test_sim_physics.py)."""
+    (:data:`PAPER_PARAMETERS`) as an input: ``models.paper_rhs`` of symbolic masses, length,
+    gravity and inertia. The same operations in the same order as :func:`_plant_functions`'s
+    ``paper`` of numeric parameters, so the same results to the last bit
+    (tests/test_sim_physics.py)."""
     x = ca.SX.sym("x", S.N_PLANT)
     u = ca.SX.sym("u", S.N_INPUT)
     fl = ca.SX.sym("f_load", 3)
     fq = ca.SX.sym("f_quad", 3)
     prm = ca.SX.sym("params", len(PAPER_PARAMETERS))
     mq, ml, L, g = (cast(float, prm[i]) for i in range(4))
+    jx, jy, jz = (cast(float, prm[i]) for i in range(4, 7))
     sym = VehicleParams(quad_mass_kg=mq, payload_mass_kg=ml, cable_length_m=L, gravity_m_s2=g,
-                        inertia_kg_m2=(1.0, 1.0, 1.0))  # the inertia enters below
+                        inertia_kg_m2=(jx, jy, jz))
     xdot = _sx(paper_rhs(x, u, sym))
-    J = ca.diag(prm[4:7])
-    rate = x[S.RATE]
-    xdot[S.RATE] = ca.solve(J, u[S.TORQUE] - ca.cross(rate, J @ rate))
     xdot[S.LOAD_VEL] += fl / ml
     xdot[S.QUAD_VEL] += fq / mq
     return ca.Function("paper_forced_parametric", [x, u, fl, fq, prm], [xdot], {"cse": True})

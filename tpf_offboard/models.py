@@ -56,7 +56,8 @@ def _split(x: Sym) -> tuple[Sym, Sym, Sym, Sym, Sym, Sym]:
 
 
 def _attitude_rhs(euler: Sym, rate: Sym, torque: Sym, p: VehicleParams) -> tuple[Sym, Sym]:
-    J = ca.diag(ca.DM(p.inertia_kg_m2))
+    # vertcat: the inertia may be symbolic (the plant's parametric step takes it at run time)
+    J = ca.diag(ca.vertcat(*p.inertia_kg_m2))
     euler_dot = euler_rate_matrix(euler[0], euler[1]) @ rate
     rate_dot = ca.solve(J, torque - ca.cross(rate, J @ rate))
     return euler_dot, rate_dot
