@@ -230,6 +230,13 @@ class FastCall:
             return outs[0].copy()
         return [o.copy() for o in outs]
 
+    def prepare(self) -> None:
+        """Compile (or load from the cache) now rather than at the first call, which would stall
+        that call by the compiler's run (milliseconds from the cache, seconds for gcc)."""
+        if self._cf is None and not self._fallback:
+            self._cf = try_compile(self._f, self._what)
+            self._fallback = self._cf is None
+
     def _virtual(self, args: tuple[ArrayLike, ...]) -> Any:
         """casadi's virtual machine, with the compiled path's argument and result types (numpy
         arrays: a column vector 1-D, a scalar 0-d)."""

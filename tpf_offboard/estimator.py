@@ -520,6 +520,15 @@ class PayloadEKF:
     def initialized(self) -> bool:
         return bool(self._nodes)
 
+    def prepare(self) -> None:
+        """Compile (or load) every kernel now: the slack step, say, is first needed mid-flight,
+        when the cable first goes slack. Blocking (runs the C compiler): call it off the event
+        loop."""
+        fns = self._fns
+        for fc in (*fns.steps.values(), *fns.updates.values(), fns.constrain, fns.tension):
+            if fc is not None:
+                fc.prepare()
+
     @property
     def counters(self) -> EstimatorCounters:
         return EstimatorCounters(**{f.name: self._count[f.name]

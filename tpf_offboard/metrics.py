@@ -58,6 +58,14 @@ class FlightMetrics:
             series.clear()
         self.saturated_steps = 0
 
+    def prepare(self) -> None:
+        """Compile (or load) the figures' function now instead of at the first sample (that is
+        the first step of path following). Blocking: call it off the event loop."""
+        if self._compiled is None and not self._unavailable:
+            self._compiled = try_compile(self._figures, "flight figures")
+            self._unavailable = self._compiled is None
+        self._dist.prepare()
+
     def _evaluate(self, x18: np.ndarray, lam0: float) -> tuple[float, float]:
         """(distance, along-path rate) by the compiled figures (compiled at the first call;
         casadi's virtual machine without a compiler)."""

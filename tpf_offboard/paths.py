@@ -402,6 +402,10 @@ class PathDistance:
         sc = self._scores(self._cols, self._pts_sq, px, py, pz)
         return float(self._lams[int(sc.argmin())])
 
+    def prepare(self) -> None:
+        """Compile (or load) the refinement now rather than at the first call."""
+        self._fast_refine.prepare()
+
     def __call__(self, point: np.ndarray) -> float:
         p = np.asarray(point, dtype=float)
         return float(self._fast_refine(p, self.nearest_lam(p)))

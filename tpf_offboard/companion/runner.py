@@ -63,6 +63,8 @@ DIVERGED_AFTER_S = 0.1
 #: datagram and is not stepped on (further back: a restarted plant)
 STALE_TICK_WINDOW_S = 0.1
 GROUND_Z_M = 0.0
+#: samples kept while the kernels are being prepared at start-up (about 1 s of telemetry)
+MAX_PENDING_SAMPLES = 2000
 #: streams the companion asks for [Hz]
 STREAMS_HZ = {31: 250.0, 105: 250.0, 331: 120.0, 245: 5.0}
 
@@ -206,6 +208,8 @@ class Companion:
         #: offered to the estimator together: one replay per datagram for late mocap fixes
         self._pending: list[Measurement] = []
         self._flush_scheduled = False
+        #: the compiled kernels are loaded (:meth:`prepare`); until then samples wait
+        self._prepared = False
         vehicle.on_telemetry.append(self._on_telemetry)
 
     # --- events and phases ----------------------------------------------------------
@@ -301,6 +305,11 @@ class Companion:
 
     def _flush_samples(self) -> None:
         self._flush_scheduled = False
+        if not self._prepared:
+            # prepare() is compiling the estimator's kernels in a thread: keep the newest
+            if len(self._pending) > MAX_PENDING_SAMPLES:
+                del self._pending[: len(self._pending) - MAX_PENDING_SAMPLES // 2]
+            return
         if not self._pending:
             return
         batch, self._pending = self._pending, []
@@ -716,8 +725,21 @@ class Companion:
                 await self.vehicle.arm(False)
         self._done.set()
 
+    def prepare(self) -> None:
+        """Compile (or load from the cache) every compiled kernel the flight will call, so that
+        none stalls a control step the first time it is needed (the estimator's slack step at
+        take-off, the figures at the start of path following). Blocking: run off the loop."""
+        self.estimator.prepare()
+        self.metrics.prepare()
+        self.distance.prepare()
+        self._along_of.prepare()
+
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
+        await asyncio.to_thread(self.prepare)
+        self._prepared = True
+        self._flush_samples()
+        self._tick_rx_ns = 0  # a marker that came while preparing is no latency sample
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self.interrupt, sig.name)
