@@ -13,6 +13,7 @@ import pytest
 
 from sim.physics import CablePlant
 from tpf_offboard import state as S
+from tpf_offboard.compiled import find_compiler
 from tpf_offboard.estimator import (
     AttitudeSample,
     EstimatorConfig,
@@ -486,3 +487,17 @@ def test_slack_cable_payload_on_the_ground(params: VehicleParams) -> None:
     assert not est.taut and est.tension_n == 0.0
     assert abs(est.x[S.LOAD_POS][2]) < 0.003 and abs(est.x[S.QUAD_POS][2]) < 0.003
     assert float(np.max(np.abs(est.x[S.LOAD_VEL]))) < 0.03
+
+
+def test_prepare_loads_every_kernel_before_the_first_sample(params: VehicleParams) -> None:
+    """So that no control step pays for a compile (the slack step is first needed at take-off,
+    mid-flight)."""
+    ekf = PayloadEKF(params)
+    fns = ekf._fns
+    kernels = [*fns.steps.values(), *fns.updates.values(), fns.constrain, fns.tension]
+    assert all(k is not None and k._cf is None for k in kernels)  # lazily, by default
+    ekf.prepare()
+    if find_compiler() is None:  # TPF_NO_COMPILE: decided for casadi's virtual machine
+        assert all(k is not None and k._fallback for k in kernels)
+    else:
+        assert all(k is not None and k._cf is not None for k in kernels)
