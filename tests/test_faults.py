@@ -147,29 +147,34 @@ def test_duplication(tmp_path: Path) -> None:
 
 
 def test_telemetry_blackout_half_second(tmp_path: Path) -> None:
-    """Nothing from the vehicle for 0.5 s of plant time during path following (plant time 12 s).
-    Shorter than COM_OF_LOSS_T: the plant stays in OFFBOARD holding the last body-rate setpoint
-    (no plant failsafe). Longer than the mission's max_payload_age_s (0.3 s): stepping on the
-    plant's markers, the companion sees the gap on its first step after the link comes back and
-    takes its failsafe within 0.3 s (payload track lost, telemetry stale, or what the held
-    setpoint did: tilt, cross-track) and LANDs; the vehicle ends on the ground, disarmed;
-    nothing lost from the log."""
-    r = fly(tmp_path, MISSION, proxy=["--blackout", "12:0.5:up"],
-            sim_args=[*FAST_TIMEOUT, *LINGER], timeout=120)
+    """Nothing from the vehicle for 0.5 s during path following, in real time: both processes
+    on their own clocks (in lockstep the companion's clock is the plant's markers, which ride in
+    the telemetry's datagrams and so stop with them: the companion would not step through the
+    gap at all). Shorter than COM_OF_LOSS_T: the plant stays in OFFBOARD holding the last
+    body-rate setpoint (no plant failsafe). Longer than the mission's max_payload_age_s (0.3 s):
+    the companion, still stepping at 200 Hz, takes the 'payload track lost' (or 'telemetry
+    stale') failsafe 0.3 s into the gap and commands LAND (the link down still works); the
+    vehicle ends on the ground, disarmed; nothing lost from the log."""
+    r = fly(tmp_path, MISSION, proxy=["--blackout", "13:0.5:up", "--clock", "wall"],
+            sim_args=LINGER, lockstep=False, timeout=120)
     ps = r.proxy_stats
-    # a datagram a control period: the 0.5 s window (on the 5 ms plant grid) took about 100
+    # at least a datagram a control period was dropped
     assert ps is not None and ps["up"]["blacked_out"] >= 0.5 / DT_S - 2, ps
     (w0, w1), = ps["blackout_windows"]
-    assert 12.0 <= w0 < 12.01 and 12.48 < w1 < 12.5, ps["blackout_windows"]
+    assert 13.0 <= w0 < 13.01 and 13.48 < w1 < 13.5, ps["blackout_windows"]
     assert_landed_safely(r)
     assert r.truth["offboard_losses"] == 0
+    m = re.search(r"payload track lost for ([0-9.]+) s|telemetry stale: nothing new for "
+                  r"([0-9.]+) s", r.estimate["failsafe"] or "")
+    assert m, r.estimate
+    age_s = float(m.group(1) or m.group(2))
+    assert 0.3 <= age_s < 0.36, r.estimate["failsafe"]
+    t_follow = event_time_s(r.companion_log, r"-> follow")
     t_fail = event_time_s(r.companion_log, r"-> failsafe")
-    assert 12.5 <= t_fail < 12.8, t_fail
-    assert re.search(r"payload track lost|telemetry stale|roll/pitch|estimator|from the path",
-                     r.estimate["failsafe"]), r.estimate
+    assert t_follow < t_fail and "follow -> lower" not in r.companion_log, r.companion_log[-2000:]
     assert_log_complete(r)
-    print(f"\nblackout 0.5 s: {ps['up']['blacked_out']} datagrams dropped; failsafe at "
-          f"{t_fail:.3f} s: {r.estimate['failsafe']}")
+    print(f"\nblackout 0.5 s (real time): {ps['up']['blacked_out']} datagrams dropped; "
+          f"failsafe {t_fail - t_follow:.2f} s into following: {r.estimate['failsafe']}")
 
 
 def test_telemetry_blackout_three_seconds(tmp_path: Path) -> None:
