@@ -208,8 +208,9 @@ class Companion:
         #: offered to the estimator together: one replay per datagram for late mocap fixes
         self._pending: list[Measurement] = []
         self._flush_scheduled = False
-        #: the compiled kernels are loaded (:meth:`prepare`); until then samples wait
-        self._prepared = False
+        #: False while :meth:`run` has :meth:`prepare` load the compiled kernels in a thread:
+        #: samples wait meanwhile (without run() the kernels load at their first use)
+        self._prepared = True
         vehicle.on_telemetry.append(self._on_telemetry)
 
     # --- events and phases ----------------------------------------------------------
@@ -736,6 +737,7 @@ class Companion:
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
+        self._prepared = False
         await asyncio.to_thread(self.prepare)
         self._prepared = True
         self._flush_samples()
