@@ -190,10 +190,11 @@ class Companion:
         self._lowered_since: float | None = None
         self._done = asyncio.Event()
         self._tasks: set[asyncio.Task[Any]] = set()
-        self._tick_event = asyncio.Event()
         #: set after every control step and telemetry message (what the waits below watch)
         self._changed = asyncio.Event()
         self._pending_tick: float | None = None
+        #: lockstep: markers step the loop from the telemetry callback (set by _clock)
+        self._direct_ticks = False
         self._tick_rx_ns = 0  # perf_counter_ns() when the last lockstep marker came in
         self._telemetry_wall_s = 0.0
         #: since when [s, vehicle time] the position std has exceeded its limit
@@ -290,7 +291,11 @@ class Companion:
                     or t_tick < self._pending_tick - STALE_TICK_WINDOW_S):
                 self._pending_tick = t_tick  # the newest of several pending markers
             self._tick_rx_ns = time.perf_counter_ns()
-            self._tick_event.set()
+            if self._direct_ticks:
+                # step here, in the datagram's callback: the marker ends the period's datagram
+                # (its samples came before it), and a wake-up of a clock task per period costs
+                # about as much as the control step itself
+                self._lockstep_tick()
             return
         samples = self.adapter.convert(msg)
         if samples:
@@ -652,17 +657,26 @@ class Companion:
                                   Phase.LOWER)
         return airborne and self.steps > 0 and self.t_s - STALE_TICK_WINDOW_S < t_s <= self.t_s
 
+    def _lockstep_tick(self) -> None:
+        """Step on the pending lockstep marker (unless it is stale)."""
+        if self._pending_tick is None:
+            return
+        t, self._pending_tick = self._pending_tick, None
+        if self._stale_tick(t):
+            self.ticks_ignored += 1
+            return
+        try:
+            self.step(t)
+        except Exception as exc:
+            # as when the clock task dies: no more steps, the failsafe (HOLD/LAND) is commanded
+            self._direct_ticks = False
+            self.fail(f"internal error in the control step: {exc!r}")
+
     async def _clock(self) -> None:
         if self.opts.lockstep:
-            while True:
-                await self._tick_event.wait()
-                self._tick_event.clear()
-                if self._pending_tick is not None:
-                    t, self._pending_tick = self._pending_tick, None
-                    if self._stale_tick(t):
-                        self.ticks_ignored += 1
-                        continue
-                    self.step(t)
+            self._direct_ticks = True
+            self._lockstep_tick()  # a marker that came before the clock started
+            return
         else:
             next_t = time.monotonic()
             while True:
