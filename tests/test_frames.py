@@ -115,3 +115,18 @@ def test_float_paths_equal_the_matrix_forms(roll: float, pitch: float, yaw: floa
     np.testing.assert_array_equal(F.euler_enu_flu_to_ned_frd([roll, pitch, yaw]), e_ned)
     np.testing.assert_array_equal(F.quat_ned_frd_from_euler_enu_flu([roll, pitch, yaw]), q_ned)
     np.testing.assert_allclose(F.quat_to_rotation(q_ned), r_ned, atol=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)),
+       st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: sum(c * c for c in q) > 1e-3))
+def test_companion_float_paths_equal_the_array_forms(
+        v: tuple[float, float, float], q: tuple[float, float, float, float]) -> None:
+    # the companion converts every telemetry message with these: bit for bit the array forms
+    assert np.array_equal(np.array(F.ned_to_enu_floats(v)), F.ned_to_enu(v))
+    assert np.array_equal(np.array(F.frd_to_flu_floats(v)), F.frd_to_flu(v))
+    assert np.array_equal(np.array(F.quat_ned_frd_to_enu_flu_floats(*q)),
+                          F.quat_ned_frd_to_enu_flu(q))
+    # and back: FLU->ENU -> FRD->NED -> FLU->ENU is the same rotation
+    back = F.quat_enu_flu_to_ned_frd(F.quat_ned_frd_to_enu_flu_floats(*q))
+    np.testing.assert_allclose(F.quat_to_rotation(back), F.quat_to_rotation(q), atol=1e-12)

@@ -82,30 +82,27 @@ class TelemetryAdapter:
             w = [m.rollspeed, m.pitchspeed, m.yawspeed]
             if not _finite(*q, *w) or abs(math.sqrt(sum(c * c for c in q)) - 1.0) > 0.01:
                 raise ValueError("non-finite or non-unit")
-            qe = frames.quat_ned_frd_to_enu_flu(q)
-            return [AttitudeSample(t, (float(qe[0]), float(qe[1]), float(qe[2]), float(qe[3]))),
-                    GyroSample(t, _vec(frames.frd_to_flu(w)))]
+            qe = frames.quat_ned_frd_to_enu_flu_floats(*q)
+            return [AttitudeSample(t, qe), GyroSample(t, frames.frd_to_flu_floats(w))]
         if kind == "HIGHRES_IMU":
             w = [m.xgyro, m.ygyro, m.zgyro]
             if not _finite(*w):
                 raise ValueError("non-finite")
-            return [GyroSample(m.time_usec * 1e-6, _vec(frames.frd_to_flu(w)))]
+            return [GyroSample(m.time_usec * 1e-6, frames.frd_to_flu_floats(w))]
         if kind == "ODOMETRY":
             if m.frame_id not in (1, 20):  # MAV_FRAME_LOCAL_NED, LOCAL_FRD
                 raise ValueError("frame")
             p, q = [m.x, m.y, m.z], list(m.q)
             if not _finite(*p, *q):
                 raise ValueError("non-finite")
-            qe = frames.quat_ned_frd_to_enu_flu(q)
-            return [QuadPoseSample(m.time_usec * 1e-6, _vec(frames.ned_to_enu(p)),
-                                   quat_wxyz=(float(qe[0]), float(qe[1]), float(qe[2]),
-                                              float(qe[3])))]
+            qe = frames.quat_ned_frd_to_enu_flu_floats(*q)
+            return [QuadPoseSample(m.time_usec * 1e-6, frames.ned_to_enu_floats(p), quat_wxyz=qe)]
         if kind == "VISION_POSITION_ESTIMATE":
             p, e = [m.x, m.y, m.z], [m.roll, m.pitch, m.yaw]
             if not _finite(*p, *e):
                 raise ValueError("non-finite")
             eu = frames.euler_ned_frd_to_enu_flu(e)
-            return [QuadPoseSample(m.usec * 1e-6, _vec(frames.ned_to_enu(p)),
+            return [QuadPoseSample(m.usec * 1e-6, frames.ned_to_enu_floats(p),
                                    euler_zyx_rad=_vec(eu))]
         return []
 
@@ -120,4 +117,4 @@ class TelemetryAdapter:
             return []
         if not _finite(*p):
             raise ValueError("non-finite")
-        return [PayloadPositionSample(t, _vec(frames.ned_to_enu(p)))]
+        return [PayloadPositionSample(t, frames.ned_to_enu_floats(p))]

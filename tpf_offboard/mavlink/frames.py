@@ -17,6 +17,7 @@ explicit names so that call sites read in the direction they mean).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Final
 
 import numpy as np
@@ -32,6 +33,8 @@ _S = math.sqrt(0.5)
 #: quaternion (w, x, y, z) of R_ENU_NED and of R_FLU_FRD
 Q_ENU_NED: Final = np.array([0.0, _S, _S, 0.0])
 Q_FLU_FRD: Final = np.array([0.0, 1.0, 0.0, 0.0])
+_Q_ENU_NED: Final = (0.0, _S, _S, 0.0)
+_Q_FLU_FRD: Final = (0.0, 1.0, 0.0, 0.0)
 
 
 def _vec3(v: ArrayLike) -> Vec:
@@ -50,6 +53,11 @@ def ned_to_enu(v_ned: ArrayLike) -> Vec:
     return np.array([v[1], v[0], -v[2]])
 
 
+def ned_to_enu_floats(v_ned: Sequence[float]) -> tuple[float, float, float]:
+    """:func:`ned_to_enu` of three floats, as floats (the telemetry path; no array)."""
+    return (float(v_ned[1]), float(v_ned[0]), -float(v_ned[2]))
+
+
 def enu_to_ned(v_enu: ArrayLike) -> Vec:
     """World vector ENU (east, north, up) -> NED (north, east, down)."""
     v = _vec3(v_enu)
@@ -63,6 +71,11 @@ def frd_to_flu(v_frd: ArrayLike) -> Vec:
     """Body vector FRD (forward, right, down) -> FLU (forward, left, up); e.g. rates (p, -q, -r)."""
     v = _vec3(v_frd)
     return np.array([v[0], -v[1], -v[2]])
+
+
+def frd_to_flu_floats(v_frd: Sequence[float]) -> tuple[float, float, float]:
+    """:func:`frd_to_flu` of three floats, as floats (the telemetry path; no array)."""
+    return (float(v_frd[0]), -float(v_frd[1]), -float(v_frd[2]))
 
 
 def flu_to_frd(v_flu: ArrayLike) -> Vec:
@@ -175,18 +188,20 @@ def rotation_to_euler_zyx(r: ArrayLike) -> Vec:
     return np.array(_euler_of_rows(_rows(r)))
 
 
-def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
-    """Hamilton product a * b of w-first quaternions."""
-    aw, ax, ay, az = np.asarray(a, dtype=float)
-    bw, bx, by, bz = np.asarray(b, dtype=float)
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
+def _quat_product(a: Quat, b: Quat) -> Quat:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
+    """Hamilton product a * b of w-first quaternions."""
+    aw, ax, ay, az = np.asarray(a, dtype=float).tolist()
+    bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
+    return np.array(_quat_product((aw, ax, ay, az), (bw, bx, by, bz)))
 
 
 def quat_normalize(q: ArrayLike) -> Vec:
@@ -231,6 +246,12 @@ def rotation_ned_frd_to_enu_flu(r_ned_frd: ArrayLike) -> Vec:
 def quat_ned_frd_to_enu_flu(q_ned_frd: ArrayLike) -> Vec:
     """w-first quaternion FRD->NED (MAVLink ATTITUDE_QUATERNION) -> FLU->ENU."""
     return quat_normalize(quat_multiply(quat_multiply(Q_ENU_NED, q_ned_frd), Q_FLU_FRD))
+
+
+def quat_ned_frd_to_enu_flu_floats(w: float, x: float, y: float, z: float) -> Quat:
+    """:func:`quat_ned_frd_to_enu_flu` on floats (the companion's telemetry path): the same
+    operations, the same results."""
+    return _quat_normalized(*_quat_product(_quat_product(_Q_ENU_NED, (w, x, y, z)), _Q_FLU_FRD))
 
 
 def quat_enu_flu_to_ned_frd(q_enu_flu: ArrayLike) -> Vec:
