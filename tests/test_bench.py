@@ -1,0 +1,62 @@
+"""The benchmark scripts run (their quick modes) and report what they claim: every section, with
+finite figures, a nominal lockstep flight and Monte Carlo without failures. No assertion on
+speed: the figures are measurements of the machine, written down in the README."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    p = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
+                       timeout=timeout)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "Traceback" not in p.stderr
+    return p
+
+
+def _positive(d: dict[str, Any], *keys: str) -> None:
+    for k in keys:
+        v = d[k]
+        assert isinstance(v, (int, float)) and math.isfinite(v) and v > 0, (k, v)
+
+
+def test_bench_quick_writes_every_figure(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    p = _run("scripts/bench.py", "--quick", "--json", str(out))
+    r = json.loads(out.read_text())
+    assert set(r) >= {"machine", "law", "estimator", "simulate", "lockstep", "zenoh",
+                      "montecarlo"}
+    for k in ("law_casadi_call", "law_compiled", "law_numpy", "controller_step_compiled"):
+        _positive(r["law"][k], "median_us", "p99_us")
+    _positive(r["law"], "ratio_casadi_over_compiled", "ratio_numpy_over_compiled")
+    _positive(r["estimator"]["add"], "median_us", "p99_us")
+    _positive(r["simulate"], "rtf")
+    ls = r["lockstep"]
+    assert ls["companion_exit"] == 0 and ls["phase"] == "done", ls
+    _positive(ls, "rtf", "plant_time_s", "plant_cpu_us_per_period",
+              "companion_cpu_us_per_period", "e2e_p50_ms", "e2e_p99_ms")
+    assert ls["plant_time_s"] > 5.0  # take-off, lift, damping, 5 s of following, landing
+    assert ls["e2e_p50_ms"] <= ls["e2e_p99_ms"] <= ls["e2e_max_ms"]
+    z = r["zenoh"]
+    assert z["on_5_subscribers"]["received_min"] > 0 and z["on_5_subscribers"]["drops"] == 0
+    mc = r["montecarlo"]
+    assert mc["runs"] == 20 and mc["failed"] == 0
+    # the table names each target
+    for label in ("control law, compiled C", "lockstep SITL real-time factor",
+                  "offline simulate real-time factor", "Monte Carlo"):
+        assert label in p.stdout
+
+
+def test_micro_benchmarks_run() -> None:
+    codec = _run("scripts/bench_codec.py", "--repeat", "200")
+    assert "pymavlink" in codec.stdout and "codec" in codec.stdout
+    est = _run("scripts/bench_estimator.py", "1")
+    assert est.stdout.count("latency") == 2
