@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from tpf_offboard import state as S
-from tpf_offboard.mavlink.frames import euler_zyx_to_rotation
 from tpf_offboard.params import default_vehicle
-from tpf_offboard.position_control import PositionController, PositionGains, _rotation_zyx
+from tpf_offboard.position_control import PositionController, PositionGains
 
 
 def _state(pos: tuple[float, float, float], euler: tuple[float, float, float] = (0, 0, 0),
@@ -19,14 +18,6 @@ def _state(pos: tuple[float, float, float], euler: tuple[float, float, float] = 
     x = np.zeros(S.N_PLANT)
     x[S.QUAD_POS], x[S.QUAD_VEL], x[S.EULER] = pos, vel, euler
     return x
-
-
-def test_rotation_matches_the_frames_module() -> None:
-    rng = np.random.default_rng(5)
-    for _ in range(50):
-        r, p, y = rng.uniform(-3, 3, 3)
-        np.testing.assert_allclose(np.array(_rotation_zyx(r, p, y)),
-                                   euler_zyx_to_rotation(r, p, y), atol=1e-14)
 
 
 @pytest.mark.parametrize("yaw", [0.0, 1.0, -2.5])

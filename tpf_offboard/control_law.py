@@ -123,7 +123,7 @@ def _norm1(m: ca.SX) -> ca.SX:
 
 def build_control_law(ctrl: TransverseController) -> ca.Function:
     """The casadi Function ``law(p) -> y`` of the controller's configuration (see module doc)."""
-    from tpf_offboard.controller import RefMode
+    from tpf_offboard.controller import ETA_ORDER, RefMode
 
     p = ca.SX.sym("p", N_IN)
     x = p[P_X]
@@ -141,12 +141,8 @@ def build_control_law(ctrl: TransverseController) -> ca.Function:
         - float(ki[1]) * integ[1]
     mode = ctrl.reference.mode
     ref: list[Any] = [0.0] * 6
-    if mode is RefMode.STOP:
-        ref[:], ff = r[:6], r[6]
-    elif mode is RefMode.SPEED:
-        ref[1:], ff = r[:5], r[5]
-    else:
-        ref[2:], ff = r[:4], r[4]
+    n = ETA_ORDER[mode]  # the last n eta states track r, r', ...; r^(n) is the feedforward
+    ref[6 - n:], ff = r[:n], r[n]
     e = [eta[i] - ref[i] for i in range(6)]
     if mode is RefMode.STOP and ctrl.path.along_period is not None:
         e[0] = _wrap(e[0], ctrl.path.along_period)

@@ -267,12 +267,8 @@ class TransverseController:
         """v_eta of eq. (21) with the reference r = (r, r', ..., r^(6)) of the shaped target."""
         mode = self.reference.mode
         ref = np.zeros(6)
-        if mode is RefMode.STOP:
-            ref[:], ff = r[:6], r[6]
-        elif mode is RefMode.SPEED:
-            ref[1:], ff = r[:5], r[5]
-        else:
-            ref[2:], ff = r[:4], r[4]
+        n = ETA_ORDER[mode]  # the last n eta states track r, r', ...; r^(n) is the feedforward
+        ref[6 - n:], ff = r[:n], r[n]
         e = eta - ref
         if mode is RefMode.STOP and self.path.along_period is not None:
             e[0] = _wrap(float(e[0]), self.path.along_period)

@@ -37,7 +37,8 @@ class FlightMetrics:
     saturated_steps: int = 0
 
     def __post_init__(self) -> None:
-        self._dist = PathDistance(self.path)
+        #: distance [m] of a point to the path (shared with who needs it: one search window)
+        self.distance = PathDistance(self.path)
         # one Function (x[18], lam0) -> (distance to the path, along-path rate): the payload's
         # refined distance from the nearest sample lam0 (PathDistance's) and d along/dt
         x = ca.SX.sym("x", S.N_PLANT)
@@ -45,7 +46,7 @@ class FlightMetrics:
         y, vel = x[S.LOAD_POS], x[S.LOAD_VEL]
         rate = ca.jtimes(self.path.along(y), y, vel)
         self._figures = ca.Function("flight_figures", [x, lam0],
-                                    [ca.vertcat(self._dist.refine_expression(y, lam0), rate)],
+                                    [ca.vertcat(self.distance.refine_expression(y, lam0), rate)],
                                     {"cse": True})
         self._compiled: CompiledFunction | None = None
         self._unavailable = False
@@ -64,7 +65,7 @@ class FlightMetrics:
         if self._compiled is None and not self._unavailable:
             self._compiled = try_compile(self._figures, "flight figures")
             self._unavailable = self._compiled is None
-        self._dist.prepare()
+        self.distance.prepare()
 
     def _evaluate(self, x18: np.ndarray, lam0: float) -> tuple[float, float]:
         """(distance, along-path rate) by the compiled figures (compiled at the first call;
@@ -86,7 +87,7 @@ class FlightMetrics:
     def add(self, t_s: float, x18: np.ndarray, thrust_n: float, torque_nm: np.ndarray,
             saturated: bool) -> None:
         self.t.append(t_s)
-        dist, speed = self._evaluate(x18, self._dist.nearest_lam(x18[S.LOAD_POS]))
+        dist, speed = self._evaluate(x18, self.distance.nearest_lam(x18[S.LOAD_POS]))
         self.cross.append(dist)
         if self._speed_mode:
             self.speed_err.append(speed - self.reference.speed)

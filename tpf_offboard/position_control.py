@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tpf_offboard import state as S
+from tpf_offboard.mavlink.frames import Mat3, rotation_zyx_rows
 from tpf_offboard.params import VehicleParams
 
 
@@ -94,7 +95,7 @@ class PositionController:
             fy *= max_h / horiz
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         b3 = (fx / fn, fy / fn, fz / fn)
-        R = _rotation_zyx(roll, pitch, yaw)
+        R = rotation_zyx_rows(roll, pitch, yaw)
         thrust = fx * R[0][2] + fy * R[1][2] + fz * R[2][2]
         c = (math.cos(self.yaw_rad), math.sin(self.yaw_rad), 0.0)
         b2 = _cross(b3, c)
@@ -104,7 +105,7 @@ class PositionController:
         # columns of the desired attitude Rd: b1, b2, b3; e_R = vee(Rd^T R - R^T Rd) / 2
         Rd = ((b1[0], b2[0], b3[0]), (b1[1], b2[1], b3[1]), (b1[2], b2[2], b3[2]))
 
-        def rtr(a: _Mat3, b: _Mat3, i: int, j: int) -> float:
+        def rtr(a: Mat3, b: Mat3, i: int, j: int) -> float:
             return a[0][i] * b[0][j] + a[1][i] * b[1][j] + a[2][i] * b[2][j]
 
         e = (0.5 * (rtr(Rd, R, 2, 1) - rtr(R, Rd, 2, 1)),
@@ -117,7 +118,6 @@ class PositionController:
         return PositionCommand(thrust, rate)
 
 
-_Mat3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 _POS_VEL_EULER = np.r_[np.arange(S.QUAD_POS.start, S.QUAD_POS.stop),
                        np.arange(S.QUAD_VEL.start, S.QUAD_VEL.stop),
                        np.arange(S.EULER.start, S.EULER.stop)]
@@ -126,13 +126,3 @@ _POS_VEL_EULER = np.r_[np.arange(S.QUAD_POS.start, S.QUAD_POS.stop),
 def _cross(a: tuple[float, float, float], b: tuple[float, float, float]
            ) -> tuple[float, float, float]:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _rotation_zyx(roll: float, pitch: float, yaw: float) -> _Mat3:
-    """R = Rz(yaw) Ry(pitch) Rx(roll), body FLU -> world ENU, as nested row tuples."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
-            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
-            (-sp, cp * sr, cp * cr))

@@ -16,8 +16,18 @@ import numpy as np
 from tpf_offboard.params import VehicleParams
 
 
+def gyroscopic_torque_nm(rate_flu_rad_s: np.ndarray,
+                         inertia_kg_m2: np.ndarray) -> np.ndarray:
+    """``Omega x (J Omega)`` [N m] for a diagonal inertia, body FLU, on floats (np.cross of two
+    3-vectors costs more than the rest of the conversion together)."""
+    wx, wy, wz = (float(v) for v in rate_flu_rad_s)
+    jx, jy, jz = (float(v) for v in inertia_kg_m2)
+    return np.array(((jz - jy) * wy * wz, (jx - jz) * wz * wx, (jy - jx) * wx * wy))
+
+
 class TorqueToRate:
-    """``rate_sp = Omega + lead * J^-1 (tau - Omega x J Omega)`` (body FLU, rad/s), clipped."""
+    """``rate_sp = Omega + lead * J^-1 (tau - Omega x J Omega)`` (body FLU, rad/s), clipped; and
+    the other way, the torque the rate loop applies for a setpoint (:meth:`torque_for`)."""
 
     def __init__(
         self,
@@ -26,14 +36,18 @@ class TorqueToRate:
         max_rate_rad_s: float = 6.0,
     ) -> None:
         self.J = np.asarray(params.inertia_kg_m2, dtype=float)
-        self.lead_s = self.J / (params.max_torque_nm * np.asarray(rate_p, dtype=float))
+        #: the rate loop's torque per rad/s of rate error [N m s]
+        self.gain_nm_s = params.max_torque_nm * np.asarray(rate_p, dtype=float)
+        self.lead_s = self.J / self.gain_nm_s
         self.max_rate_rad_s = max_rate_rad_s
 
     def __call__(self, rate_flu_rad_s: np.ndarray, torque_flu_nm: np.ndarray) -> np.ndarray:
         w = rate_flu_rad_s
-        wx, wy, wz = (float(v) for v in w)
-        jx, jy, jz = (float(v) for v in self.J)
-        # Omega x J Omega on floats (np.cross costs more than the rest of this together)
-        gyro = ((jz - jy) * wy * wz, (jx - jz) * wz * wx, (jy - jx) * wx * wy)
-        acc = (torque_flu_nm - gyro) / self.J
+        acc = (torque_flu_nm - gyroscopic_torque_nm(w, self.J)) / self.J
         return np.clip(w + self.lead_s * acc, -self.max_rate_rad_s, self.max_rate_rad_s)
+
+    def torque_for(self, rate_flu_rad_s: np.ndarray, rate_sp_flu_rad_s: np.ndarray) -> np.ndarray:
+        """Torque [N m] the vehicle's rate loop applies for the setpoint at the current rate
+        (what the plant applies in torque mode; the estimator's input model in rate mode)."""
+        return np.asarray(self.gain_nm_s * (rate_sp_flu_rad_s - rate_flu_rad_s)
+                          + gyroscopic_torque_nm(rate_flu_rad_s, self.J))

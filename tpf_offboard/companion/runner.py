@@ -52,7 +52,6 @@ from tpf_offboard.estimator import (
 from tpf_offboard.mavlink.px4 import FlightMode
 from tpf_offboard.metrics import FlightMetrics
 from tpf_offboard.mission import Mission
-from tpf_offboard.paths import PathDistance
 from tpf_offboard.position_control import PositionController
 
 SetpointMode = Literal["rates", "torque"]
@@ -160,7 +159,7 @@ class Companion:
         self.position = PositionController(p)
         self.torque_to_rate = TorqueToRate(p, self.flight.rate_p)
         self.metrics = FlightMetrics(mission.path, mission.reference)
-        self.distance = PathDistance(mission.path)
+        self.distance = self.metrics.distance
         #: the along-path coordinate alpha3 of a payload position [m], compiled (every step of
         #: path following reads it)
         self._along_of = fast_call(mission.path.along, "along-path coordinate")
@@ -400,12 +399,7 @@ class Companion:
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
         """Torque that the vehicle's rate loop would apply (what the plant applies in torque
         mode, and the estimator's input model in rate mode)."""
-        jx, jy, jz = self.params.inertia_kg_m2
-        wx, wy, wz = (float(v) for v in est.x[S.RATE])
-        gain = self.params.max_torque_nm * np.asarray(self.flight.rate_p)
-        # gyroscopic term w x (J w), on floats (np.cross costs ten times this whole function)
-        gyro = ((jz - jy) * wy * wz, (jx - jz) * wz * wx, (jy - jx) * wx * wy)
-        return np.asarray(gain * (rate_sp - (wx, wy, wz)) + gyro)
+        return self.torque_to_rate.torque_for(est.x[S.RATE], rate_sp)
 
     def _position_step(self, est: StateEstimate) -> tuple[float, np.ndarray]:
         cmd = self.position.update(est.x, self.dt_s)
@@ -745,8 +739,7 @@ class Companion:
         none stalls a control step the first time it is needed (the estimator's slack step at
         take-off, the figures at the start of path following). Blocking: run off the loop."""
         self.estimator.prepare()
-        self.metrics.prepare()
-        self.distance.prepare()
+        self.metrics.prepare()  # its path distance too
         self._along_of.prepare()
 
     async def run(self) -> int:
