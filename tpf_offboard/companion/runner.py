@@ -744,22 +744,24 @@ class Companion:
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
-        self._prepared = False
-        await asyncio.to_thread(self.prepare)
-        self._prepared = True
-        self._flush_samples()
-        self._tick_rx_ns = 0  # a marker that came while preparing is no latency sample
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self.interrupt, sig.name)
-        self.event("start", f"mission {self.mission.name}, {self.opts.mode} mode, "
-                   f"{'lockstep' if self.opts.lockstep else 'real time'}")
-        runners = [self._clock(), self._heartbeats(), self._startup()]
-        if self.opts.status_line:
-            runners.append(self._status_line())
-        for coro in runners:
-            self._spawn(coro)
         try:
+            # before the clock starts (a cold cache runs the C compiler for seconds): Ctrl-C
+            # during it ends the run through interrupt(), like any moment before take-off
+            self._prepared = False
+            await asyncio.to_thread(self.prepare)
+            self._prepared = True
+            self._flush_samples()
+            self._tick_rx_ns = 0  # a marker that came while preparing is no latency sample
+            self.event("start", f"mission {self.mission.name}, {self.opts.mode} mode, "
+                       f"{'lockstep' if self.opts.lockstep else 'real time'}")
+            runners = [self._clock(), self._heartbeats(), self._startup()]
+            if self.opts.status_line:
+                runners.append(self._status_line())
+            for coro in runners:
+                self._spawn(coro)
             await self._done.wait()
             # keep streaming a little so the last mode change is seen by the autopilot
             await asyncio.sleep(0.2)
