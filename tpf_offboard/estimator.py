@@ -246,10 +246,6 @@ def quat_wxyz_to_euler_zyx(q_wxyz: Quat | np.ndarray) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
-def _wrap_pi(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def _finite(*values: object) -> bool:
     for v in values:
         if v is None:

@@ -17,7 +17,7 @@ Inputs are ``u = (tau1, tau2, tau3 [N m], u_t [N])`` for both models.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TypeAlias
+from typing import Any, TypeAlias
 
 import casadi as ca
 import numpy as np
@@ -203,41 +203,33 @@ def project_on_cable(
     """Copy of the state (18 or more) put back on ``|x_l - x_q| = L`` with no radial relative
     velocity, keeping the centre of mass and the total momentum (the plant and the estimator
     apply it after each taut step). ``length_m`` defaults to the parameters' cable length."""
-    ml, mq = p.payload_mass_kg, p.quad_mass_kg
     L = p.cable_length_m if length_m is None else length_m
-    m = ml + mq
-    xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
-    vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
-    d = xl - xq
-    rho = d / np.linalg.norm(d)
-    c = (ml * xl + mq * xq) / m
-    vc = (ml * vl + mq * vq) / m
-    w = vl - vq
-    w = w - np.dot(w, rho) * rho
-    out = x.copy()
-    out[S.LOAD_POS] = c + (mq / m) * L * rho
-    out[S.QUAD_POS] = c - (ml / m) * L * rho
-    out[S.LOAD_VEL] = vc + (mq / m) * w
-    out[S.QUAD_VEL] = vc - (ml / m) * w
+    out: np.ndarray = _projection(x, p, L, np.linalg.norm, np.dot, x.copy())
     return out
 
 
 def cable_projection(x: ca.SX, p: VehicleParams, length_m: ca.SX | float) -> ca.SX:
     """:func:`project_on_cable` as a casadi expression of ``x`` (18 or more) and the cable length
     [m], to be folded into compiled steps (the plant's and the estimator's taut steps)."""
+    out: ca.SX = _projection(x, p, length_m, ca.norm_2, ca.dot, ca.SX(x))
+    return out
+
+
+def _projection(x: Any, p: VehicleParams, L: Any, norm: Any, dot: Any, out: Any) -> Any:
+    """The projection's arithmetic, for numpy arrays or casadi expressions (``norm``, ``dot``
+    of that kind), written into ``out`` (a copy of ``x``)."""
     ml, mq = p.payload_mass_kg, p.quad_mass_kg
     m = ml + mq
     xl, xq = x[S.LOAD_POS], x[S.QUAD_POS]
     vl, vq = x[S.LOAD_VEL], x[S.QUAD_VEL]
     d = xl - xq
-    rho = d / ca.norm_2(d)
+    rho = d / norm(d)
     c = (ml * xl + mq * xq) / m
     vc = (ml * vl + mq * vq) / m
     w = vl - vq
-    w = w - ca.dot(w, rho) * rho
-    out = ca.SX(x)
-    out[S.LOAD_POS] = c + (mq / m) * length_m * rho
-    out[S.QUAD_POS] = c - (ml / m) * length_m * rho
+    w = w - dot(w, rho) * rho
+    out[S.LOAD_POS] = c + (mq / m) * L * rho
+    out[S.QUAD_POS] = c - (ml / m) * L * rho
     out[S.LOAD_VEL] = vc + (mq / m) * w
     out[S.QUAD_VEL] = vc - (ml / m) * w
     return out
