@@ -2,9 +2,8 @@
 side by side (so that the ratios hold on a noisy machine): prints a Markdown table, writes JSON.
 
 * control law (x, references in -> saturated setpoint out, D^-1 included): casadi's Python call
-  of the one-Function law, its compiled C through ctypes, and the numpy path (coordinates from
-  casadi, references, feedback, ``np.linalg.solve``, saturation in numpy) as the naive baseline;
-  also the whole ``TransverseController.step`` (guards, bookkeeping) for each backend;
+  of the one-Function law (the fallback where no C compiler exists) and its compiled C through
+  ctypes; also the whole ``TransverseController.step`` (guards, bookkeeping) for each backend;
 * the estimator's add (predict + update) and estimate (scripts/bench_estimator.py);
 * the offline ``simulate`` real-time factor (sine, 40 s, paper plant);
 * the lockstep SITL (tpf-sim and tpf-offboard as two processes over loopback UDP, sine mission):
@@ -72,11 +71,11 @@ def _stats(us: np.ndarray) -> Row:
 
 
 def bench_law(n: int) -> Row:
-    from tpf_offboard import control_law as L
     from tpf_offboard import state as S
-    from tpf_offboard.compiled import CompiledFunction
-    from tpf_offboard.controller import TransverseController
-    from tpf_offboard.mission import load_mission
+    from tpf_offboard.control import law as L
+    from tpf_offboard.control.transverse import TransverseController
+    from tpf_offboard.core.compiled import CompiledFunction
+    from tpf_offboard.mission.schema import load_mission
 
     m = load_mission(SINE)
 
@@ -87,13 +86,14 @@ def bench_law(n: int) -> Row:
                                     dt_s=1.0 / m.control_rate_hz, backend=backend)
 
     # states along a short closed loop (realistic, well conditioned)
-    from tpf_offboard.simulate import SimOptions, simulate
+    from tpf_offboard.analysis.simulate import SimOptions, simulate
 
     states = simulate(m, SimOptions(seed=1, duration_s=3.0)).states
     xs = states[np.linspace(0, len(states) - 1, 64).astype(int)]
-    base = ctrl("numpy")
+    base = ctrl("casadi")
     base.step(xs[0])  # plans the references
-    fn = L.build_control_law(base)
+    fn = L.build_control_law(base.transverse, base.path, base.params, base.reference,
+                             base.gains, base.guards, base.dt_s)
     cf = CompiledFunction(fn)
     p = np.zeros(L.N_IN)
     p[L.P_X] = np.r_[xs[0], base.z]
@@ -113,25 +113,16 @@ def bench_law(n: int) -> Row:
     def compiled() -> object:
         return cf(next_p())[0].copy()
 
-    # the numpy path's equivalent of one law evaluation: TransverseController.step with the
-    # numpy backend, its state reset each call (the same work: coordinates, references,
-    # feedback, solve, saturation)
     idx = [0]
 
     def next_idx() -> int:
         idx[0] = (idx[0] + 1) % len(xs)
         return idx[0]
 
-    def numpy_step() -> object:
-        base.t_s = 1.0
-        base.z = np.array([m.vehicle.hover_thrust_n, 0.0])
-        return base.step(xs[next_idx()])
-
     rows: Row = {}
     rows["law_casadi_call"] = _stats(_times_us(vm, n))
     rows["law_compiled"] = _stats(_times_us(compiled, n))
-    rows["law_numpy"] = _stats(_times_us(numpy_step, n))
-    for backend in ("compiled", "casadi", "numpy"):
+    for backend in ("compiled", "casadi"):
         c = ctrl(backend)
         c.step(xs[0])
 
@@ -145,7 +136,6 @@ def bench_law(n: int) -> Row:
     rows["transverse_only_compiled"] = _stats(_times_us(lambda: cf_t(x20), n))
     comp = rows["law_compiled"]["median_us"]
     rows["ratio_casadi_over_compiled"] = rows["law_casadi_call"]["median_us"] / comp
-    rows["ratio_numpy_over_compiled"] = rows["law_numpy"]["median_us"] / comp
     return rows
 
 
@@ -162,8 +152,8 @@ def bench_estimator(seconds: float) -> Row:
 
 
 def bench_simulate() -> Row:
-    from tpf_offboard.mission import load_mission
-    from tpf_offboard.simulate import SimOptions, simulate
+    from tpf_offboard.analysis.simulate import SimOptions, simulate
+    from tpf_offboard.mission.schema import load_mission
 
     m = load_mission(SINE)
     out: Row = {}
@@ -224,7 +214,8 @@ def bench_lockstep(follow_s: float, mission: Path = SINE, profile: bool = False)
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         sim = subprocess.Popen(
-            [py, *sim_pre, "-m", "sim.cli", "--mission", str(mission), "--lockstep", "--mavlink",
+            [py, *sim_pre, "-m", "tpf_sim.cli", "--mission", str(mission), "--lockstep",
+             "--mavlink",
              f"udpout:127.0.0.1:{port}", "--quiet", "--exit-after-disarm", "1",
              "--summary-json", str(sim_json)],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -313,7 +304,7 @@ async def _zenoh(seconds: float, subscribers: int) -> Row:
 
 
 def bench_montecarlo(n: int, workers: int) -> Row:
-    from tpf_offboard.montecarlo import MonteCarloOptions, run_montecarlo
+    from tpf_offboard.analysis.montecarlo import MonteCarloOptions, run_montecarlo
 
     res = run_montecarlo(SINE.read_text(), MonteCarloOptions(n=n, workers=workers,
                                                              progress=False), "sine")
@@ -336,18 +327,14 @@ def table(r: Row) -> str:
     if law:
         for k, label in (("law_casadi_call", "control law, casadi Python call"),
                          ("law_compiled", "control law, compiled C (ctypes)"),
-                         ("law_numpy", "control law, numpy path (baseline)"),
                          ("controller_step_compiled", "TransverseController.step, compiled"),
-                         ("controller_step_casadi", "TransverseController.step, casadi VM"),
-                         ("controller_step_numpy", "TransverseController.step, numpy")):
+                         ("controller_step_casadi", "TransverseController.step, casadi VM")):
             s = law[k]
             tgt = "<= 5 us" if k == "law_compiled" else ""
             lines.append(f"| {label} | median {_f(s['median_us'])} us, p99 "
                          f"{_f(s['p99_us'])} us | {tgt} |")
         lines.append(f"| ratio casadi call / compiled | {_f(law['ratio_casadi_over_compiled'], 1)}"
                      "x | >= 4x |")
-        lines.append(f"| ratio numpy path / compiled | {_f(law['ratio_numpy_over_compiled'], 1)}x"
-                     " | |")
     est = r.get("estimator")
     if est:
         lines.append(f"| estimator add (predict + update) | median {_f(est['add']['median_us'], 1)}"

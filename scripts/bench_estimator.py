@@ -12,8 +12,10 @@ import time
 
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.estimator import (
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.models import hover_state
+from tpf_offboard.estimation.ekf import (
     AttitudeSample,
     GyroSample,
     InputSample,
@@ -22,8 +24,6 @@ from tpf_offboard.estimator import (
     QuadPoseSample,
     Sample,
 )
-from tpf_offboard.models import hover_state
-from tpf_offboard.params import VehicleParams
 
 
 def stream(p: VehicleParams, duration_s: float, rng: np.random.Generator) -> list[Sample]:

@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tpf_offboard.mission import load_mission
-from tpf_offboard.simulate import SimOptions, simulate
+from tpf_offboard.analysis.simulate import SimOptions, simulate
+from tpf_offboard.mission.schema import load_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,16 +1,17 @@
 """The autopilot's state machine, as PX4's commander does it: arming, flight modes, the offboard
 signal and its loss failsafe, auto-disarm after landing. Plant time only (integer microseconds);
-no MAVLink here (see :mod:`sim.vehicle`)."""
+no MAVLink here (see :mod:`tpf_sim.vehicle`)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from sim.parameters import ParameterSet
-from sim.px4 import OBL_ACTIONS, FlightMode
-from sim.setpoints import Setpoint
 from tpf_offboard.mavlink.transport import mavlink2 as M
+
+from .parameters import ParameterSet
+from .px4 import OBL_ACTIONS, FlightMode
+from .setpoints import Setpoint
 
 #: a setpoint stream counts as "streaming" (OFFBOARD may be entered) if the last valid setpoint
 #: is younger than this [us] (PX4 wants more than 2 Hz)

@@ -24,14 +24,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sim.disturbance import Push, WindConfig
-from sim.physics import ground_state
-from sim.runner import ClockConfig, Runner, RunStats
-from sim.streams import LinkQuality
-from sim.telemetry import NO_NOISE, SensorNoise
-from sim.truth import CsvTruthRecord, TruthSink
-from sim.vehicle import SimVehicle, VehicleConfig
-from tpf_offboard import state as S
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VEHICLE_FIELDS, VehicleParams, default_vehicle
+from tpf_offboard.dynamics.disturbance import Push, WindConfig
+from tpf_offboard.dynamics.models import hover_state
+from tpf_offboard.dynamics.plant import ground_state
 from tpf_offboard.mavlink.transport import (
     LinkError,
     MavLink,
@@ -41,8 +38,12 @@ from tpf_offboard.mavlink.transport import (
     open_link,
     parse_url,
 )
-from tpf_offboard.models import hover_state
-from tpf_offboard.params import VEHICLE_FIELDS, VehicleParams, default_vehicle
+
+from .runner import ClockConfig, Runner, RunStats
+from .streams import LinkQuality
+from .telemetry import NO_NOISE, SensorNoise
+from .truth import CsvTruthRecord, TruthSink
+from .vehicle import SimVehicle, VehicleConfig
 
 PROG = "tpf-sim"
 
@@ -200,7 +201,7 @@ class Setup:
         self.args = args
         self.mission: Any = None
         if args.mission is not None:
-            from tpf_offboard.mission import MissionError, load_mission
+            from tpf_offboard.mission.schema import MissionError, load_mission
 
             try:
                 self.mission = load_mission(args.mission)
@@ -297,7 +298,7 @@ class Setup:
     def metrics(self) -> Any:
         if self.mission is None:
             return None
-        from tpf_offboard.metrics import FlightMetrics
+        from tpf_offboard.control.metrics import FlightMetrics
 
         return FlightMetrics(self.mission.path, self.mission.reference)
 
@@ -362,8 +363,9 @@ async def _serve(setup: Setup) -> int:
         try:
             async with contextlib.AsyncExitStack() as stack:
                 if setup.args.zenoh:
-                    from sim.truth import TruthPublisherSink
                     from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, ZenohConfig
+
+                    from .truth import TruthPublisherSink
 
                     zc = (ZenohConfig.from_file(setup.args.zenoh_config)
                           if setup.args.zenoh_config else ZenohConfig.attached())

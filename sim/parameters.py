@@ -2,7 +2,7 @@
 
 Integer parameters travel bytewise in the float field, as PX4 does (the plant announces
 MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE). The rate-loop gains keep PX4's meaning
-(normalized torque per rad/s; see :mod:`sim.rate_control`).
+(normalized torque per rad/s; see :mod:`tpf_sim.rate_control`).
 """
 
 from __future__ import annotations

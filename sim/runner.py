@@ -1,4 +1,4 @@
-"""The plant's clock and I/O: moves messages between a :class:`~sim.vehicle.SimVehicle` and a
+"""The plant's clock and I/O: moves messages between a :class:`~tpf_sim.vehicle.SimVehicle` and a
 MAVLink link, in real time, K times faster, or in lockstep.
 
 Lockstep contract: after the telemetry of each control period the plant sends TIMESYNC
@@ -18,8 +18,8 @@ import contextlib
 from dataclasses import dataclass
 from typing import Protocol
 
-from sim.streams import Outgoing
-from sim.vehicle import SimVehicle
+from .streams import Outgoing
+from .vehicle import SimVehicle
 
 
 class Link(Protocol):

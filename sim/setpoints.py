@@ -19,8 +19,8 @@ from typing import Any, Final, Literal
 
 import numpy as np
 
+from tpf_offboard.core.params import VehicleParams
 from tpf_offboard.mavlink.frames import frd_to_flu
-from tpf_offboard.params import VehicleParams
 
 #: largest body rate a setpoint may ask for [rad/s] (beyond any quadrotor's authority)
 MAX_RATE_RAD_S: Final = 20.0

@@ -10,7 +10,8 @@ from typing import Any, Final
 
 import numpy as np
 
-from tpf_offboard import state as S
+from tpf_offboard.core import rotations as rot
+from tpf_offboard.core import state as S
 from tpf_offboard.mavlink import frames as F
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
@@ -165,7 +166,7 @@ class TelemetryBuilder:
                     gravity_m_s2: float) -> Any:
         """Accelerometer: specific force (a + g e3) in body FRD [m/s^2]; gyro: body rates FRD
         [rad/s]."""
-        R = F.rotation_zyx_rows(*x[S.EULER].tolist())
+        R = rot.rotation_zyx_rows(*x[S.EULER].tolist())
         acc = accel_enu_m_s2.tolist()
         f0, f1, f2 = acc[0] + 0.0, acc[1] + 0.0, acc[2] + gravity_m_s2
         # R^T f (world -> body FLU), then FLU -> FRD

@@ -3,7 +3,7 @@ autopilot's state machine, the MAVLink protocol it answers, and its telemetry st
 
 No I/O: :meth:`SimVehicle.handle` takes decoded messages, :meth:`SimVehicle.advance` runs the
 physics, :meth:`SimVehicle.pop_due` gives the messages whose (plant-time) release has come. The
-asyncio runner (:mod:`sim.runner`) moves them over a link.
+asyncio runner (:mod:`tpf_sim.runner`) moves them over a link.
 """
 
 from __future__ import annotations
@@ -16,19 +16,25 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from sim.autopilot import Autopilot, Decision
-from sim.disturbance import Disturbances, Push, WindConfig
-from sim.parameters import ParamError, ParameterSet, decode_value, encode_value
-from sim.physics import CablePlant, PlantModel
-from sim.px4 import CAPABILITIES, FLIGHT_SW_VERSION, FlightMode, base_mode
-from sim.rate_control import RateGains, RatePid
-from sim.setpoints import (
+from tpf_offboard.control.position import PositionController
+from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import CompiledFunction, try_compile
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.disturbance import Disturbances, Push, WindConfig
+from tpf_offboard.dynamics.plant import CablePlant, PlantModel
+from tpf_offboard.mavlink.transport import mavlink2 as M
+
+from .autopilot import Autopilot, Decision
+from .parameters import ParamError, ParameterSet, decode_value, encode_value
+from .px4 import CAPABILITIES, FLIGHT_SW_VERSION, FlightMode, base_mode
+from .rate_control import RateGains, RatePid
+from .setpoints import (
     Setpoint,
     SetpointRejected,
     decode_actuator_target,
     decode_attitude_target,
 )
-from sim.streams import (
+from .streams import (
     DEFAULT_RATES_HZ,
     PAYLOAD_RATES_HZ,
     LinkQuality,
@@ -36,13 +42,8 @@ from sim.streams import (
     Outgoing,
     StreamScheduler,
 )
-from sim.telemetry import MOCAP_COMPONENT, SensorNoise, TelemetryBuilder, VehicleStatus
-from sim.truth import TruthSample, TruthSink
-from tpf_offboard import state as S
-from tpf_offboard.compiled import CompiledFunction, try_compile
-from tpf_offboard.mavlink.transport import mavlink2 as M
-from tpf_offboard.params import VehicleParams
-from tpf_offboard.position_control import PositionController
+from .telemetry import MOCAP_COMPONENT, SensorNoise, TelemetryBuilder, VehicleStatus
+from .truth import TruthSample, TruthSink
 
 StartKind = Literal["ground", "hover"]
 FORCE_MAGIC = 21196

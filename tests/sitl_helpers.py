@@ -1,5 +1,6 @@
 """SITL flights for tests: ``tpf-sim`` (the plant) and ``tpf-offboard`` (the companion) as two
-real processes on loopback UDP, optionally with the fault proxy (:mod:`tpf_offboard.faultproxy`)
+real processes on loopback UDP, optionally with the fault proxy
+(:mod:`tpf_offboard.tools.faultproxy`)
 as a third process between them.
 
 Quick use::
@@ -295,7 +296,7 @@ class Flight:
     def start_proxy(self) -> Proc:
         assert self.proxy_args is not None
         self.proxy = Proc("faultproxy", [
-            sys.executable, "-m", "tpf_offboard.faultproxy",
+            sys.executable, "-m", "tpf_offboard.tools.faultproxy",
             "--listen", f"{HOST}:{self.sim_port}", "--forward", f"{HOST}:{self.companion_port}",
             "--stats-json", str(self.proxy_json), *self.proxy_args], self.tmp)
         self.proxy.wait_for(r"faultproxy: forwarding", timeout=20.0)

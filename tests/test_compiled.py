@@ -1,4 +1,5 @@
-"""The compiled control law and plant steps against casadi's virtual machine and the numpy path;
+"""The compiled control law and plant steps against casadi's virtual machine and an independent
+numpy evaluation of eqs. (18)-(22) written here;
 the fallback where no compiler is available."""
 
 from __future__ import annotations
@@ -9,13 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.physics import CablePlant
-from tpf_offboard import compiled
-from tpf_offboard import state as S
-from tpf_offboard.control_law import N_IN, build_control_law
-from tpf_offboard.controller import ControllerRefusal, Reference, RefMode, TransverseController
-from tpf_offboard.mission import load_mission
-from tpf_offboard.paths import PathDistance
+from tpf_offboard.control.config import ETA_ORDER, Reference, RefMode
+from tpf_offboard.control.law import N_IN, VMFunction, build_control_law
+from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
+from tpf_offboard.core import compiled
+from tpf_offboard.core import state as S
+from tpf_offboard.dynamics.plant import CablePlant
+from tpf_offboard.mission.schema import load_mission
+from tpf_offboard.paths.geometry import PathDistance
 
 from .test_controller import random_states
 
@@ -39,10 +41,41 @@ def _controller(name: str, backend: str, **kw: object) -> TransverseController:
     return TransverseController(backend=backend, **args)  # type: ignore[arg-type]
 
 
+def _law(ctrl: TransverseController) -> object:
+    return build_control_law(ctrl.transverse, ctrl.path, ctrl.params, ctrl.reference,
+                             ctrl.gains, ctrl.guards, ctrl.dt_s)
+
+
+def _wrap(a: float, period: float) -> float:
+    return (a + 0.5 * period) % period - 0.5 * period
+
+
+def _reference_input(ctrl: TransverseController, x18: np.ndarray) -> np.ndarray:
+    """u = D^-1 (v - L_f^r alpha) of eqs. (18)-(22) in numpy, before saturation, at the state
+    and controller time that ``ctrl.step(x18)`` is about to use (the references planned)."""
+    assert ctrl._transitions is not None
+    c = ctrl.coordinates(np.r_[x18, ctrl.z])
+    g, t = ctrl.gains, ctrl.t_s
+    tx, tz, te = (tr.at(t) for tr in ctrl._transitions)
+    v = np.empty(4)
+    v[0] = tx[6] - g.k_xi @ (c.xi - tx[:6]) - g.ki[0] * ctrl.integrators[0]
+    v[1] = tz[6] - g.k_zeta @ (c.zeta - tz[:6]) - g.ki[1] * ctrl.integrators[1]
+    n = ETA_ORDER[ctrl.reference.mode]
+    ref = np.zeros(6)
+    ref[6 - n:] = te[:n]
+    e = c.eta - ref
+    if ctrl.reference.mode is RefMode.STOP and ctrl.path.along_period is not None:
+        e[0] = _wrap(float(e[0]), ctrl.path.along_period)
+    v[2] = te[n] - g.k_eta @ e
+    mu_err = np.array([_wrap(c.mu[0] - ctrl.reference.heading_rad, 2 * np.pi), c.mu[1]])
+    v[3] = -g.k_mu @ mu_err
+    return np.linalg.solve(c.decoupling, v - c.lf_r)
+
+
 @pytest.mark.parametrize("name", ["sine", "circle"])
 def test_compiled_law_equals_the_virtual_machine_at_random_states(name: str, cache: Path) -> None:
-    ctrl = _controller(name, "numpy")
-    law = build_control_law(ctrl)
+    ctrl = _controller(name, "casadi")
+    law = _law(ctrl)
     cf = compiled.CompiledFunction(law)
     assert cf.library_path.parent == cache
     rng = np.random.default_rng(1)
@@ -58,7 +91,7 @@ def test_compiled_law_equals_the_virtual_machine_at_random_states(name: str, cac
 
 
 def test_library_is_cached_by_source(cache: Path) -> None:
-    ctrl = _controller("sine", "numpy")
+    ctrl = _controller("sine", "casadi")
     a = compiled.CompiledFunction(ctrl.transverse)
     mtime = a.library_path.stat().st_mtime_ns
     b = compiled.CompiledFunction(ctrl.transverse)
@@ -68,54 +101,61 @@ def test_library_is_cached_by_source(cache: Path) -> None:
 
 
 @pytest.mark.parametrize("name", ["sine", "circle", "helix"])
-def test_compiled_controller_steps_like_the_numpy_path(name: str, cache: Path) -> None:
-    ctrls = {b: _controller(name, b) for b in ("numpy", "casadi", "compiled")}
+def test_controller_steps_follow_eq_18_on_both_backends(name: str, cache: Path) -> None:
+    ctrls = {b: _controller(name, b) for b in ("casadi", "compiled")}
     rng = np.random.default_rng(3)
     x0 = random_states(1, seed=4)[0][: S.N_PLANT]
-    for _ in range(200):
+    for k in range(200):
         x = x0 + rng.normal(0, 0.02, S.N_PLANT)
+        if k == 0:
+            cmds = {b: c.step(x) for b, c in ctrls.items()}  # plans the references
+            continue
+        u_ref = _reference_input(ctrls["casadi"], x)
         cmds = {b: c.step(x) for b, c in ctrls.items()}
-        ref = cmds["numpy"]
         for b in ("casadi", "compiled"):
             cmd = cmds[b]
-            assert cmd.saturated == ref.saturated
-            assert cmd.thrust_n == pytest.approx(ref.thrust_n, rel=1e-9, abs=1e-9)
-            np.testing.assert_allclose(cmd.torque_nm, ref.torque_nm, rtol=1e-9, atol=1e-9)
-            assert cmd.u_d == pytest.approx(ref.u_d, rel=1e-8, abs=1e-8)
-            np.testing.assert_allclose(cmd.coords.eta, ref.coords.eta, rtol=1e-12, atol=1e-12)
-            big = float(np.max(np.abs(ref.coords.decoupling)))
-            np.testing.assert_allclose(cmd.coords.decoupling, ref.coords.decoupling,
-                                       rtol=1e-12, atol=1e-12 * big)
+            lim = ctrls[b].params.max_torque_nm
+            np.testing.assert_allclose(cmd.torque_nm, np.clip(u_ref[:3], -lim, lim),
+                                       rtol=1e-8, atol=1e-9)
+            assert cmd.u_d == pytest.approx(u_ref[3], rel=1e-8, abs=1e-8)
         # the VM and the C code agree to rounding
-        np.testing.assert_allclose(cmds["casadi"].torque_nm, cmds["compiled"].torque_nm,
-                                   rtol=1e-12, atol=1e-12)
-    for b in ("casadi", "compiled"):
-        assert ctrls[b].counters == ctrls["numpy"].counters
-        np.testing.assert_allclose(ctrls[b].z, ctrls["numpy"].z, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(ctrls[b].integrators, ctrls["numpy"].integrators,
-                                   rtol=1e-9, atol=1e-12)
+        a, c = cmds["casadi"], cmds["compiled"]
+        assert a.saturated == c.saturated
+        assert c.thrust_n == pytest.approx(a.thrust_n, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(c.torque_nm, a.torque_nm, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(c.coords.eta, a.coords.eta, rtol=1e-12, atol=1e-12)
+        big = float(np.max(np.abs(a.coords.decoupling)))
+        np.testing.assert_allclose(c.coords.decoupling, a.coords.decoupling,
+                                   rtol=1e-12, atol=1e-12 * big)
+    assert ctrls["compiled"].counters == ctrls["casadi"].counters
+    np.testing.assert_allclose(ctrls["compiled"].z, ctrls["casadi"].z, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ctrls["compiled"].integrators, ctrls["casadi"].integrators,
+                               rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("mode", [RefMode.STOP, RefMode.ACCELERATION])
 def test_compiled_controller_other_reference_modes(mode: RefMode, cache: Path) -> None:
     order = {RefMode.STOP: 6, RefMode.ACCELERATION: 4}[mode]
-    from tpf_offboard.controller import Poles
+    from tpf_offboard.control.config import Poles
 
     poles = Poles(eta=tuple(-2.0 - 0.5 * i for i in range(order)))
     ref = Reference(mode=mode, stop_at=3.0, acceleration=0.1)
     ctrls = {b: _controller("circle", b, reference=ref, poles=poles)
-             for b in ("numpy", "compiled")}
+             for b in ("casadi", "compiled")}
     x = random_states(1, seed=5)[0][: S.N_PLANT]
-    for _ in range(50):
-        a, c = ctrls["numpy"].step(x), ctrls["compiled"].step(x)
+    for k in range(50):
+        u_ref = _reference_input(ctrls["casadi"], x) if k else None
+        a, c = ctrls["casadi"].step(x), ctrls["compiled"].step(x)
         np.testing.assert_allclose(c.torque_nm, a.torque_nm, rtol=1e-9, atol=1e-9)
         assert c.u_d == pytest.approx(a.u_d, rel=1e-8, abs=1e-8)
+        if u_ref is not None:
+            assert a.u_d == pytest.approx(u_ref[3], rel=1e-8, abs=1e-8)
 
 
-def test_compiled_controller_refuses_like_the_numpy_path(cache: Path) -> None:
-    from tpf_offboard.controller import Guards
+def test_compiled_controller_refuses_like_the_virtual_machine(cache: Path) -> None:
+    from tpf_offboard.control.config import Guards
 
-    for backend in ("numpy", "compiled"):
+    for backend in ("casadi", "compiled"):
         ctrl = _controller("sine", backend, guards=Guards(max_condition=1.0))
         with pytest.raises(ControllerRefusal, match="near singular"):
             ctrl.step(random_states(1)[0][: S.N_PLANT])
@@ -158,11 +198,11 @@ def test_fallback_without_a_compiler(how: str, cache: Path, monkeypatch: pytest.
     else:
         monkeypatch.setenv("CC", "/nonexistent/cc")
     assert compiled.find_compiler() is None
-    with caplog.at_level(logging.WARNING, logger="tpf_offboard.compiled"):
+    with caplog.at_level(logging.WARNING, logger="tpf_offboard.core.compiled"):
         auto = _controller("sine", "auto")
-    assert auto._law is None  # the numpy path
+    assert isinstance(auto._law, VMFunction)  # casadi's virtual machine
     assert "falling back to casadi's virtual machine" in caplog.text
-    ref = _controller("sine", "numpy")
+    ref = _controller("sine", "casadi")
     x = random_states(1, seed=6)[0][: S.N_PLANT]
     a, r = auto.step(x), ref.step(x)
     assert a.thrust_n == r.thrust_n

@@ -8,20 +8,19 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tpf_offboard import paths as P
-from tpf_offboard import state as S
-from tpf_offboard.controller import (
+from tpf_offboard.control.config import Guards, Reference
+from tpf_offboard.control.gains import chain_gains
+from tpf_offboard.control.shaping import Transition, smoothstep
+from tpf_offboard.control.transverse import (
     ControllerRefusal,
-    Guards,
-    Reference,
     TransverseController,
     build_transverse_function,
     lie_chains,
 )
-from tpf_offboard.gains import chain_gains
-from tpf_offboard.models import paper_extended_rhs
-from tpf_offboard.params import default_vehicle
-from tpf_offboard.shaping import Transition, smoothstep
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import default_vehicle
+from tpf_offboard.dynamics.models import paper_extended_rhs
+from tpf_offboard.paths import geometry as P
 
 
 def random_states(n: int, seed: int = 0) -> np.ndarray:

@@ -11,10 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from sim.physics import CablePlant
-from tpf_offboard import state as S
-from tpf_offboard.compiled import find_compiler
-from tpf_offboard.estimator import (
+from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import find_compiler
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.models import hover_state
+from tpf_offboard.dynamics.plant import CablePlant
+from tpf_offboard.estimation.ekf import (
     AttitudeSample,
     EstimatorConfig,
     GyroSample,
@@ -27,8 +29,6 @@ from tpf_offboard.estimator import (
     quat_wxyz_to_euler_zyx,
 )
 from tpf_offboard.mavlink import frames as F
-from tpf_offboard.models import hover_state
-from tpf_offboard.params import VehicleParams
 
 PLANT_DT_S = 0.001
 CONTROL_DT_S = 0.005

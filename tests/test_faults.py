@@ -1,5 +1,6 @@
 """Fault injection in the SITL loop: the plant (``tpf-sim``), the companion (``tpf-offboard``) and,
-for the link faults, the fault proxy (``python -m tpf_offboard.faultproxy``) as real processes on
+for the link faults, the fault proxy (``python -m tpf_offboard.tools.faultproxy``) as real
+processes on
 loopback UDP, flying ``tests/data/short_circle.yaml`` (8 s of path following; ~24 s plant time).
 
 Each test states its expected outcome in its docstring and asserts it: either the flight goes on
@@ -22,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly
-from tpf_offboard.flightlog import iter_log, read_log
 from tpf_offboard.telemetry import keys
+from tpf_offboard.telemetry.flightlog import iter_log, read_log
 
 MISSION = "short_circle"
 #: a lost marker or setpoint costs the plant this long a wait [s, wall]

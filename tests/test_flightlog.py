@@ -13,8 +13,8 @@ import jsonschema
 import orjson
 from mcap.reader import make_reader
 
-from tpf_offboard.flightlog import FlightLogWriter, iter_log, read_log, read_log_metadata
 from tpf_offboard.telemetry import keys, synthetic
+from tpf_offboard.telemetry.flightlog import FlightLogWriter, iter_log, read_log, read_log_metadata
 from tpf_offboard.telemetry.schemas import EventMsg, StateMsg, TelemetryMsg
 
 ALL_TOPICS = {keys.STATE, keys.TRANSVERSE, keys.SETPOINT, keys.STATUS, keys.EVENT, keys.TRUTH,

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tpf_offboard.core import rotations as rot
 from tpf_offboard.mavlink import frames as F
 
 angles = st.floats(-3.0, 3.0)
@@ -54,13 +55,13 @@ def test_quaternion_composition_matches_matrices() -> None:
         e = rng.uniform([-1, -1, -3], [1, 1, 3])
         q_int = F.quat_enu_flu_from_euler(e)
         q_ned = F.quat_enu_flu_to_ned_frd(q_int)
-        r_ned = F.rotation_enu_flu_to_ned_frd(F.euler_zyx_to_rotation(*e))
-        np.testing.assert_allclose(F.quat_to_rotation(q_ned), r_ned, atol=1e-12)
+        r_ned = F.rotation_enu_flu_to_ned_frd(rot.euler_zyx_to_rotation(*e))
+        np.testing.assert_allclose(rot.quat_to_rotation(q_ned), r_ned, atol=1e-12)
         np.testing.assert_allclose(F.quat_ned_frd_to_enu_flu(q_ned), q_int, atol=1e-12)
         # a body vector maps to the same world direction in both conventions
         v_flu = rng.normal(size=3)
-        w_enu = F.euler_zyx_to_rotation(*e) @ v_flu
-        w_ned = F.quat_to_rotation(q_ned) @ F.flu_to_frd(v_flu)
+        w_enu = rot.euler_zyx_to_rotation(*e) @ v_flu
+        w_ned = rot.quat_to_rotation(q_ned) @ F.flu_to_frd(v_flu)
         np.testing.assert_allclose(F.ned_to_enu(w_ned), w_enu, atol=1e-12)
 
 
@@ -84,7 +85,7 @@ def test_euler_round_trips(roll: float, pitch: float, yaw: float) -> None:
 
 def test_bad_quaternion_names_problem() -> None:
     with pytest.raises(ValueError, match="no direction"):
-        F.quat_normalize([0.0, 0.0, 0.0, 0.0])
+        rot.quat_normalize([0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="3-vector"):
         F.ned_to_enu([1.0, 2.0])
 
@@ -95,26 +96,26 @@ def test_float_rotation_is_the_model_rotation(roll: float, pitch: float, yaw: fl
     # the plain-float R is the casadi model's R to the last bit (same products, same order)
     import casadi as ca
 
-    from tpf_offboard.models import rotation_zyx
+    from tpf_offboard.dynamics.models import rotation_zyx
 
     r, p, y = ca.SX.sym("r"), ca.SX.sym("p"), ca.SX.sym("y")
     model = np.asarray(ca.Function("R", [r, p, y], [rotation_zyx(r, p, y)])(roll, pitch, yaw))
-    np.testing.assert_array_equal(F.euler_zyx_to_rotation(roll, pitch, yaw), model)
+    np.testing.assert_array_equal(rot.euler_zyx_to_rotation(roll, pitch, yaw), model)
 
 
 @settings(max_examples=200, deadline=None)
 @given(angles, small, angles)
 def test_float_paths_equal_the_matrix_forms(roll: float, pitch: float, yaw: float) -> None:
     # the telemetry's float paths are the matrix compositions, bit for bit
-    R = F.euler_zyx_to_rotation(roll, pitch, yaw)
+    R = rot.euler_zyx_to_rotation(roll, pitch, yaw)
     r_ned = F.R_ENU_NED @ R @ F.R_FLU_FRD
     e_ned = F.euler_ned_frd_of_enu_flu(roll, pitch, yaw)
     q_ned = F.quat_ned_frd_of_euler_enu_flu(roll, pitch, yaw)
-    assert np.array_equal(np.array(e_ned), F.rotation_to_euler_zyx(r_ned))
-    assert np.array_equal(np.array(q_ned), F.rotation_to_quat(r_ned))
+    assert np.array_equal(np.array(e_ned), rot.rotation_to_euler_zyx(r_ned))
+    assert np.array_equal(np.array(q_ned), rot.rotation_to_quat(r_ned))
     np.testing.assert_array_equal(F.euler_enu_flu_to_ned_frd([roll, pitch, yaw]), e_ned)
     np.testing.assert_array_equal(F.quat_ned_frd_from_euler_enu_flu([roll, pitch, yaw]), q_ned)
-    np.testing.assert_allclose(F.quat_to_rotation(q_ned), r_ned, atol=1e-12)
+    np.testing.assert_allclose(rot.quat_to_rotation(q_ned), r_ned, atol=1e-12)
 
 
 @settings(max_examples=300, deadline=None)
@@ -129,4 +130,4 @@ def test_companion_float_paths_equal_the_array_forms(
                           F.quat_ned_frd_to_enu_flu(q))
     # and back: FLU->ENU -> FRD->NED -> FLU->ENU is the same rotation
     back = F.quat_enu_flu_to_ned_frd(F.quat_ned_frd_to_enu_flu_floats(*q))
-    np.testing.assert_allclose(F.quat_to_rotation(back), F.quat_to_rotation(q), atol=1e-12)
+    np.testing.assert_allclose(rot.quat_to_rotation(back), rot.quat_to_rotation(q), atol=1e-12)

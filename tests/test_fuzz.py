@@ -23,7 +23,7 @@ from tpf_offboard.companion.phases import Phase
 from tpf_offboard.companion.runner import Companion, CompanionOptions
 from tpf_offboard.companion.vehicle import VehicleLink
 from tpf_offboard.mavlink.transport import MavLink, mavlink2, parse_url
-from tpf_offboard.mission import load_mission
+from tpf_offboard.mission.schema import load_mission
 
 M = mavlink2
 N_FRAMES = 100_000

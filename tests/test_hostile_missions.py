@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.sitl_helpers import MISSIONS
-from tpf_offboard.mission import MissionError, parse_mission
+from tpf_offboard.mission.schema import MissionError, parse_mission
 
 SRC = "hostile.yaml"
 #: file:line: then a key (dotted, maybe with [i]) or "(top level)", then a message

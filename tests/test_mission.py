@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from tpf_offboard.controller import RefMode
-from tpf_offboard.mission import MissionError, load_mission, parse_mission
+from tpf_offboard.control.config import RefMode
+from tpf_offboard.mission.schema import MissionError, load_mission, parse_mission
 
 GOOD = """\
 name: t

@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from sim.physics import CablePlant
-from tpf_offboard import state as S
-from tpf_offboard.models import (
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VehicleParams, default_vehicle
+from tpf_offboard.dynamics.models import (
     build_model_functions,
     cable_projection,
     euler_rate_matrix,
@@ -17,7 +17,7 @@ from tpf_offboard.models import (
     project_on_cable,
     rotation_zyx,
 )
-from tpf_offboard.params import VehicleParams, default_vehicle
+from tpf_offboard.dynamics.plant import CablePlant
 
 ZERO3 = np.zeros(3)
 

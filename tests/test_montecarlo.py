@@ -8,14 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from tpf_offboard.cli import main
-from tpf_offboard.montecarlo import (
+from tpf_offboard.analysis.montecarlo import (
     MonteCarloOptions,
     RunOutcome,
     figure_stats,
     format_table,
     run_montecarlo,
 )
+from tpf_offboard.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SINE = (ROOT / "missions" / "sine.yaml").read_text()
@@ -57,7 +57,7 @@ def test_figure_stats() -> None:
 
 
 def test_a_crashing_run_is_a_failure_not_a_crash() -> None:
-    from tpf_offboard.montecarlo import run_one
+    from tpf_offboard.analysis.montecarlo import run_one
 
     out = run_one("not: a: mission", 3)
     assert out.failed and out.seed == 3 and out.reason is not None

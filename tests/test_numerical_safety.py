@@ -22,14 +22,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.sitl_helpers import MISSIONS
-from tpf_offboard import state as S
 from tpf_offboard.companion.phases import Phase
 from tpf_offboard.companion.runner import Companion, CompanionOptions
 from tpf_offboard.companion.vehicle import VehicleLink
-from tpf_offboard.controller import ControllerRefusal, Guards, TransverseController
-from tpf_offboard.estimator import StateEstimate
+from tpf_offboard.control.config import Guards
+from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
+from tpf_offboard.core import state as S
+from tpf_offboard.estimation.ekf import StateEstimate
 from tpf_offboard.mavlink.transport import MavLink, mavlink2, parse_url
-from tpf_offboard.mission import Mission, load_mission
+from tpf_offboard.mission.schema import Mission, load_mission
 
 MISSION: Mission = load_mission(MISSIONS / "circle.yaml")
 P = MISSION.vehicle
@@ -49,7 +50,7 @@ def _controller(guards: Guards, backend: str) -> TransverseController:
 CONTROLLERS = {
     (name, backend): _controller(g, backend)
     for name, g in (("mission", MISSION.guards), ("wide", WIDE))
-    for backend in ("auto", "numpy")
+    for backend in ("auto", "casadi")
 }
 
 near_90 = st.one_of(

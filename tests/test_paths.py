@@ -6,8 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tpf_offboard import paths as P
-from tpf_offboard.expr import ExpressionError, parse_expression
+from tpf_offboard.core.expr import ExpressionError, parse_expression
+from tpf_offboard.paths import geometry as P
 
 BUILTINS = [P.line(), P.sine(), P.circle(), P.ellipse(), P.helix(), P.figure_eight()]
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from tpf_offboard.flightlog import FlightLogWriter, read_log
-from tpf_offboard.plots import build_figures, path_error, plot_log
+from tpf_offboard.analysis.plots import build_figures, path_error, plot_log
 from tpf_offboard.telemetry import keys, synthetic
+from tpf_offboard.telemetry.flightlog import FlightLogWriter, read_log
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "out" / "test-artifacts" / "plots"
 

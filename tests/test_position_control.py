@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from tpf_offboard import state as S
-from tpf_offboard.params import default_vehicle
-from tpf_offboard.position_control import PositionController, PositionGains
+from tpf_offboard.control.position import PositionController, PositionGains
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import default_vehicle
 
 
 def _state(pos: tuple[float, float, float], euler: tuple[float, float, float] = (0, 0, 0),

@@ -7,14 +7,14 @@ import math
 
 import numpy as np
 import pytest
+from tpf_sim.px4 import FlightMode
+from tpf_sim.setpoints import Setpoint
+from tpf_sim.vehicle import SimVehicle, VehicleConfig
 
-from sim.disturbance import Push, WindConfig
-from sim.px4 import FlightMode
-from sim.setpoints import Setpoint
-from sim.vehicle import SimVehicle, VehicleConfig
-from tpf_offboard.compiled import find_compiler
-from tpf_offboard.models import hover_state
-from tpf_offboard.params import default_vehicle
+from tpf_offboard.core.compiled import find_compiler
+from tpf_offboard.core.params import default_vehicle
+from tpf_offboard.dynamics.disturbance import Push, WindConfig
+from tpf_offboard.dynamics.models import hover_state
 
 P = default_vehicle()
 

@@ -19,10 +19,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from tpf_sim.cli import main as sim_main
 
-from sim.cli import main as sim_main
+from tpf_offboard.core.params import default_vehicle
 from tpf_offboard.mavlink.transport import MavLink, mavlink2, open_link
-from tpf_offboard.params import default_vehicle
 
 M = mavlink2
 HOST = "127.0.0.1"
@@ -126,7 +126,7 @@ async def plant(*args: str) -> AsyncIterator[Plant]:
     """``tpf-sim --mavlink udpout:`` to a listening link of the test (GCS ids 255/190)."""
     async with open_link(f"udpin:{HOST}:0", source_system=255, source_component=190) as link:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "sim.cli", "--mavlink", f"udpout:{HOST}:{link.local_port}",
+            sys.executable, "-m", "tpf_sim.cli", "--mavlink", f"udpout:{HOST}:{link.local_port}",
             *args, stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
         p = Plant(link, proc)
         try:
@@ -241,7 +241,7 @@ async def test_udpin_replies_to_the_peer_it_heard() -> None:
         s.bind((HOST, 0))
         port = s.getsockname()[1]
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "sim.cli", "--mavlink", f"udpin:{HOST}:{port}", "--quiet",
+        sys.executable, "-m", "tpf_sim.cli", "--mavlink", f"udpin:{HOST}:{port}", "--quiet",
         stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
     try:
         async with open_link(f"udpout:{HOST}:{port}") as link:

@@ -8,13 +8,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from tpf_sim.rate_control import RateGains, RatePid
 
-from sim.disturbance import Disturbances, Push, WindConfig
-from sim.physics import CablePlant, ground_state
-from sim.rate_control import RateGains, RatePid
-from tpf_offboard import state as S
-from tpf_offboard.models import hover_state
-from tpf_offboard.params import VehicleParams, default_vehicle
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VehicleParams, default_vehicle
+from tpf_offboard.dynamics.disturbance import Disturbances, Push, WindConfig
+from tpf_offboard.dynamics.models import hover_state
+from tpf_offboard.dynamics.plant import CablePlant, ground_state
 
 P = default_vehicle()
 
@@ -210,8 +210,8 @@ def test_disturbance_forces() -> None:
 def test_taut_step_is_rk4_then_projection() -> None:
     # the compiled taut step folds the cable projection in: the same state as the bare RK4
     # step followed by the numeric projection, and the tension at the step's start
-    from sim.physics import _plant_functions, _rk4
-    from tpf_offboard.models import project_on_cable
+    from tpf_offboard.dynamics.models import project_on_cable
+    from tpf_offboard.dynamics.plant import _plant_functions, _rk4
 
     rng = np.random.default_rng(4)
     plant = CablePlant(P, model="rigid", state=hover_state(P, (0.0, 0.0, 5.0)))
@@ -292,7 +292,7 @@ def test_drag_is_the_vector_form() -> None:
 
 def _paper_constant_step(p: VehicleParams, dt: float) -> Any:
     """The paper RK4 step of numeric parameters (the model's constants folded in)."""
-    from sim.physics import _plant_functions, _rk4
+    from tpf_offboard.dynamics.plant import _plant_functions, _rk4
 
     return _rk4(_plant_functions(p)["paper"], "rk4_paper", dt, 2)
 
@@ -302,8 +302,8 @@ def test_paper_step_of_run_time_parameters_is_the_constant_one(compiled: bool) -
     """The paper step takes the parameters as an input (one compiled library for every
     perturbation): the same results, to the last bit, as the step built with them as
     constants."""
-    from sim.physics import paper_parameters, paper_step_function
-    from tpf_offboard.compiled import fast_call, find_compiler
+    from tpf_offboard.core.compiled import fast_call, find_compiler
+    from tpf_offboard.dynamics.plant import paper_parameters, paper_step_function
 
     if compiled and find_compiler() is None:
         pytest.skip("no C compiler")

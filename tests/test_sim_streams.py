@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-
-from sim.streams import StreamScheduler
+from tpf_sim.streams import StreamScheduler
 
 
 def _reference_due(streams: dict[int, list[int]], now_us: int) -> list[int]:

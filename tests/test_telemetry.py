@@ -290,7 +290,7 @@ def test_plant_attached_as_client_reaches_viewer_through_hub(endpoint: str) -> N
 def test_tpf_echo_prints_samples(endpoint: str,
                                  publisher: tuple[mp.process.BaseProcess, MpEvent]) -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "tpf_offboard.telemetry.echo", "tpf/t1/telemetry/status",
+        [sys.executable, "-m", "tpf_offboard.tools.echo", "tpf/t1/telemetry/status",
          "--connect", endpoint, "--count", "3", "--latest"],
         capture_output=True, text=True, timeout=60, check=True,
     )

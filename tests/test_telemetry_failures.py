@@ -86,7 +86,7 @@ def test_subscribers_stall_and_vanish(tmp_path: Path) -> None:
             f.start()
             assert f.companion is not None
             f.companion.wait_for(r"-> lift", timeout=60)
-            echo = [sys.executable, "-m", "tpf_offboard.telemetry.echo", "tpf/**", "--connect",
+            echo = [sys.executable, "-m", "tpf_offboard.tools.echo", "tpf/**", "--connect",
                     endpoint]
             stalled = subprocess.Popen(echo, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
             killed = subprocess.Popen(echo, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

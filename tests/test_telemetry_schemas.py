@@ -10,7 +10,7 @@ import numpy as np
 import orjson
 import pytest
 
-from tpf_offboard import state as S
+from tpf_offboard.core import state as S
 from tpf_offboard.telemetry import keys, synthetic
 from tpf_offboard.telemetry.schemas import (
     MESSAGE_TYPES,

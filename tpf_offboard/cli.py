@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.mission import Mission, MissionError, load_mission
+from tpf_offboard.core import state as S
+from tpf_offboard.mission.schema import Mission, MissionError, load_mission
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # ran, but the result is a failure (did not converge, refused)
@@ -133,7 +133,7 @@ def _write_json(path: str, data: dict[str, Any]) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from tpf_offboard.simulate import SimOptions, simulate
+    from tpf_offboard.analysis.simulate import SimOptions, simulate
 
     mission = _load(args.mission)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
@@ -177,7 +177,7 @@ def _print_summary(s: dict[str, Any]) -> None:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from tpf_offboard.controller import TransverseController
+    from tpf_offboard.control.transverse import TransverseController
 
     mission = _load(args.mission)
     try:
@@ -215,7 +215,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from tpf_offboard.plots import plot_log
+    from tpf_offboard.analysis.plots import plot_log
 
     log = FsPath(args.log)
     if not log.is_file():
@@ -231,7 +231,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
-    from tpf_offboard.montecarlo import MonteCarloOptions, format_table, run_montecarlo
+    from tpf_offboard.analysis.montecarlo import MonteCarloOptions, format_table, run_montecarlo
 
     _load(args.mission)
     if args.n < 1:

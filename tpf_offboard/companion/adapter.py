@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from tpf_offboard.estimator import (
+from tpf_offboard.estimation.ekf import (
     AttitudeSample,
     GyroSample,
     Measurement,

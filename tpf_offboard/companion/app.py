@@ -17,7 +17,6 @@ from tpf_offboard.companion.outputs import FlightOutputs, Sink, mission_message
 from tpf_offboard.companion.phases import EXIT_LINK, EXIT_USAGE
 from tpf_offboard.companion.runner import Companion, CompanionOptions
 from tpf_offboard.companion.vehicle import COMPANION_COMPONENT, VehicleLink
-from tpf_offboard.flightlog import FlightLogWriter
 from tpf_offboard.mavlink.transport import (
     LinkError,
     SigningKeyError,
@@ -25,8 +24,9 @@ from tpf_offboard.mavlink.transport import (
     open_link,
     parse_url,
 )
-from tpf_offboard.mission import MissionError, load_mission
+from tpf_offboard.mission.schema import MissionError, load_mission
 from tpf_offboard.telemetry import keys
+from tpf_offboard.telemetry.flightlog import FlightLogWriter
 from tpf_offboard.telemetry.schemas import TruthMsg
 from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, TelemetrySubscriber, ZenohConfig
 

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, TypeAlias
 
 import numpy as np
 
-from tpf_offboard import state as S
+from tpf_offboard.core import state as S
 from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.schemas import (
     EventMsg,
@@ -27,7 +27,7 @@ from tpf_offboard.telemetry.schemas import (
 
 if TYPE_CHECKING:
     from tpf_offboard.companion.runner import Companion, Event
-    from tpf_offboard.mission import Mission
+    from tpf_offboard.mission.schema import Mission
 
 #: status messages per second
 STATUS_RATE_HZ = 4.0

@@ -29,7 +29,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from tpf_offboard import state as S
 from tpf_offboard.companion.adapter import TelemetryAdapter
 from tpf_offboard.companion.phases import (
     EXIT_FAILSAFE,
@@ -38,11 +37,14 @@ from tpf_offboard.companion.phases import (
     EXIT_OK,
     Phase,
 )
-from tpf_offboard.companion.rates import TorqueToRate
 from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
-from tpf_offboard.compiled import fast_call
-from tpf_offboard.controller import ControllerRefusal, TransverseController
-from tpf_offboard.estimator import (
+from tpf_offboard.control.metrics import FlightMetrics
+from tpf_offboard.control.position import PositionController
+from tpf_offboard.control.rates import TorqueToRate
+from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
+from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import fast_call
+from tpf_offboard.estimation.ekf import (
     EstimatorConfig,
     InputSample,
     Measurement,
@@ -50,9 +52,7 @@ from tpf_offboard.estimator import (
     StateEstimate,
 )
 from tpf_offboard.mavlink.px4 import FlightMode
-from tpf_offboard.metrics import FlightMetrics
-from tpf_offboard.mission import Mission
-from tpf_offboard.position_control import PositionController
+from tpf_offboard.mission.schema import Mission
 
 SetpointMode = Literal["rates", "torque"]
 #: the estimate's position std must exceed flight.max_position_std_m this long [s] to count as a

@@ -1,5 +1,5 @@
 """Frame conversions between MAVLink/PX4 (world NED, body FRD) and the internal frames (world
-ENU z-up, body FLU z-up) of :mod:`tpf_offboard.state`. This module is the only place they live.
+ENU z-up, body FLU z-up) of :mod:`tpf_offboard.core.state`. This module is the only place they live.
 
 * world vectors (positions [m], velocities [m/s], forces [N]): NED (n, e, d) <-> ENU (e, n, -d);
 * body vectors (rates [rad/s], torques [N m], specific force [m/s^2]): FRD (x, y, z) <-> FLU
@@ -22,6 +22,21 @@ from typing import Final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from tpf_offboard.core.rotations import (
+    Mat3,
+    Quat,
+    euler_of_rows,
+    quat_multiply,
+    quat_normalize,
+    quat_normalized,
+    quat_of_rows,
+    quat_product,
+    quat_to_rotation,
+    rotation_to_euler_zyx,
+    rotation_zyx_rows,
+    wrap_pi,
+)
 
 Vec = NDArray[np.float64]
 
@@ -87,12 +102,6 @@ def flu_to_frd(v_flu: ArrayLike) -> Vec:
 # --- yaw ----------------------------------------------------------------------------------
 
 
-def wrap_pi(a_rad: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    w = math.remainder(a_rad, 2.0 * math.pi)
-    return math.pi if w == -math.pi else w
-
-
 def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
     """Heading from north, clockwise (NED) -> from east, counter-clockwise (ENU) [rad]."""
     return wrap_pi(math.pi / 2.0 - yaw_ned_rad)
@@ -103,131 +112,11 @@ def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
     return wrap_pi(math.pi / 2.0 - yaw_enu_rad)
 
 
-# --- rotations, Euler angles and quaternions (frame-free helpers) --------------------------
-#
-# The plant builds attitude telemetry at 250 Hz and its position loop needs R at 250 Hz, so the
-# scalar cores below work on python floats and tuples (several times cheaper than numpy for 3x3s,
-# and far cheaper than evaluating a casadi Function); the array functions wrap them. The
-# operations are those of the matrix forms in the same order, so the results are the same.
-
-#: a 3x3 matrix as rows of python floats
-Mat3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-Quat = tuple[float, float, float, float]
-
-
-def rotation_zyx_rows(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) (body -> world) as rows of floats: the same products as
-    :func:`tpf_offboard.models.rotation_zyx`."""
-    cf, sf = math.cos(roll_rad), math.sin(roll_rad)
-    ct, st = math.cos(pitch_rad), math.sin(pitch_rad)
-    cp, sp = math.cos(yaw_rad), math.sin(yaw_rad)
-    return (
-        (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
-        (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
-        (-st, ct * sf, ct * cf),
-    )
-
-
-def euler_zyx_to_rotation(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Vec:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) (body -> world), 3x3: the model's own
-    :func:`tpf_offboard.models.rotation_zyx`, evaluated numerically."""
-    return np.array(rotation_zyx_rows(float(roll_rad), float(pitch_rad), float(yaw_rad)))
-
-
 def _ned_frd_rows(r: Mat3) -> Mat3:
     """``R_ENU_NED @ r @ R_FLU_FRD`` for a body->world rotation FLU->ENU (or FRD->NED: the map
     is its own inverse): rows 0 and 1 swapped, row 2 negated, columns 1 and 2 negated."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
     return ((r10, -r11, -r12), (r00, -r01, -r02), (-r20, r21, r22))
-
-
-def _euler_of_rows(m: Mat3) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) [rad] of rows of R = Rz Ry Rx; pitch in [-pi/2, pi/2]."""
-    pitch = -math.asin(max(-1.0, min(1.0, m[2][0])))
-    roll = math.atan2(m[2][1], m[2][2])
-    yaw = math.atan2(m[1][0], m[0][0])
-    return (roll, pitch, yaw)
-
-
-def _quat_normalized(w: float, x: float, y: float, z: float) -> Quat:
-    """Unit quaternion with w >= 0 (the same rotation)."""
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not math.isfinite(n) or n < 1e-12:
-        raise ValueError(f"quaternion {[w, x, y, z]} has no direction")
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
-
-
-def _quat_of_rows(m: Mat3) -> Quat:
-    """w-first unit quaternion (w >= 0) of rows of a rotation matrix (Shepperd's method)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
-    tr = m00 + m11 + m22
-    if tr > 0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        return _quat_normalized(0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    if m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        return _quat_normalized((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    if m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        return _quat_normalized((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-    return _quat_normalized((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-
-
-def _rows(r: ArrayLike) -> Mat3:
-    m = np.asarray(r, dtype=float)
-    if m.shape != (3, 3):
-        raise ValueError(f"expected a 3x3 matrix, got shape {m.shape}")
-    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
-    return ((a, b, c), (d, e, f), (g, h, i))
-
-
-def rotation_to_euler_zyx(r: ArrayLike) -> Vec:
-    """(roll, pitch, yaw) [rad] of R = Rz Ry Rx; pitch in [-pi/2, pi/2]."""
-    return np.array(_euler_of_rows(_rows(r)))
-
-
-def _quat_product(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
-def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
-    """Hamilton product a * b of w-first quaternions."""
-    aw, ax, ay, az = np.asarray(a, dtype=float).tolist()
-    bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
-    return np.array(_quat_product((aw, ax, ay, az), (bw, bx, by, bz)))
-
-
-def quat_normalize(q: ArrayLike) -> Vec:
-    """Unit quaternion with w >= 0 (the same rotation)."""
-    a = np.asarray(q, dtype=float)
-    if a.shape != (4,):
-        raise ValueError(f"expected a quaternion (4,), got shape {a.shape}")
-    w, x, y, z = a.tolist()
-    return np.array(_quat_normalized(w, x, y, z))
-
-
-def quat_to_rotation(q: ArrayLike) -> Vec:
-    """Rotation matrix (3x3) of a w-first quaternion (normalized first)."""
-    w, x, y, z = quat_normalize(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def rotation_to_quat(r: ArrayLike) -> Vec:
-    """w-first unit quaternion (w >= 0) of a rotation matrix (Shepperd's method)."""
-    return np.array(_quat_of_rows(_rows(r)))
 
 
 # --- attitude between the frame conventions ------------------------------------------------
@@ -251,7 +140,7 @@ def quat_ned_frd_to_enu_flu(q_ned_frd: ArrayLike) -> Vec:
 def quat_ned_frd_to_enu_flu_floats(w: float, x: float, y: float, z: float) -> Quat:
     """:func:`quat_ned_frd_to_enu_flu` on floats (the companion's telemetry path): the same
     operations, the same results."""
-    return _quat_normalized(*_quat_product(_quat_product(_Q_ENU_NED, (w, x, y, z)), _Q_FLU_FRD))
+    return quat_normalized(*quat_product(quat_product(_Q_ENU_NED, (w, x, y, z)), _Q_FLU_FRD))
 
 
 def quat_enu_flu_to_ned_frd(q_enu_flu: ArrayLike) -> Vec:
@@ -263,13 +152,13 @@ def euler_ned_frd_of_enu_flu(roll_rad: float, pitch_rad: float,
                              yaw_rad: float) -> tuple[float, float, float]:
     """ZYX Euler (roll, pitch, yaw) of FLU->ENU -> of FRD->NED [rad], as floats (the plant's
     ATTITUDE)."""
-    return _euler_of_rows(_ned_frd_rows(rotation_zyx_rows(roll_rad, pitch_rad, yaw_rad)))
+    return euler_of_rows(_ned_frd_rows(rotation_zyx_rows(roll_rad, pitch_rad, yaw_rad)))
 
 
 def quat_ned_frd_of_euler_enu_flu(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
     """MAVLink w-first quaternion (FRD->NED) of the internal ZYX Euler angles (FLU->ENU) [rad],
     as floats (the plant's ATTITUDE_QUATERNION and mocap ODOMETRY)."""
-    return _quat_of_rows(_ned_frd_rows(rotation_zyx_rows(roll_rad, pitch_rad, yaw_rad)))
+    return quat_of_rows(_ned_frd_rows(rotation_zyx_rows(roll_rad, pitch_rad, yaw_rad)))
 
 
 def euler_enu_flu_to_ned_frd(euler_enu_flu_rad: ArrayLike) -> Vec:
@@ -283,13 +172,13 @@ def euler_enu_flu_to_ned_frd(euler_enu_flu_rad: ArrayLike) -> Vec:
 def euler_ned_frd_to_enu_flu(euler_ned_frd_rad: ArrayLike) -> Vec:
     """ZYX Euler of FRD->NED (MAVLink) -> of FLU->ENU (internal state x13..x15) [rad]."""
     e = _vec3(euler_ned_frd_rad).tolist()
-    return np.array(_euler_of_rows(_ned_frd_rows(rotation_zyx_rows(e[0], e[1], e[2]))))
+    return np.array(euler_of_rows(_ned_frd_rows(rotation_zyx_rows(e[0], e[1], e[2]))))
 
 
 def quat_enu_flu_from_euler(euler_enu_flu_rad: ArrayLike) -> Vec:
     """w-first quaternion of the internal ZYX Euler angles (FLU->ENU)."""
     e = _vec3(euler_enu_flu_rad).tolist()
-    return np.array(_quat_of_rows(rotation_zyx_rows(e[0], e[1], e[2])))
+    return np.array(quat_of_rows(rotation_zyx_rows(e[0], e[1], e[2])))
 
 
 def euler_enu_flu_from_quat_ned_frd(q_ned_frd: ArrayLike) -> Vec:

@@ -30,7 +30,7 @@ from typing import (
 import numpy as np
 import orjson
 
-from tpf_offboard import state as S
+from tpf_offboard.core import state as S
 
 _ORJSON_OPTS: Final = orjson.OPT_SERIALIZE_NUMPY
 
@@ -166,7 +166,7 @@ class StateMsg(TelemetryMsg):
     def from_state_vector(
         cls, t_s: float, x: Sequence[float] | np.ndarray, tension_n: float, pos_std_m: float
     ) -> StateMsg:
-        """From the plant/controller state vector ``x`` (:mod:`tpf_offboard.state` layout,
+        """From the plant/controller state vector ``x`` (:mod:`tpf_offboard.core.state` layout,
         at least 18 entries, world ENU / body FLU)."""
         return cls(t_s, *_state_fields(x), float(tension_n), float(pos_std_m))
 
@@ -191,7 +191,7 @@ class TruthMsg(TelemetryMsg):
     def from_state_vector(
         cls, t_s: float, x: Sequence[float] | np.ndarray, tension_n: float, taut: bool
     ) -> TruthMsg:
-        """From the plant's true state vector ``x`` (:mod:`tpf_offboard.state` layout)."""
+        """From the plant's true state vector ``x`` (:mod:`tpf_offboard.core.state` layout)."""
         return cls(t_s, *_state_fields(x), float(tension_n), 0.0, bool(taut))
 
     t_s: Annotated[float, "time [s], plant clock"]

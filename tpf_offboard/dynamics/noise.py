@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tpf_offboard import state as S
+from tpf_offboard.core import state as S
 
 
 @dataclass(frozen=True)

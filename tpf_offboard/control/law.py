@@ -1,12 +1,13 @@
-"""The whole control step of :class:`~tpf_offboard.controller.TransverseController` as one casadi
-Function, for compiling to C (:mod:`tpf_offboard.compiled`).
+"""The whole control step of :class:`~tpf_offboard.control.transverse.TransverseController` as one
+casadi
+Function, for compiling to C (:mod:`tpf_offboard.core.compiled`).
 
 ``law(p[N_IN]) -> y[N_OUT]`` evaluates, for one configuration of the controller (path, design
 parameters, reference mode and heading, gains, limits, ``dt_s`` baked in as constants):
 
 * the transverse coordinates (17) and the terms of the feedback (18) (the same expressions as
-  :func:`~tpf_offboard.controller.build_transverse_function`);
-* the shaped references of the three :class:`~tpf_offboard.shaping.Transition` (their Horner
+  :func:`~tpf_offboard.control.transverse.build_transverse_function`);
+* the shaped references of the three :class:`~tpf_offboard.control.shaping.Transition` (their Horner
   polynomials and derivatives at the controller time);
 * the linear controllers (20)-(22) with the optional integral action;
 * ``u = D^-1 (v - L_f^r alpha)`` by casadi's ``solve``, and ``D^-1`` for a cheap bound of the
@@ -14,24 +15,24 @@ parameters, reference mode and heading, gains, limits, ``dt_s`` baked in as cons
 * the saturation and the dynamic extension's integration of :meth:`TransverseController._apply`.
 
 The layouts of ``p`` and ``y`` are the ``P_*`` and ``Y_*`` slices below. Everything stays
-numerically the same as the controller's numpy path to rounding (same operations, same order
-where it matters); ``tests/test_compiled.py`` checks both.
+evaluated either compiled to C or on casadi's virtual machine (the fallback where no compiler
+exists); ``tests/test_compiled.py`` checks that both agree.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, Final
+from typing import Any, Final
 
 import casadi as ca
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.shaping import ORDER, Transition
-
-if TYPE_CHECKING:
-    from tpf_offboard.controller import TransverseController
+from tpf_offboard.control.config import ETA_ORDER, Guards, LawGains, Reference, RefMode
+from tpf_offboard.control.shaping import ORDER, Transition
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.paths.geometry import Path
 
 N_COEFFS: Final = 2 * ORDER + 2  # degree-13 transition polynomials
 #: per transition: coefficients, t0 [s], duration [s], start, end, constant flag
@@ -90,7 +91,7 @@ def _transition_at(q: ca.SX, t: ca.SX) -> list[ca.SX]:
 def transition_params(tr: Transition) -> np.ndarray:
     """The ``N_TRANSITION`` parameters of ``tr`` for :func:`build_control_law`."""
     q = np.zeros(N_TRANSITION)
-    coeffs = getattr(tr, "_coeffs", None)
+    coeffs = tr.coeffs
     if coeffs is None:
         q[N_COEFFS:] = (0.0, 1.0, tr.start, tr.end, 1.0)
     else:
@@ -121,41 +122,65 @@ def _norm1(m: ca.SX) -> ca.SX:
     return out
 
 
-def build_control_law(ctrl: TransverseController) -> ca.Function:
-    """The casadi Function ``law(p) -> y`` of the controller's configuration (see module doc)."""
-    from tpf_offboard.controller import ETA_ORDER, RefMode
+def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams,
+                      reference: Reference, gains: LawGains, guards: Guards,
+                      dt_s: float) -> ca.Function:
+    """The casadi Function ``law(p) -> y`` of one controller configuration (see module doc).
 
+    Parameters
+    ----------
+    transverse : casadi.Function
+        ``x[20] -> (xi, zeta, eta, mu, lf_r, D)`` of
+        :func:`~tpf_offboard.control.transverse.build_transverse_function`.
+    path : Path
+        The path (its along period wraps the stop error).
+    params : VehicleParams
+        Design parameters: the torque [N m] and thrust [N] limits.
+    reference : Reference
+        Mode and heading [rad] (the targets along the path arrive as transitions in ``p``).
+    gains : LawGains
+        Feedback gains of the chains.
+    guards : Guards
+        The minimum thrust [N].
+    dt_s : float
+        Control period [s] of the dynamic extension's integration.
+
+    Returns
+    -------
+    casadi.Function
+        ``law(p[N_IN]) -> y[N_OUT]`` with the ``P_*`` / ``Y_*`` layouts of this module.
+    """
     p = ca.SX.sym("p", N_IN)
     x = p[P_X]
     t = p[P_T]
     integ = p[P_INTEGRATORS]
-    out = ctrl.transverse(x)
+    out = transverse(x)
     xi, zeta, eta, mu, lf_r, D = out
     trs = [p[P_TRANSITIONS.start + i * N_TRANSITION: P_TRANSITIONS.start + (i + 1) * N_TRANSITION]
            for i in range(3)]
     rx, rz, r = (_transition_at(q, t) for q in trs)
     e1 = ca.vertcat(xi[0] - rx[0], zeta[0] - rz[0])
-    ki = ctrl._ki
-    v0 = rx[6] - _dot(ctrl._k_xi, [xi[i] - rx[i] for i in range(6)]) - float(ki[0]) * integ[0]
-    v1 = rz[6] - _dot(ctrl._k_zeta, [zeta[i] - rz[i] for i in range(6)]) \
+    ki = gains.ki
+    v0 = rx[6] - _dot(gains.k_xi, [xi[i] - rx[i] for i in range(6)]) - float(ki[0]) * integ[0]
+    v1 = rz[6] - _dot(gains.k_zeta, [zeta[i] - rz[i] for i in range(6)]) \
         - float(ki[1]) * integ[1]
-    mode = ctrl.reference.mode
+    mode = reference.mode
     ref: list[Any] = [0.0] * 6
     n = ETA_ORDER[mode]  # the last n eta states track r, r', ...; r^(n) is the feedforward
     ref[6 - n:], ff = r[:n], r[n]
     e = [eta[i] - ref[i] for i in range(6)]
-    if mode is RefMode.STOP and ctrl.path.along_period is not None:
-        e[0] = _wrap(e[0], ctrl.path.along_period)
-    v2 = ff - _dot(ctrl._k_eta, e)
-    mu_err = [_wrap(mu[0] - ctrl.reference.heading_rad, 2 * math.pi), mu[1]]
-    v3 = -_dot(ctrl._k_mu, mu_err)
+    if mode is RefMode.STOP and path.along_period is not None:
+        e[0] = _wrap(e[0], path.along_period)
+    v2 = ff - _dot(gains.k_eta, e)
+    mu_err = [_wrap(mu[0] - reference.heading_rad, 2 * math.pi), mu[1]]
+    v3 = -_dot(gains.k_mu, mu_err)
     v = ca.vertcat(v0, v1, v2, v3)
     sol = ca.solve(D, ca.horzcat(v - lf_r, ca.SX.eye(4)))
     u = sol[:, 0]
     d_inv = sol[:, 1:]
     cond_bound = 4.0 * _norm1(D) * _norm1(d_inv)
-    # _apply
-    par, dt = ctrl.params, ctrl.dt_s
+    # saturation and the dynamic extension over the period
+    par, dt = params, dt_s
     tmax = par.max_torque_nm
     torque = ca.fmin(ca.fmax(u[:3], -tmax), tmax)
     sat_torque = ca.logic_or(ca.logic_or(torque[0] != u[0], torque[1] != u[1]),
@@ -165,7 +190,7 @@ def build_control_law(ctrl: TransverseController) -> ca.Function:
     thrust = z1 + z2 * dt / 2 + ud * dt * dt / 6
     z1n = z1 + z2 * dt + ud * dt * dt / 2
     z2n = z2 + ud * dt
-    lo, hi = ctrl.guards.min_thrust_n, par.max_thrust_n
+    lo, hi = guards.min_thrust_n, par.max_thrust_n
     sat_thrust = ca.logic_not(ca.logic_and(lo <= z1n, z1n <= hi))
     z1n = ca.if_else(sat_thrust, ca.fmin(ca.fmax(z1n, lo), hi), z1n)
     z2n = ca.if_else(sat_thrust, 0.0, z2n)
@@ -177,7 +202,7 @@ def build_control_law(ctrl: TransverseController) -> ca.Function:
 
 
 class VMFunction:
-    """The interface of :class:`~tpf_offboard.compiled.CompiledFunction` (``inputs``,
+    """The interface of :class:`~tpf_offboard.core.compiled.CompiledFunction` (``inputs``,
     ``outputs``, ``call()``) on casadi's virtual machine: the fallback and the benchmark's
     reference."""
 

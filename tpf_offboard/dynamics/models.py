@@ -3,7 +3,7 @@
 Frames: world z-up (gravity is ``-g e3``), body z-up with thrust along ``+b3``; attitude as ZYX
 roll-pitch-yaw Euler angles, ``R = Rz(psi) Ry(theta) Rx(phi)`` maps body to world.
 
-Two models share the state layout of :mod:`tpf_offboard.state` (x1..x18):
+Two models share the state layout of :mod:`tpf_offboard.core.state` (x1..x18):
 
 * ``paper``: eq. (2) with the tension ``T`` a constant parameter (default ``m_l g``), i.e. the
   cable force ``(T/L)(x_l - x_q)`` of a zero-rest-length spring. It is the controller's design
@@ -22,8 +22,8 @@ from typing import Any, TypeAlias
 import casadi as ca
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.params import VehicleParams
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VehicleParams
 
 Sym: TypeAlias = ca.SX
 

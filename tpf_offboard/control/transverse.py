@@ -11,75 +11,26 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import StrEnum
-from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.gains import chain_gains
-from tpf_offboard.models import paper_extended_rhs
-from tpf_offboard.params import VehicleParams
-from tpf_offboard.paths import Path
-from tpf_offboard.shaping import Transition, duration_for, ramp_duration_for
-
-
-class RefMode(StrEnum):
-    """Which eta reference of G3 is enforced (eq. 21)."""
-
-    SPEED = "speed"  # eta2 -> speed, k1 = 0
-    STOP = "stop"  # eta1 -> a point on the path
-    ACCELERATION = "acceleration"  # eta3 -> acceleration, k1 = k2 = 0
-
-
-#: the shaped references start from the chain's value and its first JET - 1 derivatives (rate
-#: and acceleration); the higher ones are mostly sensor noise, which the reference must not copy
-JET = 3
-
-#: number of eta states under feedback for each mode (the rest have zero gain)
-ETA_ORDER = {RefMode.STOP: 6, RefMode.SPEED: 5, RefMode.ACCELERATION: 4}
-
-
-@dataclass(frozen=True)
-class Reference:
-    """Targets along the path (units of the path's along coordinate) and for the heading."""
-
-    mode: RefMode = RefMode.SPEED
-    speed: float = 1.0  # along-units/s (m/s for arc-length paths)
-    stop_at: float = 0.0  # along-units
-    acceleration: float = 0.0  # along-units/s^2
-    heading_rad: float = 0.0
-
-
-@dataclass(frozen=True)
-class Poles:
-    """Closed-loop poles of each chain [1/s]; eta has as many poles as its mode's order."""
-
-    xi: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
-    zeta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
-    eta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0)
-    mu: tuple[float, ...] = (-3.0, -4.0)
-
-
-@dataclass(frozen=True)
-class Shaping:
-    """Smooth transitions of the chain references (see :mod:`tpf_offboard.shaping`): the approach
-    to the path (xi, zeta from their initial values to 0), the speed ramp and the move to a stop
-    point, each as fast as ``max_accel_mps2`` allows but no faster than ``min_duration_s``."""
-
-    enabled: bool = True
-    max_accel_mps2: float = 1.0
-    min_duration_s: float = 2.0
-
-
-@dataclass(frozen=True)
-class Guards:
-    """Where the controller refuses to act (and why)."""
-
-    max_condition: float = 1e8  # of the decoupling matrix D
-    max_tilt_rad: float = math.radians(80.0)  # |roll|, |pitch|
-    min_thrust_n: float = 0.1
+from tpf_offboard.control import law as L
+from tpf_offboard.control.config import (
+    JET,
+    Guards,
+    Poles,
+    Reference,
+    RefMode,
+    Shaping,
+    law_gains,
+)
+from tpf_offboard.control.shaping import Transition, duration_for, ramp_duration_for
+from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import CompiledFunction, try_compile
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.models import paper_extended_rhs
+from tpf_offboard.paths.geometry import Path
 
 
 @dataclass(frozen=True)
@@ -194,31 +145,15 @@ class TransverseController:
     integral: bool = False
     integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
     dt_s: float = 0.005
-    #: how :meth:`step` evaluates the law: "compiled" (the whole law as C, see
-    #: :mod:`tpf_offboard.control_law`), "casadi" (the same Function on casadi's virtual
-    #: machine), "numpy" (coordinates from casadi, the rest in numpy), or "auto" (compiled where
-    #: a C compiler is available, else numpy with a logged warning)
+    #: how :meth:`step` evaluates the law (one casadi Function, :mod:`tpf_offboard.control.law`):
+    #: "compiled" (as C), "casadi" (on casadi's virtual machine), or "auto" (compiled where a C
+    #: compiler is available, else the virtual machine with a logged warning)
     backend: str = "auto"
 
     def __post_init__(self) -> None:
         self.transverse = build_transverse_function(self.path, self.params)
-        order = ETA_ORDER[self.reference.mode]
-        if len(self.poles.eta) != order:
-            raise ValueError(
-                f"eta needs {order} poles in mode {self.reference.mode.value}, "
-                f"got {len(self.poles.eta)}"
-            )
-        self._k_eta = np.zeros(6)
-        self._k_eta[6 - order :] = chain_gains(self.poles.eta)
-        self._k_mu = chain_gains(self.poles.mu)
-        if self.integral:
-            kx = chain_gains((*self.poles.xi, self.integral_poles[0]))
-            kz = chain_gains((*self.poles.zeta, self.integral_poles[1]))
-            self._ki = np.array([kx[0], kz[0]])
-            self._k_xi, self._k_zeta = kx[1:], kz[1:]
-        else:
-            self._ki = np.zeros(2)
-            self._k_xi, self._k_zeta = chain_gains(self.poles.xi), chain_gains(self.poles.zeta)
+        self.gains = law_gains(self.reference.mode, self.poles, self.integral,
+                               self.integral_poles)
         self.counters = SaturationCounters()
         self._law = _make_law(self)
         self.reset()
@@ -263,18 +198,9 @@ class TransverseController:
         tx, tz, _ = self._transitions
         return math.hypot(float(tx.at(self.t_s)[0]), float(tz.at(self.t_s)[0]))
 
-    def _eta_feedback(self, eta: np.ndarray, r: np.ndarray) -> float:
-        """v_eta of eq. (21) with the reference r = (r, r', ..., r^(6)) of the shaped target."""
-        mode = self.reference.mode
-        ref = np.zeros(6)
-        n = ETA_ORDER[mode]  # the last n eta states track r, r', ...; r^(n) is the feedforward
-        ref[6 - n:], ff = r[:n], r[n]
-        e = eta - ref
-        if mode is RefMode.STOP and self.path.along_period is not None:
-            e[0] = _wrap(float(e[0]), self.path.along_period)
-        return float(ff - self._k_eta @ e)
-
     def coordinates(self, x20: np.ndarray) -> Coordinates:
+        """Transverse coordinates (17) and the feedback terms at the extended state ``x20``
+        (world z-up, :mod:`tpf_offboard.core.state` layout plus z1 [N], z2 [N/s])."""
         out = self.transverse(x20)
         return Coordinates(
             xi=np.asarray(out[0]).ravel(),
@@ -286,6 +212,28 @@ class TransverseController:
         )
 
     def step(self, x18: np.ndarray) -> Command:
+        """One control period.
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The plant state (estimate) in the :mod:`tpf_offboard.core.state` layout: world
+            z-up positions [m] and velocities [m/s] of the load, ZYX Euler angles [rad] and
+            body FLU rates [rad/s] of the vehicle, cable direction and its rate.
+
+        Returns
+        -------
+        Command
+            Thrust [N] (mean over the coming ``dt_s``), body torques [N m], saturated to the
+            vehicle's limits, with the transverse coordinates of this state. The controller's
+            own states (z1, z2, the integrators, the time) advance by ``dt_s``.
+
+        Raises
+        ------
+        ControllerRefusal
+            Where the law cannot act: a non-finite state, a tilt beyond
+            ``guards.max_tilt_rad``, a near-singular decoupling matrix or a non-finite input.
+        """
         g = self.guards
         x = self._x20
         x[: S.N_PLANT] = x18
@@ -298,58 +246,27 @@ class TransverseController:
                 f"|roll| or |pitch| = {math.degrees(tilt):.1f} deg exceeds "
                 f"{math.degrees(g.max_tilt_rad):.1f} deg (Euler singularity at 90 deg)"
             )
-        if self._law is not None:
-            return self._step_law(x)
-        c = self.coordinates(x)
-        cond = c.condition
-        if not math.isfinite(cond) or cond > g.max_condition:
-            raise ControllerRefusal(
-                f"decoupling matrix D is near singular (condition number {cond:.3g} > "
-                f"{g.max_condition:.3g})"
-            )
-        if self._transitions is None:
-            self._transitions = self._plan(c)
-        tx, tz, te = self._transitions
-        rx, rz = tx.at(self.t_s), tz.at(self.t_s)
-        self._e1 = np.array([c.xi[0] - rx[0], c.zeta[0] - rz[0]])
-        v = np.empty(4)
-        v[0] = rx[6] - self._k_xi @ (c.xi - rx[:6]) - self._ki[0] * self.integrators[0]
-        v[1] = rz[6] - self._k_zeta @ (c.zeta - rz[:6]) - self._ki[1] * self.integrators[1]
-        v[2] = self._eta_feedback(c.eta, te.at(self.t_s))
-        mu_err = np.array([_wrap(c.mu[0] - self.reference.heading_rad, 2 * math.pi), c.mu[1]])
-        v[3] = -self._k_mu @ mu_err
-        u = np.linalg.solve(c.decoupling, v - c.lf_r)
-        if not np.all(np.isfinite(u)):
-            raise ControllerRefusal("feedback (18) produced a non-finite input")
-        return self._apply(u, c)
-
-    def _step_law(self, x: np.ndarray) -> Command:
-        """:meth:`step` after the state guards, through the one-Function law."""
-        from tpf_offboard import control_law as L
-
         law = self._law
-        assert law is not None
         buf = law.inputs[0]
         buf[L.P_X] = x
         buf[L.P_T] = self.t_s
         buf[L.P_INTEGRATORS] = self.integrators
         if self._transitions is None:
             law.call()
-            self._check_condition(law.outputs[0], L)
-            self._transitions = self._plan(_law_coordinates(law.outputs[0].copy(), L))
+            self._check_condition(law.outputs[0])
+            self._transitions = self._plan(_law_coordinates(law.outputs[0].copy()))
             buf[L.P_TRANSITIONS] = np.concatenate([L.transition_params(tr)
                                                    for tr in self._transitions])
         law.call()
         y = law.outputs[0].copy()
-        c = self._check_condition(y, L)
+        c = self._check_condition(y)
         if not np.all(np.isfinite(y[L.Y_U])):
             raise ControllerRefusal("feedback (18) produced a non-finite input")
         self.counters.steps += 1
         sat_torque, sat_thrust = bool(y[L.Y_SAT_TORQUE]), bool(y[L.Y_SAT_THRUST])
         z2 = float(self.z[1])
         self.z = y[L.Y_Z]
-        self._e1 = y[L.Y_E1]
-        self.integrators += self.dt_s * self._e1
+        self.integrators += self.dt_s * y[L.Y_E1]
         self.t_s += self.dt_s
         self.counters.torque += sat_torque
         self.counters.thrust += sat_thrust
@@ -357,8 +274,8 @@ class TransverseController:
                        thrust_rate_n_s=z2, u_d=float(y[L.Y_U][3]),
                        saturated=sat_torque or sat_thrust, coords=c)
 
-    def _check_condition(self, y: np.ndarray, L: Any) -> Coordinates:
-        c = _law_coordinates(y, L)
+    def _check_condition(self, y: np.ndarray) -> Coordinates:
+        c = _law_coordinates(y)
         if not float(y[L.Y_COND_BOUND]) <= self.guards.max_condition:
             cond = c.condition  # the bound is loose: the exact 2-norm condition number decides
             if not math.isfinite(cond) or cond > self.guards.max_condition:
@@ -368,53 +285,21 @@ class TransverseController:
                 )
         return c
 
-    def _apply(self, u: np.ndarray, c: Coordinates) -> Command:
-        p, dt = self.params, self.dt_s
-        self.counters.steps += 1
-        torque = np.clip(u[:3], -p.max_torque_nm, p.max_torque_nm)
-        sat_torque = bool(np.any(torque != u[:3]))
-        ud = float(u[3])
-        z1, z2 = self.z
-        thrust = z1 + z2 * dt / 2 + ud * dt * dt / 6  # mean thrust over the period
-        z1n = z1 + z2 * dt + ud * dt * dt / 2
-        z2n = z2 + ud * dt
-        lo, hi = self.guards.min_thrust_n, p.max_thrust_n
-        sat_thrust = not (lo <= z1n <= hi)
-        if sat_thrust:
-            z1n = min(max(z1n, lo), hi)
-            z2n = 0.0
-        thrust = min(max(thrust, lo), hi)
-        self.z = np.array([z1n, z2n])
-        self.integrators += dt * self._e1
-        self.t_s += dt
-        self.counters.torque += sat_torque
-        self.counters.thrust += sat_thrust
-        return Command(
-            thrust_n=thrust,
-            torque_nm=torque,
-            thrust_rate_n_s=z2,
-            u_d=ud,
-            saturated=sat_torque or sat_thrust,
-            coords=c,
-        )
 
-
-def _law_coordinates(y: np.ndarray, L: Any) -> Coordinates:
+def _law_coordinates(y: np.ndarray) -> Coordinates:
     return Coordinates(xi=y[L.Y_XI], zeta=y[L.Y_ZETA], eta=y[L.Y_ETA], mu=y[L.Y_MU],
                        lf_r=y[L.Y_LF_R], decoupling=y[L.Y_D].reshape(4, 4, order="F"))
 
 
-def _make_law(ctrl: TransverseController) -> Any:
-    """The law evaluator of ``ctrl.backend`` (None: the numpy path)."""
-    if ctrl.backend == "numpy":
-        return None
+def _make_law(ctrl: TransverseController) -> CompiledFunction | L.VMFunction:
+    """The law evaluator of ``ctrl.backend``: compiled C, or casadi's virtual machine (the
+    fallback of "auto" where no C compiler is available)."""
     if ctrl.backend not in ("auto", "compiled", "casadi"):
-        raise ValueError(f"backend {ctrl.backend!r}: expected auto, compiled, casadi or numpy")
-    from tpf_offboard import compiled, control_law
-
-    fn = control_law.build_control_law(ctrl)
+        raise ValueError(f"backend {ctrl.backend!r}: expected auto, compiled or casadi")
+    fn = L.build_control_law(ctrl.transverse, ctrl.path, ctrl.params, ctrl.reference,
+                             ctrl.gains, ctrl.guards, ctrl.dt_s)
     if ctrl.backend == "casadi":
-        return control_law.VMFunction(fn)
+        return L.VMFunction(fn)
     if ctrl.backend == "compiled":
-        return compiled.CompiledFunction(fn)
-    return compiled.try_compile(fn, "control law")
+        return CompiledFunction(fn)
+    return try_compile(fn, "control law") or L.VMFunction(fn)

@@ -6,7 +6,7 @@ duplication and blackouts, between a vehicle (or the SITL plant) and the compani
     vehicle --udpout--> [ --listen HOST:PORT  proxy  ephemeral port ] --> --forward HOST:PORT
                         (replies go back to the vehicle's address heard last)
 
-    python -m tpf_offboard.faultproxy --listen 127.0.0.1:14550 --forward 127.0.0.1:14540 \\
+    python -m tpf_offboard.tools.faultproxy --listen 127.0.0.1:14550 --forward 127.0.0.1:14540 \\
         --loss 0.2 --latency-ms 50 --jitter-ms 10 --blackout 20:3:up --stats-json stats.json
 
 Directions: ``up`` is vehicle -> companion (telemetry, lockstep markers, ACKs), ``down`` is

@@ -9,10 +9,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.compiled import CompiledFunction, try_compile
-from tpf_offboard.controller import Reference, RefMode
-from tpf_offboard.paths import Path, PathDistance
+from tpf_offboard.control.config import Reference, RefMode
+from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import CompiledFunction, try_compile
+from tpf_offboard.paths.geometry import Path, PathDistance
 
 CONVERGED_TOL_M = 0.02
 

@@ -16,8 +16,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tpf_offboard.compiled import fast_call
-from tpf_offboard.expr import ExpressionError, parse_expression
+from tpf_offboard.core.compiled import fast_call
+from tpf_offboard.core.expr import ExpressionError, parse_expression
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Monte Carlo of the offline closed loop: N runs of :func:`~tpf_offboard.simulate.simulate` with
+"""Monte Carlo of the offline closed loop: N runs of
+:func:`~tpf_offboard.analysis.simulate.simulate` with
 independent seeds (each seed draws its own parameter perturbation, at the paper's Sec. V levels,
 and its own sensor noise), on local worker processes (spawn) or on a Dask distributed cluster.
 
@@ -8,7 +9,7 @@ failed runs with their seeds, so that each can be re-run with
 
 The workers get the mission as YAML text (a cluster's workers need not share the file system) and
 parse it once per process. The compiled control law and plant libraries are cached on disk
-(:mod:`tpf_offboard.compiled`), so a worker compiles only what no other run compiled before.
+(:mod:`tpf_offboard.core.compiled`), so a worker compiles only what no other run compiled before.
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from sim.physics import PlantModel
-from tpf_offboard.mission import Mission, parse_mission
+from tpf_offboard.dynamics.plant import PlantModel
+from tpf_offboard.mission.schema import Mission, parse_mission
 
 #: summary figures whose distribution is reported (all: larger is worse)
 FIGURES: tuple[str, ...] = (
@@ -135,7 +136,7 @@ def run_one(mission_text: str, seed: int, plant: PlantModel = "paper",
             duration_s: float | None = None) -> RunOutcome:
     """One closed loop with ``seed`` (perturbation and noise); never raises: an exception in the
     run is a failed outcome whose reason names it."""
-    from tpf_offboard.simulate import SimOptions, simulate
+    from tpf_offboard.analysis.simulate import SimOptions, simulate
 
     t0 = time.perf_counter()
     try:

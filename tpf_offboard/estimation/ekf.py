@@ -2,12 +2,14 @@
 
 It fuses motion-capture positions of the vehicle and of the payload, the autopilot's attitude
 quaternion and the gyro, and predicts with the shared casadi dynamics of
-:mod:`tpf_offboard.models` driven by the commanded inputs. Everything arrives already in the
+:mod:`tpf_offboard.dynamics.models` driven by the commanded inputs. Everything arrives already in
+the
 internal frames (world z-up ENU-like, body FLU, w-first quaternions FLU -> world); the MAVLink
 adapter converts NED/FRD before calling :meth:`PayloadEKF.add`.
 
 Filter state (``n`` = 18, or 24 with the force bias): the plant state x1..x18 of
-:mod:`tpf_offboard.state`, then optionally a slowly varying external force on the payload and one
+:mod:`tpf_offboard.core.state`, then optionally a slowly varying external force on the payload and
+one
 on the vehicle (world frame [N], first-order Gauss-Markov). The force bias absorbs a wrong payload
 or vehicle mass, a thrust offset and steady wind, and enters the taut-cable tension consistently,
 so :attr:`StateEstimate.tension_n` follows the real tension.
@@ -36,15 +38,15 @@ from typing import Final, Literal, Protocol, TypeAlias
 import casadi as ca
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.compiled import FastCall, fast_call
-from tpf_offboard.models import (
+from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import FastCall, fast_call
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.models import (
     cable_projection,
     cable_rhs,
     paper_rhs,
     rigid_tension,
 )
-from tpf_offboard.params import VehicleParams
 
 Vec3: TypeAlias = tuple[float, float, float]
 Quat: TypeAlias = tuple[float, float, float, float]
@@ -195,7 +197,8 @@ class EstimatorCounters:
 class StateEstimate:
     """The estimate at ``t_s`` [s].
 
-    ``x`` (18) is the state of :mod:`tpf_offboard.state` (world z-up, ZYX Euler, body FLU rates),
+    ``x`` (18) is the state of :mod:`tpf_offboard.core.state` (world z-up, ZYX Euler, body FLU
+    rates),
     ``covariance`` (18x18) its covariance, ``force_bias_n`` (6) the estimated external forces on
     the payload then the vehicle (world [N], zeros without the bias states), ``tension_n`` the
     cable tension [N] (0 when slack), ``payload_age_s`` the age of the last fused payload fix [s].

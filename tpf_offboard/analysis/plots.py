@@ -20,8 +20,8 @@ from typing import Any, Final
 import numpy as np
 from matplotlib.figure import Figure
 
-from tpf_offboard.flightlog import read_log
 from tpf_offboard.telemetry import keys
+from tpf_offboard.telemetry.flightlog import read_log
 
 FIGURES: Final = ("path3d", "eta_mu", "path_error", "inputs")
 _DPI: Final = 120
@@ -181,7 +181,7 @@ def fig_inputs(log: Log) -> Figure:
 
 
 def build_figures(log: Log) -> dict[str, Figure]:
-    """The four figures of a log read with :func:`tpf_offboard.flightlog.read_log`."""
+    """The four figures of a log read with :func:`tpf_offboard.telemetry.flightlog.read_log`."""
     return {
         "path3d": fig_path3d(log),
         "eta_mu": fig_eta_mu(log),

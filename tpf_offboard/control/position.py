@@ -4,7 +4,7 @@ position -> acceleration -> tilt -> body-rate setpoint + thrust, feeding the rat
 
 It knows the total mass (it plays PX4's hover-thrust estimate) but nothing of the payload's
 swing: gains are soft so that the pendulum (sqrt(g/L)) is not excited. World frame ENU z-up,
-body FLU, as the state of :mod:`tpf_offboard.state`.
+body FLU, as the state of :mod:`tpf_offboard.core.state`.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.mavlink.frames import Mat3, rotation_zyx_rows
-from tpf_offboard.params import VehicleParams
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.core.rotations import Mat3, rotation_zyx_rows
 
 
 @dataclass(frozen=True)

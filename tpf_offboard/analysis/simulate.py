@@ -7,12 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.physics import CablePlant, PlantModel
-from tpf_offboard import state as S
-from tpf_offboard.controller import ControllerRefusal, TransverseController
-from tpf_offboard.metrics import FlightMetrics
-from tpf_offboard.mission import Mission
-from tpf_offboard.noise import NO_NOISE
+from tpf_offboard.control.metrics import FlightMetrics
+from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
+from tpf_offboard.core import state as S
+from tpf_offboard.dynamics.noise import NO_NOISE
+from tpf_offboard.dynamics.plant import CablePlant, PlantModel
+from tpf_offboard.mission.schema import Mission
 
 
 @dataclass(frozen=True)

@@ -18,12 +18,12 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from tpf_offboard import paths as P
-from tpf_offboard import state as S
-from tpf_offboard.controller import ETA_ORDER, Guards, Poles, Reference, RefMode, Shaping
-from tpf_offboard.expr import ExpressionError, parse_expression
-from tpf_offboard.noise import Noise
-from tpf_offboard.params import VEHICLE_FIELDS, VehicleParams, default_vehicle_dict
+from tpf_offboard.control.config import ETA_ORDER, Guards, Poles, Reference, RefMode, Shaping
+from tpf_offboard.core import state as S
+from tpf_offboard.core.expr import ExpressionError, parse_expression
+from tpf_offboard.core.params import VEHICLE_FIELDS, VehicleParams, default_vehicle_dict
+from tpf_offboard.dynamics.noise import Noise
+from tpf_offboard.paths import geometry as P
 
 
 class MissionError(ValueError):

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tpf_offboard.params import VehicleParams
+from tpf_offboard.core.params import VehicleParams
 
 
 def gyroscopic_torque_nm(rate_flu_rad_s: np.ndarray,

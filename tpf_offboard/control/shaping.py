@@ -103,6 +103,12 @@ class Transition:
             c = np.polynomial.polynomial.polyder(c)
         object.__setattr__(self, "_derivs", tuple(derivs))
 
+    @property
+    def coeffs(self) -> np.ndarray | None:
+        """Coefficients of r(tau) in tau = (t - t0)/T, lowest first (None: a constant)."""
+        c: np.ndarray | None = self._coeffs  # type: ignore[attr-defined]
+        return c
+
     def at(self, t_s: float) -> np.ndarray:
         """(r, r', ..., r^(6)), shape (7,)."""
         out = np.zeros(ORDER + 1)

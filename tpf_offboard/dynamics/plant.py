@@ -1,4 +1,4 @@
-"""Fixed-step RK4 integration of the models of :mod:`tpf_offboard.models`.
+"""Fixed-step RK4 integration of the models of :mod:`tpf_offboard.dynamics.models`.
 
 The rigid cable is hybrid: taut (constraint tension) while that tension is >= 0; slack (free
 flight of the payload) when it would go negative; re-taut with an inelastic jerk that removes the
@@ -28,9 +28,10 @@ from typing import Any, Literal, cast
 import casadi as ca
 import numpy as np
 
-from tpf_offboard import state as S
-from tpf_offboard.compiled import fast_call
-from tpf_offboard.models import (
+from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import fast_call
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.models import (
     cable_projection,
     cable_rhs,
     paper_rhs,
@@ -38,7 +39,6 @@ from tpf_offboard.models import (
     rigid_tension,
     rotation_zyx,
 )
-from tpf_offboard.params import VehicleParams
 
 PlantModel = Literal["paper", "rigid"]
 
@@ -175,7 +175,8 @@ class CounterSet:
 class CablePlant:
     """The true vehicle + payload, integrated with a fixed step ``dt_s``.
 
-    ``state`` is the 18-vector of :mod:`tpf_offboard.state` (world z-up). ``step(u)`` advances by
+    ``state`` is the 18-vector of :mod:`tpf_offboard.core.state` (world z-up). ``step(u)``
+    advances by
     one ``dt_s`` with input ``u = (tau1, tau2, tau3 [N m], u_t [N])`` held constant (after the
     optional saturation and motor lag; ``applied_input`` is what acted).
     """
@@ -191,7 +192,7 @@ class CablePlant:
     ground_z_m: float | None = None
     motor_time_constant_s: float = 0.0
     saturate: bool = False
-    #: integrate with the RK4 steps compiled to C (tpf_offboard.compiled) where a C compiler is
+    #: integrate with the RK4 steps compiled to C (tpf_offboard.core.compiled) where a C compiler is
     #: available (each step Function is compiled at its first use, cached by its source)
     compiled: bool = True
 

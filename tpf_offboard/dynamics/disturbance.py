@@ -2,7 +2,7 @@
 
 All vectors are in the world frame z-up (ENU); forces in N, velocities in m/s. The forces are
 evaluated at the start of a physics step and held over it (they enter the taut-cable tension
-through :class:`sim.physics.CablePlant.step`).
+through :class:`tpf_offboard.dynamics.plant.CablePlant.step`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from tpf_offboard import state as S
+from tpf_offboard.core import state as S
 
 Body = Literal["load", "quad"]
 Vec3 = tuple[float, float, float]

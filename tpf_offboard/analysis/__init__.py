@@ -1,0 +1,1 @@
+"""Layer 5: offline analysis: closed-loop simulation, Monte Carlo, figures."""

@@ -1,0 +1,130 @@
+"""Configuration of the transverse controller and its law: the reference along the path, the
+poles of each chain, the reference shaping, the guards, and the feedback gains derived from them.
+
+Kept apart from :mod:`tpf_offboard.control.transverse` (the controller) and
+:mod:`tpf_offboard.control.law` (the one casadi Function of the control step) so that both read
+the same frozen values and neither imports the other's internals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from tpf_offboard.control.gains import chain_gains
+
+
+class RefMode(StrEnum):
+    """Which eta reference of G3 is enforced (eq. 21)."""
+
+    SPEED = "speed"  # eta2 -> speed, k1 = 0
+    STOP = "stop"  # eta1 -> a point on the path
+    ACCELERATION = "acceleration"  # eta3 -> acceleration, k1 = k2 = 0
+
+
+#: the shaped references start from the chain's value and its first JET - 1 derivatives (rate
+#: and acceleration); the higher ones are mostly sensor noise, which the reference must not copy
+JET = 3
+
+#: number of eta states under feedback for each mode (the rest have zero gain)
+ETA_ORDER = {RefMode.STOP: 6, RefMode.SPEED: 5, RefMode.ACCELERATION: 4}
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Targets along the path (units of the path's along coordinate) and for the heading."""
+
+    mode: RefMode = RefMode.SPEED
+    speed: float = 1.0  # along-units/s (m/s for arc-length paths)
+    stop_at: float = 0.0  # along-units
+    acceleration: float = 0.0  # along-units/s^2
+    heading_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class Poles:
+    """Closed-loop poles of each chain [1/s]; eta has as many poles as its mode's order."""
+
+    xi: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
+    zeta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
+    eta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0)
+    mu: tuple[float, ...] = (-3.0, -4.0)
+
+
+@dataclass(frozen=True)
+class Shaping:
+    """Smooth transitions of the chain references (see :mod:`tpf_offboard.control.shaping`): the
+    approach
+    to the path (xi, zeta from their initial values to 0), the speed ramp and the move to a stop
+    point, each as fast as ``max_accel_mps2`` allows but no faster than ``min_duration_s``."""
+
+    enabled: bool = True
+    max_accel_mps2: float = 1.0
+    min_duration_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class Guards:
+    """Where the controller refuses to act (and why)."""
+
+    max_condition: float = 1e8  # of the decoupling matrix D
+    max_tilt_rad: float = math.radians(80.0)  # |roll|, |pitch|
+    min_thrust_n: float = 0.1
+
+
+@dataclass(frozen=True)
+class LawGains:
+    """Feedback gains of the linear controllers (20)-(22), lowest derivative first.
+
+    ``k_xi``/``k_zeta`` (6,) [s^-6 .. s^-1], ``k_eta`` (6,) (zero where the mode leaves a state
+    free), ``k_mu`` (2,), ``ki`` (2,) the integral gains of the xi and zeta chains [s^-7] (zero
+    without integral action).
+    """
+
+    k_xi: np.ndarray
+    k_zeta: np.ndarray
+    k_eta: np.ndarray
+    k_mu: np.ndarray
+    ki: np.ndarray
+
+
+def law_gains(mode: RefMode, poles: Poles, integral: bool,
+              integral_poles: tuple[float, float]) -> LawGains:
+    """Pole placement of every chain (:func:`~tpf_offboard.control.gains.chain_gains`).
+
+    Parameters
+    ----------
+    mode : RefMode
+        Which eta reference is enforced; it sets how many eta poles there are.
+    poles : Poles
+        Closed-loop poles [1/s] of each chain.
+    integral : bool
+        Integral action on the xi and zeta chains (one more pole each, ``integral_poles``).
+    integral_poles : tuple of float
+        The extra pole [1/s] of the xi and of the zeta chain.
+
+    Returns
+    -------
+    LawGains
+
+    Raises
+    ------
+    ValueError
+        When ``poles.eta`` does not have the mode's order (:data:`ETA_ORDER`).
+    """
+    order = ETA_ORDER[mode]
+    if len(poles.eta) != order:
+        raise ValueError(f"eta needs {order} poles in mode {mode.value}, got {len(poles.eta)}")
+    k_eta = np.zeros(6)
+    k_eta[6 - order:] = chain_gains(poles.eta)
+    k_mu = chain_gains(poles.mu)
+    if integral:
+        kx = chain_gains((*poles.xi, integral_poles[0]))
+        kz = chain_gains((*poles.zeta, integral_poles[1]))
+        return LawGains(k_xi=kx[1:], k_zeta=kz[1:], k_eta=k_eta, k_mu=k_mu,
+                        ki=np.array([kx[0], kz[0]]))
+    return LawGains(k_xi=chain_gains(poles.xi), k_zeta=chain_gains(poles.zeta), k_eta=k_eta,
+                    k_mu=k_mu, ki=np.zeros(2))

@@ -1,0 +1,1 @@
+"""Layer 3: the estimator of the vehicle and payload state."""

@@ -1,0 +1,1 @@
+"""Layer 5: tools around flights: the UDP fault proxy and ``tpf-echo``."""
