@@ -1,8 +1,18 @@
 #!/usr/bin/env bash
-# Runs the whole test suite: lint (ruff), types (mypy), then pytest. Sets itself up on first use:
-# a virtual environment in .venv, and Debian's chromium for the dashboard's browser test.
+# The README's test command: lint (ruff), types (mypy), layer contracts (import-linter), then
+# pytest. Sets itself up on first use: a virtual environment in .venv, and Debian's chromium for
+# the dashboard's browser tests.
+#
+#   scripts/test.sh            every tier (unit, sitl, realtime, bench)
+#   scripts/test.sh --fast     the unit tier only (in-process tests, no child processes)
+#   scripts/test.sh ARGS...    extra arguments go to pytest (e.g. -m sitl, -k circle)
 source "$(dirname "${BASH_SOURCE[0]}")/_env.sh"
-if ! command -v chromium >/dev/null; then
+args=()
+fast=0
+for a in "$@"; do
+    if [ "$a" = "--fast" ]; then fast=1; else args+=("$a"); fi
+done
+if [ "$fast" = 0 ] && ! command -v chromium >/dev/null; then
     echo "[setup] installing Debian's chromium for the dashboard test" >&2
     if [ "$(id -u)" = 0 ]; then
         apt-get update -qq >/dev/null && apt-get install -y -qq chromium >/dev/null
@@ -12,4 +22,9 @@ if ! command -v chromium >/dev/null; then
 fi
 echo "== ruff"; ruff check tpf_offboard sim tests scripts
 echo "== mypy"; mypy
-echo "== pytest"; python -m pytest -q "$@"
+echo "== import contracts"; lint-imports --no-cache | grep -E "KEPT|BROKEN|^Contracts|->"
+if [ "$fast" = 1 ]; then
+    echo "== pytest (unit tier)"; python -m pytest -q -m unit ${args[@]+"${args[@]}"}
+else
+    echo "== pytest"; python -m pytest -q ${args[@]+"${args[@]}"}
+fi

@@ -60,7 +60,7 @@ def test_lie_derivatives_of_the_inputs_vanish_below_the_relative_degree(path: P.
 
 def test_det_D_matches_eq_16_for_the_sine_outputs() -> None:
     """|det D| = T^3 z1^2 cos(phi) / (det J L^3 m_l^3 m_q^3 cos(theta)) * d_psi alpha4 *
-    |<d alpha1, d alpha2 x d alpha3>| (NOTES.md: the triple product of the gradients)."""
+    |<d alpha1, d alpha2 x d alpha3>| (docs/model.md: the triple product of the gradients)."""
     p = default_vehicle()
     path = P.sine()
     fn = build_transverse_function(path, p)

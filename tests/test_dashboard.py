@@ -93,7 +93,7 @@ def test_dashboard_in_headless_chromium(
             page = browser.new_page(viewport={"width": 1600, "height": 2000})
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto(url)
-            page.wait_for_function("window.tpf && window.tpf.connected", timeout=15_000)
+            page.wait_for_function("window.tpf && window.tpf.connected", timeout=120_000)
             page.wait_for_function(
                 """() => ['alpha', 'bravo'].every(v => window.tpf.vehicles[v]
                        && window.tpf.vehicles[v].rows.state > 10

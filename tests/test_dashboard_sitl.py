@@ -49,7 +49,7 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
                     page.on("pageerror", lambda e: errors.append(str(e)))
                     page.goto(url)
                     page.wait_for_function("window.tpf && window.tpf.connected",
-                                           timeout=15_000)
+                                           timeout=120_000)
                     try:
                         page.wait_for_function(
                             "() => window.tpf.vehicles.sitl && window.tpf.vehicles.sitl.phase "

@@ -54,7 +54,7 @@ def test_extended_model_hover_is_at_z1_equal_total_weight() -> None:
 
 
 def test_rigid_tension_reference_values() -> None:
-    # NOTES.md: m_q 1 kg, m_l 0.5 kg, thrust 19.6 N straight up, at rest: T = 6.533 N
+    # docs/model.md: m_q 1 kg, m_l 0.5 kg, thrust 19.6 N straight up, at rest: T = 6.533 N
     p = VehicleParams(quad_mass_kg=1.0, payload_mass_kg=0.5, cable_length_m=1.0)
     fns = build_model_functions(p)
     x = hover_state(p, (0, 0, 0))

@@ -19,6 +19,9 @@ from tpf_offboard.dynamics.plant import CablePlant, ground_state
 P = default_vehicle()
 
 
+EPS = float(np.finfo(float).eps)
+
+
 def hover_input(p: VehicleParams) -> np.ndarray:
     u = np.zeros(S.N_INPUT)
     u[S.U_THRUST] = p.hover_thrust_n
@@ -37,7 +40,7 @@ def test_hover_equilibrium(model: str) -> None:
 
 
 def test_tension_reference_values() -> None:
-    """NOTES.md: m_q 1 kg, m_l 0.5 kg, 19.6 N straight up, at rest: T = 6.533 N."""
+    """docs/model.md: m_q 1 kg, m_l 0.5 kg, 19.6 N straight up, at rest: T = 6.533 N."""
     p = P.replace(quad_mass_kg=1.0, payload_mass_kg=0.5, gravity_m_s2=9.8)
     plant = CablePlant(p, model="rigid", state=hover_state(p, (0.0, 0.0, 1.0)))
     u = np.zeros(S.N_INPUT)
@@ -248,13 +251,13 @@ def test_actuation_is_the_vector_form() -> None:
         sat[S.U_THRUST] = min(max(u[S.U_THRUST], 0.0), P.max_thrust_n)
         want = prev + alpha * (sat - prev)
         got = plant._actuate(u)
-        np.testing.assert_array_equal(got, want)
+        np.testing.assert_allclose(got, want, rtol=4 * EPS, atol=4 * EPS)
         assert plant.saturated == bool(np.any(sat != u))
         prev = got.copy()
 
 
 def test_rate_pid_is_the_vector_form() -> None:
-    # the float PID equals the numpy vector form (clip = min of max) to the last bit
+    # the float PID equals the numpy vector form (clip = min of max) to a few ulp
     g = RateGains(d=(0.005, 0.004, 0.001), ff=(0.1, 0.0, 0.2), int_limit=(0.02, 0.3, 0.01))
     pid = RatePid(g, P.max_torque_nm, 0.001)
     p, i, d, ff, lim = (np.asarray(v, dtype=float) for v in (g.p, g.i, g.d, g.ff, g.int_limit))
@@ -269,7 +272,8 @@ def test_rate_pid_is_the_vector_form() -> None:
         if not freeze:
             integral = np.clip(integral + i * e * 0.001, -lim, lim)
         want = np.clip(out, -1.0, 1.0) * P.max_torque_nm
-        np.testing.assert_array_equal(pid.update(sp, rate, freeze_integral=freeze), want)
+        np.testing.assert_allclose(pid.update(sp, rate, freeze_integral=freeze), want,
+                                   rtol=4 * EPS, atol=4 * EPS)
 
 
 def test_drag_is_the_vector_form() -> None:
@@ -282,9 +286,14 @@ def test_drag_is_the_vector_form() -> None:
         x = rng.normal(0.0, 2.0, S.N_PLANT)
         rl, rq = x[S.LOAD_VEL] - w, x[S.QUAD_VEL] - w
         fl, fq = d.forces(0.5, x)
-        np.testing.assert_array_equal(fl, -0.003 * float(np.linalg.norm(rl)) * rl)
-        np.testing.assert_array_equal(fq, -0.02 * float(np.linalg.norm(rq)) * rq
-                                      + np.array([0.1, 0.0, 0.0]))
+        # the same formula in another order of operations: equal to a few ulp, not bit for bit
+        # (a fused multiply-add or another vector width on a different CPU changes the last bit)
+        np.testing.assert_allclose(fl, -0.003 * float(np.linalg.norm(rl)) * rl,
+                                   rtol=4 * EPS, atol=4 * EPS * float(np.linalg.norm(rl)) ** 2)
+        np.testing.assert_allclose(fq, -0.02 * float(np.linalg.norm(rq)) * rq
+                                   + np.array([0.1, 0.0, 0.0]),
+                                   rtol=4 * EPS,
+                                   atol=4 * EPS * (float(np.linalg.norm(rq)) ** 2 + 1))
     still = Disturbances(WindConfig(quad_drag_n_s2_m2=0.0, load_drag_n_s2_m2=0.0))
     fl, fq = still.forces(0.0, rng.normal(0.0, 2.0, S.N_PLANT))
     assert not fl.any() and not fq.any()

@@ -15,7 +15,7 @@ Options (all off by default, so that the offline simulation sees the bare model)
 * ``saturate``: clamp thrust to [0, max_thrust_n] and each torque to +-max_torque_nm.
 
 External forces (world frame [N], held over one step) enter the taut tension consistently
-(NOTES.md section 1), also a force on the vehicle, which enters through ``rho . F_q / m_q``.
+(docs/model.md), also a force on the vehicle, which enters through ``rho . F_q / m_q``.
 """
 
 from __future__ import annotations
