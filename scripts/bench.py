@@ -71,9 +71,9 @@ def _stats(us: np.ndarray) -> Row:
 
 
 def bench_law(n: int) -> Row:
-    from tpf_offboard import state as S
     from tpf_offboard.control import law as L
     from tpf_offboard.control.transverse import TransverseController
+    from tpf_offboard.core import state as S
     from tpf_offboard.core.compiled import CompiledFunction
     from tpf_offboard.mission.schema import load_mission
 

@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.sitl_helpers import MISSIONS
+from tpf_offboard.companion.monitor import FailsafeMonitor
 from tpf_offboard.companion.phases import Phase
 from tpf_offboard.companion.runner import Companion, CompanionOptions
 from tpf_offboard.companion.vehicle import VehicleLink
@@ -202,6 +203,7 @@ def test_refusal_in_path_following_fails_safe_with_a_finite_setpoint() -> None:
         x = np.asarray(MISSION.initial_state(), dtype=float)
         x[S.PITCH] = math.radians(89.0)  # inside the mission's tilt check: the controller
         c.flight = c.flight.model_copy(update={"max_tilt_deg": 89.5})  # is the one to refuse
+        c.monitor = FailsafeMonitor(c.flight)
         c.controller.guards = dataclasses.replace(c.controller.guards,
                                                   max_tilt_rad=math.radians(85.0))
         est = StateEstimate(t_s=1.0, x=x, covariance=np.eye(S.N_PLANT) * 1e-6, tension_n=1.0,
@@ -209,7 +211,7 @@ def test_refusal_in_path_following_fails_safe_with_a_finite_setpoint() -> None:
                             force_bias_n=np.zeros(6))
         c.estimator.estimate = lambda t: est  # type: ignore[method-assign, assignment]
         c.phase = Phase.FOLLOW
-        c._follow_start_s = 0.0
+        c.flight_sm.follow_started(0.0, 0.0)
         c._last_sample_t_s = 1.0
         c.step(1.0)
         for t in list(c._tasks):

@@ -30,6 +30,8 @@ from typing import Any, Literal
 import numpy as np
 
 from tpf_offboard.companion.adapter import TelemetryAdapter
+from tpf_offboard.companion.flight import GROUND_Z_M, FlightStateMachine
+from tpf_offboard.companion.monitor import FailsafeMonitor, VehicleFacts
 from tpf_offboard.companion.phases import (
     EXIT_FAILSAFE,
     EXIT_INTERRUPTED,
@@ -52,20 +54,20 @@ from tpf_offboard.estimation.ekf import (
     StateEstimate,
 )
 from tpf_offboard.mavlink.px4 import FlightMode
+from tpf_offboard.mavlink.transport import mavlink2 as M
 from tpf_offboard.mission.schema import Mission
 
 SetpointMode = Literal["rates", "torque"]
-#: the estimate's position std must exceed flight.max_position_std_m this long [s] to count as a
-#: divergence (the first fixes after a telemetry gap shrink it within a few periods)
-DIVERGED_AFTER_S = 0.1
 #: a lockstep marker up to this much [s] older than the last step is a duplicate or reordered
 #: datagram and is not stepped on (further back: a restarted plant)
 STALE_TICK_WINDOW_S = 0.1
-GROUND_Z_M = 0.0
 #: samples kept while the kernels are being prepared at start-up (about 1 s of telemetry)
 MAX_PENDING_SAMPLES = 2000
 #: streams the companion asks for [Hz]
-STREAMS_HZ = {31: 250.0, 105: 250.0, 331: 120.0, 245: 5.0}
+STREAMS_HZ = {M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 250.0, M.MAVLINK_MSG_ID_HIGHRES_IMU: 250.0,
+              M.MAVLINK_MSG_ID_ODOMETRY: 120.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0}
+#: body-rate setpoints are clamped to this [rad/s] (the plant's and PX4's rate-loop range)
+MAX_RATE_SETPOINT_RAD_S = 6.0
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,8 @@ class Companion:
             integral_poles=mission.integral_poles, dt_s=self.dt_s,
         )
         self.position = PositionController(p)
+        self.monitor = FailsafeMonitor(self.flight)
+        self.flight_sm = FlightStateMachine(mission)
         self.torque_to_rate = TorqueToRate(p, self.flight.rate_p)
         self.metrics = FlightMetrics(mission.path, mission.reference)
         self.distance = self.metrics.distance
@@ -177,16 +181,10 @@ class Companion:
         self.steps = 0
         #: lockstep markers not stepped on (duplicated or reordered datagrams)
         self.ticks_ignored = 0
-        self._follow_start_s: float | None = None
         self._follow_start_dist = 0.0
         self.last_transverse: Any = None
         self.last_transverse_t_s = -1.0
         self.cross_track_m = math.nan
-        self._along_start: float | None = None
-        self._along_travel = 0.0
-        self._along_last: float | None = None
-        self._damp_ok_since: float | None = None
-        self._lowered_since: float | None = None
         self._done = asyncio.Event()
         self._tasks: set[asyncio.Task[Any]] = set()
         #: set after every control step and telemetry message (what the waits below watch)
@@ -196,8 +194,6 @@ class Companion:
         self._direct_ticks = False
         self._tick_rx_ns = 0  # perf_counter_ns() when the last lockstep marker came in
         self._telemetry_wall_s = 0.0
-        #: since when [s, vehicle time] the position std has exceeded its limit
-        self._std_large_since: float | None = None
         #: the evaluation window marker last sent (None: never)
         self._eval_state: bool | None = None
         #: wall time of the newest message of any kind from the vehicle [s, monotonic]
@@ -371,7 +367,8 @@ class Companion:
               saturated: bool) -> None:
         p = self.params
         thrust_n = _clamp_finite(float(thrust_n), 0.0, p.max_thrust_n)
-        rate = np.array([_clamp_finite(float(v), -6.0, 6.0) for v in rate])
+        rate = np.array([_clamp_finite(float(v), -MAX_RATE_SETPOINT_RAD_S, MAX_RATE_SETPOINT_RAD_S)
+                         for v in rate])
         torque = np.array([_clamp_finite(float(v), -p.max_torque_nm, p.max_torque_nm)
                            for v in torque])
         thrust_norm = thrust_n / p.max_thrust_n
@@ -423,154 +420,53 @@ class Companion:
     # --- phase logic ----------------------------------------------------------------
 
     def _checks(self, est: StateEstimate | None) -> None:
-        f = self.flight
-        t = self.t_s
-        ph = self.phase
-        airborne = ph in (Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.FOLLOW, Phase.LOWER)
+        """The failsafe monitor's verdict, then (no failsafe) the flight state machine."""
         vs = self.vehicle.status
-        if airborne and vs.heard and (vs.mode is not FlightMode.OFFBOARD or not vs.armed):
-            # the autopilot's own failsafe (offboard loss), a pilot, or a restarted autopilot
-            # owns the vehicle now: stop, and do not fight it with another mode change
-            mode = vs.mode.name if vs.mode is not None else hex(vs.custom_mode)
-            self.fail(f"vehicle left OFFBOARD (now {mode}, {'armed' if vs.armed else 'disarmed'})"
-                      , command=False)
+        mode = vs.mode.name if vs.mode is not None else hex(vs.custom_mode)
+        facts = VehicleFacts(heard=vs.heard, offboard=vs.mode is FlightMode.OFFBOARD,
+                             armed=vs.armed, mode_name=mode)
+        cross = math.nan
+        if est is not None and self.phase is Phase.FOLLOW:
+            cross = self.cross_track_m if math.isfinite(self.cross_track_m) else \
+                self.distance(est.x[S.LOAD_POS])
+        verdict = self.monitor.check(self.t_s, self.phase, facts, self._last_sample_t_s, est,
+                                     cross, self.controller.planned_offset())
+        if verdict is not None:
+            self.fail(verdict.reason, command=verdict.command)
             return
-        if airborne and t - self._last_sample_t_s > f.telemetry_timeout_s:
-            self.fail(f"telemetry stale: nothing new for {t - self._last_sample_t_s:.2f} s "
-                      f"(limit {f.telemetry_timeout_s} s)")
-            return
-        if est is None:
-            return
-        x = est.x
-        if airborne:
-            std = math.sqrt(max(float(np.max(np.diag(est.covariance)[S.QUAD_POS])), 0.0))
-            # a large std right after a gap in the telemetry is the gap, not a divergence: the
-            # first fixes after it shrink it again; diverged means large for DIVERGED_AFTER_S
-            if std <= f.max_position_std_m:
-                self._std_large_since = None
-            elif self._std_large_since is None:
-                self._std_large_since = t
-            if not np.all(np.isfinite(x)) or (self._std_large_since is not None
-                                              and t - self._std_large_since >= DIVERGED_AFTER_S):
-                self.fail(f"estimator diverged (position std {std:.3f} m > "
-                          f"{f.max_position_std_m} m for {DIVERGED_AFTER_S} s)")
-                return
-            tilt = math.degrees(max(abs(x[S.ROLL]), abs(x[S.PITCH])))
-            if tilt > f.max_tilt_deg:
-                self.fail(f"roll/pitch {tilt:.1f} deg exceeds {f.max_tilt_deg} deg")
-                return
-            if f.geofence is not None:
-                lo, hi = np.asarray(f.geofence.min_m), np.asarray(f.geofence.max_m)
-                for name, pos in (("vehicle", x[S.QUAD_POS]), ("payload", x[S.LOAD_POS])):
-                    if np.any(pos < lo) or np.any(pos > hi):
-                        self.fail(f"{name} left the geofence at ({pos[0]:.2f}, {pos[1]:.2f}, "
-                                  f"{pos[2]:.2f}) m")
-                        return
-        if ph in (Phase.LIFT, Phase.DAMP, Phase.FOLLOW) and est.payload_lost:
-            self.fail(f"payload track lost for {est.payload_age_s:.2f} s (limit "
-                      f"{f.max_payload_age_s} s)")
-            return
-        if ph is Phase.FOLLOW:
-            d = self.cross_track_m if math.isfinite(self.cross_track_m) else \
-                self.distance(x[S.LOAD_POS])
-            # measured from where the shaped approach wants the payload now, not from the path:
-            # a payload that starts 9 m off is not "too far" while it is on its way in
-            limit = f.max_cross_track_m + self.controller.planned_offset()
-            if d > limit:
-                self.fail(f"payload {d:.2f} m from the path (limit {limit:.2f} m)")
-                return
-        self._advance(est)
+        if est is not None:
+            self._advance(est)
 
     def _advance(self, est: StateEstimate) -> None:
-        f, x, t = self.flight, est.x, self.t_s
-        L = self.params.cable_length_m
-        start = np.asarray(self.mission.start_load_position_m)
-        handover = start + np.array([0.0, 0.0, L])
-        yaw = self.mission.start_yaw_rad
-        ph = self.phase
-        if ph is Phase.TAKEOFF:
-            # climb above the payload until the cable is taut and the payload lifts off
-            load = x[S.LOAD_POS]
-            target = np.array([load[0], load[1], GROUND_Z_M + L + f.lift_margin_m])
-            self.position.hold(target, yaw)
-            lifted = load[2] > GROUND_Z_M + 0.05 and est.taut
-            if lifted:
-                self._enter(Phase.LIFT, f"payload lifted (tension {est.tension_n:.2f} N)")
-        elif ph is Phase.LIFT:
-            self.position.hold(handover, yaw)
-            if np.linalg.norm(x[S.QUAD_POS] - handover) < 0.1:
-                self._enter(Phase.DAMP, "at the hand-over point")
-                self._damp_ok_since = None
-        elif ph is Phase.DAMP:
-            self.position.hold(handover, yaw)
-            calm = (np.linalg.norm(x[S.LOAD_VEL]) < f.damp_max_swing_m_s
-                    and np.linalg.norm(x[S.QUAD_VEL]) < 0.1
-                    and np.linalg.norm(x[S.QUAD_POS] - handover) < 0.1)
-            if not calm:
-                self._damp_ok_since = None
-            elif self._damp_ok_since is None:
-                self._damp_ok_since = t
-            if self._damp_ok_since is not None and t - self._damp_ok_since >= f.damp_time_s:
-                self._start_follow(est, "swing damped")
-            elif t - self.phase_since_s >= f.damp_timeout_s:
-                swing = float(np.linalg.norm(x[S.LOAD_VEL]))
-                self._start_follow(est, f"swing still {swing:.2f} m/s after {f.damp_timeout_s:g}"
-                                   " s; the transverse controller takes it over")
-        elif ph is Phase.FOLLOW:
-            self._follow_progress(est)
-        elif ph is Phase.LOWER:
-            load = x[S.LOAD_POS]
-            on_ground = load[2] < GROUND_Z_M + 0.03 and (not est.taut or est.tension_n < 0.3 *
-                                                        self.params.hover_tension_n)
-            if on_ground:
-                if self._lowered_since is None:
-                    self._lowered_since = t
-                elif t - self._lowered_since > 0.5:
-                    self._enter(Phase.LAND, "payload on the ground; commanding LAND")
-                    self._spawn(self._land())
-            else:
-                self._lowered_since = None
+        """Apply the state machine's decision: the position target, then the transition."""
+        along = float(self._along_of(est.x[S.LOAD_POS])) if self.phase is Phase.FOLLOW else None
+        d = self.flight_sm.advance(self.phase, self.phase_since_s, self.t_s, est, along)
+        if d.hold_m is not None:
+            self.position.hold(d.hold_m, d.hold_yaw_rad)
+        if d.next_phase is None:
+            return
+        if d.next_phase is Phase.FOLLOW:
+            self._start_follow(est, d.why)
+        elif d.next_phase is Phase.LOWER:
+            q = est.x[S.QUAD_POS]
+            self.position.reset()
+            self.position.land(np.array([q[0], q[1], q[2]]), est.x[S.YAW],
+                               self.flight.land_descent_m_s)
+            self._mark_eval(False)
+            self._enter(Phase.LOWER, d.why)
+        elif d.next_phase is Phase.LAND:
+            self._enter(Phase.LAND, d.why)
+            self._spawn(self._land())
+        else:
+            self._enter(d.next_phase, d.why)
 
     def _start_follow(self, est: StateEstimate, why: str) -> None:
         self.controller.reset(thrust_n=self.last_command.get("thrust_n"))
-        self._follow_start_s = self.t_s
         self._follow_start_dist = self.distance(est.x[S.LOAD_POS])
-        self._along_last = float(self._along_of(est.x[S.LOAD_POS]))
-        self._along_travel = 0.0
+        self.flight_sm.follow_started(self.t_s, float(self._along_of(est.x[S.LOAD_POS])))
         self._mark_eval(True)
         self._enter(Phase.FOLLOW, f"{why}; path following from "
                     f"{self._follow_start_dist:.3f} m off the path")
-
-    def _follow_progress(self, est: StateEstimate) -> None:
-        f = self.flight
-        path = self.mission.path
-        along = float(self._along_of(est.x[S.LOAD_POS]))
-        if self._along_last is not None:
-            d = along - self._along_last
-            if path.along_period is not None:
-                d = (d + path.along_period / 2) % path.along_period - path.along_period / 2
-            self._along_travel += d
-        self._along_last = along
-        assert self._follow_start_s is not None
-        elapsed = self.t_s - self._follow_start_s
-        done = None
-        if f.end == "time" and elapsed >= self.mission.duration_s:
-            done = f"time limit {self.mission.duration_s:g} s reached"
-        elif f.end == "laps" and path.along_period is not None and \
-                abs(self._along_travel) >= f.laps * path.along_period:
-            done = f"{f.laps:g} laps done"
-        elif f.end == "stop" and elapsed > 2.0 and \
-                np.linalg.norm(est.x[S.LOAD_VEL]) < 0.02:
-            done = "stopped at the stop point"
-        elif elapsed >= 4 * self.mission.duration_s:
-            done = "time limit (4x duration) reached"
-        if done:
-            q = est.x[S.QUAD_POS]
-            self.position.reset()
-            self.position.land(np.array([q[0], q[1], q[2]]), est.x[S.YAW], f.land_descent_m_s)
-            self._lowered_since = None
-            self._mark_eval(False)
-            self._enter(Phase.LOWER, f"{done}; putting the payload down")
 
     # --- the async parts: start-up sequence, landing, clock -------------------------
 
