@@ -11,7 +11,10 @@ side by side (so that the ratios hold on a noisy machine): prints a Markdown tab
   setpoint sendto, stamped with perf_counter_ns in the companion);
 * the 200 Hz loop's period with Zenoh publishing off, on, and with five subscriber processes
   (scripts/bench_telemetry.py's loop);
-* Monte Carlo: 100 runs of the 40 s sine mission with 2 workers.
+* Monte Carlo: 100 runs of the 40 s sine mission with 2 workers;
+* this machine's references, measured in the same run: a UDP ping-pong between two Python
+  processes (the floor of a lockstep period) and a pure-Python loop; the lockstep period and the
+  companion's step are also given as multiples of them (figures that hold across machines).
 
     .venv/bin/python scripts/bench.py [--json out/bench.json] [--quick] [--skip NAME ...]
 """
@@ -278,6 +281,57 @@ def bench_lockstep(follow_s: float, mission: Path = SINE, profile: bool = False)
     return row
 
 
+# --- the machine's own references ----------------------------------------------------------
+
+_PONG = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+while True:
+    data, addr = s.recvfrom(2048)
+    if data == b"stop":
+        break
+    s.sendto(data, addr)
+"""
+
+
+def bench_reference(rounds: int) -> Row:
+    """What this machine gives any two Python processes, measured in the same run as the rest:
+    a UDP ping-pong between two processes on loopback (the floor of a lockstep period: one
+    datagram each way and two wake-ups) and a reference pure-Python loop (how fast this CPU runs
+    interpreted code). The lockstep period and the companion's step are reported as multiples of
+    them, which hold across machines where the microseconds do not."""
+    pong = subprocess.Popen([sys.executable, "-c", _PONG], stdout=subprocess.PIPE, text=True)
+    try:
+        assert pong.stdout is not None
+        port = int(pong.stdout.readline())
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.settimeout(10.0)
+        payload = bytes(200)  # about one telemetry datagram of a period
+        rtts = np.empty(rounds)
+        for i in range(rounds + 200):
+            t0 = time.perf_counter_ns()
+            s.sendto(payload, ("127.0.0.1", port))
+            s.recvfrom(2048)
+            if i >= 200:
+                rtts[i - 200] = (time.perf_counter_ns() - t0) / 1e3
+        s.sendto(b"stop", ("127.0.0.1", port))
+        s.close()
+    finally:
+        pong.wait(timeout=10)
+
+    def loop() -> object:  # 10k iterations of float arithmetic and a list append
+        acc, out = 0.0, []
+        for k in range(10_000):
+            acc = acc * 0.5 + k
+            out.append(acc)
+        return out
+
+    return {"udp_pingpong_us": _stats(rtts), "python_loop_10k_us": _stats(_times_us(loop, 200,
+                                                                                     warmup=20))}
+
+
 # --- Zenoh jitter ---------------------------------------------------------------------------
 
 
@@ -355,6 +409,19 @@ def table(r: Row) -> str:
         lines.append(f"| lockstep cost per 5 ms period: wall / plant CPU / companion CPU | "
                      f"{_f(ls['wall_us_per_period'], 0)} / {_f(ls['plant_cpu_us_per_period'], 0)}"
                      f" / {_f(ls['companion_cpu_us_per_period'], 0)} us | 250 us wall |")
+    ref = r.get("reference")
+    if ref:
+        ping = ref["udp_pingpong_us"]["median_us"]
+        pyl = ref["python_loop_10k_us"]["median_us"]
+        lines.append(f"| this machine: UDP ping-pong between two processes / Python loop (10k) | "
+                     f"median {_f(ping, 0)} us / {_f(pyl, 0)} us | (references) |")
+        if ls:
+            lines.append(f"| lockstep period in ping-pongs / companion CPU per period in Python "
+                         f"loops | {_f(ls['wall_us_per_period'] / ping, 1)}x / "
+                         f"{_f(ls['companion_cpu_us_per_period'] / pyl, 2)}x | |")
+        if law:
+            lines.append(f"| TransverseController.step (compiled) in Python loops | "
+                         f"{_f(law['controller_step_compiled']['median_us'] / pyl, 3)}x | |")
     sm = r.get("simulate")
     if sm:
         lines.append(f"| offline simulate real-time factor (sine 40 s) | {_f(sm['rtf'], 0)}x warm, "
@@ -378,7 +445,8 @@ def main() -> int:
     ap.add_argument("--json", default=str(ROOT / "out" / "bench.json"))
     ap.add_argument("--quick", action="store_true", help="fewer samples, shorter runs")
     ap.add_argument("--skip", nargs="*", default=[],
-                    choices=["law", "estimator", "simulate", "lockstep", "zenoh", "montecarlo"])
+                    choices=["reference", "law", "estimator", "simulate", "lockstep", "zenoh",
+                             "montecarlo"])
     ap.add_argument("--follow-s", type=float, default=10.0,
                     help="lockstep: seconds of path following (the flight adds take-off, lift, "
                     "damping and landing)")
@@ -391,6 +459,7 @@ def main() -> int:
                           "platform": platform.platform(),
                           "loadavg_at_start": os.getloadavg()}}
     steps: list[tuple[str, Callable[[], Row]]] = [
+        ("reference", lambda: bench_reference(2000 if q else 10000)),
         ("law", lambda: bench_law(5000 if q else 20000)),
         ("estimator", lambda: bench_estimator(3.0 if q else 10.0)),
         ("simulate", bench_simulate),
@@ -408,6 +477,12 @@ def main() -> int:
         r[name] = fn()
         print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr,
               flush=True)
+    ref, ls = r.get("reference"), r.get("lockstep")
+    if ref and ls:
+        ping = ref["udp_pingpong_us"]["median_us"]
+        ls["period_over_pingpong"] = ls["wall_us_per_period"] / ping
+        ls["companion_cpu_over_python_loop"] = (ls["companion_cpu_us_per_period"]
+                                                / ref["python_loop_10k_us"]["median_us"])
     r["machine"]["loadavg_at_end"] = os.getloadavg()
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)

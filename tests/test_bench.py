@@ -36,11 +36,14 @@ def test_bench_quick_writes_every_figure(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     p = _run("scripts/bench.py", "--quick", "--json", str(out))
     r = json.loads(out.read_text())
-    assert set(r) >= {"machine", "law", "estimator", "simulate", "lockstep", "zenoh",
+    assert set(r) >= {"machine", "reference", "law", "estimator", "simulate", "lockstep", "zenoh",
                       "montecarlo"}
-    for k in ("law_casadi_call", "law_compiled", "law_numpy", "controller_step_compiled"):
+    for k in ("law_casadi_call", "law_compiled", "controller_step_compiled",
+              "controller_step_casadi"):
         _positive(r["law"][k], "median_us", "p99_us")
-    _positive(r["law"], "ratio_casadi_over_compiled", "ratio_numpy_over_compiled")
+    _positive(r["law"], "ratio_casadi_over_compiled")
+    _positive(r["reference"]["udp_pingpong_us"], "median_us", "p99_us")
+    _positive(r["reference"]["python_loop_10k_us"], "median_us", "p99_us")
     _positive(r["estimator"]["add"], "median_us", "p99_us")
     _positive(r["simulate"], "rtf")
     ls = r["lockstep"]
@@ -49,12 +52,13 @@ def test_bench_quick_writes_every_figure(tmp_path: Path) -> None:
               "companion_cpu_us_per_period", "e2e_p50_ms", "e2e_p99_ms")
     assert ls["plant_time_s"] > 5.0  # take-off, lift, damping, 5 s of following, landing
     assert ls["e2e_p50_ms"] <= ls["e2e_p99_ms"] <= ls["e2e_max_ms"]
+    _positive(ls, "period_over_pingpong", "companion_cpu_over_python_loop")
     z = r["zenoh"]
     assert z["on_5_subscribers"]["received_min"] > 0 and z["on_5_subscribers"]["drops"] == 0
     mc = r["montecarlo"]
     assert mc["runs"] == 20 and mc["failed"] == 0
     # the table names each target
-    for label in ("control law, compiled C", "lockstep SITL real-time factor",
+    for label in ("control law, compiled C", "lockstep SITL real-time factor", "ping-pong",
                   "offline simulate real-time factor", "Monte Carlo"):
         assert label in p.stdout
 
