@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import inspect
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -45,6 +46,26 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             raise pytest.UsageError(f"{item.nodeid}: more than one tier marker {tiers}")
         if not tiers and isinstance(item, pytest.Function):
             item.add_marker(getattr(pytest.mark, _guess_tier(item)))
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    from tests import sitl_helpers
+
+    sitl_helpers.FLIGHTS.clear()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    """A failing test that flew shows both processes' last log lines."""
+    outcome = yield
+    rep = outcome.get_result()
+    if rep.when == "call" and rep.failed:
+        from tests import sitl_helpers
+
+        for flight in sitl_helpers.FLIGHTS:
+            for title, text in flight.log_tails():
+                rep.sections.append((title, text))
 
 
 @pytest.fixture

@@ -46,6 +46,9 @@ ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "missions"
 DATA = Path(__file__).resolve().parent / "data"
 HOST = "127.0.0.1"
+#: the flights of the running test: conftest prints their processes' last log lines when the
+#: test fails (and clears the list before each test)
+FLIGHTS: list[Flight] = []
 BIN = Path(sys.executable).parent
 
 
@@ -270,6 +273,7 @@ class Flight:
         self.proxy: Proc | None = None
         self.old_sims: list[Proc] = []
         self._t0 = time.monotonic()
+        FLIGHTS.append(self)
 
     # --- processes ------------------------------------------------------------------
 
@@ -292,6 +296,11 @@ class Flight:
             argv.append("--no-zenoh")
         argv += ["--log", str(self.log_path)] if self.log_path is not None else ["--no-log"]
         return argv + self.companion_args
+
+    def log_tails(self, n: int = 40) -> list[tuple[str, str]]:
+        """(title, last ``n`` lines) of each process this flight started."""
+        procs = [p for p in (self.companion, self.sim, self.proxy, *self.old_sims) if p]
+        return [(f"{p.name}{self.tag} (last {n} lines)", p.tail(n)) for p in procs]
 
     def start_proxy(self) -> Proc:
         assert self.proxy_args is not None
@@ -423,6 +432,16 @@ def fly(
                 lockstep=lockstep) as f:
         f.start()
         return f.finish(timeout=timeout)
+
+
+def phase_time_s(summary: Mapping[str, Any], phase: str) -> float:
+    """Vehicle time [s] the companion first entered ``phase`` (from the structured
+    ``transitions`` of its summary JSON); fails if it never did."""
+    for tr in summary.get("transitions", []):
+        if tr["to"] == phase:
+            return float(tr["t_s"])
+    raise AssertionError(f"the companion never entered {phase!r}: "
+                         f"{[tr['to'] for tr in summary.get('transitions', [])]}")
 
 
 def event_time_s(log: str, pattern: str) -> float:

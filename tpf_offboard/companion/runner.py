@@ -66,6 +66,8 @@ MAX_PENDING_SAMPLES = 2000
 #: streams the companion asks for [Hz]
 STREAMS_HZ = {M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 250.0, M.MAVLINK_MSG_ID_HIGHRES_IMU: 250.0,
               M.MAVLINK_MSG_ID_ODOMETRY: 120.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0}
+#: events kept in the summary JSON (the newest; every one is on stderr and in the log)
+MAX_SUMMARY_EVENTS = 1000
 #: body-rate setpoints are clamped to this [rad/s] (the plant's and PX4's rate-loop range)
 MAX_RATE_SETPOINT_RAD_S = 6.0
 
@@ -170,6 +172,8 @@ class Companion:
         self.phase = Phase.CONNECT
         self.phase_since_s = 0.0
         self.events: list[Event] = []
+        #: every phase change, for the summary: {t_s, from, to, why}
+        self.transitions: list[dict[str, Any]] = []
         self.on_event = on_event
         self.on_step = on_step
         self.failsafe_reason: str | None = None
@@ -219,6 +223,8 @@ class Companion:
             self.on_event(ev)
 
     def _enter(self, phase: Phase, why: str) -> None:
+        self.transitions.append({"t_s": self.t_s, "from": self.phase.value, "to": phase.value,
+                                 "why": why})
         self.event("phase", f"{self.phase.value} -> {phase.value}: {why}")
         self.phase = phase
         self.phase_since_s = self.t_s
@@ -706,6 +712,10 @@ class Companion:
             saturation={"thrust": self.controller.counters.thrust,
                         "torque": self.controller.counters.torque},
             loop=self.timing.summary(),
+            transitions=self.transitions,
+            # the newest events (phases, warnings, failsafe acknowledgements), structured
+            events=[{"t_s": e.t_s, "kind": e.kind, "text": e.text}
+                    for e in self.events[-MAX_SUMMARY_EVENTS:]],
         )
         return s
 
