@@ -31,6 +31,7 @@ import numpy as np
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
 from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.integrate import rk4_step
 from tpf_offboard.dynamics.models import (
     cable_projection,
     cable_rhs,
@@ -61,11 +62,7 @@ def _rk4(
     extra = [ca.SX.sym(f"f{i}", 3) for i in range(n_extra)]
     if n_params:
         extra.append(ca.SX.sym("params", n_params))
-    k1 = rhs(x, u, *extra)
-    k2 = rhs(x + dt / 2 * k1, u, *extra)
-    k3 = rhs(x + dt / 2 * k2, u, *extra)
-    k4 = rhs(x + dt * k3, u, *extra)
-    xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xn, _ = rk4_step(lambda xx: rhs(xx, u, *extra), x, dt)
     outs = [xn if post is None else post(xn)]
     if extra_out is not None:
         outs.append(extra_out(x, u, *extra))
