@@ -64,23 +64,6 @@ def _header_is_plain() -> bool:
 _PLAIN_HEADER: Final = _header_is_plain()
 
 
-def make_header(msg_id: int, incompat_flags: int, compat_flags: int, mlen: int, seq: int,
-                src_system: int, src_component: int) -> Any:
-    """``MAVLink_header(...)``, without running its ``__init__`` when that is equivalent."""
-    if not _PLAIN_HEADER:
-        return _Header(msg_id, incompat_flags, compat_flags, mlen, seq, src_system,
-                       src_component)
-    h = _new(_Header)  # attribute stores, in __init__'s order (faster than a __dict__)
-    h.mlen = mlen
-    h.seq = seq
-    h.srcSystem = src_system
-    h.srcComponent = src_component
-    h.msgId = msg_id
-    h.incompat_flags = incompat_flags
-    h.compat_flags = compat_flags
-    return h
-
-
 class _Probe:
     """A distinct placeholder argument for checking what a message constructor does."""
 

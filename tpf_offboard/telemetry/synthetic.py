@@ -133,13 +133,6 @@ async def run(
             await asyncio.sleep(max(0.0, t0 + k * period - time.monotonic()))
 
 
-def run_process(
-    vehicle: str, config: ZenohConfig, rate_hz: float = 50.0, duration_s: float | None = None
-) -> None:
-    """Entry point for a spawned process (multiprocessing target)."""
-    asyncio.run(run(vehicle, config, rate_hz, duration_s))
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="publish a synthetic flight on every telemetry key")
     p.add_argument("--vehicle", default="v1")
