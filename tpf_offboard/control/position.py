@@ -64,8 +64,20 @@ class PositionController:
         self.descend_m_s = speed_m_s
 
     def update(self, x18: np.ndarray, dt_s: float) -> PositionCommand:
-        """Thrust [N] and body-rate setpoint (FLU) [rad/s] for the true state; ``dt_s`` is the
-        time since the last call (for the vertical integral)."""
+        """One period of position hold (or of the descent of :meth:`land`).
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The state (:mod:`tpf_offboard.core.state`, world ENU z-up, body FLU).
+        dt_s : float
+            Time since the last call [s] (for the vertical integral).
+
+        Returns
+        -------
+        PositionCommand
+            Thrust [N] and body-rate setpoint [rad/s, body FLU].
+        """
         # plain floats: numpy's per-call overhead on 3-vectors is most of the cost here, and the
         # companion runs this every control period of take-off, lift and landing
         g = self.gains

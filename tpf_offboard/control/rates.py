@@ -42,6 +42,9 @@ class TorqueToRate:
         self.max_rate_rad_s = max_rate_rad_s
 
     def __call__(self, rate_flu_rad_s: np.ndarray, torque_flu_nm: np.ndarray) -> np.ndarray:
+        """Body-rate setpoint [rad/s, FLU] (3,) that makes the vehicle's rate loop apply about
+        ``torque_flu_nm`` [N m] (3,): the rate the torque would reach after the loop's lead time,
+        from the current rate ``rate_flu_rad_s`` [rad/s] (3,), clipped to the rate range."""
         w = rate_flu_rad_s
         acc = (torque_flu_nm - gyroscopic_torque_nm(w, self.J)) / self.J
         return np.clip(w + self.lead_s * acc, -self.max_rate_rad_s, self.max_rate_rad_s)

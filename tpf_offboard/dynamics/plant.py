@@ -302,6 +302,16 @@ class CablePlant:
         force_load_n: np.ndarray | None = None,
         force_quad_n: np.ndarray | None = None,
     ) -> None:
+        """Advance the plant by ``dt_s``.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (4,)
+            Commanded (tau1, tau2, tau3 [N m] body FLU, thrust [N]), held over the step; the
+            plant saturates it and lags it through its motor model.
+        force_load_n, force_quad_n : numpy.ndarray, shape (3,), optional
+            External forces [N] (world ENU) on the payload and on the vehicle over the step.
+        """
         fl = self._zero3 if force_load_n is None else force_load_n
         fq = self._zero3 if force_quad_n is None else force_quad_n
         self._advance(self._actuate(u), fl, fq, None)

@@ -334,7 +334,24 @@ _UNION_TAGS = {
 
 
 def load_mission(path: str | FsPath, check_path: bool = True) -> Mission:
-    """Read, validate and build a mission; raise :class:`MissionError` naming file, line, key."""
+    """Read, validate and build a mission.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The mission YAML file.
+    check_path : bool
+        Also check the path's Assumption 2 / Lemma IV.4 conditions at sampled points.
+
+    Returns
+    -------
+    Mission
+
+    Raises
+    ------
+    MissionError
+        One line naming the file, the line and the key that is wrong.
+    """
     src = str(path)
     try:
         text = FsPath(path).read_text(encoding="utf-8")
@@ -346,6 +363,7 @@ def load_mission(path: str | FsPath, check_path: bool = True) -> Mission:
 
 
 def parse_mission(text: str, source: str = "<mission>", check_path: bool = True) -> Mission:
+    """:func:`load_mission` of YAML text; ``source`` names it in error messages."""
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
