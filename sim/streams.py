@@ -72,6 +72,23 @@ class StreamScheduler:
         s.next_due_us = now_us
         self._update_next()
 
+    def at_least(self, msg_id: int, interval_us: int, now_us: int) -> bool:
+        """Run stream ``msg_id`` at least every ``interval_us`` [us] (> 0): a stream that is
+        off or slower takes this interval, a faster one is left alone (REQUEST_DATA_STREAM:
+        a ground station's 4 Hz never slows the 250 Hz a companion flies on). True if the
+        interval changed."""
+        s = self._streams[msg_id]
+        if 0 < s.interval_us <= interval_us:
+            return False
+        s.interval_us = interval_us
+        s.next_due_us = now_us
+        self._update_next()
+        return True
+
+    def restore_default(self, msg_id: int, now_us: int) -> None:
+        """Back to the stream's default interval (SET_MESSAGE_INTERVAL with 0)."""
+        self.set_interval_us(msg_id, 0, now_us)
+
     def enabled(self) -> list[int]:
         """Message ids with an interval > 0."""
         return [mid for mid, s in self._streams.items() if s.interval_us > 0]

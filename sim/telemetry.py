@@ -15,6 +15,8 @@ from tpf_offboard.core import state as S
 from tpf_offboard.mavlink import frames as F
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
+from .gcs import SENSOR_HEALTH_ALL
+
 #: component id of the motion-capture sender (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
 MOCAP_COMPONENT: Final = 197
 #: PX4 SITL's default home (Zurich), for HOME_POSITION
@@ -28,6 +30,12 @@ _SENSORS: Final = (
     | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 )
+
+#: SYS_STATUS constants: CPU load 20 %, battery 12.15 V at 100 %, current unknown (-1)
+_LOAD_PERMILLE: Final = 200
+_BATTERY_MV: Final = 12150
+_CURRENT_UNKNOWN: Final = -1
+_BATTERY_PERCENT: Final = 100
 
 
 @dataclass(frozen=True)
@@ -143,7 +151,11 @@ class TelemetryBuilder:
                                           st.base_mode, st.custom_mode, st.system_status)
 
     def sys_status(self) -> Any:
-        return self._mav.sys_status_encode(_SENSORS, _SENSORS, _SENSORS, 200, 12150, -1, 100,
+        """Sensors present and enabled: those of a mocap quadrotor; health: every subsystem
+        healthy, present or not (:data:`tpf_sim.gcs.SENSOR_HEALTH_ALL`: a clear bit reads as a
+        failure, e.g. MAVProxy's "fence breach"). Battery constant (12.15 V, 100 %)."""
+        return self._mav.sys_status_encode(_SENSORS, _SENSORS, SENSOR_HEALTH_ALL, _LOAD_PERMILLE,
+                                           _BATTERY_MV, _CURRENT_UNKNOWN, _BATTERY_PERCENT,
                                            0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, st: VehicleStatus) -> Any:

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import casadi as ca
 import numpy as np
@@ -25,6 +26,7 @@ from tpf_offboard.dynamics.plant import CablePlant, PlantModel
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 from .autopilot import Autopilot, Decision
+from .gcs import STATUSTEXT_ID_MAX, data_stream_messages, ftp_reply, statustext_chunks
 from .parameters import ParamError, ParameterSet, decode_value, encode_value
 from .px4 import CAPABILITIES, FLIGHT_SW_VERSION, FlightMode, base_mode
 from .rate_control import RateGains, RatePid
@@ -46,7 +48,20 @@ from .telemetry import MOCAP_COMPONENT, SensorNoise, TelemetryBuilder, VehicleSt
 from .truth import TruthSample, TruthSink
 
 StartKind = Literal["ground", "hover"]
-FORCE_MAGIC = 21196
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming/disarming (PX4)
+FORCE_MAGIC: Final = 21196
+#: MAV_CMD_COMPONENT_ARM_DISARM param1: disarm, arm
+DISARM_PARAM: Final = 0.0
+ARM_PARAM: Final = 1.0
+#: PX4 casts MAV_CMD_DO_SET_MODE's main/sub mode params to uint8
+UINT8_MASK: Final = 0xFF
+#: the fallback position loop runs every this many physics steps (250 Hz at 1 kHz)
+POSITION_LOOP_DIVIDER: Final = 4
+#: tolerance of "the control rate divides the physics rate" (a ratio of floats)
+RATE_RATIO_TOLERANCE: Final = 1e-9
+US_PER_S: Final = 1_000_000
+US_PER_MS: Final = 1000
+NS_PER_US: Final = 1000
 #: NAMED_VALUE_INT with this name marks the evaluation window of the truth summary: value 1
 #: opens it, 0 closes it (a client's path-following segment); without it, all of OFFBOARD counts
 EVAL_MARKER = "tpf_eval"
@@ -94,6 +109,8 @@ class VehicleCounters:
     unhandled: Counter[str] = field(default_factory=Counter)
     commands: Counter[str] = field(default_factory=Counter)
     param_errors: int = 0
+    #: MAVLink FTP requests refused (the plant has no file system)
+    ftp_naks: int = 0
     last_rejection: str = ""
 
     def as_dict(self) -> dict[str, object]:
@@ -105,6 +122,7 @@ class VehicleCounters:
             "unhandled": dict(self.unhandled),
             "commands": dict(self.commands),
             "param_errors": self.param_errors,
+            "ftp_naks": self.ftp_naks,
         }
 
 
@@ -199,7 +217,24 @@ class FusedStep:
         return True
 
 
-_IGNORED_QUIETLY = frozenset({"HEARTBEAT", "TIMESYNC", "MISSION_ACK", "SYSTEM_TIME"})
+def _ignore(msg: Any) -> bool:
+    return False
+
+
+def _attitude_target_stamp_us(msg: Any) -> int:
+    return int(msg.time_boot_ms) * US_PER_MS
+
+
+def _actuator_target_stamp_us(msg: Any) -> int:
+    return int(msg.time_usec)
+
+
+#: setpoint message id -> (its time stamp [us], its decoder)
+_SETPOINT_DECODERS: Final[dict[int, tuple[Callable[[Any], int], Callable[..., Setpoint]]]] = {
+    ID.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: (_attitude_target_stamp_us, decode_attitude_target),
+    ID.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_actuator_target_stamp_us,
+                                                     decode_actuator_target),
+}
 
 
 class SimVehicle:
@@ -218,7 +253,7 @@ class SimVehicle:
         self.dt_us = round(1e6 / cfg.physics_rate_hz)
         self.dt_s = self.dt_us / 1e6
         steps = cfg.physics_rate_hz / cfg.control_rate_hz
-        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+        if abs(steps - round(steps)) > RATE_RATIO_TOLERANCE or round(steps) < 1:
             raise ValueError(f"control rate {cfg.control_rate_hz:g} Hz must divide the physics "
                              f"rate {cfg.physics_rate_hz:g} Hz")
         self.control_steps = round(steps)
@@ -231,11 +266,14 @@ class SimVehicle:
         self.rate_pid = RatePid(self._gains_from_params(), params.max_torque_nm, self.dt_s)
         self._fused = FusedStep.build(self.plant, self.rate_pid, self.disturbances)
         self.pos_ctrl = PositionController(params)
-        self._pos_every = 4  # position loop at physics_rate / 4 (250 Hz by default)
+        self._pos_every = POSITION_LOOP_DIVIDER
         self._pos_cmd = self.pos_ctrl.update(self.plant.state, self._pos_every * self.dt_s)
         self.autopilot = Autopilot(self.param_set, on_mode_change=self._mode_changed,
                                    on_status=self._statustext)
         self.counters = VehicleCounters()
+        self._handlers = self._build_handlers()
+        #: id of the last multi-chunk STATUSTEXT (1..STATUSTEXT_ID_MAX, then round again)
+        self._statustext_id = 0
         self._enc: Any = M.MAVLink(None, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
         self.telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + 2)
         self._keepalive_telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + 4)
@@ -328,14 +366,20 @@ class SimVehicle:
                         LinkQuality(latency_s=self.cfg.autopilot_link.latency_s))
 
     def _statustext(self, severity: int, text: str) -> None:
-        self._reply(self._enc.statustext_encode(severity, text.encode()[:50]))
+        """STATUSTEXT, whole: a text longer than one message goes in MAVLink 2 chunks (one
+        ``id``, ``chunk_seq`` 0, 1, ...) that ground stations reassemble."""
+        chunks = statustext_chunks(text, self._statustext_id % STATUSTEXT_ID_MAX + 1)
+        if len(chunks) > 1:
+            self._statustext_id = chunks[0].text_id
+        for c in chunks:
+            self._reply(self._enc.statustext_encode(severity, c.text, c.text_id, c.chunk_seq))
 
     def pop_due(self) -> list[Outgoing]:
         return self.outbox.pop_due(self.t_us)
 
     def lockstep_marker(self) -> Outgoing:
         """TIMESYNC (tc1 = 0, ts1 = plant time [ns]) closing a control period's telemetry."""
-        return Outgoing(self._enc.timesync_encode(0, self.t_us * 1000), self.cfg.system_id,
+        return Outgoing(self._enc.timesync_encode(0, self.t_us * NS_PER_US), self.cfg.system_id,
                         self.cfg.component_id)
 
     def _stream_message(self, mid: int) -> Any | None:
@@ -516,64 +560,140 @@ class SimVehicle:
         return True
 
     def handle(self, msg: Any) -> bool:
-        """Process one received message; True if it was a setpoint (valid or not)."""
-        kind = msg.get_type()
-        self.counters.received[kind] += 1
-        if kind == "HEARTBEAT":
+        """Process one received message; True if it was a setpoint (valid or not).
+
+        Dispatched on the message id through :attr:`_handlers`; each handler returns whether
+        the message was a setpoint. Messages for another target are counted and dropped (a
+        setpoint among them still ends a lockstep period's wait); ids without a handler are
+        counted as unhandled."""
+        self.counters.received[msg.get_type()] += 1
+        mid = msg.get_msgId()
+        if mid == ID.MAVLINK_MSG_ID_HEARTBEAT:
             return False
         if not self._for_me(msg):
-            return kind in ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")
-        if kind in ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET"):
-            # a setpoint stamped no later than the last one is a duplicated or reordered
-            # datagram: ignored and counted (a zero stamp, as MAVSDK sends, is never stale);
-            # in lockstep it does not count as this period's setpoint either
-            stamp = (int(msg.time_boot_ms) * 1000 if kind == "SET_ATTITUDE_TARGET"
-                     else int(msg.time_usec))
-            if stamp != 0 and stamp <= self._last_setpoint_stamp_us:
-                self.counters.setpoints_rejected["stale"] += 1
-                return False
-            if stamp != 0:
-                self._last_setpoint_stamp_us = stamp
-            self._setpoint(msg, decode_attitude_target if kind == "SET_ATTITUDE_TARGET"
-                           else decode_actuator_target)
-            return True
-        if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            self._command(msg)
-        elif kind == "PARAM_REQUEST_LIST":
-            for i in range(len(self.param_set)):
-                self._param_value(i)
-        elif kind == "PARAM_REQUEST_READ":
-            self._param_read(msg)
-        elif kind == "PARAM_SET":
-            self._param_set(msg)
-        elif kind == "MISSION_REQUEST_LIST":
-            self._reply(self._enc.mission_count_encode(msg.get_srcSystem(),
-                                                       msg.get_srcComponent(), 0,
-                                                       msg.mission_type))
-        elif kind == "MISSION_CLEAR_ALL":
-            self._reply(self._enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                     M.MAV_MISSION_ACCEPTED, msg.mission_type))
-        elif kind == "PING":
-            if msg.target_system == 0:
-                self._reply(self._enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                                  msg.get_srcComponent()))
-        elif kind == "NAMED_VALUE_INT":
-            if str(msg.name).rstrip("\x00") == EVAL_MARKER:
-                opened = bool(msg.value)
-                if opened and self.eval_window is None:
-                    # the first window replaces the default (all of OFFBOARD) evaluation
-                    self.tension_min_n = None
-                    self.slack_events_before_window = self.plant.counters.slack_events
-                    if self.metrics is not None:
-                        self.metrics.reset()
-                if opened and not self.eval_window:
-                    self.eval_windows += 1
-                self.eval_window = opened
-        elif kind == "TIMESYNC":
-            if msg.tc1 == 0:
-                self._reply(self._enc.timesync_encode(self.t_us * 1000, msg.ts1))
-        elif kind not in _IGNORED_QUIETLY:
-            self.counters.unhandled[kind] += 1
+            return mid in _SETPOINT_DECODERS
+        handler = self._handlers.get(mid)
+        if handler is None:
+            self.counters.unhandled[msg.get_type()] += 1
+            return False
+        return handler(msg)
+
+    def _build_handlers(self) -> dict[int, Callable[[Any], bool]]:
+        """Message id -> handler (the dispatch table of :meth:`handle`)."""
+        ignore: Callable[[Any], bool] = _ignore
+        return {
+            ID.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_setpoint,
+            ID.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: self._on_setpoint,
+            ID.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command,
+            ID.MAVLINK_MSG_ID_COMMAND_INT: self._on_command,
+            ID.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
+            ID.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
+            ID.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            ID.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
+            ID.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
+            ID.MAVLINK_MSG_ID_PING: self._on_ping,
+            ID.MAVLINK_MSG_ID_NAMED_VALUE_INT: self._on_named_value_int,
+            ID.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            ID.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
+            ID.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: self._on_request_data_stream,
+            # acknowledged elsewhere or of no consequence to the plant
+            ID.MAVLINK_MSG_ID_MISSION_ACK: ignore,
+            ID.MAVLINK_MSG_ID_SYSTEM_TIME: ignore,
+        }
+
+    def _on_setpoint(self, msg: Any) -> bool:
+        # a setpoint stamped no later than the last one is a duplicated or reordered datagram:
+        # ignored and counted (a zero stamp, as MAVSDK sends, is never stale); in lockstep it
+        # does not count as this period's setpoint either
+        stamp_us, decode = _SETPOINT_DECODERS[msg.get_msgId()]
+        stamp = stamp_us(msg)
+        if stamp != 0 and stamp <= self._last_setpoint_stamp_us:
+            self.counters.setpoints_rejected["stale"] += 1
+            return False
+        if stamp != 0:
+            self._last_setpoint_stamp_us = stamp
+        self._setpoint(msg, decode)
+        return True
+
+    def _on_command(self, msg: Any) -> bool:
+        self._command(msg)
+        return False
+
+    def _on_param_request_list(self, msg: Any) -> bool:
+        for i in range(len(self.param_set)):
+            self._param_value(i)
+        return False
+
+    def _on_param_read(self, msg: Any) -> bool:
+        self._param_read(msg)
+        return False
+
+    def _on_param_set(self, msg: Any) -> bool:
+        self._param_set(msg)
+        return False
+
+    def _on_mission_request_list(self, msg: Any) -> bool:
+        self._reply(self._enc.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                   0, msg.mission_type))
+        return False
+
+    def _on_mission_clear_all(self, msg: Any) -> bool:
+        self._reply(self._enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                 M.MAV_MISSION_ACCEPTED, msg.mission_type))
+        return False
+
+    def _on_ping(self, msg: Any) -> bool:
+        if msg.target_system == 0:  # a request (an answer names its requester)
+            self._reply(self._enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                              msg.get_srcComponent()))
+        return False
+
+    def _on_named_value_int(self, msg: Any) -> bool:
+        if str(msg.name).rstrip("\x00") == EVAL_MARKER:
+            opened = bool(msg.value)
+            if opened and self.eval_window is None:
+                # the first window replaces the default (all of OFFBOARD) evaluation
+                self.tension_min_n = None
+                self.slack_events_before_window = self.plant.counters.slack_events
+                if self.metrics is not None:
+                    self.metrics.reset()
+            if opened and not self.eval_window:
+                self.eval_windows += 1
+            self.eval_window = opened
+        return False
+
+    def _on_timesync(self, msg: Any) -> bool:
+        if msg.tc1 == 0:  # a request: answer with the plant clock [ns]
+            self._reply(self._enc.timesync_encode(self.t_us * NS_PER_US, msg.ts1))
+        return False
+
+    def _on_ftp(self, msg: Any) -> bool:
+        """MAVLink FTP: the plant has no file system; every request gets its ACK or NAK at once
+        (:func:`tpf_sim.gcs.ftp_reply`), so a ground station falls back instead of timing out."""
+        reply = ftp_reply(msg.payload)
+        if reply is not None:
+            self.counters.ftp_naks += not reply.acked
+            self._reply(self._enc.file_transfer_protocol_encode(
+                msg.target_network, msg.get_srcSystem(), msg.get_srcComponent(), reply.payload))
+        return False
+
+    def _on_request_data_stream(self, msg: Any) -> bool:
+        """REQUEST_DATA_STREAM (deprecated, still sent: MAVProxy asks for MAV_DATA_STREAM_ALL
+        at 4 Hz every 15 s), mapped onto the plant's PX4 streams (:data:`tpf_sim.gcs.
+        DATA_STREAM_GROUPS`): start raises the group's streams to at least the rate asked
+        for, never slowing one; stop returns them to their PX4 defaults."""
+        mids = data_stream_messages(int(msg.req_stream_id))
+        if mids is None:
+            self.counters.unhandled[f"REQUEST_DATA_STREAM {msg.req_stream_id}"] += 1
+            return False
+        rate_hz = int(msg.req_message_rate)
+        for mid in mids:
+            if mid not in self.streams:
+                continue
+            if not msg.start_stop:
+                self.streams.restore_default(mid, self.t_us)
+            elif rate_hz > 0:
+                self.streams.at_least(mid, max(self.dt_us, round(US_PER_S / rate_hz)), self.t_us)
         return False
 
     def _setpoint(self, msg: Any, decode: Any) -> None:
@@ -596,17 +716,18 @@ class SimVehicle:
         params = [float(getattr(msg, f"param{i}")) for i in range(1, 5)]
         after: Any | None = None
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            if params[0] not in (0.0, 1.0):
+            if params[0] not in (DISARM_PARAM, ARM_PARAM):
                 d = Decision(M.MAV_RESULT_DENIED, f"param1 {params[0]} is not 0 or 1")
             else:
-                d = self.autopilot.request_arm(params[0] == 1.0, params[1] == FORCE_MAGIC,
+                d = self.autopilot.request_arm(params[0] == ARM_PARAM, params[1] == FORCE_MAGIC,
                                                self.t_us, self.in_air)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
-            if not all(math.isfinite(v) for v in params[:3]) or (int(params[0]) & 1) == 0:
+            if not all(math.isfinite(v) for v in params[:3]) or (
+                    int(params[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) == 0:
                 d = Decision(M.MAV_RESULT_DENIED, "custom mode flag not set")
             else:
-                # PX4 casts the params to uint8
-                mode = FlightMode.from_main_sub(int(params[1]) & 0xFF, int(params[2]) & 0xFF)
+                mode = FlightMode.from_main_sub(int(params[1]) & UINT8_MASK,
+                                                int(params[2]) & UINT8_MASK)
                 d = self.autopilot.request_mode(mode, self.t_us, self.in_air)
         elif cmd == M.MAV_CMD_NAV_LAND:
             d = self.autopilot.request_mode(FlightMode.LAND, self.t_us, self.in_air)
