@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-
 from tpf_sim import gcs
 from tpf_sim.gcs import (
     FTP_ACK,
@@ -27,9 +26,10 @@ from tpf_sim.gcs import (
 )
 from tpf_sim.streams import DEFAULT_RATES_HZ
 from tpf_sim.vehicle import SimVehicle, VehicleConfig
-from tpf_offboard.mavlink.transport import mavlink2 as M
-from tpf_offboard.dynamics.models import hover_state
+
 from tpf_offboard.core.params import default_vehicle
+from tpf_offboard.dynamics.models import hover_state
+from tpf_offboard.mavlink.transport import mavlink2 as M
 
 pytestmark = pytest.mark.unit
 

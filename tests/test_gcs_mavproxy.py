@@ -25,8 +25,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from tpf_sim.parameters import SPECS
 
-from sim.parameters import SPECS
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 pytestmark = pytest.mark.sitl
@@ -112,7 +112,7 @@ def plant_and_mavproxy(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], 
     # the plant first, so that MAVProxy's first FTP request finds a vehicle (requests sent
     # before any vehicle is heard go nowhere and are retried: MAVProxy's affair, not ours)
     plant = subprocess.Popen(
-        [sys.executable, "-m", "sim.cli", "--mavlink", f"udpout:{HOST}:{port}",
+        [sys.executable, "-m", "tpf_sim.cli", "--mavlink", f"udpout:{HOST}:{port}",
          "--start", "hover", "--attitude-rate-hz", "50", "--mocap-rate-hz", "30"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     env = dict(os.environ, HOME=str(tmp_path), PYTHONUNBUFFERED="1")

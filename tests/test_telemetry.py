@@ -291,7 +291,7 @@ def test_tpf_echo_prints_samples(endpoint: str,
                                  publisher: tuple[mp.process.BaseProcess, MpEvent]) -> None:
     out = subprocess.run(
         [sys.executable, "-m", "tpf_offboard.tools.echo", "tpf/t1/telemetry/status",
-         "--connect", endpoint, "--count", "3", "--latest"],
+         "--connect", endpoint, "--count", "3", "--latest", "--json"],
         capture_output=True, text=True, timeout=60, check=True,
     )
     lines = out.stdout.strip().splitlines()
