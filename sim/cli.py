@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import json
 import math
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -132,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="publish the truth on tpf/<vehicle>/truth/state over Zenoh, as a client "
                    "of the companion's session (tcp/127.0.0.1:7447) unless --zenoh-config")
     g.add_argument("--zenoh-config", type=Path, metavar="FILE",
-                   help="Zenoh JSON5 configuration for --zenoh")
+                   help="Zenoh JSON5 configuration (implies --zenoh)")
     g.add_argument("--vehicle-name", default="v1", help="vehicle name in the key expressions")
     return ap
 
@@ -194,11 +195,37 @@ def _key_values(items: Sequence[str], what: str) -> dict[str, float]:
     return out
 
 
+def zenoh_config_error(path: Path) -> str | None:
+    """Why the Zenoh configuration file ``path`` cannot be used, in one line (None: it can):
+    the file and, for a syntax error, its line and column."""
+    import zenoh
+
+    try:
+        zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        where = next((ln.removeprefix("-->").strip() for ln in lines if ln.startswith("-->")),
+                     None)
+        # the last line says what is wrong; zenoh appends its own source location
+        what = re.sub(r"\s+at\s+\S+\.rs:\d+\.?$", "", lines[-1] if lines else "").lstrip("= ")
+        if where is not None:
+            line, _, column = where.partition(":")
+            return f"{path}: line {line}, column {column}: {what}"
+        return f"{path}: {what}"
+    return None
+
+
 class Setup:
     """Everything the CLI assembled from its arguments (no I/O yet beyond reading files)."""
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
+        if args.zenoh_config is not None:
+            # a configuration file says where to publish: it implies --zenoh (before, the
+            # plant then published nothing without a word)
+            args.zenoh = True
+            if (why := zenoh_config_error(args.zenoh_config)) is not None:
+                raise CliError(f"--zenoh-config {why}")
         self.mission: Any = None
         if args.mission is not None:
             from tpf_offboard.mission.schema import MissionError, load_mission

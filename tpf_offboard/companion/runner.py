@@ -32,11 +32,13 @@ import numpy as np
 from tpf_offboard.companion.adapter import TelemetryAdapter
 from tpf_offboard.companion.flight import GROUND_Z_M, FlightStateMachine
 from tpf_offboard.companion.monitor import FailsafeMonitor, VehicleFacts
+from tpf_offboard.companion.lockstep import ClockCheck
 from tpf_offboard.companion.phases import (
     EXIT_FAILSAFE,
     EXIT_INTERRUPTED,
     EXIT_LINK,
     EXIT_OK,
+    EXIT_USAGE,
     Phase,
 )
 from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
@@ -211,6 +213,8 @@ class Companion:
         #: False while :meth:`run` has :meth:`prepare` load the compiled kernels in a thread:
         #: samples wait meanwhile (without run() the kernels load at their first use)
         self._prepared = True
+        #: whether the plant's clock runs as we were started (lockstep or not)
+        self._clock_check = ClockCheck(self.opts.lockstep)
         vehicle.on_telemetry.append(self._on_telemetry)
 
     # --- events and phases ----------------------------------------------------------
@@ -245,6 +249,19 @@ class Companion:
         action = self.flight.failsafe_action
         self._enter(Phase.FAILSAFE, f"{reason}; commanding {action.upper()}")
         self._spawn(self._failsafe_action(action, EXIT_FAILSAFE))
+
+    def _clock_mismatch(self, reason: str) -> None:
+        """The plant's clock does not run as we were started: stop at once with the reason
+        (before take-off: disarm and exit, status EXIT_USAGE; later: the failsafe)."""
+        if self.phase in (Phase.FAILSAFE, Phase.DONE) or self.exit_status is not None:
+            return
+        if self.phase in (Phase.CONNECT, Phase.ESTIMATE, Phase.ARM):
+            self.event("clock", f"{reason}; exiting")
+            self.failsafe_reason = reason
+            self.exit_status = EXIT_USAGE
+            self._spawn(self._disarm_and_exit())
+            return
+        self.fail(reason)
 
     def _mark_eval(self, active: bool) -> None:
         """Open/close the SITL plant's evaluation window: sent three times now and repeated
@@ -285,6 +302,10 @@ class Companion:
         kind = msg.get_type()
         if msg.get_srcSystem() == self.opts.target_system:
             self._vehicle_heard_wall_s = time.monotonic()
+        if (kind == "TIMESYNC" and msg.tc1 == 0
+                and msg.get_srcSystem() == self.opts.target_system
+                and (why := self._clock_check.on_marker(msg.ts1 * 1e-9)) is not None):
+            self._clock_mismatch(why)
         if (self.opts.lockstep and kind == "TIMESYNC" and msg.tc1 == 0
                 and msg.get_srcSystem() == self.opts.target_system):
             t_tick = msg.ts1 * 1e-9
@@ -322,6 +343,8 @@ class Companion:
         batch, self._pending = self._pending, []
         self.estimator.add_batch(batch)
         self._last_sample_t_s = max(self._last_sample_t_s, max(s.t_s for s in batch))
+        if (why := self._clock_check.on_sample(self._last_sample_t_s)) is not None:
+            self._clock_mismatch(why)
         self._telemetry_wall_s = time.monotonic()
         self._changed.set()
 
