@@ -47,6 +47,14 @@ class Plant:
     proc: asyncio.subprocess.Process
     stderr: str = ""
     latest: dict[tuple[int, str], Any] = field(default_factory=dict)
+    #: every STATUSTEXT received, in order (long texts come in chunks)
+    statustexts: list[Any] = field(default_factory=list)
+
+    def text(self, text_id: int) -> str:
+        """A chunked STATUSTEXT (MAVLink 2 ``id``), reassembled in ``chunk_seq`` order."""
+        chunks = sorted((m for m in self.statustexts if m.id == text_id),
+                        key=lambda m: m.chunk_seq)
+        return "".join(str(m.text) for m in chunks)
 
     async def expect(self, pred: Callable[[Any], bool], timeout_s: float = 10.0,
                      what: str = "message") -> Any:
@@ -62,6 +70,8 @@ class Plant:
             except TimeoutError:
                 continue
             self.latest[(m.get_srcSystem(), m.get_type())] = m
+            if m.get_type() == "STATUSTEXT":
+                self.statustexts.append(m)
             if pred(m):
                 return m
 
@@ -273,8 +283,10 @@ async def test_offboard_protocol_refusal_and_loss_failsafe(tmp_path: Path) -> No
         # no setpoints yet: OFFBOARD refused, and the heartbeat says so
         assert await p.command_ack(M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == \
             M.MAV_RESULT_TEMPORARILY_REJECTED
-        refusal = p.latest.get((1, "STATUSTEXT"))  # sent just before the ACK
-        assert refusal is not None and "Offboard" in str(refusal.text)
+        refusal = p.latest.get((1, "STATUSTEXT"))  # sent just before the ACK: 2 chunks
+        assert refusal is not None and refusal.id != 0 and refusal.chunk_seq == 1
+        assert p.text(refusal.id) == ("Switching to Offboard is currently not available: "
+                                      "no setpoints streaming")
         # stream setpoints in lockstep, switch at period 20
         t_last_ns = 0
         for k in range(300):
