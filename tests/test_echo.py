@@ -216,7 +216,7 @@ def test_echo_fields_rate_and_json(endpoint: str, publisher: None) -> None:
     assert StatusMsg.from_json(status[0].split("] ", 1)[1]).vehicle == "e1"  # verbatim JSON
 
 
-@pytest.mark.unit
+@pytest.mark.sitl
 def test_bad_options_one_line() -> None:
     for args, what in ((["--fields", "a,,b"], "empty field name"),
                        (["--precision", "0"], "--precision 0"),

@@ -29,7 +29,7 @@ from tpf_sim.parameters import SPECS
 
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
-pytestmark = pytest.mark.sitl
+pytestmark = pytest.mark.realtime  # the plant runs on the wall clock
 
 HOST = "127.0.0.1"
 ROOT = Path(__file__).resolve().parent.parent

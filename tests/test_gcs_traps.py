@@ -74,7 +74,7 @@ def _fly_mismatched(tmp_path: Path, **kw: object) -> tuple[int | None, str, dict
     return r.companion_rc, r.companion_log, r.truth
 
 
-@pytest.mark.sitl
+@pytest.mark.realtime
 def test_real_time_companion_stops_on_a_lockstep_plant(tmp_path: Path) -> None:
     rc, log, truth = _fly_mismatched(tmp_path, sim_args=["--lockstep"])
     assert rc == EXIT_USAGE, log
@@ -82,7 +82,7 @@ def test_real_time_companion_stops_on_a_lockstep_plant(tmp_path: Path) -> None:
     assert truth["armed_at_end"] is False and truth["mode_changes"] == [], truth
 
 
-@pytest.mark.sitl
+@pytest.mark.realtime
 def test_lockstep_companion_stops_on_a_real_time_plant(tmp_path: Path) -> None:
     rc, log, truth = _fly_mismatched(tmp_path, companion_args=["--lockstep"])
     assert rc == EXIT_USAGE, log
@@ -108,7 +108,7 @@ def test_zenoh_config_errors_are_one_line(tmp_path: Path,
     assert "No such file" in err and "\n" not in err
 
 
-@pytest.mark.sitl
+@pytest.mark.realtime
 def test_zenoh_config_alone_publishes_the_truth(tmp_path: Path) -> None:
     """``--zenoh-config FILE`` without ``--zenoh``: the plant publishes (it used to publish
     nothing without a word)."""
@@ -149,7 +149,7 @@ def test_zenoh_config_alone_publishes_the_truth(tmp_path: Path) -> None:
     assert truth.quad_pos_m[2] > 0.5  # hovering (start hover: 1 m up)
 
 
-@pytest.mark.unit
+@pytest.mark.sitl
 def test_zenoh_config_help_says_it_implies_zenoh() -> None:
     out = subprocess.run([sys.executable, "-m", "tpf_sim.cli", "--help"], capture_output=True,
                          text=True, timeout=60, check=True, cwd=ROOT).stdout

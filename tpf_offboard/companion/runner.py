@@ -31,8 +31,8 @@ import numpy as np
 
 from tpf_offboard.companion.adapter import TelemetryAdapter
 from tpf_offboard.companion.flight import GROUND_Z_M, FlightStateMachine
-from tpf_offboard.companion.monitor import FailsafeMonitor, VehicleFacts
 from tpf_offboard.companion.lockstep import ClockCheck
+from tpf_offboard.companion.monitor import FailsafeMonitor, VehicleFacts
 from tpf_offboard.companion.phases import (
     EXIT_FAILSAFE,
     EXIT_INTERRUPTED,
