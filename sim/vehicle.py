@@ -272,6 +272,7 @@ class SimVehicle:
                                    on_status=self._statustext)
         self.counters = VehicleCounters()
         self._handlers = self._build_handlers()
+        self._streamed = self._build_streams()
         #: id of the last multi-chunk STATUSTEXT (1..STATUSTEXT_ID_MAX, then round again)
         self._statustext_id = 0
         self._enc: Any = M.MAVLink(None, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
@@ -382,31 +383,35 @@ class SimVehicle:
         return Outgoing(self._enc.timesync_encode(0, self.t_us * NS_PER_US), self.cfg.system_id,
                         self.cfg.component_id)
 
+    def _build_streams(self) -> dict[int, Callable[[], Any]]:
+        """Message id -> builder of that message (the dispatch table of
+        :meth:`_stream_message`): each call reads the plant's state, clock and telemetry
+        builder (``self.telemetry``, swapped for keepalives) at that moment."""
+        return {
+            ID.MAVLINK_MSG_ID_HEARTBEAT: lambda: self.telemetry.heartbeat(self.status()),
+            ID.MAVLINK_MSG_ID_SYS_STATUS: lambda: self.telemetry.sys_status(),
+            ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+                lambda: self.telemetry.extended_sys_state(self.status()),
+            ID.MAVLINK_MSG_ID_ATTITUDE:
+                lambda: self.telemetry.attitude(self.t_us, self.plant.state),
+            ID.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+                lambda: self.telemetry.attitude_quaternion(self.t_us, self.plant.state),
+            ID.MAVLINK_MSG_ID_HIGHRES_IMU: lambda: self.telemetry.highres_imu(
+                self.t_us, self.plant.state, self.plant.quad_accel_m_s2, self.params.gravity_m_s2),
+            ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                lambda: self.telemetry.local_position_ned(self.t_us, self.plant.state),
+            ID.MAVLINK_MSG_ID_ODOMETRY:
+                lambda: self.telemetry.mocap_vehicle(self.t_us, self.plant.state),
+            ID.MAVLINK_MSG_ID_HOME_POSITION:
+                lambda: self.telemetry.home_position(self.t_us, self.home_enu_m),
+            ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                lambda: self.telemetry.autopilot_version(CAPABILITIES, FLIGHT_SW_VERSION),
+        }
+
     def _stream_message(self, mid: int) -> Any | None:
-        x = self.plant.state
-        t = self.t_us
-        tb = self.telemetry
-        if mid == ID.MAVLINK_MSG_ID_HEARTBEAT:
-            return tb.heartbeat(self.status())
-        if mid == ID.MAVLINK_MSG_ID_SYS_STATUS:
-            return tb.sys_status()
-        if mid == ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return tb.extended_sys_state(self.status())
-        if mid == ID.MAVLINK_MSG_ID_ATTITUDE:
-            return tb.attitude(t, x)
-        if mid == ID.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return tb.attitude_quaternion(t, x)
-        if mid == ID.MAVLINK_MSG_ID_HIGHRES_IMU:
-            return tb.highres_imu(t, x, self.plant.quad_accel_m_s2, self.params.gravity_m_s2)
-        if mid == ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return tb.local_position_ned(t, x)
-        if mid == ID.MAVLINK_MSG_ID_ODOMETRY:
-            return tb.mocap_vehicle(t, x)
-        if mid == ID.MAVLINK_MSG_ID_HOME_POSITION:
-            return tb.home_position(t, self.home_enu_m)
-        if mid == ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return tb.autopilot_version(CAPABILITIES, FLIGHT_SW_VERSION)
-        return None
+        """Message ``mid`` built now from the plant's state (None: the plant has none)."""
+        build = self._streamed.get(mid)
+        return None if build is None else build()
 
     def snapshot(self) -> None:
         """Emit one message of every enabled stream now (lockstep keepalive). Built with its
