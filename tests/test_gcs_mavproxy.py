@@ -159,7 +159,7 @@ def test_mavproxy_params_fence_and_long_statustext(
     assert any(s.strip() == "ftp open failed" for s in out.seen), out.seen
     # the offboard refusal (72 characters: two STATUSTEXT chunks), reassembled whole
     type_in(out, "long DO_SET_MODE 1 6")
-    line = out.wait_for(lambda s: "AP: " in s, "STATUSTEXT ('AP: ...')")
+    line = out.wait_for(lambda s: "AP: Switching" in s, "the refusal's STATUSTEXT")
     assert line.endswith(REFUSAL), line
     out.wait_for(lambda s: "TEMPORARILY_REJECTED" in s, "the COMMAND_ACK")
     # a new stream rate: MAVProxy sends REQUEST_DATA_STREAM (MAV_DATA_STREAM_ALL) at once
