@@ -62,6 +62,12 @@ RATE_RATIO_TOLERANCE: Final = 1e-9
 US_PER_S: Final = 1_000_000
 US_PER_MS: Final = 1000
 NS_PER_US: Final = 1000
+#: offsets of the run's seed for the plant's independent random streams (gusts, sensor noise,
+#: telemetry dropout, the keepalive snapshots' noise)
+SEED_DISTURBANCES: Final = 1
+SEED_TELEMETRY: Final = 2
+SEED_OUTBOX: Final = 3
+SEED_KEEPALIVE: Final = 4
 #: NAMED_VALUE_INT with this name marks the evaluation window of the truth summary: value 1
 #: opens it, 0 closes it (a client's path-following segment); without it, all of OFFBOARD counts
 EVAL_MARKER = "tpf_eval"
@@ -250,8 +256,8 @@ class SimVehicle:
     ) -> None:
         self.cfg = cfg
         self.params = params
-        self.dt_us = round(1e6 / cfg.physics_rate_hz)
-        self.dt_s = self.dt_us / 1e6
+        self.dt_us = round(US_PER_S / cfg.physics_rate_hz)
+        self.dt_s = self.dt_us / US_PER_S
         steps = cfg.physics_rate_hz / cfg.control_rate_hz
         if abs(steps - round(steps)) > RATE_RATIO_TOLERANCE or round(steps) < 1:
             raise ValueError(f"control rate {cfg.control_rate_hz:g} Hz must divide the physics "
@@ -261,7 +267,8 @@ class SimVehicle:
             params, model=cfg.plant, dt_s=self.dt_s, state=x0, ground_z_m=cfg.ground_z_m,
             motor_time_constant_s=cfg.motor_time_constant_s, saturate=cfg.saturate,
         )
-        self.disturbances = Disturbances(cfg.wind, cfg.pushes, self.dt_s, cfg.seed + 1)
+        self.disturbances = Disturbances(cfg.wind, cfg.pushes, self.dt_s,
+                                         cfg.seed + SEED_DISTURBANCES)
         self.param_set = ParameterSet(cfg.param_overrides)
         self.rate_pid = RatePid(self._gains_from_params(), params.max_torque_nm, self.dt_s)
         self._fused = FusedStep.build(self.plant, self.rate_pid, self.disturbances)
@@ -276,8 +283,9 @@ class SimVehicle:
         #: id of the last multi-chunk STATUSTEXT (1..STATUSTEXT_ID_MAX, then round again)
         self._statustext_id = 0
         self._enc: Any = M.MAVLink(None, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
-        self.telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + 2)
-        self._keepalive_telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + 4)
+        self.telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + SEED_TELEMETRY)
+        self._keepalive_telemetry = TelemetryBuilder(self._enc, cfg.noise,
+                                                     cfg.seed + SEED_KEEPALIVE)
         rates = dict(DEFAULT_RATES_HZ)
         rates.update(cfg.rates_hz)
         payload_rates = dict(PAYLOAD_RATES_HZ)
@@ -286,7 +294,7 @@ class SimVehicle:
             payload_rates[ID.MAVLINK_MSG_ID_ODOMETRY] = cfg.mocap_rate_hz
         self.streams = StreamScheduler(rates)
         self.payload_streams = StreamScheduler(payload_rates)
-        self.outbox = Outbox(seed=cfg.seed + 3)
+        self.outbox = Outbox(seed=cfg.seed + SEED_OUTBOX)
         self.truth_sinks = truth_sinks
         self.metrics = metrics
         self.steps = 0
@@ -320,7 +328,7 @@ class SimVehicle:
 
     @property
     def t_s(self) -> float:
-        return self.t_us / 1e6
+        return self.t_us / US_PER_S
 
     @property
     def in_air(self) -> bool:
@@ -456,7 +464,7 @@ class SimVehicle:
     def _payload_fix(self, t_us: int, x: np.ndarray) -> Any:
         """The payload's mocap ODOMETRY at ``t_us``, or None (``payload_fault``)."""
         fault = self.cfg.payload_fault
-        if fault is not None and t_us >= round(fault[1] * 1e6):
+        if fault is not None and t_us >= round(fault[1] * US_PER_S):
             if fault[0] == "lost":
                 return None
             return self._frozen_fix
@@ -822,7 +830,7 @@ class SimVehicle:
             "failsafe": ap.failsafe_action,
             "failsafe_events": [[t, a] for t, a in ap.failsafe_events],
             "last_setpoint_s": (None if ap.last_setpoint_us is None
-                                else ap.last_setpoint_us / 1e6),
+                                else ap.last_setpoint_us / US_PER_S),
             "retaut_events": self.plant.counters.retaut_events,
             "liftoff_events": self.plant.counters.liftoff_events,
             "plant_time_s": self.t_s,
