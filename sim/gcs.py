@@ -32,7 +32,7 @@ STATUSTEXT_ID_MAX: Final = 0xFFFF
 
 @dataclass(frozen=True)
 class TextChunk:
-    """One STATUSTEXT of a (possibly longer) text: ``text`` <= 50 bytes UTF-8, ``text_id`` 0
+    """One STATUSTEXT of a (possibly longer) text: ``text`` <= 50 bytes ASCII, ``text_id`` 0
     for a text of one chunk, ``chunk_seq`` from 0."""
 
     text: bytes
@@ -46,7 +46,10 @@ def statustext_chunks(text: str, text_id: int) -> list[TextChunk]:
     Parameters
     ----------
     text
-        The status line (any length; UTF-8 on the wire).
+        The status line (any length). It goes as ASCII, other characters as Python escapes
+        (``ü`` -> ``\\xfc``): receivers decode each chunk on its own and MAVProxy takes a
+        chunk of fewer than 50 *characters* for the last one, so a multi-byte character would
+        be mangled at a chunk border or end the text early.
     text_id
         The id of this text if it needs several chunks (1..65535, unique among the texts in
         flight); unused for a text of at most 50 bytes, which goes as one message with id 0.
@@ -58,7 +61,7 @@ def statustext_chunks(text: str, text_id: int) -> list[TextChunk]:
         so that a receiver knows the text has ended (an empty chunk follows a text whose length
         is a multiple of 50, since a full chunk carries no NUL terminator).
     """
-    data = text.encode("utf-8")
+    data = text.encode("ascii", errors="backslashreplace")
     n = STATUSTEXT_CHUNK_BYTES
     if len(data) <= n:
         return [TextChunk(data, 0, 0)]

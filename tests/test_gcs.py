@@ -68,9 +68,14 @@ def test_multiple_of_fifty_gets_an_empty_last_chunk() -> None:
     assert reassemble(chunks) == text
 
 
-def test_non_ascii_text_survives_byte_chunking() -> None:
-    text = "Zürich " * 20  # 8 bytes per word: a two-byte character straddles chunk borders
-    assert reassemble(statustext_chunks(text, 1)) == text
+def test_non_ascii_text_goes_as_ascii_escapes() -> None:
+    # per-chunk decoding (pymavlink, MAVProxy) would mangle a character split across chunks,
+    # and MAVProxy counts a chunk's length in characters: the wire text is ASCII
+    text = "Zürich " * 20
+    chunks = statustext_chunks(text, 1)
+    assert all(c.text.isascii() for c in chunks)
+    assert reassemble(chunks) == "Z\\xfcrich " * 20
+    assert [len(c.text) for c in chunks[:-1]] == [50] * (len(chunks) - 1)
 
 
 def test_text_beyond_256_chunks_is_cut_with_a_marker() -> None:
