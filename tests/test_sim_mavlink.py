@@ -101,6 +101,36 @@ class Plant:
         self.link.send(self.link.mav.set_actuator_control_target_encode(
             0, group, 1, 1, (controls + [0.0] * 8)[:8]))
 
+    async def count_over_plant_time(self, span_s: float, timeout_s: float = 30.0
+                                    ) -> Counter[tuple[int, str]]:
+        """Messages per (system, type) whose own time stamp (``time_boot_ms`` or
+        ``time_usec``, the plant clock) falls in a window of ``span_s`` of plant time that
+        starts at the first stamped message from now: rates on the plant's clock, whatever
+        the load on the machine (a wall-clock window catches a stalled plant's backlog)."""
+        counts: Counter[tuple[int, str]] = Counter()
+        t0_us: int | None = None
+        span_us = round(span_s * 1e6)
+        margin_us = 100_000  # the mocap latency (5 ms) and any reordering, with headroom
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            if loop.time() > deadline:
+                raise AssertionError(f"{span_s} s of plant time not seen in {timeout_s} s")
+            m = await self.link.recv(timeout_s=timeout_s)
+            self.latest[(m.get_srcSystem(), m.get_type())] = m
+            if hasattr(m, "time_usec"):
+                stamp_us = int(m.time_usec)
+            elif hasattr(m, "time_boot_ms"):
+                stamp_us = int(m.time_boot_ms) * 1000
+            else:
+                continue
+            if t0_us is None:
+                t0_us = stamp_us
+            if t0_us <= stamp_us < t0_us + span_us:
+                counts[(m.get_srcSystem(), m.get_type())] += 1
+            if stamp_us >= t0_us + span_us + margin_us:
+                return counts
+
     async def marker(self, timeout_s: float = 5.0) -> int:
         """Next lockstep marker (TIMESYNC tc1 = 0); returns the plant time [ns]."""
         m = await self.expect(lambda m: m.get_type() == "TIMESYNC" and m.tc1 == 0, timeout_s,
@@ -161,40 +191,28 @@ async def test_discovery_streams_and_requests() -> None:
         assert (hb.type, hb.autopilot) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4)
         assert hb.custom_mode == POSITION and hb.base_mode & 1 and hb.base_mode & 128
         assert hb.system_status == M.MAV_STATE_ACTIVE
-        # stream rates over 2 s of wall time at real-time speed
-        counts: Counter[tuple[int, str]] = Counter()
-        stamps: list[int] = []
-        loop = asyncio.get_running_loop()
-        t_end = loop.time() + 2.0
-        while loop.time() < t_end:
-            m = await p.link.recv(timeout_s=1.0)
-            counts[(m.get_srcSystem(), m.get_type())] += 1
-            if m.get_type() == "ATTITUDE_QUATERNION":
-                stamps.append(m.time_boot_ms)
+        # stream rates over 2 s of plant time (the messages' own stamps)
+        counts = await p.count_over_plant_time(2.0)
         expected = {(1, "ATTITUDE"): 250, (1, "ATTITUDE_QUATERNION"): 250,
                     (1, "HIGHRES_IMU"): 250, (1, "ODOMETRY"): 120, (2, "ODOMETRY"): 120,
                     (1, "LOCAL_POSITION_NED"): 50}
         measured = {k: counts[k] / 2.0 for k in expected}
-        print("measured stream rates [Hz]:", measured)
+        print("measured stream rates [Hz, plant clock]:", measured)
         for k, hz in expected.items():
-            assert abs(measured[k] - hz) <= 0.1 * hz, f"{k}: {measured[k]} Hz, want {hz}"
-        # plant-clock timestamps: 4 ms apart on average
-        dt = (stamps[-1] - stamps[0]) / (len(stamps) - 1)
-        assert dt == pytest.approx(4.0, abs=0.2)
-        assert counts[(2, "HEARTBEAT")] >= 1 and counts[(1, "SYS_STATUS")] >= 1
+            # the schedule is exact on the plant clock: one message either way at the window's
+            # ends, a little more for datagrams the loaded machine lost on loopback
+            assert abs(measured[k] - hz) <= 0.02 * hz, f"{k}: {measured[k]} Hz, want {hz}"
+        assert p.latest.get((2, "HEARTBEAT")) is not None
+        assert p.latest.get((1, "SYS_STATUS")) is not None
 
         # SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED at 100 Hz
         res = await p.command_ack(M.MAV_CMD_SET_MESSAGE_INTERVAL,
                                   M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10_000)
         assert res == M.MAV_RESULT_ACCEPTED
         await p.expect(lambda m: m.get_type() == "LOCAL_POSITION_NED")
-        n = 0
-        t_end = loop.time() + 1.0
-        while loop.time() < t_end:
-            m = await p.link.recv(timeout_s=1.0)
-            n += m.get_type() == "LOCAL_POSITION_NED"
-        print("LOCAL_POSITION_NED after SET_MESSAGE_INTERVAL [Hz]:", n)
-        assert 90 <= n <= 110
+        n = (await p.count_over_plant_time(1.0))[(1, "LOCAL_POSITION_NED")]
+        print("LOCAL_POSITION_NED after SET_MESSAGE_INTERVAL [Hz, plant clock]:", n)
+        assert 98 <= n <= 101
         assert await p.command_ack(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == \
             M.MAV_RESULT_UNSUPPORTED
 
