@@ -122,7 +122,21 @@ def test_compact_lines_of_every_channel_fit_80_columns() -> None:
             assert significant_digits(token) <= 4 or f"t_s={token}" in text, token
     status = fmt.lines(received(keys.STATUS, msgs[keys.STATUS]))
     assert "t_s=15.385" in status[0] and "phase=follow" in status[0]
-    assert "counters.ticks=7" in " ".join(status)
+    assert "    counters: ticks=7" in status  # a nested object on its own line
+
+
+@pytest.mark.unit
+def test_nested_objects_get_a_line_each() -> None:
+    r = Received("tpf/v1/x", "tpf.X", orjson.dumps(
+        {"t_s": 1.0, "a": {"b": {"c": 1}, "d": 2.123456}, "e": {}, "f": "ok"}), "put", 0.0)
+    assert EchoFormat(width=80).lines(r) == [
+        "tpf/v1/x [tpf.X] t_s=1.000 e={} f=ok", "    a: b.c=1 d=2.123"]
+    long = Received("tpf/v1/x", "tpf.X", orjson.dumps(
+        {"counters": {f"counter_{i}": i for i in range(30)}}), "put", 0.0)
+    lines = EchoFormat(width=60).lines(long)
+    assert lines[0] == "tpf/v1/x [tpf.X]" and lines[1].startswith("    counters: counter_0=0")
+    assert all(ln.startswith("      counter_") for ln in lines[2:]) and len(lines) > 3
+    assert all(len(ln) <= 60 for ln in lines)
 
 
 @pytest.mark.unit

@@ -1,9 +1,9 @@
 """``tpf-echo KEYEXPR``: prints telemetry samples as they arrive, like a topic echo.
 
-By default one compact line per sample, ``<key> [<schema>] name=value ...``: nested fields
-flattened with dots (``counters.steps=120``), floats to 4 significant digits (the clock
-``t_s`` to the millisecond), long lists abbreviated, and lines wrapped at the terminal's width
-(continuation lines indented).
+By default a compact view per sample, ``<key> [<schema>] name=value ...``: the plain fields on
+the first line, each nested object on its own (``counters: steps=120 ...``, deeper levels
+dotted), floats to 4 significant digits (the clock ``t_s`` to the millisecond), long lists
+abbreviated, and lines wrapped at the terminal's width (continuation lines indented).
 ``--json`` prints the payload as received instead (``<key> [<schema>] <json>``).
 ``--fields a,b.c`` keeps only those fields (list items by index: ``load_pos_m.2``),
 ``--precision N`` sets the significant digits (in ``--json`` too), ``--rate HZ`` prints at most
@@ -50,6 +50,8 @@ CLOCK_DECIMALS: Final = 3
 FALLBACK_WIDTH: Final = 100
 #: indentation of continuation lines
 CONTINUATION: Final = "    "
+#: indentation of a nested object's continuation lines
+GROUP_CONTINUATION: Final = "      "
 #: the narrowest width wrapped to (a continuation must hold more than its indentation)
 MIN_WIDTH: Final = 20
 
@@ -156,13 +158,14 @@ def flatten(data: Any, prefix: str = "") -> list[tuple[str, Any]]:
     return [(prefix, data)]
 
 
-def wrap(head: str, pieces: Sequence[str], width: int | None) -> list[str]:
+def wrap(head: str, pieces: Sequence[str], width: int | None,
+         indent: str = CONTINUATION) -> list[str]:
     """``head`` and the pieces joined by spaces, broken into lines of at most ``width``
     characters (None: one line): breaks fall between pieces; a piece longer than a line is
-    split; continuation lines are indented."""
+    split; continuation lines are indented by ``indent``."""
     if width is None:
         return [" ".join([head, *pieces])]
-    width = max(width, MIN_WIDTH)
+    width = max(width, MIN_WIDTH, len(indent) + MIN_WIDTH // 2)
     lines: list[str] = []
     line = head[:width]
     rest = head[width:]
@@ -173,11 +176,11 @@ def wrap(head: str, pieces: Sequence[str], width: int | None) -> list[str]:
             line = f"{line} {piece}"
             continue
         lines.append(line)
-        room = width - len(CONTINUATION)
+        room = width - len(indent)
         while len(piece) > room:
-            lines.append(CONTINUATION + piece[:room])
+            lines.append(indent + piece[:room])
             piece = piece[room:]
-        line = CONTINUATION + piece
+        line = indent + piece
     lines.append(line)
     return lines
 
@@ -241,9 +244,18 @@ class EchoFormat:
                 data = round_floats(data, self.precision)
             return [f"{head} {orjson.dumps(data).decode()}"]
         digits = DEFAULT_PRECISION if self.precision is None else self.precision
-        pairs = flatten(data) if isinstance(data, dict) else [("", data)]
-        pieces = [_piece(k, v, digits) for k, v in pairs]
-        return wrap(head, pieces, self.width)
+        if not isinstance(data, dict):
+            return wrap(head, [format_value(data, digits)], self.width)
+        # the top level's plain fields on the head line, then one group per nested object
+        # (``counters: steps=2652 ...``, deeper levels dotted), each wrapped on its own
+        lines = wrap(head, [_piece(k, v, digits) for k, v in data.items()
+                            if not (isinstance(v, dict) and v)], self.width)
+        for name, group in data.items():
+            if isinstance(group, dict) and group:
+                lines += wrap(f"{CONTINUATION}{name}:",
+                              [_piece(k, v, digits) for k, v in flatten(group)],
+                              self.width, GROUP_CONTINUATION)
+        return lines
 
 
 def _sample_time_s(r: Received) -> float:
