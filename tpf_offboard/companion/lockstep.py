@@ -11,7 +11,9 @@ companion can stop at once with the reason.
 A real PX4 also sends TIMESYNC requests with ``tc1 = 0`` (its TIMESYNC stream, at most 10 Hz,
 ``ts1`` = its boot time): those are at least 0.1 s of vehicle time apart, lockstep markers at
 most one control period (or 0 s, repeated while the clock stands still), so markers count only
-when several come closer together than :data:`MARKER_SPACING_MAX_S`.
+when several come closer together than :data:`MARKER_SPACING_MAX_S`. (A PX4 whose TIMESYNC
+stream was set faster than 20 Hz would be taken for a lockstep plant: the companion then stops
+before take-off and says why.)
 """
 
 from __future__ import annotations
