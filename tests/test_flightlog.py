@@ -11,11 +11,21 @@ from pathlib import Path
 
 import jsonschema
 import orjson
+import pytest
 from mcap.reader import make_reader
 
+from tpf_offboard.telemetry.flightlog import (
+    CLOCK_TOPIC,
+    FlightLogWriter,
+    iter_log,
+    iter_raw,
+    read_log,
+    read_log_metadata,
+)
 from tpf_offboard.telemetry import keys, synthetic
-from tpf_offboard.telemetry.flightlog import FlightLogWriter, iter_log, read_log, read_log_metadata
 from tpf_offboard.telemetry.schemas import EventMsg, StateMsg, TelemetryMsg
+
+pytestmark = pytest.mark.unit
 
 ALL_TOPICS = {keys.STATE, keys.TRANSVERSE, keys.SETPOINT, keys.STATUS, keys.EVENT, keys.TRUTH,
               keys.MISSION}
@@ -40,7 +50,8 @@ def test_round_trip_every_channel(tmp_path: Path) -> None:
         for topic, msg in written:
             log.write(topic, msg)
     got = read_log(path)
-    assert set(got) == ALL_TOPICS
+    assert set(got) == ALL_TOPICS | {CLOCK_TOPIC}
+    assert 1 <= len(got[CLOCK_TOPIC]) <= 3  # one per flush (the last at close)
     for topic in ALL_TOPICS:
         want = [m.to_dict() for t, m in written if t == topic]
         assert got[topic] == want, topic
@@ -56,21 +67,28 @@ def test_round_trip_every_channel(tmp_path: Path) -> None:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        assert summary.statistics.message_count == len(written)
+        n_3d = sum(1 for r in iter_raw(path) if r.message_encoding == "protobuf")
+        assert n_3d > 0  # the Foxglove 3D channels (tests/test_foxglove.py decodes them)
+        assert summary.statistics.message_count == len(written) + len(got[CLOCK_TOPIC]) + n_3d
         for sch in summary.schemas.values():
+            if sch.encoding == "protobuf":
+                assert sch.name.startswith("foxglove.")
+                continue
             assert sch.encoding == "jsonschema"
             schema = orjson.loads(sch.data)
             assert schema["title"] == sch.name
         for ch in summary.channels.values():
-            assert ch.message_encoding == "json"
-        # each message validates against its channel's JSON Schema
+            assert ch.message_encoding == ("protobuf" if ch.topic.startswith("3d/") else "json")
+        # each JSON message validates against its channel's JSON Schema
         n = 0
-        for msg_schema, _channel, record in reader.iter_messages():
+        for msg_schema, channel, record in reader.iter_messages():
+            if channel.message_encoding != "json":
+                continue
             if n % 50 == 0:
                 assert msg_schema is not None
                 jsonschema.validate(orjson.loads(record.data), orjson.loads(msg_schema.data))
             n += 1
-        assert n == len(written)
+        assert n == len(written) + len(got[CLOCK_TOPIC])
     recs = list(iter_log(path))
     assert recs[1].schema == "tpf.State"
     assert recs[1].publish_time_ns == 0  # t_s = 0.0
@@ -87,7 +105,7 @@ def test_truncated_file_reads_a_prefix(tmp_path: Path) -> None:
                 log.flush()  # several chunks
     data = path.read_bytes()
     full = [(r.topic, r.data) for r in iter_log(path)]
-    assert len(full) == len(written)
+    assert len([r for r in full if r[0] != CLOCK_TOPIC]) == len(written)
     counts = []
     for frac in (0.0, 0.1, 0.33, 0.5, 0.77, 0.9, 0.99, 1.0):
         cut = tmp_path / f"cut{frac}.mcap"

@@ -1,10 +1,17 @@
-"""Flight logs: MCAP files with one JSON-schema channel per telemetry key.
+"""Flight logs: MCAP files with one JSON-schema channel per telemetry key, and Foxglove's 3D.
 
-Each channel's topic is the key suffix (``telemetry/state``, ``truth/state``, ``mission``, ...,
-see :mod:`tpf_offboard.telemetry.keys`), its schema the message's JSON Schema (encoding
-``jsonschema``) and its messages the same JSON as on Zenoh, so Foxglove and Lichtblick open the
-file as it is. ``log_time`` is the wall clock (ns since the Unix epoch) when the sample was
-written, ``publish_time`` the message's own ``t_s`` (ns on the mission clock) where it has one.
+Each telemetry channel's topic is the key suffix (``telemetry/state``, ``truth/state``,
+``mission``, ..., see :mod:`tpf_offboard.telemetry.keys`), its schema the message's JSON Schema
+(encoding ``jsonschema``) and its messages the same JSON as on Zenoh. Beside them, the 3D topics
+of :mod:`tpf_offboard.telemetry.foxglove` (``3d/scene``, ``3d/path``, ``3d/tf``, the poses; the
+truth under ``3d/truth/``) carry Foxglove's well-known schemas (protobuf, as foxglove-sdk encodes
+them), so Foxglove's 3D panel draws the flight.
+
+Every message is stamped on the vehicle clock: ``log_time`` and ``publish_time`` are the
+message's ``t_s`` [ns]; a message without one (the mission) gets the newest vehicle time the log
+has seen (0 before any). The wall clock is in channel ``log/clock`` (:class:`LogClockMsg`, one
+message per flush: the vehicle time and the Unix time of the flush) and in the ``tpf``
+metadata (``created_unix_s``).
 
 Crash safety: chunks are closed and the file flushed at least every ``flush_interval_s``
 (0.5 s by default) by a background thread, so a ``kill -9`` loses at most the samples of the
@@ -25,7 +32,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Final
+from typing import IO, Annotated, Any, ClassVar, Final
 
 import orjson
 from mcap.exceptions import McapError
@@ -33,6 +40,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from tpf_offboard.telemetry.foxglove import FoxgloveMessage, SceneBuilder, time_ns
 from tpf_offboard.telemetry.schemas import TelemetryMsg, json_schema_text
 
 #: MCAP profile (none: plain JSON channels)
@@ -41,6 +49,18 @@ LIBRARY: Final = "tpf-offboard"
 # chunks close at each flush; this size (never reached between two flushes at telemetry rates)
 # only bounds a chunk if the flusher falls far behind
 _CHUNK_BYTES: Final = 8 * 1024 * 1024
+#: topic of the wall-clock records
+CLOCK_TOPIC: Final = "log/clock"
+
+
+@dataclass(frozen=True)
+class LogClockMsg(TelemetryMsg):
+    """The wall clock at a flush of the flight log (maps the vehicle clock to Unix time)."""
+
+    SCHEMA: ClassVar[str] = "tpf.LogClock"
+
+    t_s: Annotated[float, "newest vehicle time [s] in the log at the flush"]
+    wall_unix_ns: Annotated[int, "wall clock [ns since the Unix epoch] at the flush"]
 
 
 class FlightLogWriter:
@@ -70,7 +90,11 @@ class FlightLogWriter:
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
-        self._pending: collections.deque[tuple[str, TelemetryMsg, int]] = collections.deque()
+        self._pending: collections.deque[tuple[str, TelemetryMsg, int | None]] = (
+            collections.deque())
+        self._scene = SceneBuilder()
+        #: newest vehicle time [ns] written (what a message without t_s is stamped with)
+        self._clock_ns = 0
         self._thread: threading.Thread | None = None
         #: messages given to write() / written to the file so far
         self.messages = 0
@@ -128,24 +152,43 @@ class FlightLogWriter:
 
     def write(self, topic: str, msg: TelemetryMsg, log_time_ns: int | None = None) -> None:
         """Queues ``msg`` for channel ``topic`` (a key suffix such as ``telemetry/state``);
-        ``log_time_ns`` defaults to now (wall clock, ns since the Unix epoch)."""
+        ``log_time_ns`` defaults to the message's vehicle time (see the module docstring)."""
         if self._writer is None:
             raise RuntimeError("FlightLogWriter used outside 'with'")
-        self._pending.append((topic, msg, time.time_ns() if log_time_ns is None else log_time_ns))
+        self._pending.append((topic, msg, log_time_ns))
         self.messages += 1
 
-    def _add(self, w: Writer, topic: str, msg: TelemetryMsg, log_ns: int, seq: int) -> None:
+    def _add(self, w: Writer, topic: str, msg: TelemetryMsg, log_ns: int | None) -> None:
         t_s = getattr(msg, "t_s", None)
-        # MCAP times are unsigned: a missing, negative or non-finite t_s uses the log time
-        if isinstance(t_s, (int, float)) and math.isfinite(t_s) and t_s >= 0:
-            pub_ns = int(t_s * 1e9)
+        # MCAP times are unsigned: a missing, negative or non-finite t_s gets the log's clock
+        if isinstance(t_s, int | float) and math.isfinite(t_s) and t_s >= 0:
+            pub_ns = time_ns(t_s)
+            self._clock_ns = max(self._clock_ns, pub_ns)
         else:
-            pub_ns = log_ns
+            pub_ns = self._clock_ns
         channel_id = self._channels.get(topic)
         if channel_id is None:
             channel_id = self._register(w, topic, msg)
-        w.add_message(channel_id, log_time=log_ns, data=msg.to_json(), publish_time=pub_ns,
-                      sequence=seq)
+        w.add_message(channel_id, log_time=pub_ns if log_ns is None else log_ns,
+                      data=msg.to_json(), publish_time=pub_ns, sequence=self._written)
+        self._written += 1
+        for fm in self._scene.feed(topic, msg):
+            self._add_foxglove(w, fm)
+
+    def _add_foxglove(self, w: Writer, fm: FoxgloveMessage) -> None:
+        channel_id = self._channels.get(fm.topic)
+        if channel_id is None:
+            schema = type(fm.message).get_schema()
+            schema_id = self._schemas.get(schema.name)
+            if schema_id is None:
+                schema_id = w.register_schema(schema.name, schema.encoding, schema.data)
+                self._schemas[schema.name] = schema_id
+            channel_id = w.register_channel(fm.topic, schema.encoding, schema_id,
+                                            metadata={"vehicle": self.vehicle})
+            self._channels[fm.topic] = channel_id
+        w.add_message(channel_id, log_time=fm.t_ns, data=fm.message.encode(),
+                      publish_time=fm.t_ns, sequence=self._written)
+        self._written += 1
 
     def _register(self, w: Writer, topic: str, msg: TelemetryMsg) -> int:
         schema_id = self._schemas.get(msg.SCHEMA)
@@ -166,8 +209,8 @@ class FlightLogWriter:
                 return
             while self._pending:
                 topic, msg, log_ns = self._pending.popleft()
-                self._add(w, topic, msg, log_ns, self._written)
-                self._written += 1
+                self._add(w, topic, msg, log_ns)
+            self._add(w, CLOCK_TOPIC, LogClockMsg(self._clock_ns / 1e9, time.time_ns()), None)
             w.flush()
 
     def _flusher(self) -> None:
@@ -195,7 +238,7 @@ _TRUNCATION_ERRORS: Final = (McapError, ValueError, struct.error, EOFError)
 
 
 def iter_log(path: str | Path) -> Iterator[LogRecord]:
-    """The log's messages in file order, stopping quietly where a truncated file ends."""
+    """The log's JSON messages in file order, stopping quietly where a truncated file ends."""
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=True)
         schemas: dict[int, str] = {}
@@ -211,11 +254,51 @@ def iter_log(path: str | Path) -> Iterator[LogRecord]:
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec.name
             elif isinstance(rec, Channel):
-                channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                if rec.message_encoding == "json":  # the 3D channels: see iter_raw
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
             elif isinstance(rec, Message) and rec.channel_id in channels:
                 topic, schema = channels[rec.channel_id]
                 yield LogRecord(topic, schema, rec.log_time, rec.publish_time,
                                 orjson.loads(rec.data))
+
+
+@dataclass(frozen=True)
+class RawRecord:
+    """One message of any channel, undecoded: topic, schema (name, encoding, data), message
+    encoding, log time [ns] and the message bytes."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    log_time_ns: int
+    data: bytes
+
+
+def iter_raw(path: str | Path) -> Iterator[RawRecord]:
+    """Every message of the log (the 3D channels too) in file order, undecoded."""
+    with open(path, "rb") as f:
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        records = StreamReader(f, validate_crcs=True).records
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                return
+            except _TRUNCATION_ERRORS:
+                return
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message) and rec.channel_id in channels:
+                ch = channels[rec.channel_id]
+                sc = schemas.get(ch.schema_id)
+                yield RawRecord(ch.topic, sc.name if sc else "", sc.encoding if sc else "",
+                                sc.data if sc else b"", ch.message_encoding, rec.log_time,
+                                rec.data)
 
 
 def read_log(path: str | Path) -> dict[str, list[dict[str, Any]]]:
