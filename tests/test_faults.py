@@ -24,7 +24,7 @@ import numpy as np
 
 from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly
 from tpf_offboard.telemetry import keys
-from tpf_offboard.telemetry.flightlog import iter_log, read_log
+from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, iter_log, read_log
 
 MISSION = "short_circle"
 #: a lost marker or setpoint costs the plant this long a wait [s, wall]
@@ -284,7 +284,9 @@ def test_companion_killed(tmp_path: Path) -> None:
     t_sp = np.array(sorted(rec.data["t_s"] for rec in setpoints))
     assert t_sp[-1] - t_sp[0] > 2.0, t_sp[-1] - t_sp[0]
     assert float(np.max(np.diff(t_sp))) < 2.5 * DT_S, float(np.max(np.diff(t_sp)))
-    lost_s = (killed_ns - max(rec.log_time_ns for rec in records)) / 1e9
+    # the log is stamped on the vehicle clock; its log/clock records hold the flushes' wall time
+    lost_s = (killed_ns - max(rec.data["wall_unix_ns"] for rec in records
+                              if rec.topic == CLOCK_TOPIC)) / 1e9
     assert 0 <= lost_s < 1.0, lost_s
     last_t = float(t_sp[-1])
     print(f"\ncompanion kill -9: plant failsafe {action} {dt:.3f} s after the last setpoint; "

@@ -27,6 +27,7 @@ from tpf_offboard.mavlink.transport import (
 from tpf_offboard.mission.schema import MissionError, load_mission
 from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.flightlog import FlightLogWriter
+from tpf_offboard.telemetry.foxglove import FoxgloveServer, FoxgloveStartError, parse_address
 from tpf_offboard.telemetry.schemas import TruthMsg
 from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, TelemetrySubscriber, ZenohConfig
 
@@ -73,6 +74,9 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
                    help="also connect to this Zenoh endpoint (repeatable)")
     z.add_argument("--zenoh-listen", metavar="ENDPOINT", action="append", default=[],
                    help="listen on this Zenoh endpoint instead of the default (repeatable)")
+    ap.add_argument("--foxglove", metavar="[HOST:]PORT",
+                    help="serve the telemetry live to Foxglove (WebSocket; 3D scene, poses, "
+                    "every channel), e.g. 8765 or 127.0.0.1:8765; port 0 picks a free one")
 
 
 def _jsonable(v: Any) -> Any:
@@ -112,6 +116,11 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     except ValueError as exc:
         print(f"tpf-offboard: error: --vehicle: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
+    try:
+        foxglove_at = parse_address(args.foxglove) if args.foxglove is not None else None
+    except ValueError as exc:
+        print(f"tpf-offboard: error: --foxglove: {exc}", file=sys.stderr)
+        return EXIT_USAGE, None
     raw_yaml = await asyncio.to_thread(Path(args.mission).read_text, encoding="utf-8")
     try:
         async with contextlib.AsyncExitStack() as stack:
@@ -126,6 +135,14 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
                                                               "mode": args.mode}))
                 sinks.append(log.write)
                 print(f"tpf-offboard: flight log {log_path}", file=sys.stderr)
+            truth_sinks: list[Sink] = [log.write] if log_path is not None else []
+            if foxglove_at is not None:
+                fx = await stack.enter_async_context(FoxgloveServer(*foxglove_at,
+                                                                    name="tpf-offboard"))
+                sinks.append(fx.publish)
+                truth_sinks.append(fx.publish)
+                drop_sources.append(fx)
+                print(f"tpf-offboard: Foxglove WebSocket on {fx.url}", file=sys.stderr)
             if not args.no_zenoh:
                 zc = (ZenohConfig.from_file(args.zenoh_config) if args.zenoh_config
                       else ZenohConfig.hub())
@@ -135,13 +152,14 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
                 drop_sources.append(pub)
                 print(f"tpf-offboard: telemetry on tpf/{args.vehicle}/** ({zc.describe()})",
                       file=sys.stderr)
-                if log_path is not None:
+                if truth_sinks:
                     # in SITL the plant publishes its truth: keep it in the log beside the rest
+                    # (and show it in Foxglove)
                     sub = await stack.enter_async_context(TelemetrySubscriber(
                         ZenohConfig.viewer(connect=tuple(zc.listen) or ("tcp/127.0.0.1:7447",)),
                         key_exprs=(keys.key(args.vehicle, keys.TRUTH),), liveliness=None))
                     stack.push_async_callback(_cancel, asyncio.get_running_loop().create_task(
-                        _record_truth(sub, log)))
+                        _record_truth(sub, truth_sinks)))
             outputs = FlightOutputs(args.vehicle, sinks, drop_sources)
             outputs.emit(keys.MISSION, mission_message(mission, raw_yaml))
             link = await stack.enter_async_context(open_link(
@@ -160,13 +178,18 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         print(f"tpf-offboard: error: cannot open {args.connect}: {exc.strerror or exc}",
               file=sys.stderr)
         return EXIT_LINK, None
+    except FoxgloveStartError as exc:
+        print(f"tpf-offboard: error: --foxglove: {exc}", file=sys.stderr)
+        return EXIT_USAGE, None
     return status, summary
 
 
-async def _record_truth(sub: TelemetrySubscriber, log: FlightLogWriter) -> None:
+async def _record_truth(sub: TelemetrySubscriber, sinks: list[Sink]) -> None:
     async for r in sub:
         if r.kind == "put" and r.schema == TruthMsg.SCHEMA:
-            log.write(keys.TRUTH, TruthMsg.from_json(r.payload))
+            msg = TruthMsg.from_json(r.payload)
+            for sink in sinks:
+                sink(keys.TRUTH, msg)
 
 
 async def _cancel(task: asyncio.Task[None]) -> None:

@@ -35,14 +35,37 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Final
 
+import foxglove
 import numpy as np
+from foxglove import channels
+from foxglove.messages import (
+    Color,
+    CubePrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Point3,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    Timestamp,
+    Vector3,
+)
+from foxglove.websocket import Capability
 
 from tpf_offboard.mavlink.frames import euler_zyx_to_rotation, rotation_to_quat
 from tpf_offboard.telemetry import keys
-from tpf_offboard.telemetry.schemas import MissionMsg, StateMsg, TelemetryMsg, TruthMsg, json_schema_text
-
-# foxglove-sdk is imported where it is used: the flight log needs only its message classes, and
-# importing the package starts nothing
+from tpf_offboard.telemetry.schemas import (
+    MissionMsg,
+    StateMsg,
+    TelemetryMsg,
+    TruthMsg,
+    json_schema_text,
+)
 
 #: world frame of every 3D topic (this project's ENU, z up)
 WORLD_FRAME: Final = "world"
@@ -128,7 +151,7 @@ class FoxgloveMessage:
 
 def time_ns(t_s: float) -> int:
     """Vehicle time [s] as MCAP / Foxglove nanoseconds (negative or non-finite -> 0)."""
-    return int(round(t_s * 1e9)) if math.isfinite(t_s) and t_s > 0 else 0
+    return round(t_s * 1e9) if math.isfinite(t_s) and t_s > 0 else 0
 
 
 def quat_xyzw_of_euler(euler_rad: Sequence[float], yaw_offset_rad: float = 0.0,
@@ -186,26 +209,22 @@ def _finite(v: Sequence[float]) -> bool:
 
 
 def _ts(t_s: float) -> Any:
-    from foxglove.messages import Timestamp
 
     ns = time_ns(t_s)
     return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
 def _vec(v: Sequence[float]) -> Any:
-    from foxglove.messages import Vector3
 
     return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
 def _color(c: Rgba) -> Any:
-    from foxglove.messages import Color
 
     return Color(r=c[0], g=c[1], b=c[2], a=c[3])
 
 
 def _quat(q: tuple[float, float, float, float]) -> Any:
-    from foxglove.messages import Quaternion
 
     return Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
 
@@ -213,7 +232,6 @@ def _quat(q: tuple[float, float, float, float]) -> Any:
 def path_scene(path_m: np.ndarray, t_s: float) -> Any:
     """``foxglove.SceneUpdate`` with entity ``path``: the path's samples ``path_m`` (N, 3) [m,
     world ENU] as a line strip."""
-    from foxglove.messages import LinePrimitive, LinePrimitiveLineType, Point3, SceneEntity, SceneUpdate
 
     pts = [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in path_m]
     line = LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=_PATH_WIDTH_PX,
@@ -235,19 +253,6 @@ def pose_messages(style: SceneStyle, t_s: float, load_pos_m: Sequence[float],
     euler_rad : vehicle roll, pitch, yaw [rad], ZYX, body FLU w.r.t. world ENU
     taut : whether the cable is taut (slack is drawn in another colour)
     """
-    from foxglove.messages import (
-        CubePrimitive,
-        FrameTransform,
-        FrameTransforms,
-        LinePrimitive,
-        LinePrimitiveLineType,
-        Point3,
-        Pose,
-        PoseInFrame,
-        SceneEntity,
-        SceneUpdate,
-        SpherePrimitive,
-    )
 
     ts, ns = _ts(t_s), time_ns(t_s)
     q_body = quat_xyzw_of_euler(euler_rad)
@@ -305,6 +310,10 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, port
 
 
+class FoxgloveStartError(Exception):
+    """The server could not start (address in use, unknown host): one line saying why."""
+
+
 class FoxgloveServer:
     """A Foxglove WebSocket server for one program's telemetry.
 
@@ -349,14 +358,15 @@ class FoxgloveServer:
         await asyncio.to_thread(self._close)
 
     def _start(self) -> None:
-        import foxglove
-        from foxglove.websocket import Capability
-
         self._context = foxglove.Context()
-        self._server = foxglove.start_server(name=self.name, host=self.host, port=self.port,
-                                             capabilities=[Capability.Time],
-                                             context=self._context)
-        self.port = int(self._server.port())
+        try:
+            self._server = foxglove.start_server(name=self.name, host=self.host, port=self.port,
+                                                 capabilities=[Capability.Time],
+                                                 context=self._context)
+        except RuntimeError as exc:  # the SDK's FoxgloveError
+            reason = str(exc).removeprefix("FoxgloveError: ")
+            raise FoxgloveStartError(f"cannot serve on {self.host}:{self.port}: {reason}") from None
+        self.port = int(self._server.port)
 
     def _close(self) -> None:
         self._stop.set()
@@ -404,8 +414,6 @@ class FoxgloveServer:
     def _json_channel(self, suffix: str, msg: TelemetryMsg) -> Any:
         ch = self._channels.get(suffix)
         if ch is None:
-            import foxglove
-
             schema = foxglove.Schema(name=msg.SCHEMA, encoding="jsonschema",
                                      data=json_schema_text(type(msg)))
             ch = self._channels[suffix] = foxglove.Channel(
@@ -415,8 +423,6 @@ class FoxgloveServer:
     def _typed_channel(self, fm: FoxgloveMessage) -> Any:
         ch = self._channels.get(fm.topic)
         if ch is None:
-            from foxglove import channels
-
             cls = getattr(channels, type(fm.message).__name__ + "Channel")
             ch = self._channels[fm.topic] = cls(fm.topic, context=self._context)
         return ch
