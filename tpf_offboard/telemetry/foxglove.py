@@ -57,7 +57,7 @@ from foxglove.messages import (
 )
 from foxglove.websocket import Capability
 
-from tpf_offboard.mavlink.frames import euler_zyx_to_rotation, rotation_to_quat
+from tpf_offboard.core.rotations import euler_zyx_to_rotation, rotation_to_quat
 from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.schemas import (
     MissionMsg,
