@@ -135,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="Zenoh JSON5 configuration (implies --zenoh)")
     g.add_argument("--vehicle-name", default="v1", help="vehicle name in the key expressions")
+    g.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="serve the truth live to Foxglove (WebSocket: 3D scene, poses, "
+                   "truth/state), e.g. 8766 or 127.0.0.1:8766; port 0 picks a free one")
     return ap
 
 
@@ -234,6 +237,14 @@ class Setup:
                 self.mission = load_mission(args.mission)
             except MissionError as exc:
                 raise CliError(str(exc)) from None
+        self.foxglove_at: tuple[str, int] | None = None
+        if args.foxglove is not None:
+            from tpf_offboard.telemetry.foxglove import parse_address
+
+            try:
+                self.foxglove_at = parse_address(args.foxglove)
+            except ValueError as exc:
+                raise CliError(f"--foxglove: {exc}") from None
         nominal = self.mission.vehicle if self.mission is not None else default_vehicle()
         if args.vehicle is not None:
             nominal = load_vehicle_file(args.vehicle, nominal)
@@ -399,6 +410,8 @@ async def _serve(setup: Setup) -> int:
                     pub = await stack.enter_async_context(TelemetryPublisher(
                         setup.args.vehicle_name, zc, role="plant", open_timeout_s=2.0))
                     vehicle.truth_sinks = (*vehicle.truth_sinks, TruthPublisherSink(pub.publish))
+                if setup.foxglove_at is not None:
+                    await _serve_foxglove(setup, vehicle, stack)
                 link = await stack.enter_async_context(open_link(
                     setup.args.mavlink, source_system=setup.cfg.system_id,
                     source_component=setup.cfg.component_id, signing_key=setup.signing_key))
@@ -419,6 +432,27 @@ async def _serve(setup: Setup) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
     return 0
+
+
+async def _serve_foxglove(setup: Setup, vehicle: SimVehicle,
+                          stack: contextlib.AsyncExitStack) -> None:
+    """``--foxglove``: the truth (and the mission's path) to Foxglove, never blocking the plant."""
+    from tpf_offboard.companion.outputs import mission_message
+    from tpf_offboard.telemetry import keys
+    from tpf_offboard.telemetry.foxglove import FoxgloveServer, FoxgloveStartError
+
+    from .truth import TruthPublisherSink
+
+    assert setup.foxglove_at is not None
+    try:
+        fx = await stack.enter_async_context(FoxgloveServer(*setup.foxglove_at, name=PROG))
+    except FoxgloveStartError as exc:
+        raise CliError(f"--foxglove: {exc}") from None
+    if setup.mission is not None:
+        raw = await asyncio.to_thread(setup.args.mission.read_text, encoding="utf-8")
+        fx.publish(keys.MISSION, mission_message(setup.mission, raw))
+    vehicle.truth_sinks = (*vehicle.truth_sinks, TruthPublisherSink(fx.publish))
+    print(f"{PROG}: Foxglove WebSocket on {fx.url}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,6 +1,7 @@
 """A Foxglove WebSocket client for the tests (protocol ``foxglove.websocket.v1``, which
-foxglove-sdk names ``foxglove.sdk.v1``, spoken with the ``websockets`` package) and a protobuf decoder working from the schemas the server or the log
-gives (a ``FileDescriptorSet``), so nothing is decoded with the writer's own classes."""
+foxglove-sdk names ``foxglove.sdk.v1``, spoken with the ``websockets`` package) and a protobuf
+decoder working from the schemas the server or the log gives (a ``FileDescriptorSet``), so
+nothing is decoded with the writer's own classes."""
 
 from __future__ import annotations
 

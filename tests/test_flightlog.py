@@ -14,6 +14,7 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
+from tpf_offboard.telemetry import keys, synthetic
 from tpf_offboard.telemetry.flightlog import (
     CLOCK_TOPIC,
     FlightLogWriter,
@@ -22,7 +23,6 @@ from tpf_offboard.telemetry.flightlog import (
     read_log,
     read_log_metadata,
 )
-from tpf_offboard.telemetry import keys, synthetic
 from tpf_offboard.telemetry.schemas import EventMsg, StateMsg, TelemetryMsg
 
 pytestmark = pytest.mark.unit

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from tests.foxglove_client import FoxgloveClient, protobuf_class
-from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, FlightLogWriter, iter_raw, read_log
 from tpf_offboard.telemetry import foxglove as fx
 from tpf_offboard.telemetry import keys, synthetic
+from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, FlightLogWriter, iter_raw, read_log
 from tpf_offboard.telemetry.schemas import TelemetryMsg
 
 RATE_HZ = 100.0
@@ -163,7 +163,7 @@ def test_parse_address(text: str, want: tuple[str, int]) -> None:
 @pytest.mark.unit
 @pytest.mark.parametrize("text", ["", "abc", "127.0.0.1:x", "70000", "127.0.0.1:-1"])
 def test_parse_address_refuses(text: str) -> None:
-    with pytest.raises(ValueError, match="PORT|port"):
+    with pytest.raises(ValueError, match=r"PORT|port"):
         fx.parse_address(text)
 
 
