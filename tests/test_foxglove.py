@@ -5,6 +5,9 @@ every channel is stamped on the vehicle clock."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import importlib.util
+import json
 import math
 import subprocess
 import sys
@@ -19,8 +22,9 @@ from tests.foxglove_client import FoxgloveClient, protobuf_class
 from tpf_offboard.telemetry import foxglove as fx
 from tpf_offboard.telemetry import keys, synthetic
 from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, FlightLogWriter, iter_raw, read_log
-from tpf_offboard.telemetry.schemas import TelemetryMsg
+from tpf_offboard.telemetry.schemas import SetpointMsg, TelemetryMsg, TransverseMsg
 
+ROOT = Path(__file__).resolve().parent.parent
 RATE_HZ = 100.0
 DURATION_S = 4.0
 
@@ -231,3 +235,42 @@ def test_live_server_serves_the_scene_to_a_websocket_client() -> None:
         synthetic.mission().path_points_m)
     assert client.times_ns and all(_ns(10.0) <= t < _ns(100.0) for t in client.times_ns)
     assert srv.drops == 0
+
+
+def _layout_module() -> Any:
+    spec = importlib.util.spec_from_file_location("foxglove_layout", ROOT / "scripts" /
+                                                  "foxglove_layout.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.unit
+def test_layout_file_is_current_and_names_real_topics() -> None:
+    """docs/foxglove-layout.json is scripts/foxglove_layout.py's output; its 3D panel shows the
+    3D topics and its plots read fields that the telemetry schemas have."""
+    text = (ROOT / "docs" / "foxglove-layout.json").read_text(encoding="utf-8")
+    assert text == _layout_module().layout_json(), "run scripts/foxglove_layout.py"
+    layout = json.loads(text)
+    panels: list[dict[str, Any]] = []
+
+    def walk(node: dict[str, Any]) -> None:
+        if node.get("type") == "panel":
+            panels.append(node)
+        for item in node.get("items", []):
+            walk(item["content"])
+
+    walk(layout["content"])
+    kinds = [p["panelType"] for p in panels]
+    assert kinds.count("ThreeDee") == 1 and kinds.count("Plot") >= 4
+    three_d = next(p for p in panels if p["panelType"] == "ThreeDee")["config"]
+    assert set(three_d["topics"]) <= set(fx.TOPICS)
+    assert {fx.PATH_TOPIC, "3d/scene"} <= set(three_d["topics"])
+    assert three_d["fixedFrame"] == fx.WORLD_FRAME
+    fields = {keys.TRANSVERSE: TransverseMsg, keys.SETPOINT: SetpointMsg}
+    for p in panels:
+        for series in p["config"].get("paths", []):
+            topic, _, field = series["value"].partition(".")
+            names = {f.name for f in dataclasses.fields(fields[topic])}
+            assert field.split("[")[0] in names, series
