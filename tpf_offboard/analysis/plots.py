@@ -224,7 +224,7 @@ def fig_path3d(log: Log) -> Figure:
     for src in sources:
         load, quad = _column(src.msgs, "load_pos_m"), _column(src.msgs, "quad_pos_m")
         xs += [load, quad]
-        kw = {"ls": src.ls, "alpha": src.alpha}
+        kw: dict[str, Any] = {"ls": src.ls, "alpha": src.alpha}
         ax.plot(load[:, 0], load[:, 1], load[:, 2], "C0", lw=1.4, label=f"payload ({src.label})",
                 **kw)
         ax.plot(quad[:, 0], quad[:, 1], quad[:, 2], "C3", lw=0.9, label=f"vehicle ({src.label})",
