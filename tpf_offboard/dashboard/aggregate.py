@@ -18,9 +18,10 @@ from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.zenoh_io import Received
 
 #: columns of the rows sent to the browser, per channel (t in s on the sender's clock,
-#: positions in m world ENU, thrust in N, torques in N m)
+#: positions in m world ENU, roll/pitch/yaw in rad (ZYX, body FLU), thrust in N, torques in N m)
 ROW_FIELDS: Final[dict[str, tuple[str, ...]]] = {
-    "state": ("t", "load_x", "load_y", "load_z", "quad_x", "quad_y", "quad_z"),
+    "state": ("t", "load_x", "load_y", "load_z", "quad_x", "quad_y", "quad_z", "roll", "pitch",
+              "yaw"),
     "truth": ("t", "load_x", "load_y", "load_z"),
     "transverse": ("t", "cross_track", "along_speed", "eta1", "eta2", "eta3", "eta4", "eta5",
                    "eta6", "mu1", "mu2"),
@@ -33,7 +34,7 @@ MAX_EVENTS: Final = 50
 
 def _row(channel: str, d: dict[str, Any]) -> list[Any]:
     if channel == "state":
-        return [d["t_s"], *d["load_pos_m"], *d["quad_pos_m"]]
+        return [d["t_s"], *d["load_pos_m"], *d["quad_pos_m"], *d["euler_rad"]]
     if channel == "truth":
         return [d["t_s"], *d["load_pos_m"]]
     if channel == "transverse":

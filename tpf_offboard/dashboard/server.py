@@ -2,8 +2,9 @@
 
 An aiohttp server subscribes to ``tpf/**`` (and the liveliness tokens), folds the samples into
 per-vehicle views (:mod:`tpf_offboard.dashboard.aggregate`) and pushes updates at ``rate_hz``
-over a WebSocket (``/ws``) to a page (``/``) whose charts are drawn by Plotly. ``plotly.min.js``
-is served from the installed ``plotly`` Python package, nothing third-party lives in this repo.
+over a WebSocket (``/ws``) to a page (``/``) whose charts are drawn by Plotly and whose 3D view
+is a small hand-written WebGL renderer (``static/view3d.js``). ``plotly.min.js`` is served from
+the installed ``plotly`` Python package: the page needs no internet.
 On start and whenever a vehicle's token appears, the dashboard asks the vehicles' queryables
 (``tpf/<vehicle>/latest/**``) for the mission and status, so it can start after the flight.
 """
@@ -36,7 +37,7 @@ from tpf_offboard.telemetry.zenoh_io import (
 )
 
 DEFAULT_PORT: Final = 8765
-_STATIC: Final = ("index.html", "dashboard.js", "dashboard.css")
+_STATIC: Final = ("index.html", "dashboard.js", "view3d.js", "dashboard.css")
 _CONTENT_TYPES: Final = {".html": "text/html", ".js": "application/javascript",
                          ".css": "text/css"}
 # a browser that takes longer than this to take one update is dropped (it reconnects)
