@@ -171,7 +171,7 @@ def test_parse_address_refuses(text: str) -> None:
         fx.parse_address(text)
 
 
-@pytest.mark.unit
+@pytest.mark.sitl  # runs the companion's command
 def test_companion_refuses_a_bad_foxglove_address(tmp_path: Path) -> None:
     r = subprocess.run(
         [sys.executable, "-m", "tpf_offboard.cli", "--connect", "udpin:127.0.0.1:0",
