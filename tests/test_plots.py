@@ -237,3 +237,19 @@ def test_path_error_geometry() -> None:
     e_xy, e_z = path_error(np.c_[r * np.cos(ang), r * np.sin(ang), z], circle)
     np.testing.assert_allclose(e_xy, np.abs(r - 1.0), atol=2e-7)  # chord sag (2 pi/5000)^2/8
     np.testing.assert_allclose(e_z, z, atol=1e-12)
+
+
+def test_time_axis_starts_at_the_first_sample(tmp_path: Path) -> None:
+    """A vehicle clock far from 0 (a real autopilot's time since boot), and a flush before any
+    sample (its log/clock record has t_s 0): the figures' time still starts at the first
+    sample."""
+    log_path = tmp_path / "flight.mcap"
+    with FlightLogWriter(log_path, vehicle="v1") as log:
+        log.write(keys.MISSION, synthetic.mission())
+        log.flush()
+        for k in range(100):
+            for topic, msg in synthetic.sample(1000.0 + k / 50).items():
+                log.write(topic, msg)
+    figs = build_figures(read_log(log_path))
+    x = np.asarray(figs["inputs"].axes[0].lines[0].get_xdata())
+    assert x[0] == 0.0 and x[-1] == pytest.approx(99 / 50, abs=1e-9)

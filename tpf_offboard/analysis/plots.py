@@ -33,7 +33,7 @@ from matplotlib.ticker import MaxNLocator
 from tpf_offboard.control.metrics import CONVERGED_TOL_M
 from tpf_offboard.mission.schema import MissionError, parse_mission
 from tpf_offboard.telemetry import keys
-from tpf_offboard.telemetry.flightlog import read_log
+from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, read_log
 
 FIGURES: Final = ("path3d", "eta_mu", "path_error", "inputs")
 _DPI: Final = 120
@@ -79,9 +79,13 @@ def _sources(log: Log) -> list[Source]:
     return out
 
 
+#: channels whose t_s is not a sample's time (the log's own clock records)
+_NOT_SAMPLES: Final = (keys.MISSION, CLOCK_TOPIC)
+
+
 def _t0(log: Log) -> float:
     starts = [msgs[0]["t_s"] for topic, msgs in log.items()
-              if msgs and topic != keys.MISSION and msgs[0].get("t_s") is not None]
+              if msgs and topic not in _NOT_SAMPLES and msgs[0].get("t_s") is not None]
     return float(min(starts)) if starts else 0.0
 
 
@@ -106,7 +110,7 @@ def follow_window(log: Log) -> tuple[float, float] | None:
         return None
     if end is None:
         last = [float(msgs[-1]["t_s"]) for topic, msgs in log.items()
-                if msgs and topic != keys.MISSION and msgs[-1].get("t_s") is not None]
+                if msgs and topic not in _NOT_SAMPLES and msgs[-1].get("t_s") is not None]
         end = max(last) - t0
     return start, end
 
