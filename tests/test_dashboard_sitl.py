@@ -77,6 +77,10 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
                             f"no follow phase on the page: {page.evaluate('window.tpf')}\n"
                             f"--- companion ---\n{f.companion.tail()}\n--- sim ---\n"
                             f"{f.sim.tail()}") from None
+                    # the first transverse sample on the page: the numbers have a value
+                    page.wait_for_function(
+                        "() => window.tpf.vehicles.sitl.numbers.cross_cm !== null",
+                        timeout=120_000)
                     first = _counts(page, "sitl")
                     look_1 = page_layout(page, "sitl")
                     state_1 = page.evaluate("window.tpf")
@@ -114,6 +118,7 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
     n1, n2 = look_1["numbers"], look_2["numbers"]
     assert isinstance(n1, dict) and isinstance(n2, dict)
     assert n1["phase"] == "follow" and n2["phase"] in ("follow", "lower", "land", "done")
+    assert isinstance(n1["cross_cm"], float) and isinstance(n2["cross_cm"], float), (n1, n2)
     assert n1["cross_cm"] != n2["cross_cm"] and n1["speed"] != n2["speed"], (n1, n2)
     assert 0.0 <= n2["cross_cm"] < 50.0 and -0.5 < n2["speed"] < 1.5, n2
     texts = look_2["texts"]
