@@ -59,6 +59,8 @@ def _build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--ideal", action="store_true",
                     help="no parameter perturbation and no sensor noise")
     sp.add_argument("--summary-json", metavar="FILE", help="also write the summary as JSON")
+    sp.add_argument("--controller", choices=("transverse", "geometric"),
+                    help="path-following law (default: the mission's controller, transverse)")
 
     ip = sub.add_parser(
         "inspect",
@@ -98,6 +100,8 @@ def _build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--json", metavar="FILE", help="write the distribution and every run")
     mc.add_argument("--dask", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786")
     mc.add_argument("--no-progress", action="store_true", help="no progress bar")
+    mc.add_argument("--controller", choices=("transverse", "geometric"),
+                    help="path-following law (default: the mission's controller, transverse)")
 
     cp = sub.add_parser("check", help="validate a mission and check its path assumptions",
                         description="Validate the mission schema and check Assumption 2 and "
@@ -140,7 +144,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be a positive number of seconds, not {args.duration}")
     result = simulate(
         mission,
-        SimOptions(plant=args.plant, duration_s=args.duration, seed=args.seed, ideal=args.ideal),
+        SimOptions(plant=args.plant, duration_s=args.duration, seed=args.seed, ideal=args.ideal,
+                   controller=args.controller),
     )
     summary = _jsonable(result.summary)
     _print_summary(summary)
@@ -238,7 +243,8 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         raise UsageError(f"-n must be at least 1, not {args.n}")
     opts = MonteCarloOptions(n=args.n, seed0=args.seed0, plant=args.plant,
                              duration_s=args.duration, workers=args.workers,
-                             dask_address=args.dask, progress=not args.no_progress)
+                             dask_address=args.dask, progress=not args.no_progress,
+                             controller=args.controller)
     res = run_montecarlo(FsPath(args.mission).read_text(encoding="utf-8"), opts,
                          FsPath(args.mission).stem)
     print(format_table(res))

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from tpf_offboard.control.factory import ControllerKind
 from tpf_offboard.dynamics.plant import PlantModel
 from tpf_offboard.mission.schema import Mission, parse_mission
 
@@ -55,6 +56,7 @@ class MonteCarloOptions:
     workers: int | None = None  # local processes (default: the CPU count)
     dask_address: str | None = None  # run on this Dask scheduler instead
     progress: bool = True  # tqdm progress bar on stderr
+    controller: ControllerKind | None = None  # default: the mission's
 
 
 @dataclass(frozen=True)
@@ -133,7 +135,8 @@ def _mission(text: str) -> Mission:
 
 
 def run_one(mission_text: str, seed: int, plant: PlantModel = "paper",
-            duration_s: float | None = None) -> RunOutcome:
+            duration_s: float | None = None,
+            controller: ControllerKind | None = None) -> RunOutcome:
     """One closed loop with ``seed`` (perturbation and noise); never raises: an exception in the
     run is a failed outcome whose reason names it."""
     from tpf_offboard.analysis.simulate import SimOptions, simulate
@@ -141,7 +144,7 @@ def run_one(mission_text: str, seed: int, plant: PlantModel = "paper",
     t0 = time.perf_counter()
     try:
         res = simulate(_mission(mission_text), SimOptions(plant=plant, duration_s=duration_s,
-                                                          seed=seed))
+                                                          seed=seed, controller=controller))
     except Exception as exc:  # a crashed run is a finding, not the end of the sweep
         return RunOutcome(seed, {}, time.perf_counter() - t0, True, f"exception: {exc!r}")
     s = _clean(res.summary)
@@ -187,12 +190,13 @@ def _local(text: str, opts: MonteCarloOptions) -> Iterator[RunOutcome]:
     seeds = range(opts.seed0, opts.seed0 + opts.n)
     if workers <= 1:
         for s in seeds:
-            yield run_one(text, s, opts.plant, opts.duration_s)
+            yield run_one(text, s, opts.plant, opts.duration_s, opts.controller)
         return
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
         futs: list[Future[RunOutcome]] = [ex.submit(run_one, text, s, opts.plant,
-                                                    opts.duration_s) for s in seeds]
+                                                    opts.duration_s, opts.controller)
+                                          for s in seeds]
         for f in as_completed(futs):
             yield f.result()
 
@@ -205,7 +209,8 @@ def _dask(text: str, opts: MonteCarloOptions) -> Iterator[RunOutcome]:
     with Client(opts.dask_address) as client:
         seeds = list(range(opts.seed0, opts.seed0 + opts.n))
         futs = client.map(run_one, [text] * len(seeds), seeds, [opts.plant] * len(seeds),
-                          [opts.duration_s] * len(seeds), pure=False)
+                          [opts.duration_s] * len(seeds), [opts.controller] * len(seeds),
+                          pure=False)
         for f in dask_completed(futs):
             yield f.result()
 

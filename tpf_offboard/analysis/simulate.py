@@ -1,4 +1,4 @@
-"""The offline closed loop: plant (RK4) + transverse controller, no network."""
+"""The offline closed loop: plant (RK4) + the mission's path-following controller, no network."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tpf_offboard.control.factory import ControllerKind, make_controller
 from tpf_offboard.control.metrics import FlightMetrics
-from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
+from tpf_offboard.control.transverse import ControllerRefusal
 from tpf_offboard.core import state as S
 from tpf_offboard.dynamics.noise import NO_NOISE
 from tpf_offboard.dynamics.plant import CablePlant, PlantModel
@@ -22,6 +23,7 @@ class SimOptions:
     seed: int = 0
     ideal: bool = False  # no parameter perturbation and no noise
     plant_substeps: int = 5  # plant steps per control period
+    controller: ControllerKind | None = None  # default: the mission's
 
 
 @dataclass
@@ -42,17 +44,7 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
     true = nominal if opts.ideal else nominal.perturbed(rng)
     noise = NO_NOISE if opts.ideal else mission.noise
     dt = 1.0 / mission.control_rate_hz
-    ctrl = TransverseController(
-        path=mission.path,
-        params=nominal,
-        reference=mission.reference,
-        poles=mission.poles,
-        guards=mission.guards,
-        shaping=mission.shaping,
-        integral=mission.integral,
-        integral_poles=mission.integral_poles,
-        dt_s=dt,
-    )
+    ctrl = make_controller(mission, opts.controller, params=nominal)
     x0 = mission.initial_state(true)
     plant = CablePlant(true, model=opts.plant, dt_s=dt / opts.plant_substeps, state=x0)
     metrics = FlightMetrics(mission.path, mission.reference)
@@ -86,8 +78,13 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
         xs[k] = x
         th[k] = cmd.thrust_n
         tq[k] = cmd.torque_nm
-        etas[k] = cmd.coords.eta
-        mus[k] = cmd.coords.mu
+        co = cmd.coords
+        if co is not None:
+            etas[k] = co.eta
+            mus[k] = co.mu
+        else:  # a law without transverse coordinates
+            etas[k] = math.nan
+            mus[k] = math.nan
         done = k + 1
         plant.step_held(u, substeps)
         xn = plant.state
@@ -100,6 +97,7 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
     summary.update(
         plant=opts.plant,
         mission=mission.name,
+        controller=opts.controller or mission.controller,
         seed=opts.seed,
         ideal=opts.ideal,
         simulated_s=done * dt,

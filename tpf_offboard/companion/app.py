@@ -43,6 +43,8 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
                     help="setpoints: rates = SET_ATTITUDE_TARGET body rates + thrust (PX4), "
                     "torque = SET_ACTUATOR_CONTROL_TARGET torques + thrust (this project's "
                     "plant; PX4 >= 1.14 does not accept it)")
+    ap.add_argument("--controller", choices=("transverse", "geometric"),
+                    help="path-following law (default: the mission's controller, transverse)")
     ap.add_argument("--system", type=int, default=1, help="vehicle system id (default 1)")
     ap.add_argument("--payload-system", type=int, default=2,
                     help="system id of the payload's motion-capture sender (default 2)")
@@ -110,7 +112,8 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         print(f"tpf-offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
     opts = CompanionOptions(mode=args.mode, lockstep=args.lockstep, target_system=args.system,
-                            payload_system=args.payload_system, status_line=not args.quiet)
+                            payload_system=args.payload_system, status_line=not args.quiet,
+                            controller=args.controller)
     try:
         keys.check_vehicle(args.vehicle)
     except ValueError as exc:

@@ -1,4 +1,5 @@
-"""The mission runner: a state machine around the estimator and the transverse controller.
+"""The mission runner: a state machine around the estimator and the path-following controller
+(the transverse one, or the geometric baseline: :func:`~tpf_offboard.controllers.make_controller`).
 
 wait for telemetry and a converged estimate -> stream setpoints -> arm -> OFFBOARD -> take off
 (payload on the ground, cable slack) -> lift the payload (tension detected) -> damp the swing ->
@@ -42,10 +43,11 @@ from tpf_offboard.companion.phases import (
     Phase,
 )
 from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
+from tpf_offboard.control.factory import ControllerKind, PathFollowingController, make_controller
 from tpf_offboard.control.metrics import FlightMetrics
 from tpf_offboard.control.position import PositionController
 from tpf_offboard.control.rates import TorqueToRate
-from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
+from tpf_offboard.control.transverse import ControllerRefusal
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
 from tpf_offboard.estimation.ekf import (
@@ -85,6 +87,8 @@ class CompanionOptions:
     #: wall-clock seconds to wait for the vehicle at start
     connect_timeout_s: float = 30.0
     status_line: bool = True
+    #: the path-following law (default: the mission's ``controller``)
+    controller: ControllerKind | None = None
 
 
 @dataclass
@@ -157,11 +161,8 @@ class Companion:
         self.adapter = TelemetryAdapter(options.target_system, options.payload_system)
         self.estimator = PayloadEKF(p, EstimatorConfig(ground_z_m=GROUND_Z_M,
                                                        max_payload_age_s=self.flight.max_payload_age_s))
-        self.controller = TransverseController(
-            path=mission.path, params=p, reference=mission.reference, poles=mission.poles,
-            guards=mission.guards, shaping=mission.shaping, integral=mission.integral,
-            integral_poles=mission.integral_poles, dt_s=self.dt_s,
-        )
+        self.controller_kind: ControllerKind = options.controller or mission.controller
+        self.controller: PathFollowingController = make_controller(mission, self.controller_kind)
         self.position = PositionController(p)
         self.monitor = FailsafeMonitor(self.flight)
         self.flight_sm = FlightStateMachine(mission)
@@ -724,6 +725,7 @@ class Companion:
             mission=self.mission.name,
             source="estimate",
             mode=self.opts.mode,
+            controller=self.controller_kind,
             phase=self.phase.value,
             failsafe=self.failsafe_reason,
             exit_status=self.exit_status,

@@ -19,6 +19,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from tpf_offboard.control.config import ETA_ORDER, Guards, Poles, Reference, RefMode, Shaping
+from tpf_offboard.control.geometric import GeometricGains
 from tpf_offboard.core import state as S
 from tpf_offboard.core.expr import ExpressionError, parse_expression
 from tpf_offboard.core.params import VEHICLE_FIELDS, VehicleParams, default_vehicle_dict
@@ -168,6 +169,20 @@ class ShapingSpec(_Strict):
     min_duration_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Shaping.min_duration_s
 
 
+_GEOMETRIC = GeometricGains()
+
+
+class GeometricSpec(_Strict):
+    """Gains of the geometric baseline (see :class:`~tpf_offboard.geometric.GeometricGains`)."""
+
+    kx: PosFloat = _GEOMETRIC.kx  # 1/s^2 (times m_q + m_l)
+    kv: PosFloat = _GEOMETRIC.kv  # 1/s (times m_q + m_l)
+    kq: PosFloat = _GEOMETRIC.kq  # 1/s^2 (times m_q L)
+    kw: PosFloat = _GEOMETRIC.kw  # 1/s (times m_q L)
+    kR: PosFloat = _GEOMETRIC.kR  # 1/s^2 (times the inertia)
+    kOmega: PosFloat = _GEOMETRIC.kOmega  # 1/s (times the inertia)
+
+
 class StartSpec(_Strict):
     load_position_m: Vec3 = (0.0, 0.0, 1.0)
     yaw_deg: Finite = 0.0
@@ -211,6 +226,8 @@ class MissionSpec(_Strict):
     description: str = ""
     vehicle: VehicleSpec = VehicleSpec()
     path: PathSpec
+    controller: Literal["transverse", "geometric"] = "transverse"
+    geometric: GeometricSpec = GeometricSpec()
     reference: ReferenceSpec = ReferenceSpec()
     poles: PolesSpec = PolesSpec()
     integral: IntegralSpec = IntegralSpec()
@@ -246,6 +263,9 @@ class Mission:
     noise: Noise
     flight: FlightSpec
     spec: MissionSpec
+    #: which law flies the path following ("transverse" or "geometric")
+    controller: Literal["transverse", "geometric"] = "transverse"
+    geometric: GeometricGains = GeometricGains()
 
     def initial_state(self, params: VehicleParams | None = None) -> np.ndarray:
         """Plant state (18) at rest with the payload at the start position, hanging a cable
@@ -493,4 +513,6 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         noise=Noise(n.position_m, n.velocity_m_s, math.radians(n.angle_deg), n.rate_rad_s),
         flight=spec.flight,
         spec=spec,
+        controller=spec.controller,
+        geometric=GeometricGains(**spec.geometric.model_dump()),
     )

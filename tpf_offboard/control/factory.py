@@ -1,0 +1,142 @@
+"""What the companion, the offline loop and the scenario suite call each control step, whichever
+law flies: the :class:`PathFollowingController` contract, and :func:`make_controller`, the one
+place that turns ``controller: transverse | geometric`` into a controller.
+
+:class:`~tpf_offboard.control.transverse.TransverseController` and
+:class:`~tpf_offboard.control.geometric.GeometricController` satisfy the contract as they are.
+:func:`make_controller` reads its configuration through :class:`ControllerSpec`, which a
+:class:`~tpf_offboard.mission.schema.Mission` satisfies (the control layer does not import the
+mission layer).
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Protocol
+
+import numpy as np
+
+from tpf_offboard.control.config import Guards, Poles, Reference, Shaping
+from tpf_offboard.control.geometric import GeometricController, GeometricGains
+from tpf_offboard.control.transverse import Coordinates, SaturationCounters, TransverseController
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.paths.geometry import Path
+
+ControllerKind = Literal["transverse", "geometric"]
+CONTROLLERS: tuple[ControllerKind, ...] = ("transverse", "geometric")
+
+
+class ControlCommand(Protocol):
+    """One step's saturated output: thrust along body +b3 [N], body FLU torques [N m]."""
+
+    @property
+    def thrust_n(self) -> float: ...
+
+    @property
+    def torque_nm(self) -> np.ndarray: ...
+
+    @property
+    def saturated(self) -> bool: ...
+
+    @property
+    def coords(self) -> Coordinates | None:
+        """The transverse coordinates (telemetry), None for a law that has none."""
+
+
+class PathFollowingController(Protocol):
+    """A path-following law: :meth:`step` once per control period on the plant state (18,
+    world z-up), raising :class:`~tpf_offboard.control.transverse.ControllerRefusal` where it
+    cannot act; ``counters`` counts its steps and saturations."""
+
+    counters: SaturationCounters
+
+    def step(self, x18: np.ndarray) -> ControlCommand:
+        """The command to hold over the next period; advances the law's own states.
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The plant state (paper order, world z-up, body FLU, SI units).
+        """
+
+    def reset(self, thrust_n: float | None = None) -> None:
+        """Start over: the next step plans the approach from the state then. ``thrust_n`` is
+        the thrust being applied at the hand-over [N] (default: hover)."""
+
+    def planned_offset(self) -> float:
+        """How far from the path the shaped approach wants the payload now [m]."""
+
+
+class ControllerSpec(Protocol):
+    """What :func:`make_controller` reads (a mission has all of it)."""
+
+    @property
+    def controller(self) -> ControllerKind: ...
+
+    @property
+    def path(self) -> Path: ...
+
+    @property
+    def vehicle(self) -> VehicleParams: ...
+
+    @property
+    def reference(self) -> Reference: ...
+
+    @property
+    def poles(self) -> Poles: ...
+
+    @property
+    def guards(self) -> Guards: ...
+
+    @property
+    def shaping(self) -> Shaping: ...
+
+    @property
+    def integral(self) -> bool: ...
+
+    @property
+    def integral_poles(self) -> tuple[float, float]: ...
+
+    @property
+    def geometric(self) -> GeometricGains: ...
+
+    @property
+    def control_rate_hz(self) -> float: ...
+
+
+def make_controller(
+    spec: ControllerSpec,
+    kind: ControllerKind | None = None,
+    params: VehicleParams | None = None,
+    backend: str = "auto",
+) -> PathFollowingController:
+    """The path-following controller of ``spec``.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+        Usually the mission.
+    kind : {"transverse", "geometric"}, optional
+        Overrides ``spec.controller``.
+    params : VehicleParams, optional
+        The design parameters (default: ``spec.vehicle``, the nominal vehicle).
+    backend : {"auto", "compiled", "casadi"}
+        How the law is evaluated (see either controller).
+
+    Returns
+    -------
+    PathFollowingController
+        Stepping at ``spec.control_rate_hz``.
+    """
+    kind = spec.controller if kind is None else kind
+    p = spec.vehicle if params is None else params
+    dt = 1.0 / spec.control_rate_hz
+    if kind == "transverse":
+        return TransverseController(
+            path=spec.path, params=p, reference=spec.reference, poles=spec.poles,
+            guards=spec.guards, shaping=spec.shaping, integral=spec.integral,
+            integral_poles=spec.integral_poles, dt_s=dt, backend=backend)
+    if kind == "geometric":
+        return GeometricController(
+            path=spec.path, params=p, reference=spec.reference, gains=spec.geometric,
+            guards=spec.guards, shaping=spec.shaping, dt_s=dt, backend=backend)
+    raise ValueError(f"controller {kind!r}: expected one of {', '.join(CONTROLLERS)}")
