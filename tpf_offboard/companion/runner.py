@@ -1,5 +1,6 @@
 """The mission runner: a state machine around the estimator and the path-following controller
-(the transverse one, or the geometric baseline: :func:`~tpf_offboard.controllers.make_controller`).
+(the transverse one or the geometric baseline, from
+:func:`~tpf_offboard.control.factory.make_controller`).
 
 wait for telemetry and a converged estimate -> stream setpoints -> arm -> OFFBOARD -> take off
 (payload on the ground, cable slack) -> lift the payload (tension detected) -> damp the swing ->

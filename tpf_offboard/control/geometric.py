@@ -217,7 +217,7 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
         lamj = list(r_lam)
         lam_next = lam[0]
     else:  # constant acceleration from the start's rate; the caller integrates lambda
-        lamj = [lam[0], lam[1], ctrl.reference.acceleration] + [0.0] * (ORDER - 2)
+        lamj = [lam[0], lam[1], ca.SX(ctrl.reference.acceleration)] + [ca.SX(0)] * (ORDER - 2)
         lam_next = lam[0]
     sig = _jet_of_sigma(ctrl.path, lamj)
     xj = ca.horzcat(*(sig[k] + ca.vertcat(ox[k], oy[k], oz[k]) for k in range(N_JET)))
@@ -456,14 +456,13 @@ def _check_parametrization(path: Path) -> None:
                              "coordinate")
 
 
-def _make_law(fn: ca.Function, backend: str) -> Any:
+def _make_law(fn: ca.Function, backend: str) -> CompiledFunction | VMFunction:
+    """The evaluator of ``backend``, as the transverse law's: compiled C, or casadi's virtual
+    machine (the fallback of "auto" where no C compiler is available)."""
     if backend not in ("auto", "compiled", "casadi"):
         raise ValueError(f"backend {backend!r}: expected auto, compiled or casadi")
-    from tpf_offboard import compiled
-
     if backend == "casadi":
         return VMFunction(fn)
     if backend == "compiled":
-        return compiled.CompiledFunction(fn)
-    law = compiled.try_compile(fn, "geometric control law")
-    return law if law is not None else VMFunction(fn)
+        return CompiledFunction(fn)
+    return try_compile(fn, "geometric control law") or VMFunction(fn)

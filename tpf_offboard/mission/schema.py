@@ -173,7 +173,8 @@ _GEOMETRIC = GeometricGains()
 
 
 class GeometricSpec(_Strict):
-    """Gains of the geometric baseline (see :class:`~tpf_offboard.geometric.GeometricGains`)."""
+    """Gains of the geometric baseline (units: see
+    :class:`~tpf_offboard.control.geometric.GeometricGains`)."""
 
     kx: PosFloat = _GEOMETRIC.kx  # 1/s^2 (times m_q + m_l)
     kv: PosFloat = _GEOMETRIC.kv  # 1/s (times m_q + m_l)
@@ -265,7 +266,7 @@ class Mission:
     spec: MissionSpec
     #: which law flies the path following ("transverse" or "geometric")
     controller: Literal["transverse", "geometric"] = "transverse"
-    geometric: GeometricGains = GeometricGains()
+    geometric: GeometricGains = _GEOMETRIC
 
     def initial_state(self, params: VehicleParams | None = None) -> np.ndarray:
         """Plant state (18) at rest with the payload at the start position, hanging a cable
