@@ -125,7 +125,7 @@ class FlightStateMachine:
                 swing = float(np.linalg.norm(x[S.LOAD_VEL]))
                 return Decision(self.handover_m, yaw, Phase.FOLLOW,
                                 f"swing still {swing:.2f} m/s after {f.damp_timeout_s:g} s; "
-                                "the transverse controller takes it over")
+                                "the path-following controller takes it over")
             return Decision(self.handover_m, yaw)
         if phase is Phase.FOLLOW:
             assert along is not None, "FOLLOW needs the along-path coordinate"

@@ -138,5 +138,6 @@ def make_controller(
     if kind == "geometric":
         return GeometricController(
             path=spec.path, params=p, reference=spec.reference, gains=spec.geometric,
-            guards=spec.guards, shaping=spec.shaping, dt_s=dt, backend=backend)
+            guards=spec.guards, shaping=spec.shaping, integral=spec.integral, dt_s=dt,
+            backend=backend)
     raise ValueError(f"controller {kind!r}: expected one of {', '.join(CONTROLLERS)}")

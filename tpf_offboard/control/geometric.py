@@ -55,17 +55,28 @@ class GeometricGains:
     and ``kv`` [1/s] set the payload loop's natural frequency and damping (``kx = w^2``,
     ``kv = 2 zeta w``), and the same for the cable-direction and attitude loops.
 
+    ``ki`` [1/s^3] is an integral of ``e_x`` added to ``A`` as ``-ki (m_q + m_l) int e_x dt``
+    (the geometric PID of Goodarzi, Lee and Lee, 2013), used where the mission's
+    ``integral.enabled`` is true, as the transverse controller's integrators are: without it a
+    1 % mass error leaves a steady offset of ``0.01 g / kx``. Its force is clamped to
+    ``INTEGRAL_LIMIT`` of the weight (no wind-up through a long approach or a push).
+
     Defaults, tuned for the Table I vehicle on the bundled missions (see
-    ``docs/geometric-controller.md``, *Tuning*): payload loop 3 rad/s, cable loop 12 rad/s,
-    attitude loop 60 rad/s, all at damping 0.9.
+    ``docs/geometric-controller.md``, *Tuning*): payload loop 2.5 rad/s, cable loop 8 rad/s,
+    both at damping 0.9, attitude loop 30 rad/s at damping 1, ``ki = 1``.
     """
 
-    kx: float = 9.0  # 1/s^2
-    kv: float = 5.4  # 1/s
-    kq: float = 144.0  # 1/s^2
-    kw: float = 21.6  # 1/s
-    kR: float = 3600.0  # 1/s^2
-    kOmega: float = 108.0  # 1/s
+    kx: float = 6.25  # 1/s^2
+    kv: float = 4.5  # 1/s
+    kq: float = 64.0  # 1/s^2
+    kw: float = 14.4  # 1/s
+    kR: float = 900.0  # 1/s^2
+    kOmega: float = 60.0  # 1/s
+    ki: float = 1.0  # 1/s^3
+
+
+#: largest integral force, as a fraction of the weight (m_q + m_l) g, per axis
+INTEGRAL_LIMIT: Final = 0.2
 
 
 #: the trajectory jets carry the load position's derivatives 0..ORDER (the flat map needs the
@@ -78,8 +89,9 @@ N_TRS: Final = 5
 P_X: Final = slice(0, 18)
 P_T: Final = 18  # controller time [s]
 P_LAM: Final = slice(19, 21)  # (lambda, lambda_dot) integrated by the caller in some modes
-P_TRANSITIONS: Final = slice(21, 21 + N_TRS * N_TRANSITION)
-N_IN: Final = 21 + N_TRS * N_TRANSITION
+P_INTEGRAL: Final = slice(21, 24)  # int e_x dt [m s]
+P_TRANSITIONS: Final = slice(24, 24 + N_TRS * N_TRANSITION)
+N_IN: Final = 24 + N_TRS * N_TRANSITION
 
 Y_THRUST: Final = 0  # clamped [N]
 Y_TORQUE: Final = slice(1, 4)  # clamped [N m], body FLU
@@ -202,7 +214,7 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
     """``law(p[N_IN]) -> y[N_OUT]`` for one configuration (layouts: the ``P_*``, ``Y_*``)."""
     par, gains, mode = ctrl.params, ctrl.gains, ctrl.reference.mode
     p = ca.SX.sym("p", N_IN)
-    x, t, lam = p[P_X], p[P_T], p[P_LAM]
+    x, t, lam, integ = p[P_X], p[P_T], p[P_LAM], p[P_INTEGRAL]
     trs = [p[P_TRANSITIONS.start + i * N_TRANSITION: P_TRANSITIONS.start + (i + 1) * N_TRANSITION]
            for i in range(N_TRS)]
     r_lam, ox, oy, oz, r_psi = (_transition_at(q, t) for q in trs)
@@ -242,6 +254,7 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
     ev = vl - xj[:, 1]
     m_tot, m_cable = mq + ml, mq * L  # the loops' gains are per unit of these (see the gains)
     A = (-gains.kx * m_tot * ex - gains.kv * m_tot * ev + (mq + ml) * (xj[:, 2] + g * e3)
+         - (gains.ki * m_tot if ctrl.integral else 0.0) * integ
          + mq * L * ca.dot(q_dot, q_dot) * q)
     qc = -_normalize(A)
     qc_dot, qc_ddot, wc, wc_dot = flat(xj, psij, ca.horzcat(ex, ev))
@@ -320,6 +333,7 @@ class GeometricController:
     gains: GeometricGains = field(default_factory=GeometricGains)
     guards: Guards = field(default_factory=Guards)
     shaping: Shaping = field(default_factory=Shaping)
+    integral: bool = False  # the integral of e_x (gain ``gains.ki``)
     dt_s: float = 0.005
     #: "compiled" (C through :mod:`tpf_offboard.core.compiled`), "casadi" (the same Function on
     #: casadi's virtual machine) or "auto" (compiled where a C compiler is available)
@@ -346,6 +360,7 @@ class GeometricController:
         del thrust_n
         self.t_s = 0.0
         self._lam = np.zeros(2)
+        self.integrator_m_s = np.zeros(3)
         self._transitions: tuple[Transition, ...] | None = None
         self.last_errors: GeometricErrors | None = None
 
@@ -406,6 +421,7 @@ class GeometricController:
         buf[P_X] = x18
         buf[P_T] = self.t_s
         buf[P_LAM] = self._lam
+        buf[P_INTEGRAL] = self.integrator_m_s
         law.call()
         y = law.outputs[0]
         if not math.isfinite(float(y[Y_THRUST] + y[Y_TORQUE].sum())):
@@ -419,6 +435,9 @@ class GeometricController:
             a = self.reference.acceleration
             self._lam[0] += self._lam[1] * dt + 0.5 * a * dt * dt
             self._lam[1] += a * dt
+        if self.integral:
+            lim = INTEGRAL_LIMIT * self.params.gravity_m_s2 / self.gains.ki
+            self.integrator_m_s = np.clip(self.integrator_m_s + dt * y[Y_EX], -lim, lim)
         self.t_s += dt
         self.counters.steps += 1
         self.counters.thrust += sat_thrust

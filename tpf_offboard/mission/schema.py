@@ -182,6 +182,7 @@ class GeometricSpec(_Strict):
     kw: PosFloat = _GEOMETRIC.kw  # 1/s (times m_q L)
     kR: PosFloat = _GEOMETRIC.kR  # 1/s^2 (times the inertia)
     kOmega: PosFloat = _GEOMETRIC.kOmega  # 1/s (times the inertia)
+    ki: PosFloat = _GEOMETRIC.ki  # 1/s^3 (times m_q + m_l; used where integral.enabled)
 
 
 class StartSpec(_Strict):
