@@ -153,9 +153,9 @@ def _closed_loop(m: Mission, x0: np.ndarray, seconds: float, plan_at: np.ndarray
 @pytest.mark.unit
 def test_exponential_convergence_from_small_errors(circle: Mission) -> None:
     """From 3 cm and a small swing off the held point, on the rigid plant without noise, the
-    error norm |(e_x, e_v, e_q, e_R)| stays under an exponential envelope 2 |e|_0 exp(-0.8 t)
-    (the slowest linearized pole of the default gains is about -1.3/s) down to rounding: each
-    second's peak, while it is above 1e-10, and the last second six orders below the first."""
+    error norm |(e_x, e_v, e_q, e_R)| stays under an exponential envelope 3 |e|_0 exp(-0.5 t)
+    (the slowest linearized pole of the default gains is about -0.8/s) down to rounding: each
+    second's peak, while it is above 1e-10, and the last second four orders below the first."""
     m = _hover_on_path(circle)
     ref = m.initial_state()
     x0 = ref.copy()
@@ -168,8 +168,8 @@ def test_exponential_convergence_from_small_errors(circle: Mission) -> None:
     for k, pk in enumerate(peaks):
         if pk < 1e-10:
             break
-        assert pk <= 2.0 * peaks[0] * math.exp(-0.8 * k), (k, peaks)
-    assert peaks[-1] < 1e-6 * peaks[0], peaks
+        assert pk <= 3.0 * peaks[0] * math.exp(-0.5 * k), (k, peaks)
+    assert peaks[-1] < 1e-4 * peaks[0], peaks
 
 
 @pytest.mark.unit
@@ -187,7 +187,7 @@ def test_mission_switch_and_gains(tmp_path: Path) -> None:
     with pytest.raises(MissionError, match=r"x\.yaml:\d+: controller: "):
         parse_mission(text + "controller: pid\n", "x.yaml")
     n = len(text.splitlines())
-    with pytest.raises(MissionError, match=rf"y\.yaml:{n + 2}: geometric\.kq: "):
+    with pytest.raises(MissionError, match=rf"y\.yaml:{n + 3}: geometric\.kq: "):
         parse_mission(text + "geometric:\n  kx: 4.0\n  kq: -1\n", "y.yaml")
     with pytest.raises(MissionError, match=r"z\.yaml:\d+: geometric\.kz: unknown key"):
         parse_mission(text + "geometric:\n  kz: 1\n", "z.yaml")

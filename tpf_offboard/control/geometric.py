@@ -55,24 +55,26 @@ class GeometricGains:
     and ``kv`` [1/s] set the payload loop's natural frequency and damping (``kx = w^2``,
     ``kv = 2 zeta w``), and the same for the cable-direction and attitude loops.
 
-    ``ki`` [1/s^3] is an integral of ``e_x`` added to ``A`` as ``-ki (m_q + m_l) int e_x dt``
-    (the geometric PID of Goodarzi, Lee and Lee, 2013), used where the mission's
-    ``integral.enabled`` is true, as the transverse controller's integrators are: without it a
-    1 % mass error leaves a steady offset of ``0.01 g / kx``. Its force is clamped to
-    ``INTEGRAL_LIMIT`` of the weight (no wind-up through a long approach or a push).
+    ``ki`` [1/s^3] integrates the payload's error across the path (the path's transverse map
+    ``s``, zero on the path: the transverse controller's ``xi1``, ``zeta1``), pulled back along
+    its gradient into ``A`` as ``-ki (m_q + m_l) ds^T int (s(x_l) - s(x_d)) dt`` (an integral as
+    in the geometric PID of Goodarzi, Lee and Lee, 2013, but across the path), used where the
+    mission's ``integral.enabled`` is true, as the transverse controller's integrators are:
+    without it a 1 % mass error leaves a steady offset of ``0.01 g / kx``. Its force is clamped
+    to ``INTEGRAL_LIMIT`` of the weight per axis (no wind-up through a long approach or a push).
 
-    Defaults, tuned for the Table I vehicle on the bundled missions (see
-    ``docs/geometric-controller.md``, *Tuning*): payload loop 2.5 rad/s, cable loop 8 rad/s,
-    both at damping 0.9, attitude loop 30 rad/s at damping 1, ``ki = 1``.
+    Defaults, tuned for the Table I vehicle on the bundled missions through the SITL plant's
+    rate loop (see ``docs/geometric-controller.md``, *Tuning*): payload loop 2.5 rad/s, cable
+    loop 7 rad/s, both at damping 0.9, attitude loop 25 rad/s at damping 1, ``ki = 0.5``.
     """
 
     kx: float = 6.25  # 1/s^2
     kv: float = 4.5  # 1/s
-    kq: float = 64.0  # 1/s^2
-    kw: float = 14.4  # 1/s
-    kR: float = 900.0  # 1/s^2
-    kOmega: float = 60.0  # 1/s
-    ki: float = 1.0  # 1/s^3
+    kq: float = 49.0  # 1/s^2
+    kw: float = 12.6  # 1/s
+    kR: float = 625.0  # 1/s^2
+    kOmega: float = 50.0  # 1/s
+    ki: float = 0.5  # 1/s^3
 
 
 #: largest integral force, as a fraction of the weight (m_q + m_l) g, per axis
@@ -89,9 +91,9 @@ N_TRS: Final = 5
 P_X: Final = slice(0, 18)
 P_T: Final = 18  # controller time [s]
 P_LAM: Final = slice(19, 21)  # (lambda, lambda_dot) integrated by the caller in some modes
-P_INTEGRAL: Final = slice(21, 24)  # int e_x dt [m s]
-P_TRANSITIONS: Final = slice(24, 24 + N_TRS * N_TRANSITION)
-N_IN: Final = 24 + N_TRS * N_TRANSITION
+P_INTEGRAL: Final = slice(21, 23)  # int (s(x_l) - s(x_d)) dt, the path's transverse map [m s]
+P_TRANSITIONS: Final = slice(23, 23 + N_TRS * N_TRANSITION)
+N_IN: Final = 23 + N_TRS * N_TRANSITION
 
 Y_THRUST: Final = 0  # clamped [N]
 Y_TORQUE: Final = slice(1, 4)  # clamped [N m], body FLU
@@ -112,7 +114,8 @@ Y_VD: Final = slice(43, 46)  # v_d [m/s]
 Y_F: Final = 46  # thrust before the clamp [N]
 Y_U: Final = slice(47, 50)  # torque before the clamp [N m]
 Y_A: Final = slice(50, 53)  # the payload loop's force A [N]
-N_OUT: Final = 53
+Y_E_S: Final = slice(53, 55)  # s(x_l) - s(x_d): the error across the path [m]
+N_OUT: Final = 55
 
 
 def hat(v: Any) -> Any:
@@ -253,8 +256,13 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
     ex = xl - xj[:, 0]
     ev = vl - xj[:, 1]
     m_tot, m_cable = mq + ml, mq * L  # the loops' gains are per unit of these (see the gains)
+    # the integral acts across the path only, as the transverse controller's (on xi1, zeta1):
+    # on the path's transverse map s (zero on the path), pulled back along its gradient
+    s_l = ctrl.path.s(xl)
+    e_s = s_l - ctrl.path.s(xj[:, 0])
+    grad_s = ca.jacobian(s_l, x)[:, S.LOAD_POS]  # 2 x 3
     A = (-gains.kx * m_tot * ex - gains.kv * m_tot * ev + (mq + ml) * (xj[:, 2] + g * e3)
-         - (gains.ki * m_tot if ctrl.integral else 0.0) * integ
+         - (gains.ki * m_tot if ctrl.integral else 0.0) * (grad_s.T @ integ)
          + mq * L * ca.dot(q_dot, q_dot) * q)
     qc = -_normalize(A)
     qc_dot, qc_ddot, wc, wc_dot = flat(xj, psij, ca.horzcat(ex, ev))
@@ -283,7 +291,7 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
     thrust_c = ca.fmin(ca.fmax(thrust, lo), hi)
     sat_thrust = thrust_c != thrust
     y = ca.vertcat(thrust_c, torque, sat_thrust, sat_torque, lam_next, ex, ev, eq, eq_dot, eR,
-                   ew, qc, ca.vec(Rc), wc, xj[:, 0], xj[:, 1], thrust, u, A)
+                   ew, qc, ca.vec(Rc), wc, xj[:, 0], xj[:, 1], thrust, u, A, e_s)
     assert y.numel() == N_OUT
     return ca.Function("tpf_geometric", [p], [y], ["p"], ["y"], {"cse": True})
 
@@ -360,7 +368,7 @@ class GeometricController:
         del thrust_n
         self.t_s = 0.0
         self._lam = np.zeros(2)
-        self.integrator_m_s = np.zeros(3)
+        self.integrator_m_s = np.zeros(2)
         self._transitions: tuple[Transition, ...] | None = None
         self.last_errors: GeometricErrors | None = None
 
@@ -437,7 +445,7 @@ class GeometricController:
             self._lam[1] += a * dt
         if self.integral:
             lim = INTEGRAL_LIMIT * self.params.gravity_m_s2 / self.gains.ki
-            self.integrator_m_s = np.clip(self.integrator_m_s + dt * y[Y_EX], -lim, lim)
+            self.integrator_m_s = np.clip(self.integrator_m_s + dt * y[Y_E_S], -lim, lim)
         self.t_s += dt
         self.counters.steps += 1
         self.counters.thrust += sat_thrust
