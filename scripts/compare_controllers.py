@@ -142,8 +142,25 @@ def _procs(argvs: Sequence[Sequence[str]], logs: Sequence[Path],
                     p.wait()
 
 
+#: the companion's exit status when its wall-clock link watchdog fired (no vehicle HEARTBEAT
+#: for 3 s of wall time): on a loaded machine a lockstep flight can starve that long. Such a
+#: flight says nothing about the controller: it is flown again (once), and the JSON says so.
+EXIT_LINK_LOST = 5
+
+
 def sitl_flight(mission: Path, kind: ControllerKind, out: Path, push_at_s: float | None = None,
                 ) -> dict[str, Any]:
+    """:func:`_sitl_flight_once`, flown once more where the link watchdog ended it."""
+    r = _sitl_flight_once(mission, kind, out, push_at_s)
+    if r.get("companion_exit") == EXIT_LINK_LOST:
+        retry = _sitl_flight_once(mission, kind, out.with_name(out.name + "-retry"), push_at_s)
+        retry["retried_after"] = "link lost (wall-clock watchdog; machine load)"
+        return retry
+    return r
+
+
+def _sitl_flight_once(mission: Path, kind: ControllerKind, out: Path,
+                      push_at_s: float | None = None) -> dict[str, Any]:
     """One lockstep flight from the ground, rate mode, rigid plant; the truth summary (and the
     truth record where ``push_at_s``: the push starts at that plant time)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -178,10 +195,7 @@ def _max_tilt_following(log: Path, record: Path) -> float | None:
     start = _follow_start_s(log)
     if start is None or not record.exists():
         return None
-    end = math.inf
-    for line in log.read_text(errors="replace").splitlines():
-        if "phase: follow ->" in line:
-            end = float(line.split("]")[0].strip("[ s"))
+    end = _follow_end_s(log)
     worst = 0.0
     with record.open() as fh:
         for row in csv.DictReader(fh):
@@ -197,32 +211,63 @@ def _follow_start_s(log: Path) -> float | None:
     return None
 
 
-def sitl(work: Path) -> dict[str, Any]:
+def sitl(work: Path, only: set[str] | None = None) -> dict[str, Any]:
     result: dict[str, Any] = {}
     for name in MISSIONS:
         for kind in CONTROLLERS:
+            if only is not None and f"{name}/{kind}" not in only:
+                continue
             path = ROOT / "missions" / f"{name}.yaml"
             result[f"{name}/{kind}"] = sitl_flight(path, kind, work / f"{name}-{kind}")
             print(f"sitl {name}/{kind}: done", file=sys.stderr)
     # the push: at the same plant time for both (the hand-over time of the nominal flight plus
     # PUSH_AFTER_FOLLOW_S; the take-off is the same position controller for both)
     path = ROOT / "missions" / "circle.yaml"
-    start = _follow_start_s(work / "circle-transverse" / "companion.log") or 10.0
+    start = (_follow_start_s(work / "circle-transverse" / "companion.log")
+             if (work / "circle-transverse" / "companion.log").exists() else None) or 10.0
     t_push = round(start + PUSH_AFTER_FOLLOW_S, 3)
     for kind in CONTROLLERS:
         d = work / f"push-{kind}"
-        r = sitl_flight(path, kind, d, push_at_s=t_push)
-        r["push_at_s"] = t_push
-        r["cross_track_series"] = _cross_series(load_mission(path), d / "truth.csv")
-        ser = r["cross_track_series"]
-        after = [c for t, c in zip(ser["t_s"], ser["cross_m"], strict=True) if t >= t_push]
-        r["push_peak_m"] = max(after) if after else None
-        back = [t for t, c in zip(ser["t_s"], ser["cross_m"], strict=True)
-                if t >= t_push + PUSH_S and c > 0.02]
-        r["push_recovered_after_s"] = (back[-1] - t_push if back else PUSH_S) if after else None
-        result[f"push/{kind}"] = r
-        print(f"sitl push/{kind}: done", file=sys.stderr)
+        if only is None or f"push/{kind}" in only:
+            r = sitl_flight(path, kind, d, push_at_s=t_push)
+            if r.get("retried_after"):
+                d = d.with_name(d.name + "-retry")
+            r["push_at_s"] = t_push
+            (d / "result.json").write_text(json.dumps(r, default=float))
+            print(f"sitl push/{kind}: done", file=sys.stderr)
+        elif (d / "result.json").exists():  # flown before: the figures again from its files
+            r = json.loads((d / "result.json").read_text())
+        else:
+            continue
+        result[f"push/{kind}"] = _push_figures(r, load_mission(path), d)
     return result
+
+
+def _push_figures(r: dict[str, Any], m: Mission, d: Path) -> dict[str, Any]:
+    """Peak cross-track error from the push start to the end of path following (a failsafe
+    ends it), and the time from the push start until it is back within 2 cm for good."""
+    t_push = float(r["push_at_s"])
+    ser = _cross_series(m, d / "truth.csv")
+    end = _follow_end_s(d / "companion.log")
+    r["follow_end_s"] = end
+    r["cross_track_series"] = ser
+    window = [(t, c) for t, c in zip(ser["t_s"], ser["cross_m"], strict=True)
+              if t_push <= t <= end]
+    r["push_peak_m"] = max(c for _, c in window) if window else None
+    out = [t for t, c in window if c > 0.02]
+    failed = bool(r.get("companion_failsafe"))
+    r["push_recovered_after_s"] = None if failed or not window else (
+        (out[-1] - t_push) if out else 0.0)
+    return r
+
+
+def _follow_end_s(log: Path) -> float:
+    end = math.inf
+    if log.exists():
+        for line in log.read_text(errors="replace").splitlines():
+            if "phase: follow ->" in line:
+                end = float(line.split("]")[0].strip("[ s"))
+    return end
 
 
 def _cross_series(m: Mission, record: Path) -> dict[str, list[float]]:
@@ -331,16 +376,22 @@ def figure(data: dict[str, Any], path: Path) -> None:
         if not r or not r["cross_track_series"]["t_s"]:
             continue
         t_push = r["push_at_s"]
-        t = np.asarray(r["cross_track_series"]["t_s"]) - t_push
-        ax.plot(t, np.asarray(r["cross_track_series"]["cross_m"]) * 100, label=kind)
+        t_abs = np.asarray(r["cross_track_series"]["t_s"])
+        c = np.asarray(r["cross_track_series"]["cross_m"]) * 100
+        keep = t_abs <= float(r.get("follow_end_s") or math.inf)  # until a failsafe ends it
+        t, c = t_abs[keep] - t_push, c[keep]
+        (line,) = ax.plot(t, c, label=kind)
+        if r.get("companion_failsafe") and len(t):
+            ax.plot(t[-1], c[-1], "x", ms=10, color=line.get_color(),
+                    label=f"{kind}: failsafe ({r['companion_failsafe']})")
     if t_push is not None:
         ax.axvspan(0, PUSH_S, color="0.85", label=f"{PUSH_N} N push on the payload")
-    ax.set_xlim(-5, 15)
+    ax.set_xlim(-2, 4)
     ax.set_ylim(bottom=0)
     ax.set_xlabel("time from the push start [s]")
     ax.set_ylabel("cross-track error [cm]")
     ax.set_title("circle mission, lockstep SITL, rigid plant, rate mode (ground truth)")
-    ax.legend()
+    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -357,6 +408,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="comma-separated: offline, sitl, suite (default all)")
     ap.add_argument("--seeds", type=int, default=5, help="offline seeds 0..N-1 (default 5)")
     ap.add_argument("--duration", type=float, default=40.0, help="offline seconds (default 40)")
+    ap.add_argument("--only", help="comma-separated SITL flights to (re)fly, e.g. sine/transverse"
+                    " (default all); with --merge, the others are kept from that JSON")
+    ap.add_argument("--merge", type=Path, help="a previous JSON to update with this run")
     ap.add_argument("--work", type=Path, help="folder for the flights' files (default: temp)")
     ap.add_argument("--json", type=Path, help="write all figures here")
     ap.add_argument("--table", type=Path, help="also write the Markdown table here")
@@ -369,11 +423,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp = tempfile.TemporaryDirectory(prefix="compare-")
         work = Path(tmp.name)
     data: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "load_avg": os.getloadavg()}}
+    if args.merge is not None:
+        data = {**json.loads(args.merge.read_text()), "machine": data["machine"]}
+    only = set(args.only.split(",")) if args.only else None
     try:
         if "offline" in parts:
             data["offline"] = offline(args.seeds, args.duration)
         if "sitl" in parts:
-            data["sitl"] = sitl(work)
+            data["sitl"] = {**data.get("sitl", {}), **sitl(work, only)}
         if "suite" in parts:
             data["suite"] = suite(work)
     finally:
