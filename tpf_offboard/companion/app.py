@@ -15,7 +15,7 @@ from typing import Any
 
 from tpf_offboard.companion.outputs import FlightOutputs, Sink, mission_message
 from tpf_offboard.companion.phases import EXIT_LINK, EXIT_USAGE
-from tpf_offboard.companion.runner import Companion, CompanionOptions
+from tpf_offboard.companion.runner import LOCKSTEP_LINK_TIMEOUT_S, Companion, CompanionOptions
 from tpf_offboard.companion.vehicle import COMPANION_COMPONENT, VehicleLink
 from tpf_offboard.mavlink.transport import (
     LinkError,
@@ -113,7 +113,9 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         return EXIT_USAGE, None
     opts = CompanionOptions(mode=args.mode, lockstep=args.lockstep, target_system=args.system,
                             payload_system=args.payload_system, status_line=not args.quiet,
-                            controller=args.controller)
+                            controller=args.controller,
+                            link_timeout_s=LOCKSTEP_LINK_TIMEOUT_S if args.lockstep
+                            else CompanionOptions.link_timeout_s)
     try:
         keys.check_vehicle(args.vehicle)
     except ValueError as exc:

@@ -71,6 +71,10 @@ MAX_PENDING_SAMPLES = 2000
 #: streams the companion asks for [Hz]
 STREAMS_HZ = {M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 250.0, M.MAVLINK_MSG_ID_HIGHRES_IMU: 250.0,
               M.MAVLINK_MSG_ID_ODOMETRY: 120.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0}
+#: the link watchdog in lockstep [s, wall clock]: the plant waits for the companion there, so a
+#: machine that stalls both (a loaded CI host) is not a lost link; the plant's own lockstep
+#: timeout bounds the wait on its side
+LOCKSTEP_LINK_TIMEOUT_S = 15.0
 #: events kept in the summary JSON (the newest; every one is on stderr and in the log)
 MAX_SUMMARY_EVENTS = 1000
 #: body-rate setpoints are clamped to this [rad/s] (the plant's and PX4's rate-loop range)
@@ -83,7 +87,8 @@ class CompanionOptions:
     lockstep: bool = False
     target_system: int = 1
     payload_system: int = 2
-    #: wall-clock seconds without a vehicle HEARTBEAT after which the link counts as lost
+    #: wall-clock seconds without a message from the vehicle after which the link counts as
+    #: lost (:data:`LOCKSTEP_LINK_TIMEOUT_S` in lockstep)
     link_timeout_s: float = 3.0
     #: wall-clock seconds to wait for the vehicle at start
     connect_timeout_s: float = 30.0
