@@ -42,7 +42,10 @@ P_X: Final = slice(0, 20)  # x18 + (z1 [N], z2 [N/s])
 P_T: Final = 20  # controller time [s]
 P_INTEGRATORS: Final = slice(21, 23)
 P_TRANSITIONS: Final = slice(23, 23 + 3 * N_TRANSITION)  # xi, zeta, eta
-N_IN: Final = 23 + 3 * N_TRANSITION
+_N_BASE: Final = 23 + 3 * N_TRANSITION
+#: the design model's tension, external forces and cable length (controller.N_DISTURBANCE)
+P_DISTURBANCE: Final = slice(_N_BASE, _N_BASE + 8)
+N_IN: Final = _N_BASE + 8
 
 Y_XI: Final = slice(0, 6)
 Y_ZETA: Final = slice(6, 12)
@@ -130,7 +133,7 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
     Parameters
     ----------
     transverse : casadi.Function
-        ``x[20] -> (xi, zeta, eta, mu, lf_r, D)`` of
+        ``(x[20], d[N_DISTURBANCE]) -> (xi, zeta, eta, mu, lf_r, D)`` of
         :func:`~tpf_offboard.control.transverse.build_transverse_function`.
     path : Path
         The path (its along period wraps the stop error).
@@ -154,7 +157,7 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
     x = p[P_X]
     t = p[P_T]
     integ = p[P_INTEGRATORS]
-    out = transverse(x)
+    out = transverse(x, p[P_DISTURBANCE])
     xi, zeta, eta, mu, lf_r, D = out
     trs = [p[P_TRANSITIONS.start + i * N_TRANSITION: P_TRANSITIONS.start + (i + 1) * N_TRANSITION]
            for i in range(3)]

@@ -80,10 +80,38 @@ class LieChains:
     m: tuple[ca.SX, ...]
 
 
-def lie_chains(path: Path, params: VehicleParams) -> LieChains:
+#: the design model's run-time constants (see :func:`lie_chains`): the cable tension [N], the
+#: external forces on the payload and on the vehicle (world z-up [N]), the cable length [m]
+N_DISTURBANCE = 8
+DIST_TENSION = 0
+DIST_FORCE_LOAD = slice(1, 4)
+DIST_FORCE_QUAD = slice(4, 7)
+DIST_CABLE_LENGTH = 7
+
+
+def nominal_disturbance(params: VehicleParams) -> np.ndarray:
+    """The paper's design point: tension ``m_l g``, no external force, the nominal cable length
+    (shape (N_DISTURBANCE,))."""
+    d = np.zeros(N_DISTURBANCE)
+    d[DIST_TENSION] = params.hover_tension_n
+    d[DIST_CABLE_LENGTH] = params.cable_length_m
+    return d
+
+
+def lie_chains(path: Path, params: VehicleParams, disturbance: ca.SX | None = None) -> LieChains:
+    """The Lie derivatives of the outputs along the drift of the extended paper model.
+
+    ``disturbance`` (an SX of :data:`N_DISTURBANCE`, optional) makes the tension and the
+    external forces symbols of the model, constant along the flow (they are not states): at
+    their nominal values (:func:`nominal_disturbance`) the model is the paper's eq. (9)."""
     x = ca.SX.sym("x", S.N_EXTENDED)
     v = ca.SX.sym("v", S.N_INPUT)
-    rhs = paper_extended_rhs(x, v, params)
+    if disturbance is None:
+        rhs = paper_extended_rhs(x, v, params)
+    else:
+        d = disturbance
+        rhs = paper_extended_rhs(x, v, params, d[DIST_TENSION], d[DIST_FORCE_LOAD],
+                                 d[DIST_FORCE_QUAD], d[DIST_CABLE_LENGTH])
     f = ca.substitute(rhs, v, ca.DM.zeros(S.N_INPUT))
     G = ca.jacobian(rhs, v)  # control-affine: columns g1..g4
     y = x[S.LOAD_POS]
@@ -96,9 +124,15 @@ def lie_chains(path: Path, params: VehicleParams) -> LieChains:
     return LieChains(x=x, f=f, G=G, h=tuple(h), m=tuple(m))
 
 
-def build_transverse_function(path: Path, params: VehicleParams) -> ca.Function:
-    """casadi Function ``x[20] -> (xi[6], zeta[6], eta[6], mu[2], lf_r[4], D[4x4])``."""
-    lc = lie_chains(path, params)
+def build_transverse_function(
+    path: Path, params: VehicleParams, disturbance_input: bool = False
+) -> ca.Function:
+    """casadi Function ``x[20] -> (xi[6], zeta[6], eta[6], mu[2], lf_r[4], D[4x4])`` of the
+    paper's design model; with ``disturbance_input``, ``(x[20], d[N_DISTURBANCE]) -> ...`` with
+    ``d`` the model's tension, external forces and cable length (see :func:`lie_chains`;
+    :func:`nominal_disturbance` gives the paper's law)."""
+    d = ca.SX.sym("d", N_DISTURBANCE)
+    lc = lie_chains(path, params, d if disturbance_input else None)
     h, m, x = lc.h, lc.m, lc.x
     xi = ca.vertcat(*(c[0] for c in h[:6]))
     zeta = ca.vertcat(*(c[1] for c in h[:6]))
@@ -106,11 +140,12 @@ def build_transverse_function(path: Path, params: VehicleParams) -> ca.Function:
     mu = ca.vertcat(m[0], m[1])
     lf_r = ca.vertcat(h[6], m[2])
     D = ca.vertcat(ca.jacobian(h[5], x) @ lc.G, ca.jacobian(m[1], x) @ lc.G)
+    args, names = ([x, d], ["x", "d"]) if disturbance_input else ([x], ["x"])
     return ca.Function(
         "transverse",
-        [x],
+        args,
         [xi, zeta, eta, mu, lf_r, D],
-        ["x"],
+        names,
         ["xi", "zeta", "eta", "mu", "lf_r", "D"],
         {"cse": True},
     )
@@ -151,10 +186,14 @@ class TransverseController:
     backend: str = "auto"
 
     def __post_init__(self) -> None:
-        self.transverse = build_transverse_function(self.path, self.params)
+        self.transverse = build_transverse_function(self.path, self.params,
+                                                    disturbance_input=True)
         self.gains = law_gains(self.reference.mode, self.poles, self.integral,
                                self.integral_poles)
         self.counters = SaturationCounters()
+        #: the design model's tension and external forces (:data:`N_DISTURBANCE`), run-time
+        #: inputs of the law (:meth:`set_disturbance`); nominal: the paper's law
+        self.disturbance = nominal_disturbance(self.params)
         self._law = _make_law(self)
         self.reset()
 
@@ -162,9 +201,31 @@ class TransverseController:
         """Start the dynamic extension at ``thrust_n`` (default: hover) with zero rate."""
         self.z = np.array([self.params.hover_thrust_n if thrust_n is None else thrust_n, 0.0])
         self.integrators = np.zeros(2)
+        self.disturbance[:] = nominal_disturbance(self.params)
         self._x20 = np.zeros(S.N_EXTENDED)
         self.t_s = 0.0
         self._transitions: tuple[Transition, Transition, Transition] | None = None
+
+    def set_disturbance(
+        self,
+        tension_n: float | None = None,
+        force_load_n: np.ndarray | None = None,
+        force_quad_n: np.ndarray | None = None,
+        cable_length_m: float | None = None,
+    ) -> None:
+        """Estimates the next :meth:`step` cancels: the cable tension [N] where the design
+        model has ``m_l g``, the external forces on the payload and on the vehicle (world z-up
+        [N]), the cable length [m]. ``None`` leaves an entry as it is; :meth:`reset` restores
+        the nominal values."""
+        d = self.disturbance
+        if cable_length_m is not None:
+            d[DIST_CABLE_LENGTH] = cable_length_m
+        if tension_n is not None:
+            d[DIST_TENSION] = tension_n
+        if force_load_n is not None:
+            d[DIST_FORCE_LOAD] = force_load_n
+        if force_quad_n is not None:
+            d[DIST_FORCE_QUAD] = force_quad_n
 
     def _plan(self, c: Coordinates) -> tuple[Transition, Transition, Transition]:
         """Reference transitions from the state at the first step after :meth:`reset`, each
@@ -201,7 +262,7 @@ class TransverseController:
     def coordinates(self, x20: np.ndarray) -> Coordinates:
         """Transverse coordinates (17) and the feedback terms at the extended state ``x20``
         (world z-up, :mod:`tpf_offboard.core.state` layout plus z1 [N], z2 [N/s])."""
-        out = self.transverse(x20)
+        out = self.transverse(x20, self.disturbance)
         return Coordinates(
             xi=np.asarray(out[0]).ravel(),
             zeta=np.asarray(out[1]).ravel(),
@@ -251,6 +312,7 @@ class TransverseController:
         buf[L.P_X] = x
         buf[L.P_T] = self.t_s
         buf[L.P_INTEGRATORS] = self.integrators
+        buf[L.P_DISTURBANCE] = self.disturbance
         if self._transitions is None:
             law.call()
             self._check_condition(law.outputs[0])

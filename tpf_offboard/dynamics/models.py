@@ -67,24 +67,50 @@ def _e3() -> ca.DM:
     return ca.DM([0.0, 0.0, 1.0])
 
 
-def paper_rhs(x: Sym, u: Sym, p: VehicleParams, tension_n: float | Sym | None = None) -> Sym:
-    """Eq. (2): xdot (18) of the paper model for state x (18) and input u = (tau, u_t) (4)."""
+def paper_rhs(
+    x: Sym,
+    u: Sym,
+    p: VehicleParams,
+    tension_n: float | Sym | None = None,
+    force_load_n: Sym | None = None,
+    force_quad_n: Sym | None = None,
+    cable_length_m: float | Sym | None = None,
+) -> Sym:
+    """Eq. (2): xdot (18) of the paper model for state x (18) and input u = (tau, u_t) (4).
+
+    ``tension_n`` (default ``m_l g``), the external forces on the payload and on the vehicle
+    (world frame [N], default none) and the cable length (default ``p``'s) are constants of the
+    model: symbols here become run-time parameters of whatever is built on it (the control
+    law's estimates)."""
     T = p.hover_tension_n if tension_n is None else tension_n
     xl, vl, xq, vq, euler, rate = _split(x)
-    g, L = p.gravity_m_s2, p.cable_length_m
+    g = p.gravity_m_s2
+    L = p.cable_length_m if cable_length_m is None else cable_length_m
     R = rotation_zyx(euler[0], euler[1], euler[2])
     al = -T / (p.payload_mass_kg * L) * (xl - xq) - g * _e3()
     aq = u[S.U_THRUST] / p.quad_mass_kg * R[:, 2] - g * _e3() + T / (p.quad_mass_kg * L) * (xl - xq)
+    if force_load_n is not None:
+        al = al + force_load_n / p.payload_mass_kg
+    if force_quad_n is not None:
+        aq = aq + force_quad_n / p.quad_mass_kg
     euler_dot, rate_dot = _attitude_rhs(euler, rate, u[S.TORQUE], p)
     return ca.vertcat(vl, al, vq, aq, euler_dot, rate_dot)
 
 
 def paper_extended_rhs(
-    x: Sym, v: Sym, p: VehicleParams, tension_n: float | Sym | None = None
+    x: Sym,
+    v: Sym,
+    p: VehicleParams,
+    tension_n: float | Sym | None = None,
+    force_load_n: Sym | None = None,
+    force_quad_n: Sym | None = None,
+    cable_length_m: float | Sym | None = None,
 ) -> Sym:
-    """Eqs. (7)-(9): xdot (20) for x = (x1..x18, z1, z2) and v = (tau1, tau2, tau3, u_d)."""
+    """Eqs. (7)-(9): xdot (20) for x = (x1..x18, z1, z2) and v = (tau1, tau2, tau3, u_d);
+    ``tension_n``, the forces and the cable length as in :func:`paper_rhs`."""
     u = ca.vertcat(v[S.TORQUE], x[S.THRUST])
-    return ca.vertcat(paper_rhs(x[: S.N_PLANT], u, p, tension_n), x[S.THRUST_RATE], v[3])
+    xdot = paper_rhs(x[: S.N_PLANT], u, p, tension_n, force_load_n, force_quad_n, cable_length_m)
+    return ca.vertcat(xdot, x[S.THRUST_RATE], v[3])
 
 
 def rigid_tension(
