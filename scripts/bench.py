@@ -78,7 +78,7 @@ def bench_law(n: int) -> Row:
     from tpf_offboard.control.transverse import TransverseController
     from tpf_offboard.core import state as S
     from tpf_offboard.core.compiled import CompiledFunction
-    from tpf_offboard.mission.schema.schema import load_mission
+    from tpf_offboard.mission.schema import load_mission
 
     m = load_mission(SINE)
 
@@ -135,8 +135,9 @@ def bench_law(n: int) -> Row:
         rows[f"controller_step_{backend}"] = _stats(_times_us(step, n))
     cf_t = CompiledFunction(base.transverse)
     x20 = np.r_[xs[0], base.z]
-    rows["transverse_only_casadi_call"] = _stats(_times_us(lambda: base.transverse(x20, base.disturbance), n))
-    rows["transverse_only_compiled"] = _stats(_times_us(lambda: cf_t(x20), n))
+    d = base.disturbance
+    rows["transverse_only_casadi_call"] = _stats(_times_us(lambda: base.transverse(x20, d), n))
+    rows["transverse_only_compiled"] = _stats(_times_us(lambda: cf_t(x20, d), n))
     comp = rows["law_compiled"]["median_us"]
     rows["ratio_casadi_over_compiled"] = rows["law_casadi_call"]["median_us"] / comp
     return rows
@@ -156,7 +157,7 @@ def bench_estimator(seconds: float) -> Row:
 
 def bench_simulate() -> Row:
     from tpf_offboard.analysis.simulate import SimOptions, simulate
-    from tpf_offboard.mission.schema.schema import load_mission
+    from tpf_offboard.mission.schema import load_mission
 
     m = load_mission(SINE)
     out: Row = {}
