@@ -76,6 +76,41 @@ class Guards:
 
 
 @dataclass(frozen=True)
+class Envelope:
+    """The attitude envelope of the law (see :mod:`tpf_offboard.control.law`): roll and pitch
+    stay within ``max_tilt_rad``. Near the limit the law's angular acceleration towards it is
+    replaced by a barrier: the Euler rate towards the limit may be at most
+    ``approach_rate_1_s`` times the margin left, and the rate error is removed with
+    ``rate_gain_1_s``. Far from the limit the law is the paper's, untouched."""
+
+    enabled: bool = False
+    max_tilt_rad: float = math.radians(35.0)
+    approach_rate_1_s: float = 4.0
+    rate_gain_1_s: float = 25.0
+    #: slow the transverse chains' poles as the tilt nears the limit (low-gain scheduling)
+    schedule: bool = True
+    schedule_onset: float = 0.5
+    min_bandwidth_scale: float = 0.4
+
+
+@dataclass(frozen=True)
+class Compensation:
+    """Which run-time estimates replace the design model's constants in the law (see
+    :meth:`~tpf_offboard.control.transverse.TransverseController.compensate`): the cable tension
+    (``m_l g`` in the paper), the external forces on the payload and on the vehicle (none in
+    the paper), the cable length. All off: the paper's law."""
+
+    tension: bool = False
+    forces: bool = False
+    cable_length: bool = False
+    #: the tension estimate is floored at this fraction of ``m_l g``: a slack or nearly slack
+    #: cable has no tension to cancel, and D carries T^3 (it would go singular)
+    min_tension_fraction: float = 0.25
+    #: time constant of the low-pass on the estimates [s] (0: none)
+    filter_time_constant_s: float = 0.1
+
+
+@dataclass(frozen=True)
 class LawGains:
     """Feedback gains of the linear controllers (20)-(22), lowest derivative first.
 

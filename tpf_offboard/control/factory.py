@@ -15,7 +15,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from tpf_offboard.control.config import Guards, Poles, Reference, Shaping
+from tpf_offboard.control.config import Compensation, Guards, Poles, Reference, Shaping
 from tpf_offboard.control.geometric import GeometricController, GeometricGains
 from tpf_offboard.control.transverse import Coordinates, SaturationCounters, TransverseController
 from tpf_offboard.core.params import VehicleParams
@@ -97,6 +97,9 @@ class ControllerSpec(Protocol):
     def integral_poles(self) -> tuple[float, float]: ...
 
     @property
+    def compensation(self) -> Compensation: ...
+
+    @property
     def geometric(self) -> GeometricGains: ...
 
     @property
@@ -134,7 +137,8 @@ def make_controller(
         return TransverseController(
             path=spec.path, params=p, reference=spec.reference, poles=spec.poles,
             guards=spec.guards, shaping=spec.shaping, integral=spec.integral,
-            integral_poles=spec.integral_poles, dt_s=dt, backend=backend)
+            integral_poles=spec.integral_poles, dt_s=dt, backend=backend,
+            compensation=spec.compensation)
     if kind == "geometric":
         return GeometricController(
             path=spec.path, params=p, reference=spec.reference, gains=spec.geometric,

@@ -28,10 +28,18 @@ from typing import Any, Final
 import casadi as ca
 import numpy as np
 
-from tpf_offboard.control.config import ETA_ORDER, Guards, LawGains, Reference, RefMode
+from tpf_offboard.control.config import (
+    ETA_ORDER,
+    Envelope,
+    Guards,
+    LawGains,
+    Reference,
+    RefMode,
+)
 from tpf_offboard.control.shaping import ORDER, Transition
 from tpf_offboard.core import state as S
 from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.models import euler_rate_matrix
 from tpf_offboard.paths.geometry import Path
 
 N_COEFFS: Final = 2 * ORDER + 2  # degree-13 transition polynomials
@@ -61,7 +69,8 @@ Y_SAT_TORQUE: Final = 50
 Y_SAT_THRUST: Final = 51
 Y_E1: Final = slice(52, 54)  # (xi1 - r, zeta1 - r) for the integrators [m]
 Y_COND_BOUND: Final = 54  # 4 cond_1(D) >= cond_2(D)
-N_OUT: Final = 55
+Y_ENVELOPE: Final = 55  # 1 where the attitude envelope replaced the law's torque
+N_OUT: Final = 56
 
 
 def _horner(c: Sequence[ca.SX], x: ca.SX) -> ca.SX:
@@ -127,7 +136,7 @@ def _norm1(m: ca.SX) -> ca.SX:
 
 def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams,
                       reference: Reference, gains: LawGains, guards: Guards,
-                      dt_s: float) -> ca.Function:
+                      dt_s: float, envelope: Envelope | None = None) -> ca.Function:
     """The casadi Function ``law(p) -> y`` of one controller configuration (see module doc).
 
     Parameters
@@ -147,6 +156,8 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
         The minimum thrust [N].
     dt_s : float
         Control period [s] of the dynamic extension's integration.
+    envelope : Envelope, optional
+        The roll/pitch envelope (:func:`envelope_torque`); none: the paper's law alone.
 
     Returns
     -------
@@ -164,9 +175,17 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
     rx, rz, r = (_transition_at(q, t) for q in trs)
     e1 = ca.vertcat(xi[0] - rx[0], zeta[0] - rz[0])
     ki = gains.ki
-    v0 = rx[6] - _dot(gains.k_xi, [xi[i] - rx[i] for i in range(6)]) - float(ki[0]) * integ[0]
-    v1 = rz[6] - _dot(gains.k_zeta, [zeta[i] - rz[i] for i in range(6)]) \
-        - float(ki[1]) * integ[1]
+    if envelope is not None and envelope.enabled and envelope.schedule:
+        c = _bandwidth_scale(x, envelope)
+    else:
+        c = ca.SX(1.0)
+    # the poles of the transverse chains scaled by c (1 inside the envelope): gain k_i of
+    # state i (i = 1..6) by c^(7 - i), the integrator's by c^7
+    sc = [c ** (6 - i) for i in range(6)]
+    v0 = rx[6] - _dot(gains.k_xi, [sc[i] * (xi[i] - rx[i]) for i in range(6)]) \
+        - float(ki[0]) * c * sc[0] * integ[0]
+    v1 = rz[6] - _dot(gains.k_zeta, [sc[i] * (zeta[i] - rz[i]) for i in range(6)]) \
+        - float(ki[1]) * c * sc[0] * integ[1]
     mode = reference.mode
     ref: list[Any] = [0.0] * 6
     n = ETA_ORDER[mode]  # the last n eta states track r, r', ...; r^(n) is the feedforward
@@ -182,12 +201,16 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
     u = sol[:, 0]
     d_inv = sol[:, 1:]
     cond_bound = 4.0 * _norm1(D) * _norm1(d_inv)
-    # saturation and the dynamic extension over the period
+    # the attitude envelope, then saturation and the dynamic extension over the period
     par, dt = params, dt_s
     tmax = par.max_torque_nm
-    torque = ca.fmin(ca.fmax(u[:3], -tmax), tmax)
-    sat_torque = ca.logic_or(ca.logic_or(torque[0] != u[0], torque[1] != u[1]),
-                             torque[2] != u[2])
+    if envelope is not None and envelope.enabled:
+        tau, in_envelope = envelope_torque(x, u[:3], params, envelope)
+    else:
+        tau, in_envelope = u[:3], ca.SX(0)
+    torque = ca.fmin(ca.fmax(tau, -tmax), tmax)
+    sat_torque = ca.logic_or(ca.logic_or(torque[0] != tau[0], torque[1] != tau[1]),
+                             torque[2] != tau[2])
     ud = u[3]
     z1, z2 = x[S.THRUST], x[S.THRUST_RATE]
     thrust = z1 + z2 * dt / 2 + ud * dt * dt / 6
@@ -199,9 +222,53 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
     z2n = ca.if_else(sat_thrust, 0.0, z2n)
     thrust = ca.fmin(ca.fmax(thrust, lo), hi)
     y = ca.vertcat(xi, zeta, eta, mu, lf_r, ca.vec(D), u, torque, thrust, z1n, z2n,
-                   sat_torque, sat_thrust, e1, cond_bound)
+                   sat_torque, sat_thrust, e1, cond_bound, in_envelope)
     assert y.numel() == N_OUT
     return ca.Function("tpf_law", [p], [y], ["p"], ["y"], {"cse": True})
+
+
+def _bandwidth_scale(x: ca.SX, env: Envelope) -> ca.SX:
+    """1 while roll and pitch are within ``env.schedule_onset`` of the limit, then down to
+    ``env.min_bandwidth_scale`` at the limit (linear in the larger of the two)."""
+    tilt = ca.fmax(ca.fabs(x[S.ROLL]), ca.fabs(x[S.PITCH])) / env.max_tilt_rad
+    on = env.schedule_onset
+    frac = ca.fmin(ca.fmax((tilt - on) / (1.0 - on), 0.0), 1.0)
+    return 1.0 - (1.0 - env.min_bandwidth_scale) * frac
+
+
+def envelope_torque(x: ca.SX, tau: ca.SX, params: VehicleParams,
+                    env: Envelope) -> tuple[ca.SX, ca.SX]:
+    """The law's torque ``tau`` (3, body FLU [N m]) with roll and pitch kept within
+    ``env.max_tilt_rad``.
+
+    The Euler angles e = (phi, theta, psi) obey ``e'' = M' w + M w'`` (``M`` of
+    :func:`~tpf_offboard.dynamics.models.euler_rate_matrix`, ``w`` the body rate). For roll and
+    pitch the angular acceleration the law asks for is clamped between the two barriers
+    ``-k_r (e' -/+ k_b (lim -/+ e))``: the rate towards a limit decays to zero as the margin
+    does, so the angle approaches the limit and never crosses it (exactly so in continuous
+    time, for a torque within the actuator's limit). Yaw keeps the law's acceleration. Where
+    neither barrier binds the law's torque is returned unchanged (not recomputed), so inside
+    the envelope the law is the paper's to the bit.
+
+    Returns the torque and a flag (1 where the envelope acted).
+    """
+    euler, w = x[S.EULER], x[S.RATE]
+    J = ca.diag(ca.vertcat(*params.inertia_kg_m2))
+    M = euler_rate_matrix(euler[0], euler[1])
+    e_dot = M @ w
+    m_dot_w = ca.jtimes(M @ w, euler, e_dot)  # (d/dt M) w
+    gyro = ca.cross(w, J @ w)
+    e_ddot = m_dot_w + M @ ca.solve(J, tau - gyro)
+    lim, kb, kr = env.max_tilt_rad, env.approach_rate_1_s, env.rate_gain_1_s
+    clamped = []
+    for i in (0, 1):
+        hi = -kr * (e_dot[i] - kb * (lim - euler[i]))
+        lo = -kr * (e_dot[i] - kb * (-lim - euler[i]))
+        clamped.append(ca.fmin(ca.fmax(e_ddot[i], lo), hi))
+    active = ca.logic_or(clamped[0] != e_ddot[0], clamped[1] != e_ddot[1])
+    want = ca.vertcat(clamped[0], clamped[1], e_ddot[2])
+    tau_env = J @ ca.solve(M, want - m_dot_w) + gyro
+    return ca.if_else(active, tau_env, tau), active
 
 
 class VMFunction:

@@ -18,6 +18,8 @@ import numpy as np
 from tpf_offboard.control import law as L
 from tpf_offboard.control.config import (
     JET,
+    Compensation,
+    Envelope,
     Guards,
     Poles,
     Reference,
@@ -160,6 +162,8 @@ class SaturationCounters:
     thrust: int = 0
     torque: int = 0
     steps: int = 0
+    #: steps where the attitude envelope replaced the law's torque
+    envelope: int = 0
 
 
 @dataclass
@@ -180,6 +184,10 @@ class TransverseController:
     integral: bool = False
     integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
     dt_s: float = 0.005
+    #: which estimates :meth:`compensate` lets into the law
+    compensation: Compensation = field(default_factory=Compensation)
+    #: the roll/pitch envelope of the law (see :func:`~tpf_offboard.control.law.envelope_torque`)
+    envelope: Envelope = field(default_factory=Envelope)
     #: how :meth:`step` evaluates the law (one casadi Function, :mod:`tpf_offboard.control.law`):
     #: "compiled" (as C), "casadi" (on casadi's virtual machine), or "auto" (compiled where a C
     #: compiler is available, else the virtual machine with a logged warning)
@@ -227,28 +235,58 @@ class TransverseController:
         if force_quad_n is not None:
             d[DIST_FORCE_QUAD] = force_quad_n
 
-    def _plan(self, c: Coordinates) -> tuple[Transition, Transition, Transition]:
-        """Reference transitions from the state at the first step after :meth:`reset`, each
-        starting from the chain's current derivatives (no error at the hand-over)."""
+    def compensate(
+        self,
+        tension_n: float,
+        force_bias_n: np.ndarray,
+        cable_length_m: float,
+    ) -> None:
+        """Hand the estimator's view of the model's constants to the next :meth:`step`, as
+        :attr:`compensation` selects: the cable tension [N] (floored, see
+        :class:`~tpf_offboard.control.config.Compensation`), the external forces on the
+        payload then the vehicle (shape (6,), world z-up [N]) and the cable length [m]."""
+        c = self.compensation
+        # first-order low-pass: the estimates (the tension above all) carry the estimator's
+        # noise, which the chains' high gains would amplify
+        a = 1.0 if c.filter_time_constant_s <= 0.0 else \
+            1.0 - math.exp(-self.dt_s / c.filter_time_constant_s)
+        d = self.disturbance
+        if c.tension:
+            floor = c.min_tension_fraction * self.params.hover_tension_n
+            t = max(float(tension_n), floor)
+            d[DIST_TENSION] += a * (t - d[DIST_TENSION])
+        if c.forces:
+            d[DIST_FORCE_LOAD] += a * (force_bias_n[:3] - d[DIST_FORCE_LOAD])
+            d[DIST_FORCE_QUAD] += a * (force_bias_n[3:6] - d[DIST_FORCE_QUAD])
+        if c.cable_length:
+            d[DIST_CABLE_LENGTH] += a * (float(cable_length_m) - d[DIST_CABLE_LENGTH])
+
+    def _plan(
+        self, c: Coordinates, t0_s: float = 0.0, jet: int = JET
+    ) -> tuple[Transition, Transition, Transition]:
+        """Reference transitions from the state ``c`` at controller time ``t0_s`` (the first
+        step after :meth:`reset`, or a re-plan after the envelope acted), each starting from the
+        chain's value and its first ``jet - 1`` derivatives (no error at the hand-over)."""
         sh, ref = self.shaping, self.reference
         on = sh.enabled
         off = math.hypot(c.xi[0], c.zeta[0])
         t_app = duration_for(off, sh.max_accel_mps2, sh.min_duration_s) if on else 0.0
-        xi = Transition(float(c.xi[0]), 0.0, 0.0, t_app, tuple(c.xi[1:JET]))
-        zeta = Transition(float(c.zeta[0]), 0.0, 0.0, t_app, tuple(c.zeta[1:JET]))
+        xi = Transition(float(c.xi[0]), 0.0, t0_s, t_app, tuple(c.xi[1:jet]))
+        zeta = Transition(float(c.zeta[0]), 0.0, t0_s, t_app, tuple(c.zeta[1:jet]))
         if ref.mode is RefMode.SPEED:
             change = ref.speed - float(c.eta[1])
             t_eta = ramp_duration_for(change, sh.max_accel_mps2, sh.min_duration_s) if on else 0
-            eta = Transition(float(c.eta[1]), ref.speed, 0.0, t_eta, tuple(c.eta[2 : JET + 1]))
+            eta = Transition(float(c.eta[1]), ref.speed, t0_s, t_eta,
+                             tuple(c.eta[2 : jet + 1]))
         elif ref.mode is RefMode.STOP:
             start = float(c.eta[0])
             delta = ref.stop_at - start
             if self.path.along_period is not None:
                 delta = _wrap(delta, self.path.along_period)
             t_eta = duration_for(delta, sh.max_accel_mps2, sh.min_duration_s) if on else 0.0
-            eta = Transition(start, start + delta, 0.0, t_eta, tuple(c.eta[1:JET]))
+            eta = Transition(start, start + delta, t0_s, t_eta, tuple(c.eta[1:jet]))
         else:
-            eta = Transition(ref.acceleration, ref.acceleration, 0.0, 0.0)
+            eta = Transition(ref.acceleration, ref.acceleration, t0_s, 0.0)
         return xi, zeta, eta
 
     def planned_offset(self) -> float:
@@ -325,6 +363,7 @@ class TransverseController:
         if not np.all(np.isfinite(y[L.Y_U])):
             raise ControllerRefusal("feedback (18) produced a non-finite input")
         self.counters.steps += 1
+        self.counters.envelope += bool(y[L.Y_ENVELOPE])
         sat_torque, sat_thrust = bool(y[L.Y_SAT_TORQUE]), bool(y[L.Y_SAT_THRUST])
         z2 = float(self.z[1])
         self.z = y[L.Y_Z]
@@ -359,7 +398,7 @@ def _make_law(ctrl: TransverseController) -> CompiledFunction | L.VMFunction:
     if ctrl.backend not in ("auto", "compiled", "casadi"):
         raise ValueError(f"backend {ctrl.backend!r}: expected auto, compiled or casadi")
     fn = L.build_control_law(ctrl.transverse, ctrl.path, ctrl.params, ctrl.reference,
-                             ctrl.gains, ctrl.guards, ctrl.dt_s)
+                             ctrl.gains, ctrl.guards, ctrl.dt_s, ctrl.envelope)
     if ctrl.backend == "casadi":
         return L.VMFunction(fn)
     if ctrl.backend == "compiled":

@@ -58,7 +58,7 @@ BIAS_QUAD: Final = slice(21, 24)
 N_BIAS: Final = 6
 #: the cable length is learnt from the fused positions while taut, within this fraction of the
 #: nominal length, with this gain per position update (about 1 s at 120 Hz mocap)
-CABLE_LENGTH_TOLERANCE: Final = 0.05
+CABLE_LENGTH_TOLERANCE: Final = 0.15
 CABLE_LENGTH_GAIN: Final = 0.01
 
 _LOAD_POS_IDX: Final = np.arange(S.LOAD_POS.start, S.LOAD_POS.stop)

@@ -18,7 +18,15 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from tpf_offboard.control.config import ETA_ORDER, Guards, Poles, Reference, RefMode, Shaping
+from tpf_offboard.control.config import (
+    ETA_ORDER,
+    Compensation,
+    Guards,
+    Poles,
+    Reference,
+    RefMode,
+    Shaping,
+)
 from tpf_offboard.control.geometric import GeometricGains
 from tpf_offboard.core import state as S
 from tpf_offboard.core.expr import ExpressionError, parse_expression
@@ -153,8 +161,17 @@ class PolesSpec(_Strict):
 
 
 class IntegralSpec(_Strict):
-    enabled: bool = False
+    enabled: bool = True
     poles: tuple[Pole, Pole] = (-1.0, -1.0)
+
+
+class CompensationSpec(_Strict):
+    """Which estimates replace the design model's constants in the law (companion flights;
+    the offline loop has no estimator and flies the paper's law)."""
+
+    tension: bool = Compensation.tension
+    forces: bool = Compensation.forces
+    cable_length: bool = Compensation.cable_length
 
 
 class GuardsSpec(_Strict):
@@ -233,6 +250,7 @@ class MissionSpec(_Strict):
     reference: ReferenceSpec = ReferenceSpec()
     poles: PolesSpec = PolesSpec()
     integral: IntegralSpec = IntegralSpec()
+    compensation: CompensationSpec = CompensationSpec()
     guards: GuardsSpec = GuardsSpec()
     shaping: ShapingSpec = ShapingSpec()
     start: StartSpec = StartSpec()
@@ -258,6 +276,7 @@ class Mission:
     shaping: Shaping
     integral: bool
     integral_poles: tuple[float, float]
+    compensation: Compensation
     start_load_position_m: tuple[float, float, float]
     start_yaw_rad: float
     control_rate_hz: float
@@ -508,6 +527,7 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         shaping=Shaping(**spec.shaping.model_dump()),
         integral=spec.integral.enabled,
         integral_poles=spec.integral.poles,
+        compensation=Compensation(**spec.compensation.model_dump()),
         start_load_position_m=spec.start.load_position_m,
         start_yaw_rad=math.radians(spec.start.yaw_deg),
         control_rate_hz=spec.control_rate_hz,
