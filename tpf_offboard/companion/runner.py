@@ -444,7 +444,7 @@ class Companion:
         # the estimator's tension, external forces and cable length replace the design
         # model's constants, so that the exact feedback cancels them
         if isinstance(self.controller, TransverseController):
-            self.controller.compensate(est.tension_n, est.force_bias_n,
+            self.controller.compensate(est.x, est.tension_n, est.force_bias_n,
                                        self.estimator.cable_length_m)
         try:
             cmd = self.controller.step(est.x)

@@ -48,8 +48,11 @@ class Reference:
 class Poles:
     """Closed-loop poles of each chain [1/s]; eta has as many poles as its mode's order."""
 
-    xi: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
-    zeta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
+    # the transverse defaults are the bundled missions' (chosen by scripts/pole_sweep.py:
+    # against -2..-4.5 they halve the settled error on the rigid plant, see
+    # docs/control-in-the-large.md); eta keeps the gentler -2..-4.5 family
+    xi: tuple[float, ...] = (-3.0, -3.5, -4.0, -4.5, -5.0, -5.5)
+    zeta: tuple[float, ...] = (-3.0, -3.5, -4.0, -4.5, -5.0, -5.5)
     eta: tuple[float, ...] = (-2.0, -2.5, -3.0, -3.5, -4.0)
     mu: tuple[float, ...] = (-3.0, -4.0)
 
@@ -102,7 +105,7 @@ class Compensation:
 
     tension: bool = False
     forces: bool = False
-    cable_length: bool = False
+    cable_length: bool = True
     #: the tension estimate is floored at this fraction of ``m_l g``: a slack or nearly slack
     #: cable has no tension to cancel, and D carries T^3 (it would go singular)
     min_tension_fraction: float = 0.25

@@ -237,6 +237,7 @@ class TransverseController:
 
     def compensate(
         self,
+        x18: np.ndarray,
         tension_n: float,
         force_bias_n: np.ndarray,
         cable_length_m: float,
@@ -244,8 +245,21 @@ class TransverseController:
         """Hand the estimator's view of the model's constants to the next :meth:`step`, as
         :attr:`compensation` selects: the cable tension [N] (floored, see
         :class:`~tpf_offboard.control.config.Compensation`), the external forces on the
-        payload then the vehicle (shape (6,), world z-up [N]) and the cable length [m]."""
+        payload then the vehicle (shape (6,), world z-up [N]) and the cable length [m], at the
+        estimated state ``x18``.
+
+        A force on the payload along the cable cannot be told from a change of tension (an
+        equal and opposite pull along the cable is unobservable), and the estimator leaves it
+        wherever its prior put it. The law needs the payload's pull along the cable as the
+        tension: the payload force's component along the cable goes into the tension, and the
+        vehicle's force takes it back, so that both bodies see the same total force."""
         c = self.compensation
+        if c.forces or c.tension:
+            d_lq = x18[S.LOAD_POS] - x18[S.QUAD_POS]
+            rho = d_lq / max(float(np.linalg.norm(d_lq)), 1e-9)
+            along = float(force_bias_n[:3] @ rho)
+            tension_n = tension_n - along
+            force_bias_n = np.r_[force_bias_n[:3] - along * rho, force_bias_n[3:6] + along * rho]
         # first-order low-pass: the estimates (the tension above all) carry the estimator's
         # noise, which the chains' high gains would amplify
         a = 1.0 if c.filter_time_constant_s <= 0.0 else \

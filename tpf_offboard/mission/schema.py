@@ -151,6 +151,8 @@ class ReferenceSpec(_Strict):
 
 Pole = Annotated[float, Field(lt=0, allow_inf_nan=False)]
 _DEFAULT_POLES = Poles()
+#: eta's default poles, the first ``order`` of these (the mode sets how many)
+ETA_DEFAULT_POLES = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
 
 
 class PolesSpec(_Strict):
@@ -495,7 +497,7 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
     vehicle = _vehicle(spec.vehicle)
     mode = RefMode(spec.reference.mode)
     order = ETA_ORDER[mode]
-    default_eta = _DEFAULT_POLES.xi[:order]
+    default_eta = ETA_DEFAULT_POLES[:order]
     eta = tuple(spec.poles.eta) if spec.poles.eta is not None else default_eta
     if len(eta) != order:
         raise fail(("poles", "eta"), f"mode {mode.value} needs {order} eta poles, got {len(eta)}")
