@@ -2,7 +2,7 @@
 
 Offline closed loop (no network): the rigid plant (RK4, 1 kHz) with the default perturbations
 (1 % masses and cable length, 10 % inertia, seed 0) and sensor noise, the transverse controller
-at the mission's rate, integral action on. The transverse poles are the default family
+at the mission's rate, integral action on. The transverse poles are the family
 ``-(2, 2.5, 3, 3.5, 4, 4.5)`` scaled by ``c``; for each ``c``:
 
 * nominal: the settled cross-track error (mean over the last 10 s) of a 40 s flight;
@@ -32,6 +32,9 @@ from tpf_offboard.dynamics.plant import CablePlant
 from tpf_offboard.mission.schema import Mission, load_mission
 
 SCALES = (0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
+#: the family the scales multiply (the earlier default; 1.22 x it is about the bundled missions'
+#: -3 .. -5.5, the default now)
+BASE = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
 PUSH_T0_S = 26.0
 PUSH_S = 2.0
 DURATION_S = 40.0
@@ -89,11 +92,10 @@ def fly(m: Mission, poles: Poles, push_n: float, seed: int) -> tuple[np.ndarray,
 
 
 def sweep(m: Mission, push_n: float, seed: int) -> list[Run]:
-    base = Poles()
     runs = []
     for c in SCALES:
-        poles = dataclasses.replace(base, xi=tuple(c * p for p in base.xi),
-                                    zeta=tuple(c * p for p in base.zeta))
+        poles = dataclasses.replace(Poles(), xi=tuple(c * p for p in BASE),
+                                    zeta=tuple(c * p for p in BASE))
         t, cross, _, _ = fly(m, poles, 0.0, seed)
         settled = float(np.mean(cross[t > t[-1] - SETTLED_WINDOW_S]))
         t, cross, tilt, refusal = fly(m, poles, push_n, seed)
@@ -111,10 +113,10 @@ def sweep(m: Mission, push_n: float, seed: int) -> list[Run]:
 
 
 def table(runs: list[Run], push_n: float) -> str:
-    head = ("| poles (x default) | slowest, fastest pole (1/s) | settled, no push (cm) | "
+    head = ("| poles (x -2..-4.5) | slowest, fastest pole (1/s) | settled, no push (cm) | "
             f"peak, {push_n} N push (cm) | back within 2 cm after (s) | max tilt (deg) |")
     lines = [head, "|---|---|---|---|---|---|"]
-    base = Poles().xi
+    base = BASE
     for r in runs:
         back = "refused" if r.refusal else ("never" if r.back_s is None else f"{r.back_s:.2f}")
         lines.append(f"| {r.scale:.2f} | {r.scale * base[0]:.1f}, {r.scale * base[-1]:.1f} | "
@@ -140,7 +142,7 @@ def figure(runs: list[Run], push_n: float, out: Path, mission: str) -> None:
     ax[2].plot(c, [r.tilt_deg for r in runs], "o-", color="C2")
     ax[2].set_ylabel("max roll/pitch [deg]")
     for a in ax:
-        a.set_xlabel("transverse poles, x default (-2 .. -4.5 1/s)")
+        a.set_xlabel("transverse poles, x (-2 .. -4.5 1/s)")
         a.grid(True, alpha=0.3)
     fig.suptitle(f"{mission}: rigid plant, default perturbations and noise, integral on")
     fig.tight_layout()

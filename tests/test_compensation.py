@@ -99,3 +99,46 @@ def test_chains_stay_linear_under_a_push_when_the_force_is_compensated() -> None
     # compensated, the chain follows the integrator model to a small fraction of that (what is
     # left: the zero-order hold of the inputs over each 5 ms period)
     assert dev[True] < 0.05 * dev[False]
+
+
+@pytest.mark.unit
+def test_envelope_leaves_the_law_alone_inside_and_turns_it_back_at_the_limit() -> None:
+    import math
+
+    from tpf_offboard.control.config import Envelope
+    from tpf_offboard.core import state as S
+
+    m = load_mission(MISSIONS / "circle.yaml")
+
+    def ctrl(env: bool) -> TransverseController:
+        return TransverseController(path=m.path, params=m.vehicle, reference=m.reference,
+                                    poles=m.poles, guards=m.guards, shaping=m.shaping,
+                                    integral=m.integral, integral_poles=m.integral_poles,
+                                    dt_s=1.0 / m.control_rate_hz, backend="casadi",
+                                    envelope=Envelope(enabled=env))
+
+    x = m.initial_state()
+    on, off = ctrl(True), ctrl(False)
+    a, b = on.step(x), off.step(x)
+    assert np.array_equal(a.torque_nm, b.torque_nm)  # inside: the paper's law, to the bit
+    assert on.counters.envelope == 0
+    # rolled to 1 deg short of the 35 deg limit, rolling on at 2 rad/s and pushed further by
+    # the law's torque: the barrier allows 4 x margin = 0.07 rad/s towards the limit, so it
+    # brakes (a negative roll torque); yaw keeps the law's acceleration
+    import casadi as ca
+
+    from tpf_offboard.control.law import envelope_torque
+
+    xs, ts = ca.SX.sym("x", S.N_EXTENDED), ca.SX.sym("tau", 3)
+    env = Envelope(enabled=True)
+    fn = ca.Function("env", [xs, ts], list(envelope_torque(xs, ts, m.vehicle, env)))
+    x20 = np.zeros(S.N_EXTENDED)
+    x20[S.ROLL] = env.max_tilt_rad - math.radians(1.0)
+    x20[S.RATE] = (2.0, 0.0, 0.0)
+    tau, active = (np.asarray(v).ravel() for v in fn(x20, [0.3, 0.0, 0.0]))
+    assert active[0] == 1.0
+    assert tau[0] < -0.1
+    # far inside the envelope, at rest: the law's torque, unchanged
+    tau, active = (np.asarray(v).ravel() for v in fn(np.zeros(S.N_EXTENDED), [0.3, 0.1, 0.0]))
+    assert active[0] == 0.0
+    assert np.array_equal(tau, [0.3, 0.1, 0.0])

@@ -15,7 +15,14 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from tpf_offboard.control.config import Compensation, Guards, Poles, Reference, Shaping
+from tpf_offboard.control.config import (
+    Compensation,
+    Envelope,
+    Guards,
+    Poles,
+    Reference,
+    Shaping,
+)
 from tpf_offboard.control.geometric import GeometricController, GeometricGains
 from tpf_offboard.control.transverse import Coordinates, SaturationCounters, TransverseController
 from tpf_offboard.core.params import VehicleParams
@@ -100,6 +107,9 @@ class ControllerSpec(Protocol):
     def compensation(self) -> Compensation: ...
 
     @property
+    def envelope(self) -> Envelope: ...
+
+    @property
     def geometric(self) -> GeometricGains: ...
 
     @property
@@ -138,7 +148,7 @@ def make_controller(
             path=spec.path, params=p, reference=spec.reference, poles=spec.poles,
             guards=spec.guards, shaping=spec.shaping, integral=spec.integral,
             integral_poles=spec.integral_poles, dt_s=dt, backend=backend,
-            compensation=spec.compensation)
+            compensation=spec.compensation, envelope=spec.envelope)
     if kind == "geometric":
         return GeometricController(
             path=spec.path, params=p, reference=spec.reference, gains=spec.geometric,

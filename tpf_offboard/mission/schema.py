@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from tpf_offboard.control.config import (
     ETA_ORDER,
     Compensation,
+    Envelope,
     Guards,
     Poles,
     Reference,
@@ -176,6 +177,14 @@ class CompensationSpec(_Strict):
     cable_length: bool = Compensation.cable_length
 
 
+class EnvelopeSpec(_Strict):
+    """The roll/pitch barrier inside the law (off by default: see
+    docs/control-in-the-large.md)."""
+
+    enabled: bool = Envelope.enabled
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = math.degrees(Envelope.max_tilt_rad)
+
+
 class GuardsSpec(_Strict):
     max_condition: PosFloat = Guards.max_condition
     max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = math.degrees(Guards.max_tilt_rad)
@@ -253,6 +262,7 @@ class MissionSpec(_Strict):
     poles: PolesSpec = PolesSpec()
     integral: IntegralSpec = IntegralSpec()
     compensation: CompensationSpec = CompensationSpec()
+    envelope: EnvelopeSpec = EnvelopeSpec()
     guards: GuardsSpec = GuardsSpec()
     shaping: ShapingSpec = ShapingSpec()
     start: StartSpec = StartSpec()
@@ -279,6 +289,7 @@ class Mission:
     integral: bool
     integral_poles: tuple[float, float]
     compensation: Compensation
+    envelope: Envelope
     start_load_position_m: tuple[float, float, float]
     start_yaw_rad: float
     control_rate_hz: float
@@ -501,6 +512,10 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
     eta = tuple(spec.poles.eta) if spec.poles.eta is not None else default_eta
     if len(eta) != order:
         raise fail(("poles", "eta"), f"mode {mode.value} needs {order} eta poles, got {len(eta)}")
+    if spec.envelope.enabled and spec.envelope.max_tilt_deg >= spec.flight.max_tilt_deg:
+        raise fail(("envelope", "max_tilt_deg"),
+                   f"{spec.envelope.max_tilt_deg} deg must be below flight.max_tilt_deg "
+                   f"({spec.flight.max_tilt_deg} deg), whose failsafe it is meant to avoid")
     hover = vehicle.hover_thrust_n
     if hover >= vehicle.max_thrust_n:
         raise fail(("vehicle",), f"hover thrust {hover:.2f} N exceeds max_thrust_n "
@@ -530,6 +545,8 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         integral=spec.integral.enabled,
         integral_poles=spec.integral.poles,
         compensation=Compensation(**spec.compensation.model_dump()),
+        envelope=Envelope(enabled=spec.envelope.enabled,
+                          max_tilt_rad=math.radians(spec.envelope.max_tilt_deg)),
         start_load_position_m=spec.start.load_position_m,
         start_yaw_rad=math.radians(spec.start.yaw_deg),
         control_rate_hz=spec.control_rate_hz,
