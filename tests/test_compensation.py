@@ -8,14 +8,16 @@ ideal integrator model.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from tests.sitl_helpers import MISSIONS
 from tpf_offboard.control.transverse import TransverseController, nominal_disturbance
 from tpf_offboard.dynamics.plant import CablePlant
 from tpf_offboard.mission.schema import load_mission
 
+MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 PUSH_T0_S = 10.0  # the approach is over by then: the references are at rest (zero)
 PUSH_S = 2.0
 PUSH_N = np.array([0.05, 0.0, 0.0])  # on the payload, world frame (the paper law survives it)
