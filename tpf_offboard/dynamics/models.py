@@ -162,18 +162,6 @@ def cable_rhs(
     return ca.vertcat(vl, al, vq, aq, euler_dot, rate_dot)
 
 
-def rigid_rhs(
-    x: Sym,
-    u: Sym,
-    p: VehicleParams,
-    force_load_n: Sym | None = None,
-    force_quad_n: Sym | None = None,
-) -> Sym:
-    """xdot (18) of the rigid (taut, inextensible) model; the tension is :func:`rigid_tension`."""
-    T = rigid_tension(x, u, p, force_load_n, force_quad_n)
-    return cable_rhs(x, u, p, T, force_load_n, force_quad_n)
-
-
 @dataclass(frozen=True)
 class ModelFunctions:
     """casadi Functions built once for one parameter set (``cse=True``).

@@ -33,7 +33,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Final, Literal, Protocol, TypeAlias
+from typing import Final, Literal, TypeAlias
 
 import casadi as ca
 import numpy as np
@@ -41,6 +41,7 @@ import numpy as np
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import FastCall, fast_call
 from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.integrate import rk4_step
 from tpf_offboard.dynamics.models import (
     cable_projection,
     cable_rhs,
@@ -215,25 +216,6 @@ class StateEstimate:
     force_bias_n: np.ndarray
 
 
-class Estimator(Protocol):
-    """The contract the runner uses."""
-
-    def add(self, sample: Sample) -> bool:
-        """Offer one sample; True if it was used."""
-        ...
-
-    def add_batch(self, samples: Sequence[Measurement]) -> int:
-        """Offer measurements that arrived together; how many were used."""
-        ...
-
-    def estimate(self, t_s: float) -> StateEstimate | None:
-        """The estimate at ``t_s`` [s] (None before initialisation)."""
-        ...
-
-    @property
-    def counters(self) -> EstimatorCounters: ...
-
-
 # --- helpers -------------------------------------------------------------------------------------
 
 
@@ -350,13 +332,10 @@ def _build_filter_functions(
     def rk4(rhs: Callable[[ca.SX], ca.SX]) -> tuple[ca.SX, ca.SX]:
         """The RK4 step and F; the Jacobian is that of the right-hand side at the start of the
         step, not of the RK4 step: 4x fewer instructions, and accurate enough for P."""
-        k1 = rhs(xa)
-        k2 = rhs(xa + h / 2 * k1)
-        k3 = rhs(xa + h / 2 * k2)
-        k4 = rhs(xa + h * k3)
+        xn, k1 = rk4_step(rhs, xa, h)
         hA = h * ca.jacobian(k1, xa)
         F = ca.SX.eye(n) + hA + 0.5 * ca.mtimes(hA, hA)
-        return xa + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), ca.densify(F)
+        return xn, ca.densify(F)
 
     step_in = [xa, u, h, length]
     if model == "rigid":
