@@ -10,6 +10,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,13 +21,14 @@ from tpf_offboard.companion.vehicle import COMPANION_COMPONENT, VehicleLink
 from tpf_offboard.mavlink.transport import (
     LinkError,
     SigningKeyError,
+    format_address,
     load_signing_key,
     open_link,
     parse_url,
 )
 from tpf_offboard.mission.schema import MissionError, load_mission
 from tpf_offboard.telemetry import keys
-from tpf_offboard.telemetry.flightlog import FlightLogWriter
+from tpf_offboard.telemetry.flightlog import FlightLogWriter, LogStopped
 from tpf_offboard.telemetry.foxglove import FoxgloveServer, FoxgloveStartError, parse_address
 from tpf_offboard.telemetry.schemas import TruthMsg
 from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, TelemetrySubscriber, ZenohConfig
@@ -36,7 +38,7 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--connect", required=True, metavar="URL",
                     help="MAVLink connection: udpin:HOST:PORT (or udp:, listen; replies go to "
                     "the vehicle heard), udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, or a "
-                    "serial device path such as /dev/ttyUSB0 (with --baud)")
+                    "serial device: /dev/ttyACM0:921600, serial:PORT:BAUD, or a path with --baud")
     ap.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
     ap.add_argument("--mission", required=True, metavar="FILE", help="mission YAML")
     ap.add_argument("--mode", choices=("rates", "torque"), default="rates",
@@ -54,6 +56,13 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
                     help="MAVLink 2 signing: a 32-byte key (raw, or 64 hex digits); sign every "
                     "message sent, reject received ones without a good signature (except "
                     "HEARTBEAT and RADIO_STATUS, as PX4)")
+    ap.add_argument("--allow-any-source", action="store_true",
+                    help="accept the vehicle's and the payload's messages from any address "
+                    "(default: each system is pinned to the address it is first heard from; "
+                    "its messages from others are dropped and counted as conflicting_source). "
+                    "For routed setups where several addresses carry the same system: two "
+                    "routers or a radio and Wi-Fi in parallel, a vehicle behind a NAT that "
+                    "changes ports. On a signed link a signed message moves the pin anyway")
     ap.add_argument("--lockstep", action="store_true",
                     help="step on the SITL plant's lockstep markers (TIMESYNC) instead of a "
                     "wall-clock timer")
@@ -129,15 +138,22 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     raw_yaml = await asyncio.to_thread(Path(args.mission).read_text, encoding="utf-8")
     try:
         async with contextlib.AsyncExitStack() as stack:
+            watch: _LogWatch | None = None
             sinks: list[Sink] = []
             drop_sources: list[object] = []
             log_path = None if args.no_log else Path(args.log) if args.log else Path(
                 "logs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}.mcap"
             if log_path is not None:
-                await asyncio.to_thread(log_path.parent.mkdir, parents=True, exist_ok=True)
-                log = await stack.enter_async_context(FlightLogWriter(
-                    log_path, vehicle=args.vehicle, metadata={"mission": mission.name,
-                                                              "mode": args.mode}))
+                try:
+                    await asyncio.to_thread(log_path.parent.mkdir, parents=True, exist_ok=True)
+                    log = await stack.enter_async_context(FlightLogWriter(
+                        log_path, vehicle=args.vehicle, metadata={"mission": mission.name,
+                                                                  "mode": args.mode}))
+                except OSError as exc:
+                    print(f"tpf-offboard: error: flight log {log_path}: cannot write: "
+                          f"{exc.strerror or exc} (--no-log flies without one)", file=sys.stderr)
+                    return EXIT_USAGE, None
+                watch = _LogWatch(log, asyncio.get_running_loop())
                 sinks.append(log.write)
                 print(f"tpf-offboard: flight log {log_path}", file=sys.stderr)
             truth_sinks: list[Sink] = [log.write] if log_path is not None else []
@@ -174,11 +190,26 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
             link.peer_system = args.system
             link.queue_messages = False  # the vehicle link reads through callbacks
             vehicle = VehicleLink(link, args.system, 1, args.payload_system)
+            if not args.allow_any_source:
+                vehicle.pin_sources()
             companion = Companion(mission, vehicle, opts, on_event=outputs.on_event,
                                   on_step=outputs.on_step)
+            vehicle.on_notice.append(companion.event)
+            if watch is not None:
+                watch.notice = companion.event
             status = await companion.run()
             summary = _jsonable(companion.summary())
             summary["log"] = str(log_path) if log_path is not None else None
+            summary["sources"] = {
+                "pinned": ({str(k): format_address(v) for k, v in link.pins.pins.items()}
+                           if link.pins is not None else None),
+                "conflicting_source": link.counters.conflicting_source,
+                "conflicting_by_message": dict(link.conflicts),
+                "other_system": vehicle.stats.other_system,
+            }
+        if watch is not None:
+            # after the log is closed: its last flush may have been the one that failed
+            summary["log_stopped"] = watch.summary()
     except OSError as exc:
         print(f"tpf-offboard: error: cannot open {args.connect}: {exc.strerror or exc}",
               file=sys.stderr)
@@ -187,6 +218,42 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         print(f"tpf-offboard: error: --foxglove: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
     return status, summary
+
+
+class _LogWatch:
+    """Says once that the flight log stopped (a full disk): from the log's flusher thread into
+    the event loop, as a companion event once there is one (it reaches the Zenoh telemetry; the
+    MCAP log has stopped), else on stderr; and after the flight if the last flush failed."""
+
+    def __init__(self, log: FlightLogWriter, loop: asyncio.AbstractEventLoop) -> None:
+        self.log = log
+        self.loop = loop
+        self.notice: Callable[[str, str], None] | None = None
+        self.reported = False
+        log.on_error = self._from_thread
+
+    def _from_thread(self, stopped: LogStopped) -> None:
+        with contextlib.suppress(RuntimeError):  # the loop is closed: summary() says it
+            self.loop.call_soon_threadsafe(self._report)
+
+    def _report(self) -> None:
+        st = self.log.stopped
+        if self.reported or st is None:
+            return
+        self.reported = True
+        if self.notice is not None:
+            self.notice("warning", st.describe())
+        else:
+            print(f"tpf-offboard: warning: {st.describe()}", file=sys.stderr, flush=True)
+
+    def summary(self) -> dict[str, Any] | None:
+        self.notice = None  # the flight is over: its event sinks are closed
+        self._report()
+        st = self.log.stopped
+        if st is None:
+            return None
+        return {"error": st.error, "messages_kept": st.messages_kept, "last_t_s": st.last_t_s,
+                "messages_dropped": self.log.dropped}
 
 
 async def _record_truth(sub: TelemetrySubscriber, sinks: list[Sink]) -> None:

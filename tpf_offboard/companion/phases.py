@@ -25,4 +25,6 @@ EXIT_OK = 0
 EXIT_FAILSAFE = 3
 EXIT_INTERRUPTED = 4
 EXIT_LINK = 5
+#: the vehicle was already armed when first heard (another controller has it): nothing sent
+EXIT_REFUSED = 6
 EXIT_USAGE = 2

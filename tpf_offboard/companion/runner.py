@@ -40,6 +40,7 @@ from tpf_offboard.companion.phases import (
     EXIT_INTERRUPTED,
     EXIT_LINK,
     EXIT_OK,
+    EXIT_REFUSED,
     EXIT_USAGE,
     Phase,
 )
@@ -522,8 +523,19 @@ class Companion:
             self.exit_status = EXIT_LINK
             self._done.set()
             return
-        self._enter(Phase.ESTIMATE, f"vehicle {self.opts.target_system} heard "
-                    f"(mode {v.status.mode.name if v.status.mode else hex(v.status.custom_mode)})")
+        mode_name = v.status.mode.name if v.status.mode else hex(v.status.custom_mode)
+        if v.status.armed:
+            # someone else flies it (another companion, a pilot): the companion takes off from
+            # the ground, disarmed, and sends nothing (no streams, no setpoints) to a vehicle
+            # in another controller's hands
+            self.failsafe_reason = (f"vehicle {self.opts.target_system} is already armed (mode "
+                                    f"{mode_name}): another controller or a pilot has it; not "
+                                    "taking over")
+            self.event("refused", self.failsafe_reason)
+            self.exit_status = EXIT_REFUSED
+            self._done.set()
+            return
+        self._enter(Phase.ESTIMATE, f"vehicle {self.opts.target_system} heard (mode {mode_name})")
         for mid, hz in STREAMS_HZ.items():
             try:
                 await v.request_interval(mid, hz)

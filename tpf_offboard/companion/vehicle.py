@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import asyncio
 import math
+import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -18,7 +20,7 @@ import numpy as np
 
 from tpf_offboard.mavlink import frames
 from tpf_offboard.mavlink.px4 import FlightMode
-from tpf_offboard.mavlink.transport import MavLink
+from tpf_offboard.mavlink.transport import MavLink, SourceEvent, format_address
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 #: a companion computer's identity (MAV_COMP_ID_ONBOARD_COMPUTER)
@@ -79,7 +81,39 @@ class VehicleLink:
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._heartbeat_event = asyncio.Event()
         self.on_telemetry: list[Any] = []
+        #: ``(kind, text)`` of notable link events (source pins, conflicting sources); the
+        #: companion logs them as events
+        self.on_notice: list[Callable[[str, str], None]] = []
         link.add_callback(self._on_message)
+        link.on_source_event = self._on_source_event
+
+    def pin_sources(self) -> None:
+        """Pin the vehicle and the payload's mocap system to the addresses they are first
+        heard from (see :class:`tpf_offboard.mavlink.transport.SourcePins`)."""
+        self.link.pin_sources({self.target_system, self.payload_system})
+
+    def _who(self, system: int) -> str:
+        return "the vehicle" if system == self.target_system else "the payload's mocap"
+
+    def _on_source_event(self, ev: SourceEvent) -> None:
+        here = format_address(ev.address)
+        if ev.kind == "pinned":
+            text = f"system {ev.system} ({self._who(ev.system)}) pinned to {here}"
+            kind = "link"
+        elif ev.kind == "moved":
+            text = (f"system {ev.system} ({self._who(ev.system)}) moved from "
+                    f"{format_address(ev.pinned_address)} to {here} (signed {ev.msg_type})")
+            kind = "link"
+        else:
+            text = (f"{ev.msg_type} claiming system {ev.system} ({self._who(ev.system)}) from "
+                    f"{here}, pinned to {format_address(ev.pinned_address)}: dropped; every "
+                    "such message is counted in conflicting_source (a forger, or the vehicle "
+                    "back from another address: see --allow-any-source)")
+            kind = "warning"
+        if not self.on_notice:
+            print(f"tpf-offboard: {kind}: {text}", file=sys.stderr, flush=True)
+        for cb in self.on_notice:
+            cb(kind, text)
 
     # --- receiving ------------------------------------------------------------------
 

@@ -6,7 +6,16 @@ Connection strings (as pymavlink's ``mavlink_connection`` spells them):
   last (nothing is sent before a peer has been heard; such sends are counted);
 * ``udpout:HOST:PORT``: send to HOST:PORT from an ephemeral port, receive the replies there;
 * ``tcp:HOST:PORT``: connect to a TCP server; ``tcpin:HOST:PORT``: accept TCP clients (sends go to
-  every connected client).
+  every connected client);
+* a serial device: ``/dev/ttyACM0`` or ``serial:/dev/ttyACM0`` (at the ``baud`` argument), or with
+  the baud rate appended, ``/dev/ttyACM0:921600`` or ``serial:/dev/ttyACM0:921600``.
+
+Source pinning (:class:`SourcePins`, ``link.pin_sources({1, 2})``): each pinned system id is
+bound to the transport address it was first heard from (a UDP address, a TCP client, the serial
+device); its messages from any other address are dropped before any callback sees them and
+counted in ``counters.conflicting_source``. On a signed link a message with a good signature
+moves the pin (the vehicle was re-routed); unsigned HEARTBEATs, which signing lets through, do
+not.
 
 Usage::
 
@@ -32,12 +41,13 @@ pymavlink's parser makes it. ``link.fast_codec = False`` parses all datagrams wi
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import hashlib
 import os
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, Literal
 
@@ -85,10 +95,15 @@ class Endpoint:
 def parse_url(url: str, baud: int = 57600) -> Endpoint:
     """``udpin:HOST:PORT`` (``udp:`` alias), ``udpout:``, ``tcp:``, ``tcpin:`` -> Endpoint; a
     device path (``/dev/ttyUSB0``, ``/dev/serial/by-id/...``) or ``serial:PATH`` is a serial
-    port at ``baud``."""
+    port at ``baud``, or at the rate a trailing ``:BAUD`` gives (``/dev/ttyACM0:921600``,
+    ``serial:/dev/ttyACM0:921600``; a last ``:`` segment that is not all digits belongs to the
+    path, as in ``/dev/serial/by-path/...-usb-0:1.4:1.0``)."""
     text = url.strip()
     if text.startswith("/") or text.lower().startswith("serial:"):
         path = text.split(":", 1)[1] if text.lower().startswith("serial:") else text
+        head, sep, tail = path.rpartition(":")
+        if sep and head and tail.isdigit():
+            path, baud = head, int(tail)
         if not path:
             raise LinkError(f"connection string {url!r}: empty serial device path")
         if baud <= 0:
@@ -136,6 +151,8 @@ class LinkCounters:
     signed_ok: int = 0
     unsigned_accepted: int = 0
     signing_rejected: int = 0
+    #: messages of a pinned system from another address than its pin (dropped)
+    conflicting_source: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -148,6 +165,66 @@ UNSIGNED_OK: frozenset[int] = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
                                          mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
 #: MAVLink 2 signing timestamps count 10 us since 2015-01-01 00:00 UTC
 _SIGNING_EPOCH_S = 1420070400.0
+
+
+PinVerdict = Literal["free", "pinned", "same", "moved", "conflict"]
+
+
+@dataclass(frozen=True)
+class SourceEvent:
+    """What the pins did with a message: ``pinned`` (first heard), ``moved`` (a signed message
+    from a new address), ``conflict`` (dropped; reported for the first conflict of each
+    system only, every one is counted)."""
+
+    kind: Literal["pinned", "moved", "conflict"]
+    system: int
+    address: Address
+    #: the pin before this message (None for ``pinned``)
+    pinned_address: Address | None
+    msg_type: str
+
+
+@dataclass
+class SourcePins:
+    """Trust on first use: each system id of ``systems`` belongs to the transport address it
+    was first heard from. A pure state machine (no I/O, no clock).
+
+    Why: on an unsigned link anyone who can reach the port can claim to be the vehicle; a
+    forger on the same host or network speaks from its own address, the vehicle from one
+    address for the whole flight (PX4's MAVLink instance binds a fixed port; a serial device
+    or TCP connection is one address). A vehicle that really comes back from another address
+    (restarted behind NAT, an ephemeral-port SITL) is then refused too: restart the companion,
+    sign the link, or use ``--allow-any-source``."""
+
+    systems: frozenset[int]
+    pins: dict[int, Address] = field(default_factory=dict)
+
+    def check(self, system: int, address: Address, signed: bool = False) -> PinVerdict:
+        """The verdict for a message of ``system`` from ``address``; ``signed``: it carries a
+        verified MAVLink 2 signature (it may then move the pin). Updates the pins."""
+        if system not in self.systems:
+            return "free"
+        pinned = self.pins.get(system)
+        if pinned is None:
+            self.pins[system] = address
+            return "pinned"
+        if pinned == address:
+            return "same"
+        if signed:
+            self.pins[system] = address
+            return "moved"
+        return "conflict"
+
+
+def format_address(addr: Address | None) -> str:
+    """``127.0.0.1:14540`` for an IP address, the device path for a serial port."""
+    if addr is None:
+        return "nowhere"
+    if len(addr) >= 2 and addr[0] == "serial":
+        return str(addr[1])
+    if len(addr) >= 2:
+        return f"{addr[0]}:{addr[1]}"
+    return str(addr)
 
 
 class SigningKeyError(ValueError):
@@ -256,6 +333,41 @@ class MavLink:
         self.queue_messages = True
         self.local_address: Address | None = None
         self._closed = False
+        #: source pinning (None: any address may speak for any system); see :meth:`pin_sources`
+        self.pins: SourcePins | None = None
+        #: called with each :class:`SourceEvent` of the pins (in the event loop)
+        self.on_source_event: Callable[[SourceEvent], None] | None = None
+        #: dropped messages of pinned systems by ``"SYSTEM:MESSAGE"``
+        self.conflicts: collections.Counter[str] = collections.Counter()
+        self._conflict_reported: set[int] = set()
+        #: the transport address of the bytes being parsed (a datagram's sender, a stream's)
+        self._rx_addr: Address | None = None
+
+    def pin_sources(self, systems: set[int] | frozenset[int]) -> SourcePins:
+        """Pin each system id of ``systems`` to the address it is first heard from (see
+        :class:`SourcePins`); returns the pins (``pins.pins``: system -> address)."""
+        self.pins = SourcePins(frozenset(systems))
+        return self.pins
+
+    def _admit(self, m: Any, system: int, signed: bool) -> bool:
+        """False: a pinned system's message from another address (counted, dropped)."""
+        pins = self.pins
+        if pins is None or self._rx_addr is None:
+            return True
+        addr = self._rx_addr
+        before = pins.pins.get(system)
+        verdict = pins.check(system, addr, signed)
+        if verdict == "free" or verdict == "same":
+            return True
+        if verdict == "conflict":
+            self.counters.conflicting_source += 1
+            self.conflicts[f"{system}:{m.get_type()}"] += 1
+            if system in self._conflict_reported:
+                return False
+            self._conflict_reported.add(system)
+        if self.on_source_event is not None:
+            self.on_source_event(SourceEvent(verdict, system, addr, before, m.get_type()))
+        return verdict != "conflict"
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -285,7 +397,7 @@ class MavLink:
                     url=ep.host, baudrate=ep.baud)
             except serial.SerialException as exc:
                 raise OSError(str(exc)) from None
-            self._add_stream(reader, writer)
+            self._add_stream(reader, writer, ("serial", ep.host))
         else:
             self._server = await asyncio.start_server(self._add_stream, ep.host, ep.port)
         if self._udp is not None:
@@ -493,10 +605,13 @@ class MavLink:
             if mid == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
                 self.counters.unknown_messages += 1
                 continue
+            signed = self.signing_key is not None and bool(m.get_signed())
+            if not self._admit(m, m.get_srcSystem(), signed):
+                continue
             self.counters.rx_messages += 1
             if (self._datagram_addr is not None
                     and self.peer_system in (None, m.get_srcSystem())
-                    and (self.signing_key is None or m.get_signed())):
+                    and (self.signing_key is None or signed)):
                 # listening: reply to the address the vehicle spoke from, not to whichever
                 # sender (a mocap bridge, a ground station) sent the last datagram
                 self.peer = self._datagram_addr
@@ -517,7 +632,10 @@ class MavLink:
         counters = self.counters
         callbacks = self._callbacks
         queue = self._queue
+        pinned = self.pins is not None
         for m in msgs:
+            if pinned and not self._admit(m, m._header.srcSystem, False):
+                continue
             counters.rx_messages += 1
             if (self._datagram_addr is not None
                     and self.peer_system in (None, m._header.srcSystem)):
@@ -534,32 +652,44 @@ class MavLink:
     def _datagram(self, data: bytes, addr: Address) -> None:
         self.counters.rx_datagrams += 1
         if self.endpoint.kind == "udpin":
-            if self.peer_system is None and self.signing_key is None:
+            if self.peer_system is None and self.signing_key is None and self.pins is None:
                 self.peer = addr
             else:
-                # signed link: only a datagram with a good signature may move the reply
-                # address (a forger's garbage must not divert our traffic to itself)
+                # only a datagram carrying the vehicle's (admitted, and on a signed link signed)
+                # messages may move the reply address: a forger's garbage must not divert our
+                # traffic to itself
                 self._datagram_addr = addr
+        self._rx_addr = addr
         self._feed(data, self._parser, datagram=True)
         self._datagram_addr = None
+        self._rx_addr = None
 
-    def _add_stream(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    def _add_stream(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+                    address: Address | None = None) -> None:
         self._tcp_writers.append(writer)
         parser = self._new_parser()
-        task = asyncio.get_running_loop().create_task(self._read_stream(reader, writer, parser))
+        if address is None:
+            address = tuple(writer.get_extra_info("peername") or ("stream", id(writer)))
+        task = asyncio.get_running_loop().create_task(
+            self._read_stream(reader, writer, parser, address))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
     async def _read_stream(
-        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, parser: Any
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, parser: Any,
+        address: Address,
     ) -> None:
         try:
             while not self._closed:
                 data = await reader.read(65536)
                 if not data:
                     break
-                self.peer = writer.get_extra_info("peername")
-                self._feed(data, parser, datagram=False)
+                self.peer = address
+                self._rx_addr = address
+                try:
+                    self._feed(data, parser, datagram=False)
+                finally:
+                    self._rx_addr = None
         except ConnectionError:
             pass
         finally:

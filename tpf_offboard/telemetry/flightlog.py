@@ -17,6 +17,11 @@ Crash safety: chunks are closed and the file flushed at least every ``flush_inte
 (0.5 s by default) by a background thread, so a ``kill -9`` loses at most the samples of the
 last interval; :func:`read_log` reads such a truncated file (no summary, no footer, maybe a
 partial last record) up to its last complete chunk.
+
+A full disk (or any failing write) stops the log, never the flight: the writer keeps what it
+had flushed, drops what comes after (counted in ``dropped``), records where it stopped
+(:attr:`FlightLogWriter.stopped`: the error, the messages and the last ``t_s`` safely in the
+file) and reports it once through ``on_error``.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import math
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -61,6 +66,23 @@ class LogClockMsg(TelemetryMsg):
 
     t_s: Annotated[float, "newest vehicle time [s] in the log at the flush"]
     wall_unix_ns: Annotated[int, "wall clock [ns since the Unix epoch] at the flush"]
+
+
+@dataclass(frozen=True)
+class LogStopped:
+    """Where a log stopped because a write failed: everything up to ``messages_kept`` messages
+    (the last of them at ``last_t_s`` [s, mission clock]) is in the
+    file, readable by :func:`read_log`; nothing after it is."""
+
+    path: str
+    error: str
+    messages_kept: int
+    last_t_s: float | None
+
+    def describe(self) -> str:
+        at = f"t = {self.last_t_s:.3f} s" if self.last_t_s is not None else "no timed message"
+        return (f"flight log {self.path}: write failed ({self.error}); logging stopped after "
+                f"{self.messages_kept} messages ({at}); the flight goes on without a log")
 
 
 class FlightLogWriter:
@@ -99,6 +121,16 @@ class FlightLogWriter:
         #: messages given to write() / written to the file so far
         self.messages = 0
         self._written = 0
+        #: set when a write failed (disk full...): the log ends there, the flight goes on
+        self.stopped: LogStopped | None = None
+        #: messages not logged because the log had stopped
+        self.dropped = 0
+        #: called once, from the flusher thread, with :attr:`stopped` when a write fails
+        self.on_error: Callable[[LogStopped], None] | None = None
+        # what the last successful flush made durable (the file is good up to there)
+        self._kept = 0
+        self._kept_t_s: float | None = None
+        self._batch_t_s: float | None = None
 
     # -- lifetime ------------------------------------------------------------------------------
 
@@ -129,12 +161,17 @@ class FlightLogWriter:
         self.flush()
         with self._lock:
             try:
-                if self._writer is not None:
+                if self._writer is not None and self.stopped is None:
                     self._writer.finish()
+            except OSError as exc:
+                self._stop_logging(exc)
             finally:
                 self._writer = None
                 if self._file is not None:
-                    self._file.close()
+                    try:
+                        self._file.close()
+                    except OSError as exc:  # the buffer's last bytes did not fit either
+                        self._stop_logging(exc)
                     self._file = None
 
     async def __aenter__(self) -> FlightLogWriter:
@@ -155,6 +192,9 @@ class FlightLogWriter:
         ``log_time_ns`` defaults to the message's vehicle time (see the module docstring)."""
         if self._writer is None:
             raise RuntimeError("FlightLogWriter used outside 'with'")
+        if self.stopped is not None:
+            self.dropped += 1
+            return
         self._pending.append((topic, msg, log_time_ns))
         self.messages += 1
 
@@ -172,6 +212,8 @@ class FlightLogWriter:
         w.add_message(channel_id, log_time=pub_ns if log_ns is None else log_ns,
                       data=msg.to_json(), publish_time=pub_ns, sequence=self._written)
         self._written += 1
+        if topic != CLOCK_TOPIC and isinstance(t_s, int | float) and math.isfinite(t_s):
+            self._batch_t_s = float(t_s)
         for fm in self._scene.feed(topic, msg):
             self._add_foxglove(w, fm)
 
@@ -205,13 +247,34 @@ class FlightLogWriter:
         survives a process kill). Called by the flusher thread; callable from any thread."""
         with self._lock:
             w = self._writer
-            if w is None or not self._pending:
+            if w is None or not self._pending or self.stopped is not None:
                 return
-            while self._pending:
-                topic, msg, log_ns = self._pending.popleft()
-                self._add(w, topic, msg, log_ns)
-            self._add(w, CLOCK_TOPIC, LogClockMsg(self._clock_ns / 1e9, time.time_ns()), None)
-            w.flush()
+            n = 0
+            try:
+                while self._pending:
+                    topic, msg, log_ns = self._pending.popleft()
+                    n += 1
+                    self._add(w, topic, msg, log_ns)
+                self._add(w, CLOCK_TOPIC, LogClockMsg(self._clock_ns / 1e9, time.time_ns()),
+                          None)
+                w.flush()
+            except OSError as exc:
+                self._stop_logging(exc, n)
+                return
+            self._kept += n
+            self._kept_t_s = self._batch_t_s if self._batch_t_s is not None else self._kept_t_s
+
+    def _stop_logging(self, exc: OSError, lost: int = 0) -> None:
+        """After a failed write (lock held): keep what is in the file, drop the rest (``lost``
+        messages of the failed chunk and those still queued), say so once."""
+        if self.stopped is not None:
+            return
+        self.dropped += len(self._pending) + lost
+        self._pending.clear()
+        self.stopped = LogStopped(str(self.path), exc.strerror or str(exc), self._kept,
+                                  self._kept_t_s)
+        if self.on_error is not None:
+            self.on_error(self.stopped)
 
     def _flusher(self) -> None:
         while not self._stop.wait(self.flush_interval_s):

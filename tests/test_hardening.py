@@ -1,0 +1,232 @@
+"""Hardening, in process: source pinning (the pure state machine, then the transport and the
+vehicle link fed real MAVLink bytes as datagrams from two addresses), serial connection strings
+with their baud rate, and a flight log whose disk fills up (a real tmpfs, or a file-size limit).
+
+The flights (a sprayer beside a lockstep flight, serial and TCP links, two companions, a
+restarted plant, a full disk) are in tests/test_hardening_sitl.py.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.hardening_helpers import small_disk
+from tpf_offboard.companion.vehicle import VehicleLink
+from tpf_offboard.flightlog import read_log
+from tpf_offboard.mavlink.transport import (
+    MavLink,
+    SourcePins,
+    format_address,
+    mavlink2,
+    parse_url,
+    signing_timestamp_now,
+)
+
+pytestmark = pytest.mark.unit
+
+M = mavlink2
+VEHICLE = ("127.0.0.1", 40001)
+MOCAP = ("127.0.0.1", 40002)
+FORGER = ("127.0.0.1", 50000)
+OFFBOARD = 6 << 16
+POSITION = 3 << 16
+KEY = bytes(range(32))
+
+
+def test_pins_are_a_state_machine() -> None:
+    pins = SourcePins(frozenset({1, 2}))
+    assert pins.check(9, FORGER) == "free"  # not pinned: anyone may speak as system 9
+    assert pins.check(1, VEHICLE) == "pinned"
+    assert pins.check(1, VEHICLE) == "same"
+    assert pins.check(1, FORGER) == "conflict"
+    assert pins.pins == {1: VEHICLE}
+    assert pins.check(2, MOCAP) == "pinned"  # each system has its own pin
+    assert pins.check(2, VEHICLE) == "conflict"
+    assert pins.check(1, FORGER, signed=True) == "moved"  # a good signature moves it
+    assert pins.pins == {1: FORGER, 2: MOCAP}
+    assert pins.check(1, VEHICLE) == "conflict"
+    assert format_address(VEHICLE) == "127.0.0.1:40001"
+    assert format_address(("serial", "/dev/ttyACM0")) == "/dev/ttyACM0"
+
+
+def test_serial_connection_strings_carry_the_baud_rate() -> None:
+    for url, path, baud in [("/dev/ttyACM0:921600", "/dev/ttyACM0", 921600),
+                            ("serial:/dev/ttyACM0:921600", "/dev/ttyACM0", 921600),
+                            ("serial:/dev/ttyUSB1", "/dev/ttyUSB1", 57600),
+                            ("/dev/ttyS0", "/dev/ttyS0", 57600),
+                            # a by-path name: its last ':' segment is not a baud rate
+                            ("/dev/serial/by-path/pci-0000:00:14.0-usb-0:1.4:1.0",
+                             "/dev/serial/by-path/pci-0000:00:14.0-usb-0:1.4:1.0", 57600)]:
+        ep = parse_url(url)
+        assert (ep.kind, ep.host, ep.baud) == ("serial", path, baud), url
+    assert parse_url("/dev/ttyACM0", 115200).baud == 115200
+    assert str(parse_url("serial:/dev/ttyACM0:921600")) == "/dev/ttyACM0 at 921600 baud"
+
+
+class Frames:
+    """Real MAVLink 2 frames of the vehicle (1), the payload's mocap (2) and a stranger (7)."""
+
+    def __init__(self, key: bytes | None = None) -> None:
+        self.enc: dict[tuple[int, int], Any] = {}
+        self.key = key
+
+    def _e(self, sysid: int, compid: int) -> Any:
+        e = self.enc.get((sysid, compid))
+        if e is None:
+            e = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            if self.key is not None:
+                e.signing.secret_key = self.key
+                e.signing.sign_outgoing = True
+                e.signing.timestamp = signing_timestamp_now()
+            self.enc[(sysid, compid)] = e
+        return e
+
+    def heartbeat(self, sysid: int, armed: bool, mode: int) -> bytes:
+        e = self._e(sysid, 1)
+        flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed
+                                                       else 0)
+        return bytes(e.heartbeat_encode(2, 12, flags, mode, 4).pack(e))
+
+    def attitude(self, sysid: int, t_ms: int, nan: bool = False) -> bytes:
+        e = self._e(sysid, 1)
+        q = [math.nan] * 4 if nan else [1.0, 0.0, 0.0, 0.0]
+        return bytes(e.attitude_quaternion_encode(t_ms, *q, 0.0, 0.0, 0.0).pack(e))
+
+    def position(self, sysid: int, t_ms: int, x_m: float) -> bytes:
+        e = self._e(sysid, 197)
+        return bytes(e.local_position_ned_encode(t_ms, x_m, 0.0, -1.0, 0, 0, 0).pack(e))
+
+
+def _companion_link(key: bytes | None = None) -> tuple[MavLink, VehicleLink, list[Any],
+                                                       list[tuple[str, str]]]:
+    link = MavLink(parse_url("udpin:127.0.0.1:0"), 245, 191, signing_key=key)
+    link.peer_system = 1
+    link.queue_messages = False
+    vl = VehicleLink(link, 1, 1, 2)
+    vl.pin_sources()
+    telemetry: list[Any] = []
+    notices: list[tuple[str, str]] = []
+    vl.on_telemetry.append(telemetry.append)
+    vl.on_notice.append(lambda kind, text: notices.append((kind, text)))
+    return link, vl, telemetry, notices
+
+
+def test_forged_frames_from_another_address_change_nothing() -> None:
+    """The vehicle flies in OFFBOARD from one address, the mocap speaks for the payload from
+    another; a forger's HEARTBEAT (disarmed, POSITION), NaN attitude and far-away position from
+    a third address are dropped before the vehicle link sees them, counted by message, reported
+    in one warning line per system; the vehicle's state and the reply address stay."""
+    link, vl, telemetry, notices = _companion_link()
+    f = Frames()
+    link._datagram(f.heartbeat(1, True, OFFBOARD) + f.attitude(1, 10), VEHICLE)
+    link._datagram(f.position(2, 10, 0.5), MOCAP)
+    assert vl.status.armed and vl.status.custom_mode == OFFBOARD
+    assert link.peer == VEHICLE and len(telemetry) == 2
+    for i in range(100):
+        link._datagram(f.heartbeat(1, False, POSITION), FORGER)
+        link._datagram(f.attitude(1, 20 + i, nan=True) + f.position(1, 20 + i, 1e6), FORGER)
+        link._datagram(f.position(2, 20 + i, 1e6), FORGER)
+        link._datagram(f.heartbeat(7, False, POSITION), FORGER)  # a stranger: not pinned
+    assert vl.status.armed and vl.status.custom_mode == OFFBOARD and vl.status.heartbeats == 1
+    assert link.peer == VEHICLE
+    assert len(telemetry) == 2
+    c = link.counters
+    assert c.conflicting_source == 400 and vl.stats.other_system == 100
+    assert dict(link.conflicts) == {"1:HEARTBEAT": 100, "1:ATTITUDE_QUATERNION": 100,
+                                    "1:LOCAL_POSITION_NED": 100, "2:LOCAL_POSITION_NED": 100}
+    assert c.rx_messages == 3 + 100  # the vehicle's, the mocap's, the stranger's
+    kinds = [k for k, _ in notices]
+    assert kinds == ["link", "link", "warning", "warning"], notices
+    assert "system 1 (the vehicle) pinned to 127.0.0.1:40001" in notices[0][1]
+    assert "HEARTBEAT claiming system 1" in notices[2][1] and "127.0.0.1:50000" in notices[2][1]
+    # the vehicle goes on as before
+    link._datagram(f.heartbeat(1, True, OFFBOARD) + f.attitude(1, 200), VEHICLE)
+    assert vl.status.heartbeats == 2 and len(telemetry) == 3 and link.peer == VEHICLE
+
+
+def test_the_slow_parser_pins_too() -> None:
+    """Datagrams the fast decoder leaves to pymavlink (here: a bad frame in front) are pinned
+    the same way."""
+    link, vl, telemetry, _ = _companion_link()
+    f = Frames()
+    link._datagram(f.heartbeat(1, True, OFFBOARD), VEHICLE)
+    link._datagram(b"\x00garbage" + f.heartbeat(1, False, POSITION), FORGER)
+    assert link.counters.conflicting_source == 1 and link.counters.bad_frames >= 1
+    assert vl.status.armed and vl.status.heartbeats == 1
+
+
+def test_allow_any_source_is_todays_behaviour() -> None:
+    link = MavLink(parse_url("udpin:127.0.0.1:0"), 245, 191)
+    link.peer_system = 1
+    vl = VehicleLink(link, 1, 1, 2)  # no pin_sources(): --allow-any-source
+    f = Frames()
+    link._datagram(f.heartbeat(1, True, OFFBOARD), VEHICLE)
+    link._datagram(f.heartbeat(1, False, POSITION), FORGER)
+    assert not vl.status.armed and link.peer == FORGER  # what a forger did before the pins
+    assert link.counters.conflicting_source == 0
+
+
+def test_signed_link_a_signed_frame_moves_the_pin_an_unsigned_heartbeat_does_not() -> None:
+    link, vl, _, notices = _companion_link(KEY)
+    good = Frames(KEY)
+    link._datagram(good.heartbeat(1, True, OFFBOARD), VEHICLE)
+    assert link.pins is not None and link.pins.pins[1] == VEHICLE
+    # unsigned HEARTBEATs pass the signature check (as PX4's), but not the pin
+    link._datagram(Frames().heartbeat(1, False, POSITION), FORGER)
+    assert vl.status.armed and link.counters.conflicting_source == 1
+    assert link.counters.unsigned_accepted == 1
+    # the vehicle re-routed: its signed frames from the new address move the pin and the reply
+    new = ("127.0.0.1", 40009)
+    link._datagram(good.heartbeat(1, True, OFFBOARD), new)
+    assert link.pins.pins[1] == new and link.peer == new and vl.status.heartbeats == 2
+    assert any("moved from 127.0.0.1:40001 to 127.0.0.1:40009" in t for _, t in notices)
+
+
+# --- a full disk under the flight log ----------------------------------------------------------
+
+_WRITER = """
+import json, sys, time
+from tpf_offboard.flightlog import FlightLogWriter
+from tpf_offboard.telemetry.schemas import EventMsg
+stopped = []
+with FlightLogWriter(sys.argv[1], flush_interval_s=0.05) as log:
+    log.on_error = stopped.append
+    for i in range(4000):
+        log.write("events", EventMsg(i * 0.01, "info", "x" * 200))
+        if i % 100 == 99:
+            log.flush()
+after = log.stopped
+print(json.dumps({"reported": len(stopped), "kept": after.messages_kept if after else None,
+                  "last_t_s": after.last_t_s if after else None,
+                  "error": after.error if after else None, "dropped": log.dropped,
+                  "described": after.describe() if after else None}))
+"""
+
+
+def test_disk_full_stops_the_log_not_the_writer(tmp_path: Path) -> None:
+    """4000 events of ~0.3 kB into a log on a 256 kB disk: the writer stops logging at the
+    first failed write, says once where (messages kept, last t_s, the OS's error), drops the
+    rest (counted) and closes without raising; the file reads back up to exactly there."""
+    with small_disk(tmp_path, 256 * 1024) as disk:
+        log_path = disk.path / "flight.mcap"
+        p = subprocess.run(disk.argv([sys.executable, "-c", _WRITER, str(log_path)]),
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr
+        r = json.loads(p.stdout.strip().splitlines()[-1])
+        assert r["reported"] == 1 and r["kept"] is not None, (r, disk.how)
+        assert r["error"] in ("No space left on device", "File too large"), r
+        assert 100 <= r["kept"] < 4000 and r["kept"] + r["dropped"] == 4000, r
+        events = read_log(log_path)["events"]
+        assert len(events) == r["kept"], (len(events), r)
+        assert math.isclose(events[-1]["t_s"], r["last_t_s"], abs_tol=1e-9), r
+        assert f"logging stopped after {r['kept']} messages" in r["described"]
+    print(f"\ndisk full ({disk.how}): log kept {r['kept']} of 4000 messages, up to t = "
+          f"{r['last_t_s']:.2f} s; {r['dropped']} dropped; {r['error']}")
+
