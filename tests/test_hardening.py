@@ -154,7 +154,7 @@ def test_forged_frames_from_another_address_change_nothing() -> None:
 def test_the_slow_parser_pins_too() -> None:
     """Datagrams the fast decoder leaves to pymavlink (here: a bad frame in front) are pinned
     the same way."""
-    link, vl, telemetry, _ = _companion_link()
+    link, vl, _telemetry, _ = _companion_link()
     f = Frames()
     link._datagram(f.heartbeat(1, True, OFFBOARD), VEHICLE)
     link._datagram(b"\x00garbage" + f.heartbeat(1, False, POSITION), FORGER)

@@ -412,7 +412,9 @@ class Companion:
         # the latency ends as the setpoint is handed to the socket: on a loopback with the plant
         # on the same core, sendto() itself can return only after the woken plant has run
         sent_ns = time.perf_counter_ns()
-        if self.opts.mode == "rates":
+        if not self._may_send_setpoints():
+            pass
+        elif self.opts.mode == "rates":
             self.vehicle.send_rates(t_s, thrust_norm, rate)
         else:
             self.vehicle.send_torque(t_s, thrust_norm, torque / p.max_torque_nm)
@@ -429,6 +431,17 @@ class Companion:
         self.last_command = {"t_s": t_s, "thrust_n": thrust_n, "rate_flu_rad_s": rate,
                              "torque_nm": torque, "thrust_norm": thrust_norm,
                              "saturated": saturated}
+
+    def _may_send_setpoints(self) -> bool:
+        """No setpoint reaches a vehicle before it is known to be ours: not before its first
+        HEARTBEAT said it is disarmed (a vehicle another companion flies would take our idle
+        zero-thrust setpoints), and in real time not before ARM (PX4 needs them streaming only
+        from then on). In lockstep the plant's clock advances on each period's setpoint, so they
+        go out from ESTIMATE on (a SITL contract; the plant ignores them while disarmed)."""
+        if self.phase is Phase.CONNECT:
+            vs = self.vehicle.status
+            return self.opts.lockstep and vs.heard and not vs.armed
+        return self.opts.lockstep or self.phase is not Phase.ESTIMATE
 
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
         """Torque that the vehicle's rate loop would apply (what the plant applies in torque
