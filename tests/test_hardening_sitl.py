@@ -46,6 +46,9 @@ MISSION = "short_circle"
 RIDE_THROUGH_RMS_M = 0.02
 #: the issue's bound for the sine flight under the spray [m]
 SPRAY_RMS_M = 0.03
+#: frames of one class the sprayer may send after the companion has exited (it polls its stop
+#: file every 50 frames, 0.1 s; with slack for a loaded machine)
+MAX_SENT_AFTER_EXIT = 30
 #: a lost lockstep marker or setpoint (line noise) costs the plant this long a wait [s, wall]
 SHORT_LOCKSTEP_TIMEOUT = ["--lockstep-timeout-s", "0.05"]
 
@@ -83,10 +86,11 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
         try:
             f.companion.wait_for(r"-> follow", timeout=300)
             assert spray.poll() is None, spray.text
-            r = f.finish(timeout=600)
+            f.companion.wait(600)
         finally:
-            stop.touch()
+            stop.touch()  # the sprayer sees it within 50 frames (0.1 s)
             spray.wait(30)
+        r = f.finish(timeout=600)
     assert spray.popen.returncode == 0, spray.text
     sent = json.loads(report.read_text())
     by = sent["sent"]
@@ -96,11 +100,14 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     est = r.estimate
     src = est["sources"]
     conf = src["conflicting_by_message"]
-    # every frame that claimed a pinned system from the sprayer's address was dropped
-    assert conf.get("1:HEARTBEAT", 0) == by["heartbeat_disarmed_sys1"], (conf, by)
-    assert conf.get("1:ATTITUDE_QUATERNION", 0) == by["attitude_nan_sys1"], (conf, by)
-    assert conf.get("1:LOCAL_POSITION_NED", 0) == by["far_position_sys1"], (conf, by)
-    assert conf.get("2:LOCAL_POSITION_NED", 0) == by["far_position_sys2"], (conf, by)
+    # every frame that claimed a pinned system from the sprayer's address was dropped (but
+    # those sent after the companion had closed its socket, before the sprayer saw the stop
+    # file: at most 0.1 s of its frames, 6 of each class)
+    for cls, sent_cls in (("1:HEARTBEAT", "heartbeat_disarmed_sys1"),
+                          ("1:ATTITUDE_QUATERNION", "attitude_nan_sys1"),
+                          ("1:LOCAL_POSITION_NED", "far_position_sys1"),
+                          ("2:LOCAL_POSITION_NED", "far_position_sys2")):
+        assert 0 <= by[sent_cls] - conf.get(cls, 0) <= MAX_SENT_AFTER_EXIT, (cls, conf, by)
     assert src["conflicting_source"] == sum(conf.values())
     assert est["link"]["conflicting_source"] == src["conflicting_source"]
     strangers = (by["heartbeat_disarmed_sys7"] + by["attitude_nan_sys7"]
