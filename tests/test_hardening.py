@@ -19,7 +19,6 @@ import pytest
 
 from tests.hardening_helpers import small_disk
 from tpf_offboard.companion.vehicle import VehicleLink
-from tpf_offboard.flightlog import read_log
 from tpf_offboard.mavlink.transport import (
     MavLink,
     SourcePins,
@@ -28,8 +27,7 @@ from tpf_offboard.mavlink.transport import (
     parse_url,
     signing_timestamp_now,
 )
-
-pytestmark = pytest.mark.unit
+from tpf_offboard.telemetry.flightlog import read_log
 
 M = mavlink2
 VEHICLE = ("127.0.0.1", 40001)
@@ -40,6 +38,7 @@ POSITION = 3 << 16
 KEY = bytes(range(32))
 
 
+@pytest.mark.unit
 def test_pins_are_a_state_machine() -> None:
     pins = SourcePins(frozenset({1, 2}))
     assert pins.check(9, FORGER) == "free"  # not pinned: anyone may speak as system 9
@@ -56,6 +55,7 @@ def test_pins_are_a_state_machine() -> None:
     assert format_address(("serial", "/dev/ttyACM0")) == "/dev/ttyACM0"
 
 
+@pytest.mark.unit
 def test_serial_connection_strings_carry_the_baud_rate() -> None:
     for url, path, baud in [("/dev/ttyACM0:921600", "/dev/ttyACM0", 921600),
                             ("serial:/dev/ttyACM0:921600", "/dev/ttyACM0", 921600),
@@ -118,6 +118,7 @@ def _companion_link(key: bytes | None = None) -> tuple[MavLink, VehicleLink, lis
     return link, vl, telemetry, notices
 
 
+@pytest.mark.unit
 def test_forged_frames_from_another_address_change_nothing() -> None:
     """The vehicle flies in OFFBOARD from one address, the mocap speaks for the payload from
     another; a forger's HEARTBEAT (disarmed, POSITION), NaN attitude and far-away position from
@@ -151,6 +152,7 @@ def test_forged_frames_from_another_address_change_nothing() -> None:
     assert vl.status.heartbeats == 2 and len(telemetry) == 3 and link.peer == VEHICLE
 
 
+@pytest.mark.unit
 def test_the_slow_parser_pins_too() -> None:
     """Datagrams the fast decoder leaves to pymavlink (here: a bad frame in front) are pinned
     the same way."""
@@ -162,6 +164,7 @@ def test_the_slow_parser_pins_too() -> None:
     assert vl.status.armed and vl.status.heartbeats == 1
 
 
+@pytest.mark.unit
 def test_allow_any_source_is_todays_behaviour() -> None:
     link = MavLink(parse_url("udpin:127.0.0.1:0"), 245, 191)
     link.peer_system = 1
@@ -173,6 +176,7 @@ def test_allow_any_source_is_todays_behaviour() -> None:
     assert link.counters.conflicting_source == 0
 
 
+@pytest.mark.unit
 def test_signed_link_a_signed_frame_moves_the_pin_an_unsigned_heartbeat_does_not() -> None:
     link, vl, _, notices = _companion_link(KEY)
     good = Frames(KEY)
@@ -193,7 +197,7 @@ def test_signed_link_a_signed_frame_moves_the_pin_an_unsigned_heartbeat_does_not
 
 _WRITER = """
 import json, sys, time
-from tpf_offboard.flightlog import FlightLogWriter
+from tpf_offboard.telemetry.flightlog import FlightLogWriter
 from tpf_offboard.telemetry.schemas import EventMsg
 stopped = []
 with FlightLogWriter(sys.argv[1], flush_interval_s=0.05) as log:
@@ -210,6 +214,7 @@ print(json.dumps({"reported": len(stopped), "kept": after.messages_kept if after
 """
 
 
+@pytest.mark.sitl
 def test_disk_full_stops_the_log_not_the_writer(tmp_path: Path) -> None:
     """4000 events of ~0.3 kB into a log on a 256 kB disk: the writer stops logging at the
     first failed write, says once where (messages kept, last t_s, the OS's error), drops the

@@ -36,10 +36,8 @@ import pytest
 
 from tests.hardening_helpers import small_disk
 from tests.sitl_helpers import DATA, HOST, Flight, FlightResult, Proc, free_tcp_port
-from tpf_offboard.flightlog import read_log
 from tpf_offboard.telemetry import keys
-
-pytestmark = pytest.mark.sitl
+from tpf_offboard.telemetry.flightlog import read_log
 
 MISSION = "short_circle"
 #: the nominal short_circle flight's truth RMS is 0.9 cm; rows that ride through keep it below
@@ -66,6 +64,7 @@ def _nominal(r: FlightResult, rms_m: float = RIDE_THROUGH_RMS_M, follow_s: float
 # --- a third sender ----------------------------------------------------------------------------
 
 
+@pytest.mark.sitl
 def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> None:
     """From the moment the companion has pinned the vehicle and the mocap until it exits, a
     third process sprays its UDP port at 500 frames/s from its own address: random bytes, NaN
@@ -199,6 +198,7 @@ class PtyRelay:
 NOISE_BYTES = 4096
 
 
+@pytest.mark.sitl
 def test_serial_link_with_line_noise(tmp_path: Path) -> None:
     """The same flight over UDP and over a serial line at 921600 baud (a pseudo-terminal pair
     with a relay; ``serial:PORT:BAUD`` on the plant, ``PORT:BAUD`` on the companion), with
@@ -247,6 +247,7 @@ def _wait_listening(port: int, proc: Proc, timeout_s: float = 120.0) -> None:
     raise AssertionError(f"nothing listening on {port}:\n{proc.tail()}")
 
 
+@pytest.mark.sitl
 @pytest.mark.parametrize("server", ["plant", "companion"])
 def test_tcp_flight(tmp_path: Path, server: str) -> None:
     """The flight over TCP, the plant as the server (``tcpin:``) and the companion as the
@@ -275,6 +276,7 @@ def test_tcp_flight(tmp_path: Path, server: str) -> None:
 # --- start order, restarts, a second companion -------------------------------------------------
 
 
+@pytest.mark.sitl
 def test_companion_started_long_before_the_plant(tmp_path: Path) -> None:
     """The companion listens 10 s (wall) before the plant starts: it waits for the vehicle
     (its connect timeout is 30 s) and the flight is nominal."""
@@ -290,6 +292,7 @@ def test_companion_started_long_before_the_plant(tmp_path: Path) -> None:
           f"{r.truth['cross_track_rms_m'] * 100:.3f} cm")
 
 
+@pytest.mark.sitl
 def test_plant_restarted_with_another_system_id(tmp_path: Path) -> None:
     """The plant is killed when path following starts and a fresh one comes up on the same
     port as system 3: the companion takes nothing of system 3 for its vehicle (counted as
@@ -314,6 +317,7 @@ def test_plant_restarted_with_another_system_id(tmp_path: Path) -> None:
           f"{r.estimate['sources']['other_system']}")
 
 
+@pytest.mark.sitl
 def test_second_companion_refuses_to_take_over(tmp_path: Path) -> None:
     """The vehicle is a TCP server (``tcpin:``, every client gets the telemetry, as behind a
     MAVLink router); a second companion connects while the first is following the path. It
@@ -362,6 +366,7 @@ def _companion_with_small_disk(f: Flight, disk: Any) -> Iterator[None]:
     yield
 
 
+@pytest.mark.sitl
 def test_disk_full_while_logging(tmp_path: Path) -> None:
     """The companion's flight log is on a 1 MB disk, full a few seconds into the flight: the
     flight is nominal (exit 0, truth RMS < 2 cm); one warning line says where the log stopped
