@@ -239,8 +239,10 @@ def test_plant_restarted_mid_flight(tmp_path: Path) -> None:
     """The plant is killed (``kill -9``) when path following starts and a fresh one (on the
     ground, disarmed, POSITION) starts on the same port: the companion sees the vehicle
     disarmed and out of OFFBOARD and stops (exit 3) without commanding anything, within 5 s of
-    wall time; its log holds every step and event."""
-    with Flight(tmp_path, MISSION, sim_args=FAST_TIMEOUT) as f:
+    wall time; its log holds every step and event. The plant listens on its port (as PX4's
+    MAVLink instance does): the fresh one speaks from the address the companion pinned (one
+    that comes back from another address is refused: tests/test_hardening_sitl.py)."""
+    with Flight(tmp_path, MISSION, sim_args=FAST_TIMEOUT, sim_listens=True) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"-> follow", timeout=60)

@@ -318,6 +318,38 @@ def test_plant_restarted_with_another_system_id(tmp_path: Path) -> None:
 
 
 @pytest.mark.sitl
+def test_plant_restarted_from_another_address(tmp_path: Path) -> None:
+    """The plant sends from an ephemeral port (``udpout:``); it is killed when path following
+    starts and a fresh one (system 1 again, disarmed, POSITION) comes up from another port: to
+    the companion that is a stranger claiming the vehicle. Its frames are dropped and counted
+    (conflicting_source, one warning line naming both addresses); nothing is heard from the
+    pinned address, and the companion ends with "link lost" (exit 5) within 10 s (wall)
+    without commanding anything. (A vehicle that comes back on its own address, as PX4 does,
+    is followed: tests/test_faults.py::test_plant_restarted_mid_flight.)"""
+    with Flight(tmp_path, MISSION) as f:
+        f.start()
+        assert f.companion is not None
+        f.companion.wait_for(r"-> follow", timeout=300)
+        t_kill = time.monotonic()
+        f.restart_sim()
+        f.companion.wait_for(r"link lost", timeout=15)
+        dt = time.monotonic() - t_kill
+        r = f.finish(timeout=300, sim_grace_s=2)
+    assert r.companion_rc == 5, r.companion_log[-3000:]
+    assert r.estimate["failsafe"] == "link lost", r.estimate
+    src = r.estimate["sources"]
+    assert src["conflicting_source"] > 0 and src["conflicting_by_message"].get("1:HEARTBEAT"), src
+    warn = [ln for ln in r.companion_log.splitlines() if "claiming system 1" in ln]
+    assert len(warn) == 1 and f"pinned to {src['pinned']['1']}" in warn[0], warn
+    assert dt < 10.0, dt
+    assert not re.search(r"commanding (LAND|HOLD)", r.companion_log)
+    assert "vehicle left OFFBOARD" not in r.companion_log
+    assert r.truth["armed_at_end"] is False and r.truth["offboard_losses"] == 0, r.truth
+    print(f"\nplant restarted from another port: link lost after {dt:.1f} s (wall); "
+          f"conflicting_source {src['conflicting_source']}")
+
+
+@pytest.mark.sitl
 def test_second_companion_refuses_to_take_over(tmp_path: Path) -> None:
     """The vehicle is a TCP server (``tcpin:``, every client gets the telemetry, as behind a
     MAVLink router); a second companion connects while the first is following the path. It
