@@ -64,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     g = ap.add_argument_group("vehicle and mission")
     g.add_argument("--mavlink", default="udpout:127.0.0.1:14540",
-                   help="connection string: udpin:/udp:/udpout:/tcp:/tcpin:HOST:PORT")
+                   help="connection string: udpin:/udp:/udpout:/tcp:/tcpin:HOST:PORT, or a "
+                   "serial device: serial:PORT:BAUD, /dev/ttyACM0:921600")
     g.add_argument("--mission", type=Path, help="mission YAML (vehicle, path, rates, start)")
     g.add_argument("--vehicle", type=Path,
                    help="vehicle YAML with VehicleParams keys (overrides the mission's vehicle)")

@@ -44,8 +44,9 @@ MISSION = "short_circle"
 RIDE_THROUGH_RMS_M = 0.02
 #: the issue's bound for the sine flight under the spray [m]
 SPRAY_RMS_M = 0.03
-#: frames of one class the sprayer may send after the companion has exited (it polls its stop
-#: file every 50 frames, 0.1 s; with slack for a loaded machine)
+#: frames of one class the sprayer may send after the companion has taken its summary (the
+#: test polls for its exit line every 0.05 s, the sprayer its stop file every 50 frames; with
+#: slack for a loaded machine)
 MAX_SENT_AFTER_EXIT = 30
 #: a lost lockstep marker or setpoint (line noise) costs the plant this long a wait [s, wall]
 SHORT_LOCKSTEP_TIMEOUT = ["--lockstep-timeout-s", "0.05"]
@@ -64,6 +65,24 @@ def _nominal(r: FlightResult, rms_m: float = RIDE_THROUGH_RMS_M, follow_s: float
 # --- a third sender ----------------------------------------------------------------------------
 
 
+def _udp_socket(port: int) -> int | None:
+    """Datagrams the kernel dropped at the UDP socket bound to 127.0.0.1:``port`` (its receive
+    buffer was full), from /proc/net/udp; None when no socket is bound there (any more)."""
+    lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    want = f"0100007F:{port:04X}"
+    for ln in lines:
+        cols = ln.split()
+        if len(cols) > 12 and cols[1] == want:
+            return int(cols[-1])
+    return None
+
+
+def _lockstep_timeouts(sim_log: str) -> int:
+    m = re.findall(r'"lockstep_timeouts": (\d+)', sim_log)
+    return int(m[-1]) if m else -1
+
+
+
 @pytest.mark.sitl
 def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> None:
     """From the moment the companion has pinned the vehicle and the mocap until it exits, a
@@ -75,7 +94,11 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     message, system 7 as other_system), with one warning line per pinned system."""
     report = tmp_path / "sprayer.json"
     stop = tmp_path / "sprayer.stop"
-    with Flight(tmp_path, "sine") as f:
+    kernel_drops = 0
+    # a datagram lost at a full socket buffer (a flood meeting a loop stalled on a loaded
+    # machine) costs the plant a wait shorter than the companion's link timeout (3 s) and
+    # longer than any scheduling stall (so that a late reply is not taken for a lost one)
+    with Flight(tmp_path, "sine", sim_args=["--lockstep-timeout-s", "1.0"]) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"system 2 \(the payload's mocap\) pinned to", timeout=120)
@@ -85,7 +108,12 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
         try:
             f.companion.wait_for(r"-> follow", timeout=300)
             assert spray.poll() is None, spray.text
-            f.companion.wait(600)
+            # until the companion's last event (its summary's counts are taken right after)
+            deadline = time.monotonic() + 600
+            while time.monotonic() < deadline and not re.search(r"\] exit: status",
+                                                                 f.companion.text):
+                kernel_drops = max(kernel_drops, _udp_socket(f.companion_port) or 0)
+                time.sleep(0.05)
         finally:
             stop.touch()  # the sprayer sees it within 50 frames (0.1 s)
             spray.wait(30)
@@ -94,14 +122,17 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     sent = json.loads(report.read_text())
     by = sent["sent"]
     wall = float(sent["wall_s"])
+    print(f"\nspray: kernel drops at the companion's socket {kernel_drops}, plant lockstep "
+          f"timeouts {_lockstep_timeouts(r.sim_log)}")
     assert sent["total"] / wall > 400, sent  # the rate held (a loaded machine: within 20 %)
     _nominal(r, rms_m=SPRAY_RMS_M, follow_s=39.9)
     est = r.estimate
     src = est["sources"]
     conf = src["conflicting_by_message"]
     # every frame that claimed a pinned system from the sprayer's address was dropped (but
-    # those sent after the companion had closed its socket, before the sprayer saw the stop
-    # file: at most 0.1 s of its frames, 6 of each class)
+    # those sent after the companion took its summary, before the sprayer saw the stop file:
+    # 0.05 s of polling and at most 50 frames, about 9 of each class, and the test's delay in
+    # reading the companion's output)
     for cls, sent_cls in (("1:HEARTBEAT", "heartbeat_disarmed_sys1"),
                           ("1:ATTITUDE_QUATERNION", "attitude_nan_sys1"),
                           ("1:LOCAL_POSITION_NED", "far_position_sys1"),
@@ -111,8 +142,8 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     assert est["link"]["conflicting_source"] == src["conflicting_source"]
     strangers = (by["heartbeat_disarmed_sys7"] + by["attitude_nan_sys7"]
                  + by["far_position_sys7"])
-    # every stranger's frame was seen and set aside (a random datagram may also parse as one)
-    assert src["other_system"] >= strangers, (src, by)
+    # every stranger's frame was seen and set aside (as above for the last ones)
+    assert 0 <= strangers - src["other_system"] <= 3 * MAX_SENT_AFTER_EXIT, (src, by)
     assert est["link"]["bad_frames"] >= 0.9 * by["random_bytes"], (est["link"], by)
     # none of it reached the estimator: it saw no NaN and no 1000 km jump
     assert sum(est["adapter_rejected"].values()) == 0, est["adapter_rejected"]
@@ -121,7 +152,9 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     assert "vehicle left OFFBOARD" not in r.companion_log
     print(f"\nspray: {sent['total']} frames in {wall:.1f} s ({sent['total'] / wall:.0f}/s); "
           f"conflicting_source {src['conflicting_source']}, other_system "
-          f"{src['other_system']}, bad_frames {est['link']['bad_frames']}; truth RMS "
+          f"{src['other_system']}, bad_frames {est['link']['bad_frames']}; datagrams the kernel "
+          f"dropped at the companion's socket {kernel_drops}; plant lockstep timeouts "
+          f"{_lockstep_timeouts(r.sim_log)}; truth RMS "
           f"{r.truth['cross_track_rms_m'] * 100:.2f} cm over {r.truth['duration_s']:.1f} s")
 
 

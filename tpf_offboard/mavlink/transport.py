@@ -45,6 +45,7 @@ import collections
 import contextlib
 import hashlib
 import os
+import socket
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
@@ -71,6 +72,11 @@ _KINDS: dict[str, LinkKind] = {
 
 #: largest UDP datagram a batch builds [bytes]: fits an Ethernet MTU with IP and UDP headers
 MAX_DATAGRAM_BYTES: Final = 1472
+#: UDP receive buffer asked for [bytes] (the kernel caps it at net.core.rmem_max): the default
+#: (~200 kB, a few hundred small datagrams) overflows when a flood on the port meets a loop
+#: stalled for a fraction of a second on a loaded machine, and the kernel then drops the
+#: vehicle's datagrams as readily as the flood's
+UDP_RX_BUFFER_BYTES: Final = 4 * 1024 * 1024
 
 
 class LinkError(ValueError):
@@ -401,6 +407,10 @@ class MavLink:
         else:
             self._server = await asyncio.start_server(self._add_stream, ep.host, ep.port)
         if self._udp is not None:
+            sock = self._udp.get_extra_info("socket")
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RX_BUFFER_BYTES)
             self.local_address = self._udp.get_extra_info("sockname")
         elif self._server is not None:
             self.local_address = self._server.sockets[0].getsockname()
