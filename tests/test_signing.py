@@ -183,7 +183,8 @@ def _signed_flight(tmp_path: Path, target: str, forger_key: bytes | None) -> tup
         assert forger.returncode == 0, forger.stderr
         assert "follow -> " not in f.companion.text, "the flight left path following before " \
             "the forger was done: raise FORGED_FOLLOW_S"
-        r = f.finish(timeout=90)
+        # a hang detector, not a speed bound: under load the 40 s of following take minutes
+        r = f.finish(timeout=600)
     sent = int(json.loads(report.read_text())["sent"])
     assert sent > 250
     return r, sent
