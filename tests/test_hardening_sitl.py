@@ -48,11 +48,29 @@ SPRAY_RMS_M = 0.03
 #: test polls for its exit line every 0.05 s, the sprayer its stop file every 50 frames; with
 #: slack for a loaded machine)
 MAX_SENT_AFTER_EXIT = 30
-#: a lost lockstep marker or setpoint (line noise) costs the plant this long a wait [s, wall]
-SHORT_LOCKSTEP_TIMEOUT = ["--lockstep-timeout-s", "0.05"]
+#: a lost lockstep marker or setpoint (line noise, a flood meeting a full socket buffer) costs
+#: the plant this long a wait [s, wall]: shorter than the companion's link timeout (3 s), longer
+#: than any scheduling stall of a loaded machine (a late reply taken for a lost one lets the
+#: plant run a period on the old setpoint; at 50 ms and load 14 that tipped the approach over
+#: the 45 deg tilt limit)
+LOSS_LOCKSTEP_TIMEOUT = ["--lockstep-timeout-s", "1.0"]
 
 
-def _nominal(r: FlightResult, rms_m: float = RIDE_THROUGH_RMS_M, follow_s: float = 7.9) -> None:
+_EVENT_LINE = re.compile(r"^\[\s*-?[0-9.]+ s\] ", re.M)
+
+
+def _log_complete(r: FlightResult) -> None:
+    """The MCAP log holds one setpoint per control step and every event the companion printed
+    (no data lost)."""
+    assert r.log_path is not None
+    log = read_log(r.log_path)
+    steps = int(r.estimate["steps"])
+    assert steps > 1000 and len(log.get(keys.SETPOINT, [])) >= steps - 1, steps
+    assert len(log.get(keys.EVENT, [])) == len(_EVENT_LINE.findall(r.companion_log))
+
+
+def _nominal(r: FlightResult, rms_m: float = RIDE_THROUGH_RMS_M, follow_s: float = 7.9,
+             log: bool = True) -> None:
     t = r.truth
     assert r.companion_rc == 0, r.companion_log[-3000:]
     assert r.estimate["phase"] == "done" and r.estimate["failsafe"] is None, r.estimate
@@ -60,6 +78,8 @@ def _nominal(r: FlightResult, rms_m: float = RIDE_THROUGH_RMS_M, follow_s: float
     assert t["duration_s"] > follow_s, t
     assert t["cross_track_rms_m"] < rms_m, t
     assert t["final_mode"] == "LAND" and t["armed_at_end"] is False, t
+    if log:
+        _log_complete(r)
 
 
 # --- a third sender ----------------------------------------------------------------------------
@@ -95,10 +115,7 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     report = tmp_path / "sprayer.json"
     stop = tmp_path / "sprayer.stop"
     kernel_drops = 0
-    # a datagram lost at a full socket buffer (a flood meeting a loop stalled on a loaded
-    # machine) costs the plant a wait shorter than the companion's link timeout (3 s) and
-    # longer than any scheduling stall (so that a late reply is not taken for a lost one)
-    with Flight(tmp_path, "sine", sim_args=["--lockstep-timeout-s", "1.0"]) as f:
+    with Flight(tmp_path, "sine", sim_args=LOSS_LOCKSTEP_TIMEOUT) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"system 2 \(the payload's mocap\) pinned to", timeout=120)
@@ -165,8 +182,8 @@ class PtyRelay:
     """Two pseudo-terminal pairs and a thread that copies bytes between their master ends, as
     a serial cable does; :meth:`noise` puts a burst of random bytes on both directions. The
     slave ends (``plant_port``, ``companion_port``) are what the two processes open as serial
-    devices. Writes that do not fit (the other end not open yet) are dropped and counted, as
-    on a real line."""
+    devices. What a pty cannot take at once waits in the relay (a USB serial adapter's buffer):
+    no byte is lost but to the noise."""
 
     def __init__(self) -> None:
         self._m1, self._s1 = os.openpty()
@@ -178,8 +195,8 @@ class PtyRelay:
         self.plant_port = os.ttyname(self._s1)
         self.companion_port = os.ttyname(self._s2)
         self.forwarded = 0
-        self.dropped = 0
         self.noise_bytes = 0
+        self._out: dict[int, bytearray] = {self._m1: bytearray(), self._m2: bytearray()}
         self._noise: list[bytes] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -190,22 +207,16 @@ class PtyRelay:
         with self._lock:
             self._noise.append(bytes(rng.getrandbits(8) for _ in range(n_bytes)))
 
-    def _put(self, fd: int, data: bytes) -> None:
-        try:
-            n = os.write(fd, data)
-        except (BlockingIOError, OSError):
-            n = 0
-        self.dropped += len(data) - n
-
     def _run(self) -> None:
         pair = {self._m1: self._m2, self._m2: self._m1}
         while not self._stop.is_set():
-            ready, _, _ = select.select(list(pair), [], [], 0.05)
+            writable = [fd for fd, buf in self._out.items() if buf]
+            ready, can_write, _ = select.select(list(pair), writable, [], 0.05)
             with self._lock:
                 bursts, self._noise = self._noise, []
             for b in bursts:
                 for fd in pair:
-                    self._put(fd, b)
+                    self._out[fd] += b  # between two reads: it may cut a frame in two
                     self.noise_bytes += len(b)
             for fd in ready:
                 try:
@@ -213,7 +224,14 @@ class PtyRelay:
                 except (BlockingIOError, OSError):
                     continue
                 self.forwarded += len(data)
-                self._put(pair[fd], data)
+                self._out[pair[fd]] += data
+            for fd in can_write:
+                buf = self._out[fd]
+                try:
+                    n = os.write(fd, bytes(buf[:65536]))
+                except (BlockingIOError, OSError):
+                    continue
+                del buf[:n]
 
     def __enter__(self) -> PtyRelay:
         self._thread.start()
@@ -240,7 +258,7 @@ def test_serial_link_with_line_noise(tmp_path: Path) -> None:
     UDP flight's; the noise is counted as bad frames."""
     udp = tmp_path / "udp"
     udp.mkdir()
-    with Flight(udp, MISSION, sim_args=SHORT_LOCKSTEP_TIMEOUT) as f:
+    with Flight(udp, MISSION, sim_args=LOSS_LOCKSTEP_TIMEOUT) as f:
         f.start()
         ref = f.finish(timeout=300)
     _nominal(ref)
@@ -248,7 +266,7 @@ def test_serial_link_with_line_noise(tmp_path: Path) -> None:
     ser.mkdir()
     with PtyRelay() as relay, Flight(
             ser, MISSION,
-            sim_args=[*SHORT_LOCKSTEP_TIMEOUT, "--mavlink", f"serial:{relay.plant_port}:921600"],
+            sim_args=[*LOSS_LOCKSTEP_TIMEOUT, "--mavlink", f"serial:{relay.plant_port}:921600"],
             companion_args=["--connect", f"{relay.companion_port}:921600"]) as f:
         f.start()
         assert f.companion is not None
@@ -264,7 +282,8 @@ def test_serial_link_with_line_noise(tmp_path: Path) -> None:
     assert abs(rms_ser - rms_udp) <= 0.2 * rms_udp, (rms_ser, rms_udp)
     print(f"\nserial 921600 baud with {NOISE_BYTES} B of noise each way: truth RMS "
           f"{rms_ser * 100:.3f} cm (UDP {rms_udp * 100:.3f} cm, {rms_ser / rms_udp - 1:+.1%}); "
-          f"companion bad_frames {link['bad_frames']}; relay dropped {relay.dropped} B; wall "
+          f"companion bad_frames {link['bad_frames']}; plant lockstep timeouts "
+          f"{_lockstep_timeouts(r.sim_log)}; wall "
           f"{r.wall_s:.1f} s (UDP {ref.wall_s:.1f} s)")
 
 
@@ -443,7 +462,7 @@ def test_disk_full_while_logging(tmp_path: Path) -> None:
             f.log_path = log_path
             f.start()
             r = f.finish(timeout=300)
-        _nominal(r)
+        _nominal(r, log=False)  # the log is the point: below
         st = r.estimate["log_stopped"]
         assert st is not None and st["error"] in ("No space left on device", "File too large")
         assert st["messages_dropped"] > 1000 and st["messages_kept"] > 1000, st
