@@ -36,10 +36,14 @@ import pytest
 
 from tests.hardening_helpers import small_disk
 from tests.sitl_helpers import DATA, HOST, Flight, FlightResult, Proc, free_tcp_port
+from tpf_offboard.companion.runner import LOCKSTEP_LINK_TIMEOUT_S
 from tpf_offboard.telemetry import keys
-from tpf_offboard.telemetry.flightlog import read_log
+from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, read_log
 
 MISSION = "short_circle"
+#: "link lost" comes this long [s, wall] after the link timeout at most (checked once a second,
+#: with slack for a loaded machine)
+LINK_CHECK_SLACK_S = 5.0
 #: the nominal short_circle flight's truth RMS is 0.9 cm; rows that ride through keep it below
 RIDE_THROUGH_RMS_M = 0.02
 #: the issue's bound for the sine flight under the spray [m]
@@ -49,7 +53,7 @@ SPRAY_RMS_M = 0.03
 #: slack for a loaded machine)
 MAX_SENT_AFTER_EXIT = 30
 #: a lost lockstep marker or setpoint (line noise, a flood meeting a full socket buffer) costs
-#: the plant this long a wait [s, wall]: shorter than the companion's link timeout (3 s), longer
+#: the plant this long a wait [s, wall]: shorter than the companion's link timeout, longer
 #: than any scheduling stall of a loaded machine (a late reply taken for a lost one lets the
 #: plant run a period on the old setpoint; at 50 ms and load 14 that tipped the approach over
 #: the 45 deg tilt limit)
@@ -348,21 +352,22 @@ def test_companion_started_long_before_the_plant(tmp_path: Path) -> None:
 def test_plant_restarted_with_another_system_id(tmp_path: Path) -> None:
     """The plant is killed when path following starts and a fresh one comes up on the same
     port as system 3: the companion takes nothing of system 3 for its vehicle (counted as
-    other_system), hears nothing of system 1 and ends with "link lost" (exit 5) within 10 s
-    (wall) without commanding anything; the fresh plant is never armed."""
+    other_system), hears nothing of system 1 and ends with "link lost" (exit 5) after its
+    lockstep link timeout (15 s wall, + 5 s) without commanding anything; the fresh plant is
+    never armed."""
     with Flight(tmp_path, MISSION) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"-> follow", timeout=300)
         t_kill = time.monotonic()
         f.restart_sim(["--sysid", "3", "--payload-sysid", "4"])
-        f.companion.wait_for(r"link lost", timeout=15)
+        f.companion.wait_for(r"link lost", timeout=LOCKSTEP_LINK_TIMEOUT_S + 20)
         dt = time.monotonic() - t_kill
         r = f.finish(timeout=300, sim_grace_s=2)
     assert r.companion_rc == 5, r.companion_log[-3000:]
     assert r.estimate["failsafe"] == "link lost", r.estimate
     assert r.estimate["sources"]["other_system"] > 0, r.estimate["sources"]
-    assert dt < 10.0, dt
+    assert dt < LOCKSTEP_LINK_TIMEOUT_S + LINK_CHECK_SLACK_S, dt
     assert not re.search(r"commanding (LAND|HOLD)", r.companion_log)
     assert r.truth["armed_at_end"] is False and r.truth["offboard_losses"] == 0, r.truth
     print(f"\nplant restarted as system 3: link lost after {dt:.1f} s (wall); other_system "
@@ -375,16 +380,17 @@ def test_plant_restarted_from_another_address(tmp_path: Path) -> None:
     starts and a fresh one (system 1 again, disarmed, POSITION) comes up from another port: to
     the companion that is a stranger claiming the vehicle. Its frames are dropped and counted
     (conflicting_source, one warning line naming both addresses); nothing is heard from the
-    pinned address, and the companion ends with "link lost" (exit 5) within 10 s (wall)
-    without commanding anything. (A vehicle that comes back on its own address, as PX4 does,
-    is followed: tests/test_faults.py::test_plant_restarted_mid_flight.)"""
+    pinned address, and the companion ends with "link lost" (exit 5) after its lockstep link
+    timeout (15 s wall, + 5 s) without commanding anything. (A vehicle that comes back on its
+    own address, as PX4 does, is followed: tests/test_faults.py::test_plant_restarted_mid_flight.)
+    """
     with Flight(tmp_path, MISSION) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"-> follow", timeout=300)
         t_kill = time.monotonic()
         f.restart_sim()
-        f.companion.wait_for(r"link lost", timeout=15)
+        f.companion.wait_for(r"link lost", timeout=LOCKSTEP_LINK_TIMEOUT_S + 20)
         dt = time.monotonic() - t_kill
         r = f.finish(timeout=300, sim_grace_s=2)
     assert r.companion_rc == 5, r.companion_log[-3000:]
@@ -393,7 +399,7 @@ def test_plant_restarted_from_another_address(tmp_path: Path) -> None:
     assert src["conflicting_source"] > 0 and src["conflicting_by_message"].get("1:HEARTBEAT"), src
     warn = [ln for ln in r.companion_log.splitlines() if "claiming system 1" in ln]
     assert len(warn) == 1 and f"pinned to {src['pinned']['1']}" in warn[0], warn
-    assert dt < 10.0, dt
+    assert dt < LOCKSTEP_LINK_TIMEOUT_S + LINK_CHECK_SLACK_S, dt
     assert not re.search(r"commanding (LAND|HOLD)", r.companion_log)
     assert "vehicle left OFFBOARD" not in r.companion_log
     assert r.truth["armed_at_end"] is False and r.truth["offboard_losses"] == 0, r.truth
@@ -469,7 +475,7 @@ def test_disk_full_while_logging(tmp_path: Path) -> None:
         lines = [ln for ln in r.companion_log.splitlines() if "logging stopped after" in ln]
         assert len(lines) == 1 and f"after {st['messages_kept']} messages" in lines[0], lines
         log = read_log(log_path)
-        n = sum(len(v) for v in log.values())
+        n = sum(len(v) for topic, v in log.items() if topic != CLOCK_TOPIC)
         assert n == st["messages_kept"], (n, st)
         t_sp = [m["t_s"] for m in log[keys.SETPOINT]]
         assert max(t_sp) <= st["last_t_s"] + 1e-9 and st["last_t_s"] - max(t_sp) < 0.05, st
