@@ -17,7 +17,11 @@ from typing import Any
 from tpf_offboard.companion.outputs import FlightOutputs, Sink, mission_message
 from tpf_offboard.companion.phases import EXIT_LINK, EXIT_USAGE
 from tpf_offboard.companion.runner import LOCKSTEP_LINK_TIMEOUT_S, Companion, CompanionOptions
-from tpf_offboard.companion.vehicle import COMPANION_COMPONENT, VehicleLink
+from tpf_offboard.companion.vehicle import (
+    COMPANION_COMPONENT,
+    LOCKSTEP_COMMAND_TIMEOUT_S,
+    VehicleLink,
+)
 from tpf_offboard.mavlink.transport import (
     LinkError,
     SigningKeyError,
@@ -190,6 +194,8 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
             link.peer_system = args.system
             link.queue_messages = False  # the vehicle link reads through callbacks
             vehicle = VehicleLink(link, args.system, 1, args.payload_system)
+            if args.lockstep:
+                vehicle.command_timeout_s = LOCKSTEP_COMMAND_TIMEOUT_S
             if not args.allow_any_source:
                 vehicle.pin_sources()
             companion = Companion(mission, vehicle, opts, on_event=outputs.on_event,

@@ -28,6 +28,14 @@ COMPANION_COMPONENT: Final = M.MAV_COMP_ID_ONBOARD_COMPUTER
 RATE_TYPE_MASK: Final = 128  # SET_ATTITUDE_TARGET: ignore attitude, use body rates + thrust
 
 
+
+#: a COMMAND_ACK is an immediate reply: retry after this long [s, wall clock]
+COMMAND_TIMEOUT_S = 0.5
+#: in lockstep the ACK comes with the next period's telemetry whatever the wall clock does; a
+#: retry there would only make the flight depend on the machine's load (a duplicate command
+#: consumed a period later), so the wait is long and a retry means a broken link
+LOCKSTEP_COMMAND_TIMEOUT_S = 10.0
+
 class CommandFailed(RuntimeError):
     """A command the vehicle refused or never acknowledged; the message says which."""
 
@@ -76,6 +84,9 @@ class VehicleLink:
         self.target_system = target_system
         self.target_component = target_component
         self.payload_system = payload_system
+        #: wall-clock seconds to wait for a COMMAND_ACK before a retry (the app sets
+        #: :data:`LOCKSTEP_COMMAND_TIMEOUT_S` in lockstep)
+        self.command_timeout_s = COMMAND_TIMEOUT_S
         self.status = VehicleStatus()
         self.stats = LinkStats()
         self._acks: dict[int, asyncio.Future[int]] = {}
@@ -159,11 +170,12 @@ class VehicleLink:
             M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
 
     async def command(
-        self, command: int, *params: float, timeout_s: float = 0.5, retries: int = 4
+        self, command: int, *params: float, timeout_s: float | None = None, retries: int = 4
     ) -> None:
         """COMMAND_LONG, retried until a COMMAND_ACK; raises :class:`CommandFailed` unless it is
         MAV_RESULT_ACCEPTED. Timeouts are wall-clock: an ACK is an immediate reply."""
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
         loop = asyncio.get_running_loop()
         for attempt in range(retries + 1):
             fut: asyncio.Future[int] = loop.create_future()
