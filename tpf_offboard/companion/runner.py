@@ -434,13 +434,14 @@ class Companion:
 
     def _may_send_setpoints(self) -> bool:
         """No setpoint reaches a vehicle before it is known to be ours: not before its first
-        HEARTBEAT said it is disarmed (a vehicle another companion flies would take our idle
-        zero-thrust setpoints), and in real time not before ARM (PX4 needs them streaming only
-        from then on). In lockstep the plant's clock advances on each period's setpoint, so they
-        go out from ESTIMATE on (a SITL contract; the plant ignores them while disarmed)."""
+        HEARTBEAT said it is not armed in OFFBOARD (a vehicle another companion flies would
+        take our idle zero-thrust setpoints), and in real time not before ARM (PX4 needs them
+        streaming only from then on). In lockstep the plant's clock advances on each period's
+        setpoint, so they go out from ESTIMATE on (a SITL contract; the plant ignores them while
+        disarmed)."""
         if self.phase is Phase.CONNECT:
             vs = self.vehicle.status
-            return self.opts.lockstep and vs.heard and not vs.armed
+            return self.opts.lockstep and vs.heard and not _flown_by_another(vs.armed, vs.mode)
         return self.opts.lockstep or self.phase is not Phase.ESTIMATE
 
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
@@ -537,12 +538,13 @@ class Companion:
             self._done.set()
             return
         mode_name = v.status.mode.name if v.status.mode else hex(v.status.custom_mode)
-        if v.status.armed:
-            # someone else flies it (another companion, a pilot): the companion takes off from
-            # the ground, disarmed, and sends nothing (no streams, no setpoints) to a vehicle
-            # in another controller's hands
+        if _flown_by_another(v.status.armed, v.status.mode):
+            # armed in OFFBOARD: another offboard controller (a second companion) flies it; the
+            # companion sends nothing (no streams, no setpoints, no commands) to it. Armed in
+            # another mode (a pilot hovering it in POSITION, tpf-sim --start hover) is a
+            # hand-over: the companion takes it into OFFBOARD as from the ground
             self.failsafe_reason = (f"vehicle {self.opts.target_system} is already armed (mode "
-                                    f"{mode_name}): another controller or a pilot has it; not "
+                                    f"{mode_name}): another offboard controller has it; not "
                                     "taking over")
             self.event("refused", self.failsafe_reason)
             self.exit_status = EXIT_REFUSED
@@ -779,6 +781,11 @@ class Companion:
                     for e in self.events[-MAX_SUMMARY_EVENTS:]],
         )
         return s
+
+
+def _flown_by_another(armed: bool, mode: FlightMode | None) -> bool:
+    """An armed vehicle in OFFBOARD at connect is another offboard controller's."""
+    return armed and mode is FlightMode.OFFBOARD
 
 
 def _clamp_finite(v: float, lo: float, hi: float) -> float:
