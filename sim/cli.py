@@ -339,7 +339,10 @@ class Setup:
             return None
         from tpf_offboard.control.metrics import FlightMetrics
 
-        return FlightMetrics(self.mission.path, self.mission.reference)
+        pushes = self.cfg.pushes
+        window = ((min(p.start_s for p in pushes), max(p.start_s + p.duration_s for p in pushes))
+                  if pushes else None)
+        return FlightMetrics(self.mission.path, self.mission.reference, disturbance_s=window)
 
 
 def truth_summary(setup: Setup, vehicle: SimVehicle) -> dict[str, object]:

@@ -838,4 +838,6 @@ class SimVehicle:
             f"marked ({self.eval_windows} window(s) by {EVAL_MARKER})",
             "plant_steps": self.steps,
             "telemetry_dropped": self.outbox.dropped,
+            "setpoints_accepted": self.counters.setpoints_accepted,
+            "setpoints_rejected": dict(self.counters.setpoints_rejected),
         }

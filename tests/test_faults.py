@@ -156,13 +156,18 @@ def test_telemetry_blackout_half_second(tmp_path: Path) -> None:
     the companion, still stepping at 200 Hz, takes the 'payload track lost' (or 'telemetry
     stale') failsafe 0.3 s into the gap and commands LAND (the link down still works); the
     vehicle ends on the ground, disarmed; nothing lost from the log."""
-    r = fly(tmp_path, MISSION, proxy=["--blackout", "13:0.5:up", "--clock", "wall"],
+    # on the plant's clock (the vehicle's TIMESYNC answers, 20 Hz): a slow start-up (the
+    # kernels compiled on a loaded machine) does not move the blackout out of path following
+    r = fly(tmp_path, MISSION, proxy=["--blackout", "13:0.5:up", "--clock", "plant"],
             sim_args=LINGER, lockstep=False, timeout=120)
     ps = r.proxy_stats
     # at least a datagram a control period was dropped
     assert ps is not None and ps["up"]["blacked_out"] >= 0.5 / DT_S - 2, ps
     (w0, w1), = ps["blackout_windows"]
-    assert 13.0 <= w0 < 13.01 and 13.48 < w1 < 13.5, ps["blackout_windows"]
+    # the proxy's plant clock steps with the answers (20 Hz, later on a loaded machine): the
+    # window is seen from the first answer at or after 13 s to the last before 13.5 s (the
+    # proxy reads them from the packets it drops); its length is the count above
+    assert 13.0 <= w0 < 13.1 and 13.2 < w1 < 13.5, ps["blackout_windows"]
     assert_landed_safely(r)
     assert r.truth["offboard_losses"] == 0
     m = re.search(r"payload track lost for ([0-9.]+) s|telemetry stale: nothing new for "

@@ -86,3 +86,19 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert [r["seed"] for r in data["runs"]] == [7, 8]
     assert "| cross_track_final_m |" in capsys.readouterr().out
     assert main(["montecarlo", str(ROOT / "missions" / "sine.yaml"), "-n", "0"]) == 2
+
+
+@pytest.mark.unit
+def test_disturbances_reach_every_run() -> None:
+    from tpf_offboard.dynamics.disturbance import Push
+
+    opts = MonteCarloOptions(n=2, duration_s=3.0, workers=1, progress=False, plant="rigid",
+                             pushes=(Push("load", 1.0, 0.5, (0.05, 0.0, 0.0)),),
+                             wind_enu_m_s=(0.5, 0.0, 0.0), delay_ms=10.0, compensate=True)
+    res = run_montecarlo((ROOT / "missions" / "circle.yaml").read_text(), opts, "circle")
+    for r in res.runs:
+        assert r.summary["pushes"] == ["load:1:0.5:0.05,0,0"]
+        assert r.summary["wind_enu_m_s"] == [0.5, 0.0, 0.0]
+        assert r.summary["delay_ms"] == 10.0 and r.summary["compensated"] is True
+        assert r.summary["disturbance_s"] == [1.0, 1.5]
+    assert res.to_dict()["options"]["delay_ms"] == 10.0

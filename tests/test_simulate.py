@@ -117,3 +117,55 @@ def test_check_reports_the_path_assumptions() -> None:
     proc = run_cli("check", str(MISSIONS / "helix.yaml"))
     assert proc.returncode == 0
     assert "samples ok" in proc.stdout
+
+
+@pytest.mark.unit
+def test_a_push_offline_is_reported_with_its_window(tmp_path: Path) -> None:
+    """The plant's own push model, offline: the payload is pushed off the path and the summary
+    says how far and how long it took to come back."""
+    base = simulate(tmp_path, "circle", "rigid", "--ideal", "--duration", "14")
+    pushed = simulate(tmp_path, "circle", "rigid", "--ideal", "--duration", "14",
+                      "--push", "load:8:1:0.05,0,0")
+    assert base["disturbance_s"] is None and base["recovered_after_s"] is None
+    assert pushed["disturbance_s"] == [8.0, 9.0]
+    assert pushed["pushes"] == ["load:8:1:0.05,0,0"]
+    assert pushed["cross_track_peak_m"] > base["cross_track_peak_m"] + 0.002
+    assert pushed["recovered_after_s"] is not None and pushed["recovered_after_s"] < 5.0
+    assert pushed["max_tilt_deg"] > base["max_tilt_deg"]
+
+
+@pytest.mark.unit
+def test_wind_offline_leaves_an_offset(tmp_path: Path) -> None:
+    calm = simulate(tmp_path, "circle", "rigid", "--ideal", "--duration", "12")
+    windy = simulate(tmp_path, "circle", "rigid", "--ideal", "--duration", "12",
+                     "--wind", "1,0,0", "--gust-std", "0.2")
+    assert windy["wind_enu_m_s"] == [1.0, 0.0, 0.0] and windy["gust_std_m_s"] == 0.2
+    assert windy["cross_track_settled_m"] > calm["cross_track_settled_m"]
+
+
+@pytest.mark.unit
+def test_delay_offline_and_its_compensation(tmp_path: Path) -> None:
+    """30 ms each way: the plain law diverges, the law on the predicted state converges as
+    tight as without delay (within 1 mm RMS)."""
+    out = tmp_path / "d.json"
+    proc = run_cli("simulate", str(MISSIONS / "circle.yaml"), "--plant", "rigid",
+                   "--duration", "15", "--delay-ms", "30", "--summary-json", str(out))
+    assert proc.returncode == 1
+    plain = json.loads(out.read_text())
+    assert plain["converged"] is False and plain["delay_ms"] == 30.0
+    nominal = simulate(tmp_path, "circle", "rigid", "--duration", "15")
+    comp = simulate(tmp_path, "circle", "rigid", "--duration", "15", "--delay-ms", "30",
+                    "--compensate")
+    assert comp["compensated"] is True
+    assert comp["cross_track_rms_m"] <= nominal["cross_track_rms_m"] + 0.001
+
+
+@pytest.mark.unit
+def test_bad_disturbance_options_are_one_line(tmp_path: Path) -> None:
+    m = str(MISSIONS / "circle.yaml")
+    for args, what in ((["--push", "load:1:x:0,0,0"], "--push"), (["--wind", "1,2"], "--wind"),
+                       (["--gust-std", "-1"], "--gust-std"), (["--delay-ms", "nan"],
+                                                               "--delay-ms")):
+        proc = run_cli("simulate", m, *args)
+        assert proc.returncode == 2, args
+        assert what in proc.stderr and "Traceback" not in proc.stderr

@@ -61,6 +61,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--summary-json", metavar="FILE", help="also write the summary as JSON")
     sp.add_argument("--controller", choices=("transverse", "geometric"),
                     help="path-following law (default: the mission's controller, transverse)")
+    _add_disturbance_arguments(sp)
 
     ip = sub.add_parser(
         "inspect",
@@ -102,12 +103,77 @@ def _build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--no-progress", action="store_true", help="no progress bar")
     mc.add_argument("--controller", choices=("transverse", "geometric"),
                     help="path-following law (default: the mission's controller, transverse)")
+    _add_disturbance_arguments(mc)
+
+    sc = sub.add_parser("scenarios", help="the robustness suite: named SITL flights under "
+                        "pushes, wind, parameter errors and link latency, as one table",
+                        description="Fly named scenarios in SITL (tpf-sim + tpf-offboard over "
+                        "loopback UDP; lockstep unless latency is the point, then real time "
+                        "through tpf-faultproxy or MAVProxy): circle or sine mission, rigid "
+                        "plant, --start hover. Each row: exit status, failsafe, peak "
+                        "cross-track, time back within 2 cm after a push ends, converged "
+                        "after, max tilt, RMS, settled error, stale setpoints, all from the "
+                        "plant's truth summary. Exit status 1 if any flight did not exit 0.")
+    sc.add_argument("--only", nargs="+", metavar="NAME", help="fly only these scenarios")
+    sc.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    sc.add_argument("--json", metavar="FILE", help="write every figure and summary here")
+    sc.add_argument("--jobs", type=int, default=1,
+                    help="lockstep flights at once (default 1; real-time ones always alone)")
+    sc.add_argument("--controller", metavar="NAME",
+                    help="the mission's controller (transverse, geometric, ...), written into "
+                    "each flight's mission copy")
+    sc.add_argument("--mode", choices=("rates", "torque"), default="rates")
+    sc.add_argument("--seed", type=int, help="plant --seed (perturbed true parameters); default "
+                    "nominal parameters")
+    sc.add_argument("--keep", metavar="DIR", help="keep each flight's logs and summaries in "
+                    "DIR/<scenario>/ (default: a temporary folder, removed)")
 
     cp = sub.add_parser("check", help="validate a mission and check its path assumptions",
                         description="Validate the mission schema and check Assumption 2 and "
                         "Lemma IV.4 at sampled points of the path.")
     cp.add_argument("mission", help="mission YAML file")
     return ap
+
+
+def _add_disturbance_arguments(ap: argparse.ArgumentParser) -> None:
+    """The SITL plant's disturbances (its own model), for cheap offline sweeps."""
+    g = ap.add_argument_group("disturbances (the SITL plant's model)")
+    g.add_argument("--push", action="append", default=[], metavar="BODY:T0:DUR:FX,FY,FZ",
+                   help="scripted force on load|quad from plant time T0 [s] for DUR [s], world "
+                   "ENU [N], e.g. load:26:2:0.5,0,0 (repeatable)")
+    g.add_argument("--wind", default="0,0,0", metavar="VE,VN,VU",
+                   help="steady wind, world ENU [m/s] (quadratic drag on both bodies)")
+    g.add_argument("--gust-std", type=float, default=0.0, metavar="M_S",
+                   help="gust std per axis [m/s] (Gauss-Markov, time constant 2 s)")
+    g.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
+                   help="link delay each way [ms]: the controller sees the state this late and "
+                   "its command acts this much later (whole control periods)")
+    g.add_argument("--compensate", action="store_true",
+                   help="with --delay-ms: run the law on the state predicted to the moment its "
+                   "command acts (the companion's delay compensation)")
+
+
+def _disturbance_options(args: argparse.Namespace) -> dict[str, Any]:
+    """SimOptions fields of the disturbance arguments; bad values are a UsageError."""
+    from tpf_offboard.dynamics.disturbance import Push
+
+    try:
+        pushes = tuple(Push.parse(p) for p in args.push)
+    except ValueError as exc:
+        raise UsageError(f"--push: {exc}") from None
+    try:
+        wind = tuple(float(v) for v in args.wind.split(","))
+    except ValueError:
+        wind = ()
+    if len(wind) != 3 or not all(math.isfinite(v) for v in wind):
+        raise UsageError(f"--wind {args.wind!r}: expected three finite numbers VE,VN,VU [m/s]")
+    if not (math.isfinite(args.gust_std) and args.gust_std >= 0):
+        raise UsageError(f"--gust-std must be a non-negative number [m/s], not {args.gust_std}")
+    if not (math.isfinite(args.delay_ms) and 0 <= args.delay_ms <= 1000):
+        raise UsageError(f"--delay-ms must be within [0, 1000] ms, not {args.delay_ms}")
+    return {"pushes": pushes, "wind_enu_m_s": (wind[0], wind[1], wind[2]),
+            "gust_std_m_s": float(args.gust_std), "delay_ms": float(args.delay_ms),
+            "compensate": bool(args.compensate)}
 
 
 def _load(path: str) -> Mission:
@@ -145,7 +211,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     result = simulate(
         mission,
         SimOptions(plant=args.plant, duration_s=args.duration, seed=args.seed, ideal=args.ideal,
-                   controller=args.controller),
+                   controller=args.controller, **_disturbance_options(args)),
     )
     summary = _jsonable(result.summary)
     _print_summary(summary)
@@ -244,13 +310,47 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     opts = MonteCarloOptions(n=args.n, seed0=args.seed0, plant=args.plant,
                              duration_s=args.duration, workers=args.workers,
                              dask_address=args.dask, progress=not args.no_progress,
-                             controller=args.controller)
+                             controller=args.controller, **_disturbance_options(args))
     res = run_montecarlo(FsPath(args.mission).read_text(encoding="utf-8"), opts,
                          FsPath(args.mission).stem)
     print(format_table(res))
     if args.json:
         _write_json(args.json, res.to_dict())
     return EXIT_OK if not res.failures else EXIT_FAILED
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from tpf_offboard.analysis import scenarios as sc
+
+    try:
+        chosen = sc.select(args.only)
+    except ValueError as exc:
+        raise UsageError(f"--only: {exc}") from None
+    if args.list:
+        for s in chosen:
+            print(f"{s.name:24s} {s.tier:8s} {s.description}")
+        return EXIT_OK
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, not {args.jobs}")
+    opts = sc.SuiteOptions(controller=args.controller, mode=args.mode, jobs=args.jobs,
+                           keep_dir=FsPath(args.keep) if args.keep else None, seed=args.seed)
+
+    def progress(r: Any) -> None:
+        what = r.error or r.failsafe or "ok"
+        print(f"scenarios: {r.name}: exit {r.exit_status}, {what} ({r.wall_s:.0f} s wall)",
+              file=sys.stderr, flush=True)
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt  # run_suite's cleanup kills every flight still running
+
+    import signal
+
+    signal.signal(signal.SIGTERM, terminate)
+    results = sc.run_suite(chosen, opts, on_result=progress)
+    print(sc.format_table(results))
+    if args.json:
+        _write_json(args.json, sc.to_json(results, opts))
+    return EXIT_OK if all(r.ok() for r in results) else EXIT_FAILED
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -272,7 +372,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-SUBCOMMANDS = ("simulate", "inspect", "check", "plot", "montecarlo")
+SUBCOMMANDS = ("simulate", "inspect", "check", "plot", "montecarlo", "scenarios")
 
 
 def _fly_parser() -> argparse.ArgumentParser:
@@ -311,7 +411,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     handlers = {"simulate": cmd_simulate, "inspect": cmd_inspect, "check": cmd_check,
-                "plot": cmd_plot, "montecarlo": cmd_montecarlo}
+                "plot": cmd_plot, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios}
     if args.command is None:
         parser.print_help()
         return EXIT_USAGE

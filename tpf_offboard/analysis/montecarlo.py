@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from tpf_offboard.control.factory import ControllerKind
+from tpf_offboard.dynamics.disturbance import Push
 from tpf_offboard.dynamics.plant import PlantModel
 from tpf_offboard.mission.schema import Mission, parse_mission
 
@@ -57,6 +58,17 @@ class MonteCarloOptions:
     dask_address: str | None = None  # run on this Dask scheduler instead
     progress: bool = True  # tqdm progress bar on stderr
     controller: ControllerKind | None = None  # default: the mission's
+    #: the disturbances of every run (:class:`~tpf_offboard.simulate.SimOptions`' fields)
+    pushes: tuple[Push, ...] = ()
+    wind_enu_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_m_s: float = 0.0
+    delay_ms: float = 0.0
+    compensate: bool = False
+
+    def disturbances(self) -> dict[str, Any]:
+        return {"pushes": self.pushes, "wind_enu_m_s": self.wind_enu_m_s,
+                "gust_std_m_s": self.gust_std_m_s, "delay_ms": self.delay_ms,
+                "compensate": self.compensate}
 
 
 @dataclass(frozen=True)
@@ -136,15 +148,18 @@ def _mission(text: str) -> Mission:
 
 def run_one(mission_text: str, seed: int, plant: PlantModel = "paper",
             duration_s: float | None = None,
-            controller: ControllerKind | None = None) -> RunOutcome:
-    """One closed loop with ``seed`` (perturbation and noise); never raises: an exception in the
-    run is a failed outcome whose reason names it."""
+            controller: ControllerKind | None = None,
+            disturbances: dict[str, Any] | None = None) -> RunOutcome:
+    """One closed loop with ``seed`` (perturbation and noise), the mission's law or
+    ``controller``, under ``disturbances`` (SimOptions fields); never raises: an exception in
+    the run is a failed outcome whose reason names it."""
     from tpf_offboard.analysis.simulate import SimOptions, simulate
 
     t0 = time.perf_counter()
     try:
         res = simulate(_mission(mission_text), SimOptions(plant=plant, duration_s=duration_s,
-                                                          seed=seed, controller=controller))
+                                                          seed=seed, controller=controller,
+                                                          **(disturbances or {})))
     except Exception as exc:  # a crashed run is a finding, not the end of the sweep
         return RunOutcome(seed, {}, time.perf_counter() - t0, True, f"exception: {exc!r}")
     s = _clean(res.summary)
@@ -190,12 +205,14 @@ def _local(text: str, opts: MonteCarloOptions) -> Iterator[RunOutcome]:
     seeds = range(opts.seed0, opts.seed0 + opts.n)
     if workers <= 1:
         for s in seeds:
-            yield run_one(text, s, opts.plant, opts.duration_s, opts.controller)
+            yield run_one(text, s, opts.plant, opts.duration_s, opts.controller,
+                          opts.disturbances())
         return
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
         futs: list[Future[RunOutcome]] = [ex.submit(run_one, text, s, opts.plant,
-                                                    opts.duration_s, opts.controller)
+                                                    opts.duration_s, opts.controller,
+                                                    opts.disturbances())
                                           for s in seeds]
         for f in as_completed(futs):
             yield f.result()
@@ -210,7 +227,7 @@ def _dask(text: str, opts: MonteCarloOptions) -> Iterator[RunOutcome]:
         seeds = list(range(opts.seed0, opts.seed0 + opts.n))
         futs = client.map(run_one, [text] * len(seeds), seeds, [opts.plant] * len(seeds),
                           [opts.duration_s] * len(seeds), [opts.controller] * len(seeds),
-                          pure=False)
+                          [opts.disturbances()] * len(seeds), pure=False)
         for f in dask_completed(futs):
             yield f.result()
 

@@ -12,8 +12,11 @@ geofence) command the autopilot's HOLD or LAND (the mission's ``flight.failsafe_
 the run with a non-zero status and the reason. Ctrl-C and SIGTERM do the same.
 
 Time is the vehicle's clock (telemetry timestamps): in lockstep, each TIMESYNC marker of the
-plant triggers one control step; otherwise a wall-clock timer at the control rate does, with the
-vehicle time extrapolated from the newest telemetry.
+plant triggers one control step; otherwise a wall-clock timer at the control rate does, on the
+vehicle clock measured by TIMESYNC round trips (:mod:`tpf_offboard.predict`; the newest
+telemetry's stamp extrapolated until the first answer). In real time each setpoint is stamped
+with the vehicle time it will act at (now + the measured one-way delay), and the control law
+runs on the state predicted to that moment through the inputs already sent.
 """
 
 from __future__ import annotations
@@ -59,6 +62,12 @@ from tpf_offboard.estimation.ekf import (
     PayloadEKF,
     StateEstimate,
 )
+from tpf_offboard.estimation.predict import (
+    MAX_PREDICTION_S,
+    ClockSample,
+    LinkClock,
+    StatePredictor,
+)
 from tpf_offboard.mavlink.px4 import FlightMode
 from tpf_offboard.mavlink.transport import mavlink2 as M
 from tpf_offboard.mission.schema import Mission
@@ -80,6 +89,17 @@ LOCKSTEP_LINK_TIMEOUT_S = 15.0
 MAX_SUMMARY_EVENTS = 1000
 #: body-rate setpoints are clamped to this [rad/s] (the plant's and PX4's rate-loop range)
 MAX_RATE_SETPOINT_RAD_S = 6.0
+#: real time: TIMESYNC requests per second (the link clock's round trips)
+TIMESYNC_HZ = 20.0
+#: TIMESYNC requests still awaiting their answer (older ones are forgotten)
+MAX_PENDING_TIMESYNC = 64
+#: MAV_LANDED_STATE: in the air, landing (EXTENDED_SYS_STATE)
+LANDED_IN_AIR = 2
+LANDED_LANDING = 4
+#: how far [s] beyond its round trip the TIMESYNC clock may run ahead of the newest telemetry
+CLOCK_SLACK_S = 0.005
+#: setpoint stamps are whole milliseconds (time_boot_ms): consecutive ones at least this apart
+STAMP_RESOLUTION_S = 0.001
 
 
 @dataclass(frozen=True)
@@ -214,6 +234,17 @@ class Companion:
         self._vehicle_heard_wall_s = 0.0
         self._last_sample_t_s = -math.inf
         self._heard_payload = False
+        #: real time: the vehicle clock and link delay (TIMESYNC), the state predicted to the
+        #: moment a setpoint acts
+        self.link_clock = LinkClock()
+        self.predictor: StatePredictor | None = (None if options.lockstep
+                                                 else StatePredictor(p))
+        self._timesync_sent: dict[int, float] = {}
+        #: the last vehicle time stepped on and the last setpoint stamp [s] (never backwards)
+        self._last_clock_s = -math.inf
+        self._last_stamp_s = -math.inf
+        #: the vehicle time [s] at which the setpoint of this step acts
+        self.act_t_s = 0.0
         #: samples of the messages received since the last flush (one datagram's, typically),
         #: offered to the estimator together: one replay per datagram for late mocap fixes
         self._pending: list[Measurement] = []
@@ -327,6 +358,12 @@ class Companion:
                 # about as much as the control step itself
                 self._lockstep_tick()
             return
+        if (kind == "TIMESYNC" and msg.tc1 != 0
+                and msg.get_srcSystem() == self.opts.target_system):
+            sent = self._timesync_sent.pop(int(msg.ts1), None)
+            if sent is not None:  # an answer to one of ours (a router may pass others')
+                self.link_clock.add(ClockSample(sent, msg.tc1 * 1e-9, time.monotonic()))
+            return
         samples = self.adapter.convert(msg)
         if samples:
             if msg.get_srcSystem() == self.opts.payload_system:
@@ -363,10 +400,52 @@ class Companion:
             await self._changed.wait()
 
     def vehicle_time_s(self) -> float:
-        """Vehicle clock now: the newest telemetry timestamp plus the wall time since."""
+        """The companion's clock [s]: the newest telemetry timestamp plus the wall time since it
+        came, never backwards (a late batch of samples pulled the extrapolation back, and the
+        setpoints so stamped were dropped by the vehicle as stale). Phases, timeouts and the
+        payload's age run on it; the act time of a setpoint (:meth:`_act_time_s`) on the
+        TIMESYNC clock."""
         if not math.isfinite(self._last_sample_t_s):
             return 0.0
-        return self._last_sample_t_s + (time.monotonic() - self._telemetry_wall_s)
+        t = self._last_sample_t_s + (time.monotonic() - self._telemetry_wall_s)
+        t = max(t, self._last_sample_t_s, self._last_clock_s)
+        self._last_clock_s = t
+        return t
+
+    def _act_time_s(self, t_s: float) -> float:
+        """The vehicle time [s] at which a setpoint sent now acts: ``t_s`` in lockstep (the
+        plant waits for it); in real time the vehicle's now by the TIMESYNC clock (not before
+        ``t_s``, not later than ``t_s`` + a round trip: a vehicle that falls behind real time,
+        like a SITL plant on a loaded machine, drifts from an offset measured earlier) plus the
+        one-way delay."""
+        if self.opts.lockstep:
+            return t_s
+        d = self.link_clock.one_way_delay_s()
+        now = self.link_clock.now_s(time.monotonic())
+        if now is None:
+            return t_s
+        return min(max(now, t_s), t_s + 2.0 * d + CLOCK_SLACK_S) + d
+
+    def _predicted(self, est: StateEstimate) -> StateEstimate:
+        """``est`` with its state predicted to :attr:`act_t_s` through the inputs already sent
+        (real time only; the covariance and the rest stay the estimate's)."""
+        if self.predictor is None:
+            return est
+        # the payload fix ages on the telemetry's clock (as before the filter's estimate was
+        # taken at the newest telemetry): a stream that stops trips the failsafe in time
+        age = est.payload_age_s + max(self.t_s - est.t_s, 0.0)
+        est = dataclasses.replace(est, payload_age_s=age,
+                                  payload_lost=age > self.flight.max_payload_age_s)
+        if self.act_t_s <= est.t_s or self.vehicle.status.mode is not FlightMode.OFFBOARD:
+            # before OFFBOARD the setpoints do not act: nothing to predict through
+            return est
+        target = min(self.act_t_s, est.t_s + MAX_PREDICTION_S)
+        x = self.predictor.predict(est.x, est.t_s, target, est.taut, est.force_bias_n,
+                                   ground_z_m=GROUND_Z_M)
+        if not np.all(np.isfinite(x)):
+            return est
+        x.flags.writeable = False
+        return dataclasses.replace(est, x=x)
 
     # --- the control step -----------------------------------------------------------
 
@@ -376,7 +455,13 @@ class Companion:
         self._flush_samples()  # everything received before this step
         self.t_s = t_s
         self.steps += 1
-        est = self.estimator.estimate(t_s)
+        # real time: the filter's estimate at the newest telemetry (its covariance is not
+        # carried through the link delay); the predictor bridges the rest to the act time
+        realtime = self.predictor is not None
+        est = self.estimator.estimate(min(t_s, self._last_sample_t_s) if realtime else t_s)
+        self.act_t_s = self._act_time_s(t_s)
+        if est is not None:
+            est = self._predicted(est)
         self.last_estimate = est
         thrust, rate, torque = 0.0, np.zeros(3), np.zeros(3)
         saturated = False
@@ -411,13 +496,19 @@ class Companion:
         thrust_norm = thrust_n / p.max_thrust_n
         # the latency ends as the setpoint is handed to the socket: on a loopback with the plant
         # on the same core, sendto() itself can return only after the woken plant has run
+        # stamped with the time it acts, strictly increasing at the stamp's resolution (the
+        # vehicle drops a setpoint stamped no later than the last as a duplicate)
+        # (lockstep: the marker's time, as the plant expects)
+        act = self.act_t_s
+        stamp = act if self.opts.lockstep else max(act, self._last_stamp_s + STAMP_RESOLUTION_S)
+        self._last_stamp_s = stamp
         sent_ns = time.perf_counter_ns()
         if not self._may_send_setpoints():
             pass
         elif self.opts.mode == "rates":
-            self.vehicle.send_rates(t_s, thrust_norm, rate)
+            self.vehicle.send_rates(stamp, thrust_norm, rate)
         else:
-            self.vehicle.send_torque(t_s, thrust_norm, torque / p.max_torque_nm)
+            self.vehicle.send_torque(stamp, thrust_norm, torque / p.max_torque_nm)
         if self._tick_rx_ns:
             lat = (sent_ns - self._tick_rx_ns) * 1e-9
             self._tick_rx_ns = 0
@@ -426,8 +517,12 @@ class Companion:
                 self.timing.latency_follow.append(lat)
             if len(self.timing.latency) > 40000:
                 del self.timing.latency[:20000]
-        self.estimator.add(InputSample(t_s, thrust_n, (float(torque[0]), float(torque[1]),
-                                                      float(torque[2]))))
+        model_thrust, model_torque = self._input_in_effect(thrust_n, torque)
+        self.estimator.add(InputSample(act, model_thrust, (float(model_torque[0]),
+                                                           float(model_torque[1]),
+                                                           float(model_torque[2]))))
+        if self.predictor is not None:
+            self.predictor.sent(act, model_thrust, model_torque)
         self.last_command = {"t_s": t_s, "thrust_n": thrust_n, "rate_flu_rad_s": rate,
                              "torque_nm": torque, "thrust_norm": thrust_norm,
                              "saturated": saturated}
@@ -443,6 +538,17 @@ class Companion:
             vs = self.vehicle.status
             return self.opts.lockstep and vs.heard and not _flown_by_another(vs.armed, vs.mode)
         return self.opts.lockstep or self.phase is not Phase.ESTIMATE
+
+    def _input_in_effect(self, thrust_n: float, torque: np.ndarray) -> tuple[float, np.ndarray]:
+        """The input the vehicle acts on, for the estimator's and the predictor's model: the
+        setpoint once the vehicle is in OFFBOARD; before that (real time) its own controller
+        flies it: hover thrust in the air, nothing on the ground. (A setpoint streamed before
+        OFFBOARD taken as acting makes the model fall freely through the link delay; in
+        lockstep that lasts one period and the input stays the setpoint, as before.)"""
+        if self.opts.lockstep or self.vehicle.status.mode is FlightMode.OFFBOARD:
+            return thrust_n, torque
+        in_air = self.vehicle.status.landed_state in (LANDED_IN_AIR, LANDED_LANDING)
+        return (self.params.hover_thrust_n if in_air else 0.0), np.zeros(3)
 
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
         """Torque that the vehicle's rate loop would apply (what the plant applies in torque
@@ -647,6 +753,17 @@ class Companion:
                 if math.isfinite(self._last_sample_t_s):
                     self.step(self.vehicle_time_s())
 
+    async def _timesync(self) -> None:
+        """Real time: TIMESYNC requests (tc1 = 0, ts1 = our monotonic clock [ns]); the answers
+        feed :attr:`link_clock` (:meth:`_on_telemetry`)."""
+        while True:
+            ns = time.monotonic_ns()
+            self._timesync_sent[ns] = ns * 1e-9
+            if len(self._timesync_sent) > MAX_PENDING_TIMESYNC:
+                del self._timesync_sent[next(iter(self._timesync_sent))]
+            self.vehicle.send_timesync(ns)
+            await asyncio.sleep(1.0 / TIMESYNC_HZ)
+
     async def _heartbeats(self) -> None:
         while True:
             self.vehicle.send_heartbeat()
@@ -705,6 +822,8 @@ class Companion:
         self.estimator.prepare()
         self.metrics.prepare()  # its path distance too
         self._along_of.prepare()
+        if self.predictor is not None:
+            self.predictor.prepare()
 
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
@@ -722,6 +841,8 @@ class Companion:
             self.event("start", f"mission {self.mission.name}, {self.opts.mode} mode, "
                        f"{'lockstep' if self.opts.lockstep else 'real time'}")
             runners = [self._clock(), self._heartbeats(), self._startup()]
+            if not self.opts.lockstep:
+                runners.append(self._timesync())
             if self.opts.status_line:
                 runners.append(self._status_line())
             for coro in runners:
@@ -779,6 +900,9 @@ class Companion:
             # the newest events (phases, warnings, failsafe acknowledgements), structured
             events=[{"t_s": e.t_s, "kind": e.kind, "text": e.text}
                     for e in self.events[-MAX_SUMMARY_EVENTS:]],
+            link_clock={"synced": self.link_clock.synced,
+                        "one_way_delay_ms": self.link_clock.one_way_delay_s() * 1e3,
+                        **self.link_clock.rtt_stats_ms()},
         )
         return s
 

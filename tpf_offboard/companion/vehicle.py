@@ -206,6 +206,11 @@ class VehicleLink:
         interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
         await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
+    def send_timesync(self, ts1_ns: int) -> None:
+        """TIMESYNC request (tc1 = 0, ts1 = our clock [ns]); the vehicle answers with its own
+        time in tc1 and our ts1 (MAVLink's time synchronisation, as PX4)."""
+        self.link.send(self.link.mav.timesync_encode(0, ts1_ns))
+
     def send_eval_marker(self, t_s: float, active: bool) -> None:
         """NAMED_VALUE_INT ``tpf_eval`` = 1/0: opens/closes the window that a SITL plant's truth
         summary evaluates (the path-following segment); a real autopilot ignores it."""

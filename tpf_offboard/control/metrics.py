@@ -34,7 +34,12 @@ class FlightMetrics:
     heading_err: list[float] = field(default_factory=list)
     thrust: list[float] = field(default_factory=list)
     torque: list[float] = field(default_factory=list)
+    #: tilt of the vehicle's body z axis from the world's [rad]
+    tilt: list[float] = field(default_factory=list)
     saturated_steps: int = 0
+    #: (start, end) [s, same clock as ``t``] of a disturbance of limited duration (a push):
+    #: the summary then reports the peak error from its start and the recovery after its end
+    disturbance_s: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         #: distance [m] of a point to the path (shared with who needs it: one search window)
@@ -55,7 +60,7 @@ class FlightMetrics:
     def reset(self) -> None:
         """Forget every sample (a new evaluation window starts)."""
         for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
-                       self.torque):
+                       self.torque, self.tilt):
             series.clear()
         self.saturated_steps = 0
 
@@ -100,6 +105,22 @@ class FlightMetrics:
         peak = max(a0, a1, a2)
         self.torque.append(peak if not math.isnan(a0 + a1 + a2) else math.nan)
         self.saturated_steps += int(saturated)
+        self.tilt.append(math.acos(max(-1.0, min(1.0, math.cos(float(x18[S.ROLL]))
+                                                 * math.cos(float(x18[S.PITCH]))))))
+
+    def recovered_after_s(self, end_s: float) -> float | None:
+        """Time [s] from ``end_s`` until the payload is within ``tol_m`` of the path for good
+        (0 when it never left after ``end_s``); None when it is not back by the last sample."""
+        t = np.asarray(self.t)
+        cross = np.asarray(self.cross)
+        after = t >= end_s
+        if not np.any(after):
+            return None
+        outside = np.nonzero(after & (cross > self.tol_m))[0]
+        if len(outside) == 0:
+            return 0.0
+        i = int(outside[-1]) + 1
+        return float(t[i] - end_s) if i < len(t) else None
 
     def converged_index(self) -> int | None:
         cross = np.asarray(self.cross)
@@ -134,4 +155,22 @@ class FlightMetrics:
             "max_torque_nm": float(np.max(self.torque)) if self.torque else None,
             "saturated_steps": self.saturated_steps,
             "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+            "max_tilt_deg": math.degrees(max(self.tilt)) if self.tilt else None,
+            **self._disturbance_figures(t, cross),
+        }
+
+    def _disturbance_figures(self, t: np.ndarray, cross: np.ndarray) -> dict[str, object]:
+        """Peak error from the disturbance's start and the recovery after its end [m, s];
+        without a disturbance the peak after convergence (over the last 10 s if it never
+        converged)."""
+        d = self.disturbance_s
+        if d is not None:
+            during = cross[t >= d[0]]
+        else:
+            i = self.converged_index()
+            during = cross[i:] if i is not None else cross[t >= t[-1] - 10.0] if len(t) else cross
+        return {
+            "disturbance_s": None if d is None else [d[0], d[1]],
+            "cross_track_peak_m": float(np.max(during)) if len(during) else None,
+            "recovered_after_s": None if d is None else self.recovered_after_s(d[1]),
         }

@@ -14,9 +14,11 @@ companion -> vehicle (setpoints, commands). ``--faults-on`` chooses the directio
 faults; each ``--blackout`` names its own.
 
 Time: blackouts start at a time ``T`` [s] on the ``--clock``: ``plant`` (default) is the vehicle
-clock read from the lockstep markers passing upstream (TIMESYNC with ``tc1 = 0``, ``ts1`` in
-ns; read even from packets the proxy then drops), so that a blackout lands at the same point of a
-lockstep flight however fast it runs; ``wall`` is seconds since the first datagram. A blackout's
+clock read from the TIMESYNC messages passing upstream (lockstep markers, ``tc1 = 0`` and the
+time in ``ts1``; in real time the vehicle's answers to the companion's requests, the time in
+``tc1``; read even from packets the proxy then drops), so that a blackout lands at the same point
+of a flight however fast it runs or starts; ``wall`` is seconds since the first datagram. In real
+time the plant clock advances in the answers' steps (50 ms at the companion's 20 Hz). A blackout's
 length is on the same clock. Random faults start at ``--faults-from`` [s, same clock].
 
 Every datagram is counted (``stats``); on SIGTERM/SIGINT the figures go to ``--stats-json`` and
@@ -28,9 +30,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
-import heapq
-import itertools
 import json
 import math
 import signal
@@ -131,7 +130,7 @@ class DirectionStats:
 class ProxyStats:
     up: DirectionStats = field(default_factory=DirectionStats)
     down: DirectionStats = field(default_factory=DirectionStats)
-    #: newest plant time seen in a lockstep marker [s]
+    #: newest plant time seen in a TIMESYNC from the vehicle [s]
     plant_time_s: float | None = None
     #: proxy clock at the first and last datagram dropped by each blackout [s]
     blackout_windows: list[list[float]] = field(default_factory=list)
@@ -142,9 +141,11 @@ class ProxyStats:
 
 
 def plant_time_of(datagram: bytes) -> float | None:
-    """Plant time [s] of the last lockstep marker (TIMESYNC, tc1 = 0) among the MAVLink 2
-    frames of ``datagram`` (a plant may batch a period's messages into one), else None. Reads
-    headers and payloads only (no CRC check: the proxy never alters bytes)."""
+    """Plant time [s] of the last TIMESYNC among the MAVLink 2 frames of a datagram from the
+    vehicle (a plant may batch a period's messages into one), else None: a lockstep marker
+    (``tc1 = 0``, the time in ``ts1``) or the vehicle's answer to a client's request (its time
+    in ``tc1``; in real time the companion asks 20 times a second). Reads headers and payloads
+    only (no CRC check: the proxy never alters bytes)."""
     found: float | None = None
     i = 0
     while i + 12 <= len(datagram):
@@ -160,8 +161,7 @@ def plant_time_of(datagram: bytes) -> float | None:
             # MAVLink 2 trims trailing zeros of a payload
             payload = bytes(datagram[i + 10:i + 10 + n]).ljust(16, b"\0")
             tc1, ts1 = struct.unpack_from("<qq", payload)
-            if tc1 == 0:
-                found = ts1 * 1e-9
+            found = (ts1 if tc1 == 0 else tc1) * 1e-9
         i += 12 + n + (13 if signed else 0)
     return found
 
@@ -179,10 +179,10 @@ class FaultProxy:
         self._vehicle_addr: tuple[str, int] | None = None
         self._down_tr: asyncio.DatagramTransport | None = None  # faces the vehicle
         self._up_tr: asyncio.DatagramTransport | None = None  # faces the companion
-        self._heap: list[tuple[float, int, Direction, bytes]] = []
-        self._order = itertools.count()
-        self._wake = asyncio.Event()
-        self._task: asyncio.Task[None] | None = None
+        #: delayed datagrams, each a timer of the event loop (its own heap): no task or wake-up
+        #: per datagram, which at several hundred datagrams a second made the proxy itself the
+        #: bottleneck on a loaded machine (hundreds of ms added beyond --latency-ms)
+        self._closed = False
         self._t0_wall: float | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._black_seen: dict[int, list[float]] = {}
@@ -195,13 +195,9 @@ class FaultProxy:
         ct, _ = await loop.create_datagram_endpoint(lambda: _Side(self, "down"),
                                                     remote_addr=self.forward)
         self._down_tr, self._up_tr = vt, ct
-        self._task = loop.create_task(self._release())
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+        self._closed = True  # datagrams still delayed are dropped
         for tr in (self._down_tr, self._up_tr):
             if tr is not None:
                 tr.close()
@@ -261,9 +257,7 @@ class FaultProxy:
             if delay <= 0.0:
                 self._deliver(direction, data)
             else:
-                heapq.heappush(self._heap, (self._loop.time() + delay, next(self._order),
-                                            direction, data))
-                self._wake.set()
+                self._loop.call_at(self._loop.time() + delay, self._release, direction, data)
 
     def _deliver(self, direction: Direction, data: bytes) -> None:
         st = self.stats.up if direction == "up" else self.stats.down
@@ -281,20 +275,9 @@ class FaultProxy:
             return
         st.forwarded += 1
 
-    async def _release(self) -> None:
-        assert self._loop is not None
-        while True:
-            if not self._heap:
-                self._wake.clear()
-                await self._wake.wait()
-                continue
-            due = self._heap[0][0] - self._loop.time()
-            if due > 0:
-                self._wake.clear()
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), due)
-                continue
-            _, _, direction, data = heapq.heappop(self._heap)
+    def _release(self, direction: Direction, data: bytes) -> None:
+        """A delayed datagram's time has come (an event-loop timer)."""
+        if not self._closed:
             self._deliver(direction, data)
 
 

@@ -1,0 +1,118 @@
+"""The robustness scenario suite (``tpf-offboard scenarios``): its catalogue and figures (unit),
+a small lockstep form of it (sitl), and the real-time link checks (realtime)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tpf_offboard.analysis import scenarios as sc
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_cli(*args: str, timeout: float = 900) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tpf_offboard.cli", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, check=False)
+
+
+@pytest.mark.unit
+def test_the_catalogue_has_every_scenario_the_issue_names() -> None:
+    names = [s.name for s in sc.default_scenarios()]
+    assert len(names) == len(set(names))
+    for axis in "xyz":
+        for f in ("0.1", "0.2", "0.5"):
+            assert f"push-load-{axis}-{f}N" in names
+    need = ["push-quad-x-1N", "wind-1", "wind-2", "wind-3", "gust-0.5", "gust-1",
+            "cable-30%", "cable-10%", "cable+10%", "cable+30%",
+            "mass-30%", "mass-10%", "mass+10%", "mass+30%",
+            "latency-10ms", "latency-20ms", "latency-30ms", "latency-50ms",
+            "mavproxy-router", "realtime", "nominal-circle", "nominal-sine",
+            "push-load-x-0.5N-sine"]
+    assert set(need) <= set(names)
+    by = {s.name: s for s in sc.default_scenarios()}
+    assert by["latency-30ms"].realtime and by["latency-30ms"].proxy is not None
+    assert "--jitter-ms" in (by["latency-30ms"].proxy or ())
+    assert by["mavproxy-router"].router == "mavproxy" and by["mavproxy-router"].realtime
+    assert not by["push-load-x-0.5N"].realtime
+    assert by["push-load-x-0.5N"].disturbance_s == (26.0, 28.0)
+    assert by["cable+10%"].true_scale == {"cable_length_m": pytest.approx(1.1)}
+
+
+@pytest.mark.unit
+def test_select_names_an_unknown_scenario() -> None:
+    assert [s.name for s in sc.select(["wind-2", "wind-1"])] == ["wind-2", "wind-1"]
+    with pytest.raises(ValueError, match="unknown scenario 'wind-9'"):
+        sc.select(["wind-9"])
+
+
+@pytest.mark.unit
+def test_figures_come_from_the_summaries() -> None:
+    s = sc.select(["push-load-x-0.2N"])[0]
+    truth = {"cross_track_peak_m": 0.064, "recovered_after_s": 1.25, "converged_after_s": 3.0,
+             "max_tilt_deg": 12.5, "cross_track_rms_m": 0.011, "cross_track_settled_m": 0.004,
+             "setpoints_rejected": {"stale": 3, "range": 1}, "setpoints_accepted": 9000,
+             "failsafe": None, "disturbance_s": [26.0, 28.0]}
+    r = sc.result_from_summaries(s, 0, truth, {"failsafe": None}, None, 12.0)
+    assert r.peak_cm == pytest.approx(6.4)
+    assert r.recovered_after_s == 1.25 and r.max_tilt_deg == 12.5
+    assert r.rms_cm == pytest.approx(1.1) and r.settled_cm == pytest.approx(0.4)
+    assert r.stale_setpoints == 3 and r.setpoints_accepted == 9000
+    assert r.ok() and r.failsafe is None
+    bad = sc.result_from_summaries(s, 3, {**truth, "recovered_after_s": None},
+                                   {"failsafe": "roll/pitch 46 deg exceeds 45 deg"}, None, 9.0)
+    assert not bad.ok() and bad.failsafe == "roll/pitch 46 deg exceeds 45 deg"
+    table = sc.format_table([r, bad]).splitlines()
+    assert len(table) == 4 and table[0] == sc.TABLE_HEADER
+    assert "| never |" in table[3]  # a push it never came back from
+
+
+@pytest.mark.unit
+def test_cli_usage_errors_are_one_line() -> None:
+    p = run_cli("scenarios", "--only", "nope")
+    assert p.returncode == 2 and "unknown scenario 'nope'" in p.stderr
+    assert "Traceback" not in p.stderr
+    p = run_cli("scenarios", "--list")
+    assert p.returncode == 0 and "latency-30ms" in p.stdout and "realtime" in p.stdout
+
+
+@pytest.mark.sitl
+def test_small_lockstep_suite(tmp_path: Path) -> None:
+    """Two lockstep flights at once: the nominal circle and a small push; the figures the
+    suite reports are the plant's truth summary."""
+    out = tmp_path / "suite.json"
+    p = run_cli("scenarios", "--only", "nominal-circle", "push-load-y-0.1N", "--jobs", "2",
+                "--json", str(out), "--keep", str(tmp_path / "flights"))
+    data = json.loads(out.read_text())
+    rows = {r["name"]: r for r in data["scenarios"]}
+    nom = rows["nominal-circle"]
+    assert nom["exit_status"] == 0, p.stdout + p.stderr
+    assert nom["failsafe"] is None and nom["error"] is None
+    assert nom["rms_cm"] is not None and nom["rms_cm"] < 1.0
+    assert nom["max_tilt_deg"] is not None and nom["max_tilt_deg"] < 15.0
+    assert nom["stale_setpoints"] == 0
+    assert nom["truth"]["disturbance_s"] is None
+    push = rows["push-load-y-0.1N"]
+    assert push["truth"]["disturbance_s"] == [26.0, 28.0]
+    assert push["peak_cm"] is not None and push["peak_cm"] > nom["settled_cm"]
+    assert "| nominal-circle | 0 |" in p.stdout  # the table
+    # the suite's exit status says whether every flight exited 0
+    assert p.returncode == (0 if push["exit_status"] == 0 else 1)
+
+
+@pytest.mark.realtime
+def test_plain_real_time_has_no_stale_setpoints(tmp_path: Path) -> None:
+    """Real time, no router: every setpoint the companion sends is accepted (they were 4-6 %
+    rejected as stale when the companion's clock ran backwards on a late telemetry batch)."""
+    out = tmp_path / "rt.json"
+    run_cli("scenarios", "--only", "realtime", "--json", str(out))
+    r = json.loads(out.read_text())["scenarios"][0]
+    assert r["exit_status"] == 0, r["failsafe"]
+    assert r["stale_setpoints"] == 0
+    assert r["setpoints_accepted"] > 5000
+    assert r["rms_cm"] is not None and r["rms_cm"] < 2.0
+    assert r["estimate"]["link_clock"]["synced"] is True
