@@ -7,7 +7,8 @@ monotonic clock plus an offset measured by TIMESYNC exchanges (:class:`LinkClock
 each setpoint, and the estimator's input sample, with the vehicle time at which it will act,
 and (3) runs the control law on the state predicted to that moment (:class:`StatePredictor`):
 the estimate at the vehicle's now, integrated through the inputs already sent with the rigid
-model of :mod:`tpf_offboard.dynamics.models` (RK4, compiled once).
+model of :mod:`tpf_offboard.dynamics.models` (the one RK4,
+:mod:`tpf_offboard.dynamics.integrate`, compiled once).
 
 Jitter: the offset comes from the exchange with the smallest round trip in a sliding window
 (its two legs are the least delayed, so the least asymmetric), the one-way delay is half the
@@ -30,6 +31,7 @@ import numpy as np
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
 from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.dynamics.integrate import rk4_step
 from tpf_offboard.dynamics.models import cable_rhs, rigid_tension
 
 #: round trips kept for the offset and delay estimates
@@ -134,11 +136,7 @@ def _rk4_function(p: VehicleParams) -> ca.Function:
         tension = taut * ca.fmax(rigid_tension(xx, u, p, fl, fq), 0)
         return cable_rhs(xx, u, p, tension, fl, fq)
 
-    k1 = rhs(x)
-    k2 = rhs(x + h / 2 * k1)
-    k3 = rhs(x + h / 2 * k2)
-    k4 = rhs(x + h * k3)
-    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xn, _ = rk4_step(rhs, x, h)
     return ca.Function("predict_rk4", [x, u, fl, fq, h, taut], [xn], {"cse": True})
 
 
