@@ -71,7 +71,7 @@ def test_figures_come_from_the_summaries() -> None:
     assert "| never |" in table[3]  # a push it never came back from
 
 
-@pytest.mark.unit
+@pytest.mark.sitl
 def test_cli_usage_errors_are_one_line() -> None:
     p = run_cli("scenarios", "--only", "nope")
     assert p.returncode == 2 and "unknown scenario 'nope'" in p.stderr

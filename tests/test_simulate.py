@@ -119,7 +119,7 @@ def test_check_reports_the_path_assumptions() -> None:
     assert "samples ok" in proc.stdout
 
 
-@pytest.mark.unit
+@pytest.mark.sitl
 def test_a_push_offline_is_reported_with_its_window(tmp_path: Path) -> None:
     """The plant's own push model, offline: the payload is pushed off the path and the summary
     says how far and how long it took to come back."""
@@ -134,7 +134,7 @@ def test_a_push_offline_is_reported_with_its_window(tmp_path: Path) -> None:
     assert pushed["max_tilt_deg"] > base["max_tilt_deg"]
 
 
-@pytest.mark.unit
+@pytest.mark.sitl
 def test_wind_offline_leaves_an_offset(tmp_path: Path) -> None:
     calm = simulate(tmp_path, "circle", "rigid", "--ideal", "--duration", "12")
     windy = simulate(tmp_path, "circle", "rigid", "--ideal", "--duration", "12",
@@ -143,7 +143,7 @@ def test_wind_offline_leaves_an_offset(tmp_path: Path) -> None:
     assert windy["cross_track_settled_m"] > calm["cross_track_settled_m"]
 
 
-@pytest.mark.unit
+@pytest.mark.sitl
 def test_delay_offline_and_its_compensation(tmp_path: Path) -> None:
     """30 ms each way: the plain law diverges, the law on the predicted state converges as
     tight as without delay (within 1 mm RMS)."""
@@ -160,7 +160,7 @@ def test_delay_offline_and_its_compensation(tmp_path: Path) -> None:
     assert comp["cross_track_rms_m"] <= nominal["cross_track_rms_m"] + 0.001
 
 
-@pytest.mark.unit
+@pytest.mark.sitl
 def test_bad_disturbance_options_are_one_line(tmp_path: Path) -> None:
     m = str(MISSIONS / "circle.yaml")
     for args, what in ((["--push", "load:1:x:0,0,0"], "--push"), (["--wind", "1,2"], "--wind"),
