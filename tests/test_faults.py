@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly
 from tpf_offboard.telemetry import keys
@@ -299,3 +300,20 @@ def test_companion_killed(tmp_path: Path) -> None:
     print(f"\ncompanion kill -9: plant failsafe {action} {dt:.3f} s after the last setpoint; "
           f"log complete up to {lost_s:.3f} s (wall) before the kill (plant time "
           f"{t_follow - last_t:.2f} s)")
+
+
+@pytest.mark.unit
+def test_proxy_plant_clock_reads_markers_and_answers() -> None:
+    """The proxy's plant clock: a lockstep marker (tc1 = 0, time in ts1) and, in real time, the
+    vehicle's answer to a TIMESYNC request (its time in tc1); other frames leave it alone."""
+    from tpf_offboard.mavlink.transport import mavlink2
+    from tpf_offboard.tools.faultproxy import plant_time_of
+
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    marker = mav.timesync_encode(0, 12_345_000_000).pack(mav)
+    answer = mav.timesync_encode(13_250_000_000, 987_654_321).pack(mav)
+    hb = mav.heartbeat_encode(2, 12, 0, 0, 4).pack(mav)
+    assert plant_time_of(marker) == pytest.approx(12.345)
+    assert plant_time_of(answer) == pytest.approx(13.25)
+    assert plant_time_of(hb) is None
+    assert plant_time_of(hb + answer + hb) == pytest.approx(13.25)  # batched frames
