@@ -58,8 +58,11 @@ BAND_M = 0.02
 #: wall-clock budget of one flight beyond its plant duration [s] (a loaded machine runs a
 #: lockstep flight slower; the budget only ends a hung flight)
 WALL_MARGIN_S = 240.0
-#: the plant's lockstep timeout [s]: generous, so that load is never setpoint loss
-LOCKSTEP_TIMEOUT_S = 5.0
+#: the plant's lockstep timeout [s]: generous, so that load is never setpoint loss, and below
+#: the companion's 3 s link timeout: before the first setpoint the plant repeats its telemetry
+#: only this often, and a companion that spent longer compiling its kernels (a loaded machine)
+#: would declare the link lost
+LOCKSTEP_TIMEOUT_S = 2.0
 #: plant seconds the plant runs on after disarming at the end of a flight
 EXIT_AFTER_DISARM_S = 1.0
 
