@@ -96,6 +96,9 @@ MAX_PENDING_TIMESYNC = 64
 #: MAV_LANDED_STATE: in the air, landing (EXTENDED_SYS_STATE)
 LANDED_IN_AIR = 2
 LANDED_LANDING = 4
+#: the one-way delay [s] from which the companion compensates it, and below which it stops
+COMPENSATE_ON_S = 0.005
+COMPENSATE_OFF_S = 0.003
 #: how far [s] beyond its round trip the TIMESYNC clock may run ahead of the newest telemetry
 CLOCK_SLACK_S = 0.005
 #: setpoint stamps are whole milliseconds (time_boot_ms): consecutive ones at least this apart
@@ -240,11 +243,13 @@ class Companion:
         self.predictor: StatePredictor | None = (None if options.lockstep
                                                  else StatePredictor(p))
         self._timesync_sent: dict[int, float] = {}
-        #: the last vehicle time stepped on and the last setpoint stamp [s] (never backwards)
-        self._last_clock_s = -math.inf
+        #: the last setpoint stamp [s] (never backwards)
         self._last_stamp_s = -math.inf
         #: the vehicle time [s] at which the setpoint of this step acts
         self.act_t_s = 0.0
+        #: real time, on a link slower than a control period: the law runs on the predicted
+        #: state (:meth:`_update_compensating`)
+        self.compensating = False
         #: samples of the messages received since the last flush (one datagram's, typically),
         #: offered to the estimator together: one replay per datagram for late mocap fixes
         self._pending: list[Measurement] = []
@@ -400,17 +405,15 @@ class Companion:
             await self._changed.wait()
 
     def vehicle_time_s(self) -> float:
-        """The companion's clock [s]: the newest telemetry timestamp plus the wall time since it
-        came, never backwards (a late batch of samples pulled the extrapolation back, and the
-        setpoints so stamped were dropped by the vehicle as stale). Phases, timeouts and the
+        """The companion's clock [s]: the newest telemetry timestamp plus the wall time since
+        it came. It follows a vehicle that runs slower than the wall clock (a SITL plant on a
+        loaded machine), so it can step back when a batch of samples comes late; the setpoint
+        stamps are kept increasing on their own (:meth:`_send`). Phases, timeouts and the
         payload's age run on it; the act time of a setpoint (:meth:`_act_time_s`) on the
         TIMESYNC clock."""
         if not math.isfinite(self._last_sample_t_s):
             return 0.0
-        t = self._last_sample_t_s + (time.monotonic() - self._telemetry_wall_s)
-        t = max(t, self._last_sample_t_s, self._last_clock_s)
-        self._last_clock_s = t
-        return t
+        return self._last_sample_t_s + (time.monotonic() - self._telemetry_wall_s)
 
     def _act_time_s(self, t_s: float) -> float:
         """The vehicle time [s] at which a setpoint sent now acts: ``t_s`` in lockstep (the
@@ -425,6 +428,18 @@ class Companion:
         if now is None:
             return t_s
         return min(max(now, t_s), t_s + 2.0 * d + CLOCK_SLACK_S) + d
+
+    def _update_compensating(self) -> None:
+        """Compensate (real time) while the link's one-way delay is at least
+        COMPENSATE_ON_S, until it drops below COMPENSATE_OFF_S: on a link faster than a control
+        period the setpoints go out as they are computed, as without the compensation."""
+        if self.predictor is None:
+            return
+        d = self.link_clock.one_way_delay_s()
+        if d >= COMPENSATE_ON_S:
+            self.compensating = True
+        elif d < COMPENSATE_OFF_S:
+            self.compensating = False
 
     def _predicted(self, est: StateEstimate) -> StateEstimate:
         """``est`` with its state predicted to :attr:`act_t_s` through the inputs already sent
@@ -457,10 +472,11 @@ class Companion:
         self.steps += 1
         # real time: the filter's estimate at the newest telemetry (its covariance is not
         # carried through the link delay); the predictor bridges the rest to the act time
-        realtime = self.predictor is not None
-        est = self.estimator.estimate(min(t_s, self._last_sample_t_s) if realtime else t_s)
-        self.act_t_s = self._act_time_s(t_s)
-        if est is not None:
+        self._update_compensating()
+        est = self.estimator.estimate(min(t_s, self._last_sample_t_s) if self.compensating
+                                      else t_s)
+        self.act_t_s = self._act_time_s(t_s) if self.compensating else t_s
+        if est is not None and self.compensating:
             est = self._predicted(est)
         self.last_estimate = est
         thrust, rate, torque = 0.0, np.zeros(3), np.zeros(3)
@@ -545,7 +561,7 @@ class Companion:
         flies it: hover thrust in the air, nothing on the ground. (A setpoint streamed before
         OFFBOARD taken as acting makes the model fall freely through the link delay; in
         lockstep that lasts one period and the input stays the setpoint, as before.)"""
-        if self.opts.lockstep or self.vehicle.status.mode is FlightMode.OFFBOARD:
+        if not self.compensating or self.vehicle.status.mode is FlightMode.OFFBOARD:
             return thrust_n, torque
         in_air = self.vehicle.status.landed_state in (LANDED_IN_AIR, LANDED_LANDING)
         return (self.params.hover_thrust_n if in_air else 0.0), np.zeros(3)
@@ -900,7 +916,7 @@ class Companion:
             # the newest events (phases, warnings, failsafe acknowledgements), structured
             events=[{"t_s": e.t_s, "kind": e.kind, "text": e.text}
                     for e in self.events[-MAX_SUMMARY_EVENTS:]],
-            link_clock={"synced": self.link_clock.synced,
+            link_clock={"synced": self.link_clock.synced, "compensating": self.compensating,
                         "one_way_delay_ms": self.link_clock.one_way_delay_s() * 1e3,
                         **self.link_clock.rtt_stats_ms()},
         )
