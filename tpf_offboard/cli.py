@@ -110,7 +110,7 @@ def _build_parser() -> argparse.ArgumentParser:
                         description="Fly named scenarios in SITL (tpf-sim + tpf-offboard over "
                         "loopback UDP; lockstep unless latency is the point, then real time "
                         "through tpf-faultproxy or MAVProxy): circle or sine mission, rigid "
-                        "plant, --start hover. Each row: exit status, failsafe, peak "
+                        "plant, from the ground. Each row: exit status, failsafe, peak "
                         "cross-track, time back within 2 cm after a push ends, converged "
                         "after, max tilt, RMS, settled error, stale setpoints, all from the "
                         "plant's truth summary. Exit status 1 if any flight did not exit 0.")

@@ -2,7 +2,7 @@
 latency, each reported by the same figures from the plant's truth summary.
 
 Every scenario is one flight of the real programs over loopback UDP: the plant ``tpf-sim``
-(rigid cable, rate mode, ``--start hover``, default sensor noise), the companion
+(rigid cable, rate mode, from the ground, default sensor noise), the companion
 ``tpf-offboard``, and where the link is the point, ``tpf-faultproxy`` or MAVProxy between them.
 Lockstep flights are deterministic whatever the load of the machine; the real-time ones (latency,
 router, plain real time) are not, and run one at a time after the lockstep ones.
@@ -45,8 +45,11 @@ from tpf_offboard.mission.schema import load_mission
 HOST = "127.0.0.1"
 #: where the bundled missions live (the repository's missions/ folder)
 MISSIONS_DIR = Path(__file__).resolve().parents[2] / "missions"
-#: the plant time [s] at which the pushes start (path following starts near 6 s from hover and
-#: has converged well before)
+#: where the plant starts: on the ground, disarmed (the companion takes off, lifts the payload
+#: and damps it; it refuses a vehicle that is already armed, so ``--start hover`` is out)
+START = "ground"
+#: the plant time [s] at which the pushes start (path following starts near 11 s from the
+#: ground and has converged well before)
 PUSH_START_S = 26.0
 PUSH_DURATION_S = 2.0
 #: seconds of path following of a push scenario: to about 14 s after the push ends
@@ -339,7 +342,7 @@ def fly_scenario(sc: Scenario, opts: SuiteOptions, workdir: Path) -> ScenarioRes
     companion_port = _free_udp_port()
     sim_port = companion_port if sc.proxy is None and sc.router is None else _free_udp_port()
     sim_argv = [*_exe("tpf-sim"), "--mission", str(mission_path), "--plant", "rigid",
-                "--start", "hover", "--mavlink", f"udpout:{HOST}:{sim_port}",
+                "--start", START, "--mavlink", f"udpout:{HOST}:{sim_port}",
                 "--summary-json", str(truth_json), "--exit-after-disarm",
                 f"{EXIT_AFTER_DISARM_S:g}", "--quiet", *sc.sim_args]
     if opts.seed is not None:
