@@ -3,9 +3,9 @@
 # pytest. Sets itself up on first use: a virtual environment in .venv, and Debian's chromium for
 # the dashboard's browser tests.
 #
-#   scripts/test.sh            every tier (unit, sitl, realtime, bench)
+#   scripts/test.sh            every tier: unit, sitl and bench on two workers, then realtime alone
 #   scripts/test.sh --fast     the unit tier only (in-process tests, no child processes)
-#   scripts/test.sh ARGS...    extra arguments go to pytest (e.g. -m sitl, -k circle)
+#   scripts/test.sh ARGS...    one pytest run with these arguments (e.g. -m sitl, -k circle)
 source "$(dirname "${BASH_SOURCE[0]}")/_env.sh"
 args=()
 fast=0
@@ -23,8 +23,18 @@ fi
 echo "== ruff"; ruff check tpf_offboard sim tests scripts
 echo "== mypy"; mypy
 echo "== import contracts"; lint-imports --no-cache | grep -E "KEPT|BROKEN|^Contracts|->"
+# The unit and sitl tiers run on two workers (lockstep flights do not depend on the wall clock,
+# so a neighbour only slows them); the realtime tier runs alone afterwards, one flight at a time.
+workers=(-n 2 --dist loadfile)
 if [ "$fast" = 1 ]; then
-    echo "== pytest (unit tier)"; python -m pytest -q -m unit ${args[@]+"${args[@]}"}
-else
+    echo "== pytest (unit tier)"; python -m pytest -q -m unit "${workers[@]}" ${args[@]+"${args[@]}"}
+elif [ ${#args[@]} -gt 0 ]; then
     echo "== pytest"; python -m pytest -q ${args[@]+"${args[@]}"}
+else
+    status=0
+    echo "== pytest (unit, sitl and bench tiers, two workers)"
+    python -m pytest -q -m "not realtime" "${workers[@]}" || status=$?
+    echo "== pytest (realtime tier, one flight at a time)"
+    python -m pytest -q -m realtime || status=$((status ? status : $?))
+    exit "$status"
 fi

@@ -13,12 +13,14 @@ from typing import Any
 
 import pytest
 
-pytestmark = pytest.mark.bench
+pytestmark = [pytest.mark.bench, pytest.mark.timeout(1800)]
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+def _run(*args: str, timeout: float = 1500) -> subprocess.CompletedProcess[str]:
+    # a hang detector, not a speed bound: the quick bench takes about 1 min on an idle 2-core
+    # machine and several times that beside other flights
     p = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
                        timeout=timeout)
     assert p.returncode == 0, p.stderr[-3000:]

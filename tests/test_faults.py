@@ -10,7 +10,8 @@ and every event (or, after ``kill -9``, everything up to its last flush).
 
 Link faults run in lockstep with a short plant lockstep timeout (5 ms): a lost lockstep marker or
 setpoint then costs the plant one short wait and a free-running period (it holds the last
-setpoint, as PX4 does), so the faults act on the plant's own clock.
+setpoint, as PX4 does), so the faults act on the plant's own clock. That wait is wall-clock time,
+so these flights are in the ``realtime`` tier (run one at a time, not beside other flights).
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ def assert_landed_safely(r: FlightResult) -> None:
 # --- link faults through the proxy -----------------------------------------------------------
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_random_loss_20_percent(tmp_path: Path) -> None:
     """20 % of the datagrams lost, both ways: keeps following; truth RMS < 2 cm."""
     r = fly(tmp_path, MISSION, proxy=["--loss", "0.2", "--seed", "7"],
@@ -98,6 +100,7 @@ def test_random_loss_20_percent(tmp_path: Path) -> None:
           f"{r.truth['cross_track_rms_m'] * 100:.2f} cm; wall {r.wall_s:.1f} s")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_latency_50ms_with_jitter(tmp_path: Path) -> None:
     """50 ms +- 10 ms added each way (about 100 ms round trip): the transverse controller has no
     delay compensation and its poles are too fast for that; the loop goes unstable and the
@@ -118,6 +121,7 @@ def test_latency_50ms_with_jitter(tmp_path: Path) -> None:
           f"{r.estimate['failsafe']}")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_reordering(tmp_path: Path) -> None:
     """10 % of the datagrams held back 20 ms (overtaken by later ones), both ways: keeps
     following, truth RMS < 2 cm (late telemetry is fused in order by the estimator's rewind;
@@ -132,6 +136,7 @@ def test_reordering(tmp_path: Path) -> None:
           f"ignored {r.estimate['ticks_ignored']}, stale setpoints {_stale_setpoints(r)}")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_duplication(tmp_path: Path) -> None:
     """10 % of the datagrams sent twice, both ways: keeps following, truth RMS < 2 cm; the
     estimator counts the duplicate samples, the companion the duplicate markers, the plant the
@@ -148,6 +153,7 @@ def test_duplication(tmp_path: Path) -> None:
           f"{r.estimate['ticks_ignored']}, stale setpoints {_stale_setpoints(r)}")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_telemetry_blackout_half_second(tmp_path: Path) -> None:
     """Nothing from the vehicle for 0.5 s during path following, in real time: both processes
     on their own clocks (in lockstep the companion's clock is the plant's markers, which ride in
@@ -184,6 +190,7 @@ def test_telemetry_blackout_half_second(tmp_path: Path) -> None:
           f"failsafe {t_fail - t_follow:.2f} s into following: {r.estimate['failsafe']}")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_telemetry_blackout_three_seconds(tmp_path: Path) -> None:
     """Nothing from the vehicle for 3 s of plant time during path following: the companion,
     stepping on the plant's markers, sends nothing; the plant's offboard-loss failsafe takes
@@ -221,6 +228,7 @@ def _payload_fault(tmp_path: Path, kind: str) -> tuple[FlightResult, float]:
     return r, t_fail - t_fault
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_payload_track_lost(tmp_path: Path) -> None:
     """The payload's mocap stream stops at plant time 12 s (path following): the companion's
     'payload track lost' failsafe within max_payload_age_s (0.3 s) + the mocap latency and
@@ -230,6 +238,7 @@ def test_payload_track_lost(tmp_path: Path) -> None:
     print(f"\npayload track lost: failsafe {dt:.3f} s after the fault")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_payload_track_frozen(tmp_path: Path) -> None:
     """From plant time 12 s the mocap resends its last payload fix verbatim (same timestamp):
     the estimator counts the repeats as duplicates, the fix ages, and the companion takes the
@@ -241,6 +250,7 @@ def test_payload_track_frozen(tmp_path: Path) -> None:
           f"{r.estimate['estimator']['duplicates']}")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_plant_restarted_mid_flight(tmp_path: Path) -> None:
     """The plant is killed (``kill -9``) when path following starts and a fresh one (on the
     ground, disarmed, POSITION) starts on the same port: the companion sees the vehicle
@@ -262,6 +272,7 @@ def test_plant_restarted_mid_flight(tmp_path: Path) -> None:
     print(f"\nplant restart: {r.estimate['failsafe']}")
 
 
+@pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_companion_killed(tmp_path: Path) -> None:
     """``kill -9`` of the companion when path following starts: the plant's offboard-loss
     failsafe 1.0 s (COM_OF_LOSS_T, +- one physics step) of plant time after the last setpoint;
