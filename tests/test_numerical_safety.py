@@ -167,6 +167,7 @@ hostile = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
 @pytest.mark.parametrize("mode", ["rates", "torque"])
 def test_send_never_puts_nan_or_inf_on_the_wire(mode: str) -> None:
     c, wire = _companion(mode)
+    c.phase = Phase.ARM  # setpoints stream from ARM on (none before the vehicle is known)
     n = 0
 
     @settings(max_examples=500, deadline=None, derandomize=True)
