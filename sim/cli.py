@@ -411,8 +411,13 @@ async def _serve(setup: Setup) -> int:
 
                     zc = (ZenohConfig.from_file(setup.args.zenoh_config)
                           if setup.args.zenoh_config else ZenohConfig.attached())
-                    pub = await stack.enter_async_context(TelemetryPublisher(
-                        setup.args.vehicle_name, zc, role="plant", open_timeout_s=2.0))
+                    import zenoh
+
+                    try:
+                        pub = await stack.enter_async_context(TelemetryPublisher(
+                            setup.args.vehicle_name, zc, role="plant", open_timeout_s=2.0))
+                    except zenoh.ZError as exc:
+                        raise CliError(f"--zenoh ({zc.describe()}): {exc}") from None
                     vehicle.truth_sinks = (*vehicle.truth_sinks, TruthPublisherSink(pub.publish))
                 if setup.foxglove_at is not None:
                     await _serve_foxglove(setup, vehicle, stack)

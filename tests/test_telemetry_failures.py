@@ -21,6 +21,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from tests.sitl_helpers import HOST, Flight, FlightResult, free_tcp_port
 
 NOMINAL_RMS_M = 0.02
@@ -49,6 +51,7 @@ def _plant_zenoh(tmp_path: Path, endpoint: str) -> list[str]:
     return ["--zenoh", "--zenoh-config", str(zc)]
 
 
+@pytest.mark.realtime  # asserts the loop's wall-clock step and latency stay nominal
 def test_zenoh_peer_unreachable(tmp_path: Path) -> None:
     sock = Path("/tmp") / f"tpf-tf-a-{os.getpid()}.sock"
     dead = f"tcp/{HOST}:{free_tcp_port()}"  # nothing listens there
@@ -74,6 +77,7 @@ def _stalled_websocket(port: int) -> socket.socket:
     return s
 
 
+@pytest.mark.realtime  # asserts the loop's wall-clock step and latency stay nominal
 def test_subscribers_stall_and_vanish(tmp_path: Path) -> None:
     sock = Path("/tmp") / f"tpf-tf-b-{os.getpid()}.sock"
     endpoint = f"unixsock-stream/{sock}"
@@ -83,8 +87,11 @@ def test_subscribers_stall_and_vanish(tmp_path: Path) -> None:
         with Flight(tmp_path, "short_circle", zenoh=True,
                     companion_args=["--zenoh-listen", endpoint],
                     sim_args=_plant_zenoh(tmp_path, endpoint)) as f:
-            f.start()
+            # the plant is a Zenoh client of the companion's endpoint: the endpoint first
+            f.start_companion()
             assert f.companion is not None
+            f.companion.wait_for(r"telemetry on", timeout=120)
+            f.start_sim()
             f.companion.wait_for(r"-> lift", timeout=60)
             echo = [sys.executable, "-m", "tpf_offboard.tools.echo", "tpf/**", "--connect",
                     endpoint]
