@@ -346,8 +346,11 @@ class Companion:
         kind = msg.get_type()
         if msg.get_srcSystem() == self.opts.target_system:
             self._vehicle_heard_wall_s = time.monotonic()
+        # a plant whose clock stands at 0 answers our own TIMESYNC requests with tc1 = 0: those
+        # echo our ts1 and are not its markers
         if (kind == "TIMESYNC" and msg.tc1 == 0
                 and msg.get_srcSystem() == self.opts.target_system
+                and int(msg.ts1) not in self._timesync_sent
                 and (why := self._clock_check.on_marker(msg.ts1 * 1e-9)) is not None):
             self._clock_mismatch(why)
         if (self.opts.lockstep and kind == "TIMESYNC" and msg.tc1 == 0
