@@ -73,8 +73,12 @@ def test_other_modes_and_plants(tmp_path: Path, mission: str, mode: str, plant: 
     """Torque mode and the paper plant hold the same 3 cm bound (20 s of path following on the
     circle, 30 s on the sine, whose approach from 9 m takes about 12 s)."""
     follow_s = 20 if mission == "circle" else 30
+    # the paper plant's cable is the design model's spring (its length varies with the
+    # tension): the cable-length estimate fed to the law is for a rigid cable, so a
+    # paper-plant mission turns it off
+    over = {"compensation": {"cable_length": False}} if plant == "paper" else None
     r = fly(tmp_path, mission, mode=mode, plant=plant, sim_args=["--seed", "2"],
-            companion_args=["--duration", str(follow_s)], timeout=240)
+            companion_args=["--duration", str(follow_s)], timeout=240, mission_overrides=over)
     report(r, f"{mission} {mode} {plant} {follow_s} s")
     assert_flown(r)
     # converged early enough that the RMS covers at least 10 s of following
