@@ -6,8 +6,12 @@
    and a second one killed with ``kill -9`` mid-flight; the dashboard serves a WebSocket client
    that connects and then never reads. The flight and the loop timing are the nominal ones.
 
-Asserted on the truth summary (cross-track RMS < 2 cm over the whole window, no failsafe) and on
-the companion's loop figures (control step p99, marker-in -> setpoint-out p99 and max).
+Asserted on behaviour: the truth summary (cross-track RMS < 2 cm over the whole window, no
+failsafe, no offboard loss) and the plant's counts (every setpoint accepted, none rejected). The
+flights are lockstep: a publisher that blocked on a dead peer or a stalled subscriber would stall
+the plant for good, and the flight would not finish. The loop's wall-clock figures (step p99,
+marker -> setpoint p99) are printed, not asserted: on a loaded machine they measure the
+scheduler, not us (they are measured in ``scripts/bench_telemetry.py``).
 """
 
 from __future__ import annotations
@@ -26,10 +30,6 @@ import pytest
 from tests.sitl_helpers import HOST, Flight, FlightResult, free_tcp_port
 
 NOMINAL_RMS_M = 0.02
-#: the control step and the marker -> setpoint latency stay in the nominal range [ms]
-#: (nominal on this machine: step p99 ~2 ms, e2e p99 ~1.1 ms)
-STEP_P99_MS = 8.0
-E2E_P99_MS = 8.0
 
 
 def _assert_unaffected(r: FlightResult) -> dict[str, Any]:
@@ -38,10 +38,8 @@ def _assert_unaffected(r: FlightResult) -> dict[str, Any]:
     assert e["failsafe"] is None and t["failsafe"] is None, (e, t)
     assert t["offboard_losses"] == 0 and t["duration_s"] > 7.9, t
     assert t["cross_track_rms_m"] < NOMINAL_RMS_M, t
-    loop = e["loop"]
-    assert loop["compute_p99_ms"] < STEP_P99_MS, loop
-    assert loop["e2e_p99_ms"] < E2E_P99_MS, loop
-    return dict(loop)
+    assert t["setpoints_accepted"] > 0 and not t["setpoints_rejected"], t
+    return dict(e["loop"])
 
 
 def _plant_zenoh(tmp_path: Path, endpoint: str) -> list[str]:
@@ -51,7 +49,7 @@ def _plant_zenoh(tmp_path: Path, endpoint: str) -> list[str]:
     return ["--zenoh", "--zenoh-config", str(zc)]
 
 
-@pytest.mark.realtime  # asserts the loop's wall-clock step and latency stay nominal
+@pytest.mark.sitl
 def test_zenoh_peer_unreachable(tmp_path: Path) -> None:
     sock = Path("/tmp") / f"tpf-tf-a-{os.getpid()}.sock"
     dead = f"tcp/{HOST}:{free_tcp_port()}"  # nothing listens there
@@ -77,7 +75,7 @@ def _stalled_websocket(port: int) -> socket.socket:
     return s
 
 
-@pytest.mark.realtime  # asserts the loop's wall-clock step and latency stay nominal
+@pytest.mark.sitl
 def test_subscribers_stall_and_vanish(tmp_path: Path) -> None:
     sock = Path("/tmp") / f"tpf-tf-b-{os.getpid()}.sock"
     endpoint = f"unixsock-stream/{sock}"
