@@ -349,6 +349,42 @@ def test_companion_started_long_before_the_plant(tmp_path: Path) -> None:
 
 
 @pytest.mark.sitl
+def test_forger_heard_before_the_vehicle(tmp_path: Path) -> None:
+    """A third process on loopback sends one HEARTBEAT claiming system 1 (disarmed, POSITION)
+    before the plant starts: it takes the vehicle's pin (trust on first use), so the plant's own
+    telemetry is dropped as conflicting_source. The companion does not wait for ever: after its
+    estimate timeout it exits 5 with one line naming what was missing, and the plant was never
+    armed nor sent a setpoint."""
+    from pymavlink.dialects.v20 import common as M
+
+    with Flight(tmp_path, MISSION, companion_args=["--estimate-timeout", "5"]) as f:
+        comp = f.start_companion()
+        comp.wait_for(r"start: mission", timeout=120)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger:
+            forger.bind((HOST, 0))
+            enc = M.MAVLink(None, srcSystem=1, srcComponent=1)
+            hb = enc.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                      M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 16,
+                                      M.MAV_STATE_STANDBY)
+            forger.sendto(hb.pack(enc), (HOST, f.companion_port))
+            comp.wait_for(r"system 1 \(the vehicle\) pinned to", timeout=60)
+            f.start_sim()
+            r = f.finish(timeout=180)
+    assert r.companion_rc == 5, r.companion_log[-3000:]
+    line = re.findall(r"link: no converged estimate 5 s after vehicle 1 was heard \(([^;]*);",
+                      r.companion_log)
+    # the plant's own vehicle messages are dropped, and a lockstep plant at time 0 streams no
+    # mocap before setpoints come (they go to the forger's address)
+    assert line in (["nothing from the payload's system 2"],
+                    ["no vehicle attitude or pose sample"]), r.companion_log[-3000:]
+    assert "nothing was armed and no setpoint was sent" in r.companion_log
+    assert "Traceback" not in r.companion_log
+    t = r.truth
+    assert t["setpoints_accepted"] == 0 and not t["armed_at_end"], t
+    assert t["mode_changes"] == [], t
+
+
+@pytest.mark.sitl
 def test_plant_restarted_with_another_system_id(tmp_path: Path) -> None:
     """The plant is killed when path following starts and a fresh one comes up on the same
     port as system 3: the companion takes nothing of system 3 for its vehicle (counted as

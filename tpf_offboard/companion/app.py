@@ -70,6 +70,10 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--lockstep", action="store_true",
                     help="step on the SITL plant's lockstep markers (TIMESYNC) instead of a "
                     "wall-clock timer")
+    ap.add_argument("--estimate-timeout", type=float, metavar="S",
+                    default=CompanionOptions.estimate_timeout_s,
+                    help="wall-clock seconds, once the vehicle is heard, to wait for a converged "
+                    "estimate before giving up (exit 5; nothing armed); default %(default)g")
     ap.add_argument("--duration", type=float, metavar="S",
                     help="seconds of path following (default: the mission's duration_s)")
     ap.add_argument("--summary-json", metavar="FILE", help="write the flight summary as JSON")
@@ -127,6 +131,7 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     opts = CompanionOptions(mode=args.mode, lockstep=args.lockstep, target_system=args.system,
                             payload_system=args.payload_system, status_line=not args.quiet,
                             controller=args.controller,
+                            estimate_timeout_s=args.estimate_timeout,
                             link_timeout_s=LOCKSTEP_LINK_TIMEOUT_S if args.lockstep
                             else CompanionOptions.link_timeout_s)
     try:

@@ -116,6 +116,9 @@ class CompanionOptions:
     link_timeout_s: float = 3.0
     #: wall-clock seconds to wait for the vehicle at start
     connect_timeout_s: float = 30.0
+    #: wall-clock seconds, once the vehicle is heard, to wait for a converged estimate (both
+    #: motion-capture streams); nothing is armed and no setpoint is sent before it
+    estimate_timeout_s: float = 30.0
     status_line: bool = True
     #: the path-following law (default: the mission's ``controller``)
     controller: ControllerKind | None = None
@@ -260,6 +263,7 @@ class Companion:
         #: whether the plant's clock runs as we were started (lockstep or not)
         self._clock_check = ClockCheck(self.opts.lockstep)
         vehicle.on_telemetry.append(self._on_telemetry)
+        vehicle.on_heartbeat.append(self._changed.set)
 
     # --- events and phases ----------------------------------------------------------
 
@@ -676,16 +680,26 @@ class Companion:
             self._done.set()
             return
         self._enter(Phase.ESTIMATE, f"vehicle {self.opts.target_system} heard (mode {mode_name})")
-        for mid, hz in STREAMS_HZ.items():
-            try:
-                await v.request_interval(mid, hz)
-            except CommandFailed as exc:
-                self.event("warning", f"stream {mid} at {hz:g} Hz: {exc}")
+
         def ready() -> bool:
             e = self.last_estimate
             return e is not None and e.converged and self._heard_payload
 
-        await self._wait_until(ready)
+        try:
+            async with asyncio.timeout(self.opts.estimate_timeout_s):
+                for mid, hz in STREAMS_HZ.items():
+                    try:
+                        await v.request_interval(mid, hz)
+                    except CommandFailed as exc:
+                        self.event("warning", f"stream {mid} at {hz:g} Hz: {exc}")
+                await self._wait_until(ready)
+        except TimeoutError:
+            # e.g. another sender's HEARTBEAT took the vehicle's pin first, so the vehicle's own
+            # telemetry is dropped: without this the run would wait here for ever
+            self.event("link", self._estimate_missing())
+            self.exit_status = EXIT_LINK
+            self._done.set()
+            return
         assert self.last_estimate is not None
         x = self.last_estimate.x
         self._enter(Phase.ARM, f"estimate converged: payload at ({x[0]:.2f}, {x[1]:.2f}, "
@@ -713,6 +727,19 @@ class Companion:
             self._done.set()
             return
         self._enter(Phase.TAKEOFF, "OFFBOARD confirmed from HEARTBEAT; taking off")
+
+    def _estimate_missing(self) -> str:
+        """One line: what kept the estimate from converging at start-up."""
+        e = self.last_estimate
+        if not self._heard_payload:
+            what = f"nothing from the payload's system {self.opts.payload_system}"
+        elif e is None:
+            what = "no vehicle attitude or pose sample"
+        else:
+            what = "the estimate has not converged"
+        return (f"no converged estimate {self.opts.estimate_timeout_s:g} s after vehicle "
+                f"{self.opts.target_system} was heard ({what}; the pinned addresses are in the "
+                "'link:' lines above); nothing was armed and no setpoint was sent")
 
     async def _land(self) -> None:
         v = self.vehicle
@@ -795,8 +822,11 @@ class Companion:
                     > self.opts.link_timeout_s):
                 # any message of the vehicle proves the link (in lockstep, HEARTBEATs come at
                 # 1 Hz of plant time, which a slow or lossy link stretches in wall time)
+                action = ("the vehicle's offboard-loss failsafe takes over"
+                          if self.phase not in (Phase.ESTIMATE, Phase.ARM)
+                          else "nothing was armed")
                 self.event("link", f"nothing from the vehicle for {self.opts.link_timeout_s:g} "
-                           "s: link lost; the vehicle's offboard-loss failsafe takes over")
+                           f"s: link lost; {action}")
                 self.failsafe_reason = "link lost"
                 self.exit_status = EXIT_LINK
                 self._done.set()

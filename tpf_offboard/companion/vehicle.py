@@ -95,6 +95,9 @@ class VehicleLink:
         #: ``(kind, text)`` of notable link events (source pins, conflicting sources); the
         #: companion logs them as events
         self.on_notice: list[Callable[[str, str], None]] = []
+        #: called after each HEARTBEAT of the vehicle has updated :attr:`status` (the companion
+        #: re-checks what it waits for: a HEARTBEAT may be the only message that comes)
+        self.on_heartbeat: list[Callable[[], None]] = []
         link.add_callback(self._on_message)
         link.on_source_event = self._on_source_event
 
@@ -146,6 +149,8 @@ class VehicleLink:
             s.heartbeats += 1
             s.last_heartbeat_wall_s = time.monotonic()
             self._heartbeat_event.set()
+            for hb_cb in self.on_heartbeat:
+                hb_cb()
             return
         if src == self.target_system and kind == "COMMAND_ACK":
             fut = self._acks.get(int(msg.command))
