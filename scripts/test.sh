@@ -33,8 +33,8 @@ elif [ ${#args[@]} -gt 0 ]; then
 else
     status=0
     echo "== pytest (unit, sitl and bench tiers, two workers)"
-    python -m pytest -q -m "not realtime" "${workers[@]}" || status=$?
+    python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
     echo "== pytest (realtime tier, one flight at a time)"
-    python -m pytest -q -m realtime || status=$((status ? status : $?))
+    python -m pytest -q -m realtime --durations=10 || status=$((status ? status : $?))
     exit "$status"
 fi

@@ -57,13 +57,18 @@ def test_foxglove_live_during_a_sitl_flight(tmp_path: Path) -> None:
         comp_url = f.companion.wait_for(_URL, timeout=WAIT_S).group(1)
         sim_url = f.sim.wait_for(_URL, timeout=WAIT_S).group(1)
         f.companion.wait_for(r"phase: \w+ -> takeoff", timeout=WAIT_S)
-        # the companion's feed while it flies: scene, path, poses and the JSON state
-        client, got = asyncio.run(_collect(
-            comp_url, [fx.PATH_TOPIC, "3d/scene", "3d/tf", "3d/vehicle_pose", keys.STATE],
-            {"3d/scene": 100, fx.PATH_TOPIC: 1, "3d/tf": 20, keys.STATE: 100}))
-        truth_client, truth = asyncio.run(_collect(
-            sim_url, [fx.PATH_TOPIC, "3d/truth/scene", keys.TRUTH],
-            {"3d/truth/scene": 50, fx.PATH_TOPIC: 1, keys.TRUTH: 50}))
+        # the companion's feed while it flies (scene, path, poses and the JSON state) and the
+        # plant's, both at once: one after the other, the second could find the flight over
+        async def both() -> tuple[tuple[FoxgloveClient, dict[str, list[Received]]],
+                                  tuple[FoxgloveClient, dict[str, list[Received]]]]:
+            return await asyncio.gather(
+                _collect(comp_url,
+                         [fx.PATH_TOPIC, "3d/scene", "3d/tf", "3d/vehicle_pose", keys.STATE],
+                         {"3d/scene": 100, fx.PATH_TOPIC: 1, "3d/tf": 20, keys.STATE: 100}),
+                _collect(sim_url, [fx.PATH_TOPIC, "3d/truth/scene", keys.TRUTH],
+                         {"3d/truth/scene": 50, fx.PATH_TOPIC: 1, keys.TRUTH: 50}))
+
+        (client, got), (truth_client, truth) = asyncio.run(both())
         r = f.finish(timeout=WAIT_S * 2)
     assert r.companion_rc == 0, r.companion_log[-3000:]
     assert client.channels["3d/scene"]["schemaName"] == "foxglove.SceneUpdate"

@@ -371,6 +371,10 @@ def test_forger_heard_before_the_vehicle(tmp_path: Path) -> None:
             f.start_sim()
             r = f.finish(timeout=180)
     assert r.companion_rc == 5, r.companion_log[-3000:]
+    e = r.estimate
+    assert (e["exit_status"], e["phase"], e["failsafe"]) == (5, "estimate",
+                                                               "no converged estimate"), e
+    assert e["sources"]["conflicting_source"] >= 1, e["sources"]
     line = re.findall(r"link: no converged estimate 5 s after vehicle 1 was heard \(([^;]*);",
                       r.companion_log)
     # the plant's own vehicle messages are dropped, and a lockstep plant at time 0 streams no

@@ -234,7 +234,32 @@ def _dask(text: str, opts: MonteCarloOptions) -> Iterator[RunOutcome]:
 
 def run_montecarlo(mission_text: str, opts: MonteCarloOptions, name: str = "mission",
                    on_run: Callable[[RunOutcome], None] | None = None) -> MonteCarloResult:
-    """Run the sweep (locally, or on ``opts.dask_address``) and gather the distribution."""
+    """Run the sweep (locally, or on ``opts.dask_address``) and gather the distribution.
+
+    Parameters
+    ----------
+    mission_text : str
+        The mission file's YAML text (each run parses it; it is checked here first).
+    opts : MonteCarloOptions
+        Number of runs and first seed, plant, controller, disturbances, workers.
+    name : str
+        The mission's name in the result and table.
+    on_run : callable, optional
+        Called with each run's outcome as it arrives (progress, streaming to disk).
+
+    Returns
+    -------
+    MonteCarloResult
+        Every run sorted by seed, the median / p95 / worst of each figure (metres, seconds,
+        degrees as the figure's name says), and the failed seeds with their reasons.
+
+    Raises
+    ------
+    ValueError
+        ``opts.n`` < 1.
+    MissionError
+        The mission does not validate (its message names file, line and key).
+    """
     if opts.n < 1:
         raise ValueError(f"n = {opts.n}: need at least one run")
     parse_mission(mission_text, name)  # fail early, here, on a bad mission

@@ -57,6 +57,14 @@ def delay_periods(delay_ms: float, dt_s: float) -> int:
 
 @dataclass
 class SimResult:
+    """One offline closed loop, sampled at the control instants (n of them, until a refusal).
+
+    ``states`` are the true plant states (x1..x18, z-up world ENU, body FLU); ``thrust_n`` [N]
+    and ``torque_nm`` [N m, body FLU] what the controller commanded; ``eta`` and ``mu`` its
+    transverse coordinates (NaN for a controller without them); ``summary`` the flight metrics
+    (:class:`tpf_offboard.control.metrics.FlightMetrics`), ``refusal`` why the law stopped.
+    """
+
     summary: dict[str, object]
     t_s: np.ndarray
     states: np.ndarray  # (n, 18) true states at the control instants
@@ -68,6 +76,22 @@ class SimResult:
 
 
 def simulate(mission: Mission, opts: SimOptions) -> SimResult:
+    """Fly ``mission`` offline: the controller against the RK4 plant, no network.
+
+    Parameters
+    ----------
+    mission : Mission
+        The validated mission (path, reference, poles, vehicle; the design parameters).
+    opts : SimOptions
+        Plant model, seed (parameter perturbation and sensor noise), disturbances (pushes,
+        wind [m/s, ENU], gust std [m/s]), link delay [ms], controller kind, duration [s].
+
+    Returns
+    -------
+    SimResult
+        The records at each control instant and the flight summary. A refusal of the law
+        ends the loop early; it is reported in ``refusal``, never raised.
+    """
     rng = np.random.default_rng(opts.seed)
     nominal = mission.vehicle
     true = nominal if opts.ideal else nominal.perturbed(rng)

@@ -697,6 +697,7 @@ class Companion:
             # e.g. another sender's HEARTBEAT took the vehicle's pin first, so the vehicle's own
             # telemetry is dropped: without this the run would wait here for ever
             self.event("link", self._estimate_missing())
+            self.failsafe_reason = "no converged estimate"
             self.exit_status = EXIT_LINK
             self._done.set()
             return

@@ -63,7 +63,18 @@ def _vec3(v: ArrayLike) -> Vec:
 
 
 def ned_to_enu(v_ned: ArrayLike) -> Vec:
-    """World vector NED (north, east, down) -> ENU (east, north, up)."""
+    """World vector NED (north, east, down) -> ENU (east, north, up).
+
+    Parameters
+    ----------
+    v_ned : array_like, shape (3,)
+        A world vector in NED (any unit: m, m/s, N).
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        The same vector in ENU, same unit.
+    """
     v = _vec3(v_ned)
     return np.array([v[1], v[0], -v[2]])
 
@@ -74,7 +85,18 @@ def ned_to_enu_floats(v_ned: Sequence[float]) -> tuple[float, float, float]:
 
 
 def enu_to_ned(v_enu: ArrayLike) -> Vec:
-    """World vector ENU (east, north, up) -> NED (north, east, down)."""
+    """World vector ENU (east, north, up) -> NED (north, east, down).
+
+    Parameters
+    ----------
+    v_enu : array_like, shape (3,)
+        A world vector in ENU (any unit).
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        The same vector in NED, same unit.
+    """
     v = _vec3(v_enu)
     return np.array([v[1], v[0], -v[2]])
 
@@ -83,7 +105,18 @@ def enu_to_ned(v_enu: ArrayLike) -> Vec:
 
 
 def frd_to_flu(v_frd: ArrayLike) -> Vec:
-    """Body vector FRD (forward, right, down) -> FLU (forward, left, up); e.g. rates (p, -q, -r)."""
+    """Body vector FRD (forward, right, down) -> FLU (forward, left, up); e.g. rates (p, -q, -r).
+
+    Parameters
+    ----------
+    v_frd : array_like, shape (3,)
+        A body vector in FRD (any unit: rad/s, m/s^2, N m).
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        The same vector in FLU, same unit.
+    """
     v = _vec3(v_frd)
     return np.array([v[0], -v[1], -v[2]])
 
@@ -94,7 +127,18 @@ def frd_to_flu_floats(v_frd: Sequence[float]) -> tuple[float, float, float]:
 
 
 def flu_to_frd(v_flu: ArrayLike) -> Vec:
-    """Body vector FLU -> FRD."""
+    """Body vector FLU -> FRD.
+
+    Parameters
+    ----------
+    v_flu : array_like, shape (3,)
+        A body vector in FLU (any unit).
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        The same vector in FRD, same unit.
+    """
     v = _vec3(v_flu)
     return np.array([v[0], -v[1], -v[2]])
 
@@ -103,12 +147,34 @@ def flu_to_frd(v_flu: ArrayLike) -> Vec:
 
 
 def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
-    """Heading from north, clockwise (NED) -> from east, counter-clockwise (ENU) [rad]."""
+    """Heading from north, clockwise (NED) -> from east, counter-clockwise (ENU).
+
+    Parameters
+    ----------
+    yaw_ned_rad : float
+        Heading in NED [rad].
+
+    Returns
+    -------
+    float
+        Heading in ENU [rad], wrapped to [-pi, pi).
+    """
     return wrap_pi(math.pi / 2.0 - yaw_ned_rad)
 
 
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
-    """Heading ENU -> NED [rad]."""
+    """Heading ENU -> NED.
+
+    Parameters
+    ----------
+    yaw_enu_rad : float
+        Heading in ENU, from east counter-clockwise [rad].
+
+    Returns
+    -------
+    float
+        Heading in NED, from north clockwise [rad], wrapped to [-pi, pi).
+    """
     return wrap_pi(math.pi / 2.0 - yaw_enu_rad)
 
 
@@ -123,17 +189,50 @@ def _ned_frd_rows(r: Mat3) -> Mat3:
 
 
 def rotation_enu_flu_to_ned_frd(r_enu_flu: ArrayLike) -> Vec:
-    """Body->world rotation FLU->ENU  ->  FRD->NED (3x3)."""
+    """Body->world rotation FLU->ENU  ->  FRD->NED.
+
+    Parameters
+    ----------
+    r_enu_flu : array_like, shape (3, 3)
+        Rotation matrix taking FLU body vectors to ENU world vectors.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3)
+        Rotation matrix taking FRD body vectors to NED world vectors.
+    """
     return R_ENU_NED @ np.asarray(r_enu_flu, dtype=float) @ R_FLU_FRD
 
 
 def rotation_ned_frd_to_enu_flu(r_ned_frd: ArrayLike) -> Vec:
-    """Body->world rotation FRD->NED  ->  FLU->ENU (3x3)."""
+    """Body->world rotation FRD->NED  ->  FLU->ENU.
+
+    Parameters
+    ----------
+    r_ned_frd : array_like, shape (3, 3)
+        Rotation matrix taking FRD body vectors to NED world vectors.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3)
+        Rotation matrix taking FLU body vectors to ENU world vectors.
+    """
     return R_ENU_NED @ np.asarray(r_ned_frd, dtype=float) @ R_FLU_FRD
 
 
 def quat_ned_frd_to_enu_flu(q_ned_frd: ArrayLike) -> Vec:
-    """w-first quaternion FRD->NED (MAVLink ATTITUDE_QUATERNION) -> FLU->ENU."""
+    """w-first quaternion FRD->NED (MAVLink ATTITUDE_QUATERNION) -> FLU->ENU.
+
+    Parameters
+    ----------
+    q_ned_frd : array_like, shape (4,)
+        Unit quaternion (w, x, y, z) of the body FRD -> world NED rotation.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        Unit quaternion (w, x, y, z) of the body FLU -> world ENU rotation.
+    """
     return quat_normalize(quat_multiply(quat_multiply(Q_ENU_NED, q_ned_frd), Q_FLU_FRD))
 
 
@@ -144,7 +243,18 @@ def quat_ned_frd_to_enu_flu_floats(w: float, x: float, y: float, z: float) -> Qu
 
 
 def quat_enu_flu_to_ned_frd(q_enu_flu: ArrayLike) -> Vec:
-    """w-first quaternion FLU->ENU -> FRD->NED (what MAVLink carries)."""
+    """w-first quaternion FLU->ENU -> FRD->NED (what MAVLink carries).
+
+    Parameters
+    ----------
+    q_enu_flu : array_like, shape (4,)
+        Unit quaternion (w, x, y, z) of the body FLU -> world ENU rotation.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        Unit quaternion (w, x, y, z) of the body FRD -> world NED rotation.
+    """
     return quat_normalize(quat_multiply(quat_multiply(Q_ENU_NED, q_enu_flu), Q_FLU_FRD))
 
 
@@ -162,31 +272,86 @@ def quat_ned_frd_of_euler_enu_flu(roll_rad: float, pitch_rad: float, yaw_rad: fl
 
 
 def euler_enu_flu_to_ned_frd(euler_enu_flu_rad: ArrayLike) -> Vec:
-    """ZYX Euler (roll, pitch, yaw) of FLU->ENU -> of FRD->NED (as in MAVLink ATTITUDE) [rad].
+    """ZYX Euler (roll, pitch, yaw) of FLU->ENU -> of FRD->NED (as in MAVLink ATTITUDE).
 
-    For small tilts this is (roll, -pitch, pi/2 - yaw)."""
+    For small tilts this is (roll, -pitch, pi/2 - yaw).
+
+    Parameters
+    ----------
+    euler_enu_flu_rad : array_like, shape (3,)
+        Internal ZYX Euler angles (roll, pitch, yaw) of FLU->ENU [rad].
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        ZYX Euler angles of FRD->NED [rad].
+    """
     e = _vec3(euler_enu_flu_rad).tolist()
     return np.array(euler_ned_frd_of_enu_flu(e[0], e[1], e[2]))
 
 
 def euler_ned_frd_to_enu_flu(euler_ned_frd_rad: ArrayLike) -> Vec:
-    """ZYX Euler of FRD->NED (MAVLink) -> of FLU->ENU (internal state x13..x15) [rad]."""
+    """ZYX Euler of FRD->NED (MAVLink) -> of FLU->ENU (internal state x13..x15).
+
+    Parameters
+    ----------
+    euler_ned_frd_rad : array_like, shape (3,)
+        ZYX Euler angles (roll, pitch, yaw) of FRD->NED [rad].
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        Internal ZYX Euler angles of FLU->ENU [rad].
+    """
     e = _vec3(euler_ned_frd_rad).tolist()
     return np.array(euler_of_rows(_ned_frd_rows(rotation_zyx_rows(e[0], e[1], e[2]))))
 
 
 def quat_enu_flu_from_euler(euler_enu_flu_rad: ArrayLike) -> Vec:
-    """w-first quaternion of the internal ZYX Euler angles (FLU->ENU)."""
+    """w-first quaternion of the internal ZYX Euler angles (FLU->ENU).
+
+    Parameters
+    ----------
+    euler_enu_flu_rad : array_like, shape (3,)
+        ZYX Euler angles (roll, pitch, yaw) of FLU->ENU [rad].
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        Unit quaternion (w, x, y, z) of the same rotation.
+    """
     e = _vec3(euler_enu_flu_rad).tolist()
     return np.array(quat_of_rows(rotation_zyx_rows(e[0], e[1], e[2])))
 
 
 def euler_enu_flu_from_quat_ned_frd(q_ned_frd: ArrayLike) -> Vec:
-    """Internal ZYX Euler (FLU->ENU) [rad] from a MAVLink w-first quaternion (FRD->NED)."""
+    """Internal ZYX Euler (FLU->ENU) from a MAVLink w-first quaternion (FRD->NED).
+
+    Parameters
+    ----------
+    q_ned_frd : array_like, shape (4,)
+        Unit quaternion (w, x, y, z) of FRD->NED.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        ZYX Euler angles (roll, pitch, yaw) of FLU->ENU [rad].
+    """
     return rotation_to_euler_zyx(rotation_ned_frd_to_enu_flu(quat_to_rotation(q_ned_frd)))
 
 
 def quat_ned_frd_from_euler_enu_flu(euler_enu_flu_rad: ArrayLike) -> Vec:
-    """MAVLink w-first quaternion (FRD->NED) from the internal ZYX Euler angles (FLU->ENU)."""
+    """MAVLink w-first quaternion (FRD->NED) from the internal ZYX Euler angles (FLU->ENU).
+
+    Parameters
+    ----------
+    euler_enu_flu_rad : array_like, shape (3,)
+        ZYX Euler angles (roll, pitch, yaw) of FLU->ENU [rad].
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        Unit quaternion (w, x, y, z) of FRD->NED.
+    """
     e = _vec3(euler_enu_flu_rad).tolist()
     return np.array(quat_ned_frd_of_euler_enu_flu(e[0], e[1], e[2]))
