@@ -16,6 +16,12 @@ Control during the flight (kill, restart, watch the companion's log lines)::
         f.companion.kill()                          # kill -9
         r = f.finish(timeout=60)
 
+Every wall-clock ``timeout`` here is a hang detector, not a speed bound: it runs out only when
+the flight's processes made no progress for that long (no output line, no growth of the flight
+log, no CPU time used), so a loaded machine that runs a lockstep flight ten times slower never
+fails it; a cap of :data:`MAX_SLOWDOWN` times the timeout still ends a flight that keeps busy
+without ending.
+
 Every process is killed when the ``with`` block (or :func:`fly`) ends, pass or fail. The
 companion's stdout and stderr are one text (``companion_log``), the plant's likewise
 (``sim_log``). The truth summary (``truth``) and the companion's summary (``estimate``) are ``{}``
@@ -26,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import shutil
 import signal
@@ -34,7 +41,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -50,6 +57,20 @@ HOST = "127.0.0.1"
 #: test fails (and clears the list before each test)
 FLIGHTS: list[Flight] = []
 BIN = Path(sys.executable).parent
+#: a wait that keeps seeing progress gives up after this many times its timeout
+MAX_SLOWDOWN = 10.0
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time [s] of a live process (0 once it has gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+CLOCK_TICKS = float(os.sysconf("SC_CLK_TCK"))
 
 
 def _exe(name: str) -> list[str]:
@@ -113,6 +134,29 @@ def write_mission(tmp_path: Path, mission: str | Path,
     return dst
 
 
+class _Stall:
+    """A deadline that moves on while ``progress()`` changes: it runs out after ``timeout_s``
+    without a change, or after :data:`MAX_SLOWDOWN` x ``timeout_s`` in all."""
+
+    def __init__(self, progress: Callable[[], object], timeout_s: float) -> None:
+        self.progress = progress
+        self.timeout_s = timeout_s
+        now = time.monotonic()
+        self.cap = now + MAX_SLOWDOWN * timeout_s
+        self.deadline = now + timeout_s
+        self.last = progress()
+
+    def remaining(self) -> float:
+        """Seconds to wait before checking again (<= 0: no progress for ``timeout_s``)."""
+        now = time.monotonic()
+        if now >= self.deadline:
+            mark = self.progress()
+            if mark != self.last:
+                self.last = mark
+                self.deadline = min(now + self.timeout_s, self.cap)
+        return self.deadline - now
+
+
 class Proc:
     """A child process whose merged stdout/stderr is collected line by line in a thread."""
 
@@ -125,6 +169,9 @@ class Proc:
             stdin=subprocess.DEVNULL, text=True, bufsize=1,
         )
         self._lines: list[tuple[float, str]] = []
+        #: what counts as progress while waiting (a Flight sets its own: every process of the
+        #: flight and its log); by default this process's output and CPU time
+        self.progress: Callable[[], object] = lambda: (len(self._lines), _cpu_s(self.pid))
         self._cond = threading.Condition()
         self._eof = False
         self._reader = threading.Thread(target=self._read, name=f"{name}-output", daemon=True)
@@ -155,9 +202,10 @@ class Proc:
 
     def wait_for(self, pattern: str, timeout: float = 60.0) -> re.Match[str]:
         """The first output line matching the regex ``pattern`` (waits for it; fails with the
-        output's tail on timeout or when the process ends without it)."""
+        output's tail when the process ends without it, or after ``timeout`` s of wall time
+        without progress: see the module's docstring)."""
         rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout
+        watch = _Stall(self.progress, timeout)
         seen = 0
         with self._cond:
             while True:
@@ -166,9 +214,9 @@ class Proc:
                     if m:
                         return m
                 seen = len(self._lines)
-                remaining = deadline - time.monotonic()
+                remaining = watch.remaining()
                 if self._eof or remaining <= 0:
-                    why = "ended" if self._eof else f"timed out after {timeout:g} s"
+                    why = "ended" if self._eof else f"made no progress for {timeout:g} s"
                     tail = "".join(x for _, x in self._lines[-40:])
                     raise AssertionError(f"{self.name} {why} before a line matching "
                                          f"{pattern!r}:\n{tail}")
@@ -315,11 +363,24 @@ class Flight:
         if self.sim is not None:
             self.old_sims.append(self.sim)
         self.sim = Proc("tpf-sim", self.sim_argv(extra), self.tmp)
+        self.sim.progress = self.progress
         return self.sim
 
     def start_companion(self) -> Proc:
         self.companion = Proc("tpf-offboard", self.companion_argv(), self.tmp)
+        self.companion.progress = self.progress
         return self.companion
+
+    def progress(self) -> tuple[int, int, float]:
+        """What changes while the flight goes on: the processes' output lines, the flight
+        log's size and the processes' CPU time (the timeouts' hang detector)."""
+        procs = [p for p in (self.companion, self.sim, self.proxy, *self.old_sims) if p]
+        size = -1
+        if self.log_path is not None:
+            with contextlib.suppress(OSError):
+                size = self.log_path.stat().st_size
+        return (sum(len(p._lines) for p in procs), size,
+                round(sum(_cpu_s(p.pid) for p in procs), 1))
 
     def start(self) -> Flight:
         """Proxy (if any), then whichever listens, then the other."""
@@ -348,13 +409,18 @@ class Flight:
         plant ``sim_grace_s`` to exit by itself (it does ``--exit-after-disarm``), then SIGTERM it
         (it writes its truth summary on SIGTERM). Fails with both logs' tails on timeout."""
         assert self.companion is not None and self.sim is not None
-        remaining = max(1.0, timeout - (time.monotonic() - self._t0))
-        try:
-            companion_rc: int | None = self.companion.wait(remaining)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(
-                f"companion still running after {timeout:g} s\n--- companion ---\n"
-                f"{self.companion.tail()}\n--- sim ---\n{self.sim.tail()}") from None
+        watch = _Stall(self.progress, timeout)
+        watch.deadline = max(time.monotonic() + 1.0, self._t0 + timeout)
+        companion_rc: int | None = None
+        while companion_rc is None:
+            remaining = watch.remaining()
+            if remaining <= 0:
+                raise AssertionError(
+                    f"companion still running, no progress for {timeout:g} s (or "
+                    f"{MAX_SLOWDOWN:g} x that in all)\n--- companion ---\n"
+                    f"{self.companion.tail()}\n--- sim ---\n{self.sim.tail()}")
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                companion_rc = self.companion.wait(min(remaining, 5.0))
         return self._collect(companion_rc, sim_grace_s)
 
     def finish_without_companion(self, sim_grace_s: float = 15.0) -> FlightResult:
