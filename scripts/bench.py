@@ -171,6 +171,45 @@ def bench_simulate() -> Row:
     return out
 
 
+# --- the plant's physics step ----------------------------------------------------------------
+
+
+def bench_plant(steps: int) -> Row:
+    """The SITL plant's cost of one physics step (``SimVehicle.advance(1)``: rate loop,
+    actuation, drag and gusts, RK4 and the hybrid cable logic, telemetry and truth bookkeeping),
+    hovering under a rate setpoint with wind and gusts: the rigid plant (its fused taut step),
+    the rigid plant step by step (the vehicle's fused step off: each piece a call of its own,
+    as for a direct input) and the paper plant. Medians per step [us] over ``steps`` steps."""
+    from tpf_sim.px4 import FlightMode
+    from tpf_sim.setpoints import Setpoint
+    from tpf_sim.vehicle import SimVehicle, VehicleConfig
+
+    from tpf_offboard.core.params import default_vehicle
+    from tpf_offboard.dynamics.disturbance import WindConfig
+    from tpf_offboard.dynamics.models import hover_state
+
+    p = default_vehicle()
+    wind = WindConfig(steady_m_s=(1.0, -0.5, 0.0), gust_std_m_s=0.3)
+    out: Row = {}
+    for label, model, fused in (("rigid_fused", "rigid", True),
+                                ("rigid_step_by_step", "rigid", False),
+                                ("paper", "paper", True)):
+        v = SimVehicle(VehicleConfig(plant=model, start="hover", wind=wind, seed=3), p,
+                       hover_state(p, (0.0, 0.0, 2.0)))
+        if not fused:
+            v._fused = None
+        v.autopilot.mode = FlightMode.OFFBOARD
+        sp = Setpoint("rates", p.hover_thrust_n, rate_sp_flu_rad_s=np.zeros(3))
+
+        def one(v: Any = v, sp: Setpoint = sp) -> object:
+            v.autopilot.on_setpoint(sp, v.t_us)
+            v.advance(1)
+            return v.pop_due()
+
+        out[label] = _stats(_times_us(one, steps, warmup=500))
+    return out
+
+
 # --- lockstep SITL --------------------------------------------------------------------------
 
 
@@ -423,6 +462,15 @@ def table(r: Row) -> str:
         if law:
             lines.append(f"| TransverseController.step (compiled) in Python loops | "
                          f"{_f(law['controller_step_compiled']['median_us'] / pyl, 3)}x | |")
+    pl = r.get("plant")
+    if pl:
+        pyl_us = ref["python_loop_10k_us"]["median_us"] if ref else None
+        for k, label in (("rigid_fused", "rigid, fused taut step"),
+                         ("rigid_step_by_step", "rigid, step by step"),
+                         ("paper", "paper plant")):
+            rel = f" = {_f(pl[k]['median_us'] / pyl_us, 4)} Python loops" if pyl_us else ""
+            lines.append(f"| plant physics step ({label}) | median {_f(pl[k]['median_us'], 1)} "
+                         f"us{rel}, p99 {_f(pl[k]['p99_us'], 1)} us | |")
     sm = r.get("simulate")
     if sm:
         lines.append(f"| offline simulate real-time factor (sine 40 s) | {_f(sm['rtf'], 0)}x warm, "
@@ -446,8 +494,8 @@ def main() -> int:
     ap.add_argument("--json", default=str(ROOT / "out" / "bench.json"))
     ap.add_argument("--quick", action="store_true", help="fewer samples, shorter runs")
     ap.add_argument("--skip", nargs="*", default=[],
-                    choices=["reference", "law", "estimator", "simulate", "lockstep", "zenoh",
-                             "montecarlo"])
+                    choices=["reference", "law", "estimator", "plant", "simulate", "lockstep",
+                             "zenoh", "montecarlo"])
     ap.add_argument("--follow-s", type=float, default=10.0,
                     help="lockstep: seconds of path following (the flight adds take-off, lift, "
                     "damping and landing)")
@@ -463,6 +511,7 @@ def main() -> int:
         ("reference", lambda: bench_reference(2000 if q else 10000)),
         ("law", lambda: bench_law(5000 if q else 20000)),
         ("estimator", lambda: bench_estimator(3.0 if q else 10.0)),
+        ("plant", lambda: bench_plant(3000 if q else 20000)),
         ("simulate", bench_simulate),
         ("lockstep", lambda: bench_lockstep(5.0 if q else args.follow_s)),
         ("lockstep_profile", lambda: bench_lockstep(5.0 if q else args.follow_s, profile=True)),

@@ -6,14 +6,21 @@ vehicle's torque limit, so the gains keep PX4's meaning (normalized torque per r
 measurement (no setpoint kick) and the integral clamped to +-``int_limit`` and frozen while
 landed. The loop is the same in FLU and FRD (both error and output flip sign on y and z), so it
 runs directly on the internal FLU body rates.
+
+The loop's arithmetic exists once, as the casadi expression :func:`rate_pid_expression`: the
+vehicle's fused step composes it, :class:`RatePid` evaluates its compiled Function.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Final
 
 import casadi as ca
 import numpy as np
+
+from tpf_offboard.core.compiled import PackedCall
 
 Vec3 = tuple[float, float, float]
 
@@ -32,97 +39,135 @@ class RateGains:
     int_limit: Vec3 = (0.3, 0.3, 0.3)
 
 
+#: the gains p, i, d, ff, int_limit (3 each), the step dt [s] and the torque limit [N m]: the
+#: parameters of :func:`rate_pid_function`
+N_PARAMETERS: Final = 17
+#: the loop's memory: integral (3), last rate (3), whether there is a last rate (0/1)
+N_STATE: Final = 7
+
+
+def rate_pid_expression(
+    rate_sp: ca.SX, rate: ca.SX, freeze_integral: ca.SX, params: ca.SX, state: ca.SX
+) -> tuple[ca.SX, ca.SX]:
+    """One update of the rate loop: the one source of its arithmetic.
+
+    Parameters
+    ----------
+    rate_sp, rate : casadi.SX, shape (3,)
+        Rate setpoint and measured body rate [rad/s], body FLU.
+    freeze_integral : casadi.SX, scalar
+        1 to hold the integral (landed), 0 to integrate.
+    params : casadi.SX, shape (N_PARAMETERS,)
+        Gains p, i, d, ff, int_limit (3 each, PX4 units: normalized torque per rad/s, ...), the
+        step dt [s] and the torque limit [N m] (:meth:`RatePid.parameters`).
+    state : casadi.SX, shape (N_STATE,)
+        Integral (3, normalized torque), last rate (3) [rad/s], 1 if there is a last rate else
+        0 (:meth:`RatePid.state`).
+
+    Returns
+    -------
+    (casadi.SX, casadi.SX)
+        Torque [N m] body FLU (3) and the new integral (3).
+    """
+    kp, ki, kd, kff, lim = (params[3 * k:3 * k + 3] for k in range(5))
+    dt, max_torque = params[15], params[16]
+    integral, last, has_last = state[0:3], state[3:6], state[6]
+    e = rate_sp - rate
+    rate_dot = ca.if_else(has_last, (rate - last) / dt, ca.SX.zeros(3))
+    out = kp * e + integral - kd * rate_dot + kff * rate_sp
+    updated = ca.fmin(ca.fmax(integral + ki * e * dt, -lim), lim)
+    new_integral = ca.if_else(freeze_integral, integral, updated)
+    torque = ca.fmin(ca.fmax(out, -1.0), 1.0) * max_torque
+    return torque, new_integral
+
+
+@functools.cache
+def rate_pid_function() -> ca.Function:
+    """:func:`rate_pid_expression` as one Function (built once per process, cse=True):
+    ``(rate_sp[3], rate[3], freeze[1], params[17], state[7]) -> (torque[3], integral[3])``;
+    the gains are inputs, so one compiled library serves every tuning."""
+    args = [ca.SX.sym("rate_sp", 3), ca.SX.sym("rate", 3), ca.SX.sym("freeze"),
+            ca.SX.sym("params", N_PARAMETERS), ca.SX.sym("state", N_STATE)]
+    torque, integral = rate_pid_expression(*args)
+    return ca.Function("rate_pid", args, [torque, integral],
+                       ["rate_sp", "rate", "freeze", "params", "state"], ["torque", "integral"],
+                       {"cse": True})
+
+
+@functools.cache
+def _rate_pid_call() -> PackedCall:
+    return PackedCall(rate_pid_function(), "rate loop")
+
+
 class RatePid:
     """Discrete PID at the physics rate; :meth:`update` gives torque [N m], body FLU.
 
-    It runs every physics step, so the three axes are python floats (cheaper than numpy for
-    3-vectors), with numpy's operations (clip = min of max) in the vector form's order."""
+    The arithmetic is :func:`rate_pid_expression`'s (compiled C where a compiler exists, else
+    casadi's virtual machine); this class holds the gains and the loop's memory."""
+
+    #: length of :meth:`parameters` and :meth:`state`
+    N_PARAMETERS = N_PARAMETERS
+    N_STATE = N_STATE
 
     def __init__(self, gains: RateGains, max_torque_nm: float, dt_s: float) -> None:
-        self.set_gains(gains)
         self.max_torque_nm = max_torque_nm
         self.dt_s = dt_s
+        self.set_gains(gains)
         self._integral: Vec3 = (0.0, 0.0, 0.0)
         self._last_rate: Vec3 | None = None
+        self._call = _rate_pid_call()
 
     def set_gains(self, gains: RateGains) -> None:
+        """New gains from the next update on (the integral is kept)."""
         self.gains = gains
-        self._p = _floats(gains.p)
-        self._i = _floats(gains.i)
-        self._d = _floats(gains.d)
-        self._ff = _floats(gains.ff)
-        self._lim = _floats(gains.int_limit)
-        self._parameters = [*self._p, *self._i, *self._d, *self._ff, *self._lim]
+        self._parameters = [*_floats(gains.p), *_floats(gains.i), *_floats(gains.d),
+                            *_floats(gains.ff), *_floats(gains.int_limit), float(self.dt_s),
+                            float(self.max_torque_nm)]
 
     def reset(self) -> None:
+        """Forget the integral and the last rate (disarmed, idle)."""
         self._integral = (0.0, 0.0, 0.0)
         self._last_rate = None
 
     def update(
         self, rate_sp_flu_rad_s: np.ndarray, rate_flu_rad_s: np.ndarray, freeze_integral: bool
     ) -> np.ndarray:
-        """Torque [N m] (FLU, 3) for a rate setpoint and the measured rate (FLU) [rad/s]."""
-        s0, s1, s2 = _floats(rate_sp_flu_rad_s)
-        r0, r1, r2 = rate = _floats(rate_flu_rad_s)
-        e0, e1, e2 = s0 - r0, s1 - r1, s2 - r2
-        last = self._last_rate
-        dt = self.dt_s
-        if last is None:
-            d0 = d1 = d2 = 0.0
-        else:
-            d0, d1, d2 = (r0 - last[0]) / dt, (r1 - last[1]) / dt, (r2 - last[2]) / dt
+        """One step of the loop.
+
+        Parameters
+        ----------
+        rate_sp_flu_rad_s, rate_flu_rad_s : numpy.ndarray, shape (3,)
+            Rate setpoint and measured body rate [rad/s], body FLU.
+        freeze_integral : bool
+            Hold the integral (landed).
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,)
+            Torque [N m], body FLU (a new array).
+        """
+        rate = _floats(rate_flu_rad_s)
+        out = self._call([*_floats(rate_sp_flu_rad_s), *rate, float(freeze_integral),
+                          *self._parameters, *self.state()])
+        t0, t1, t2, i0, i1, i2 = out.tolist()  # torque, integral
+        self._integral = (i0, i1, i2)
         self._last_rate = rate
-        kp, kd, kff, i = self._p, self._d, self._ff, self._integral
-        o0 = kp[0] * e0 + i[0] - kd[0] * d0 + kff[0] * s0
-        o1 = kp[1] * e1 + i[1] - kd[1] * d1 + kff[1] * s1
-        o2 = kp[2] * e2 + i[2] - kd[2] * d2 + kff[2] * s2
-        if not freeze_integral:
-            ki, lim = self._i, self._lim
-            self._integral = (min(max(i[0] + ki[0] * e0 * dt, -lim[0]), lim[0]),
-                              min(max(i[1] + ki[1] * e1 * dt, -lim[1]), lim[1]),
-                              min(max(i[2] + ki[2] * e2 * dt, -lim[2]), lim[2]))
-        m = self.max_torque_nm
-        return np.array((min(max(o0, -1.0), 1.0) * m, min(max(o1, -1.0), 1.0) * m,
-                         min(max(o2, -1.0), 1.0) * m))
-
-
-    # --- the same loop as a casadi expression (compiled into the vehicle's fused step) -----
-
-    #: length of :meth:`parameters`: gains p, i, d, ff, int_limit (3 each)
-    N_PARAMETERS = 15
-    #: length of :meth:`state`: integral (3), last rate (3), whether there is a last rate
-    N_STATE = 7
+        return np.array((t0, t1, t2))
 
     def parameters(self) -> list[float]:
-        """The gains as the parameter vector of :meth:`expression` (not to be modified)."""
+        """The gains, dt and torque limit as the ``params`` of :func:`rate_pid_expression`
+        (not to be modified)."""
         return self._parameters
 
     def state(self) -> list[float]:
-        """The loop's memory as the state vector of :meth:`expression`."""
+        """The loop's memory as the ``state`` of :func:`rate_pid_expression`."""
         last = self._last_rate
         return [*self._integral, *(last or (0.0, 0.0, 0.0)), 0.0 if last is None else 1.0]
 
     def set_state(self, integral: Vec3, last_rate: Vec3) -> None:
-        """Memory after an update evaluated elsewhere (by :meth:`expression`)."""
+        """Memory after an update evaluated elsewhere (in the vehicle's fused step)."""
         self._integral = integral
         self._last_rate = last_rate
-
-    def expression(
-        self, rate_sp: ca.SX, rate: ca.SX, freeze_integral: ca.SX, params: ca.SX, state: ca.SX
-    ) -> tuple[ca.SX, ca.SX]:
-        """:meth:`update` as casadi expressions, the same operations in the same order:
-        (torque [N m] FLU (3), new integral (3)) for the rate setpoint and rate FLU [rad/s] (3
-        each), ``freeze_integral`` (0/1), :meth:`parameters` and :meth:`state`."""
-        kp, ki, kd, kff, lim = (params[3 * k:3 * k + 3] for k in range(5))
-        integral, last, has_last = state[0:3], state[3:6], state[6]
-        dt = self.dt_s
-        e = rate_sp - rate
-        rate_dot = ca.if_else(has_last, (rate - last) / dt, ca.SX.zeros(3))
-        out = kp * e + integral - kd * rate_dot + kff * rate_sp
-        updated = ca.fmin(ca.fmax(integral + ki * e * dt, -lim), lim)
-        new_integral = ca.if_else(freeze_integral, integral, updated)
-        torque = ca.fmin(ca.fmax(out, -1.0), 1.0) * self.max_torque_nm
-        return torque, new_integral
 
 
 def _floats(v: np.ndarray | tuple[float, ...]) -> Vec3:

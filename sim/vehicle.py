@@ -21,15 +21,22 @@ from tpf_offboard.control.position import PositionController
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import CompiledFunction, try_compile
 from tpf_offboard.core.params import VehicleParams
-from tpf_offboard.dynamics.disturbance import Disturbances, Push, WindConfig
-from tpf_offboard.dynamics.plant import CablePlant, PlantModel
+from tpf_offboard.dynamics.disturbance import Disturbances, Push, WindConfig, drag_function
+from tpf_offboard.dynamics.plant import (
+    N_ACTUATION_PARAMETERS,
+    PAPER_PARAMETERS,
+    CablePlant,
+    PlantModel,
+    paper_parameters,
+    paper_step_function,
+)
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 from .autopilot import Autopilot, Decision
 from .gcs import STATUSTEXT_ID_MAX, data_stream_messages, ftp_reply, statustext_chunks
 from .parameters import ParamError, ParameterSet, decode_value, encode_value
 from .px4 import CAPABILITIES, FLIGHT_SW_VERSION, FlightMode, base_mode
-from .rate_control import RateGains, RatePid
+from .rate_control import RateGains, RatePid, rate_pid_function
 from .setpoints import (
     Setpoint,
     SetpointRejected,
@@ -132,27 +139,67 @@ class VehicleCounters:
         }
 
 
-class FusedStep:
-    """One physics step over a taut cable with an airborne payload -- rate loop, actuation,
-    drag and pushes, taut RK4 and cable projection -- as one compiled call.
+FusedKind = Literal["taut", "paper", "pieces"]
 
-    The plant spends most of a flight in that regime, where the step's Python parts (a few
-    numpy calls each) cost several times the arithmetic. The pieces are the expressions of
-    :meth:`RatePid.expression`, :meth:`CablePlant.actuation_expression`,
-    :meth:`Disturbances.drag_expression` and :attr:`CablePlant.taut_step_function`, so the
-    results are those of the step by step path (the same operations in the same order); the
-    plant's hybrid logic (slack, floor, counters) runs on the result in
-    :meth:`CablePlant.step_evaluated`. Compiled at its first use; without a C compiler every
-    step takes the step by step path.
+
+@dataclass
+class _Kernel:
+    """One fused Function, compiled at its first use, and where its outputs lie."""
+
+    function: ca.Function
+    outputs: dict[str, slice]
+    what: str
+    compiled: CompiledFunction | None = None
+    unavailable: bool = False
+
+    def get(self) -> CompiledFunction | None:
+        if self.compiled is None and not self.unavailable:
+            self.compiled = try_compile(self.function, self.what)
+            self.unavailable = self.compiled is None
+        return self.compiled
+
+
+class FusedStep:
+    """One physics step under the rate loop as one compiled call: rate loop, actuation, drag
+    and pushes, and (where the plant's mode allows) the RK4 step.
+
+    The step's Python parts (a few numpy calls each) cost several times its arithmetic, so the
+    pieces run in one call. The pieces are the very Functions the step by step path evaluates
+    (:func:`~tpf_sim.rate_control.rate_pid_function`,
+    :func:`~tpf_offboard.dynamics.plant.actuation_function`,
+    :func:`~tpf_offboard.dynamics.disturbance.drag_function`), composed symbolically, so the
+    results are that path's. Three kernels:
+
+    * ``taut`` (rigid cable, taut, payload airborne: most of a flight): the pieces and
+      :attr:`CablePlant.taut_step_function` (RK4 and cable projection);
+    * ``paper`` (the paper plant, whose spring has one mode): the pieces and its RK4 step;
+    * ``pieces`` (the rigid cable's other modes: slack, payload on the floor): the pieces
+      alone; the plant then picks and evaluates its step.
+
+    The plant's hybrid logic (slack, floor, counters) runs on the result in
+    :meth:`CablePlant.step_evaluated`. Each kernel is compiled at its first use; without a C
+    compiler every step takes the step by step path.
     """
 
     def __init__(self, plant: CablePlant, pid: RatePid, disturbances: Disturbances) -> None:
         self._plant = plant
         self._pid = pid
         self._disturbances = disturbances
+        self._paper_parameters = paper_parameters(plant.params).tolist()
+        self._kernels: dict[FusedKind, _Kernel] = {}
+        kinds: tuple[FusedKind, ...] = (("paper",) if plant.model == "paper"
+                                        else ("taut", "pieces"))
+        for kind in kinds:
+            self._kernels[kind] = self._build(kind)
+
+    def _build(self, kind: FusedKind) -> _Kernel:
+        plant = self._plant
         sizes = {"x": S.N_PLANT, "rate_sp": 3, "thrust": 1, "freeze": 1,
                  "pid_params": RatePid.N_PARAMETERS, "pid_state": RatePid.N_STATE,
-                 "applied": S.N_INPUT, "wind": 3, "push_load": 3, "push_quad": 3}
+                 "applied": S.N_INPUT, "actuation": N_ACTUATION_PARAMETERS, "wind": 3,
+                 "push_load": 3, "push_quad": 3, "drag": 2}
+        if kind == "paper":
+            sizes["paper_params"] = len(PAPER_PARAMETERS)
         z = ca.SX.sym("z", sum(sizes.values()))
         parts: dict[str, ca.SX] = {}
         k = 0
@@ -160,66 +207,70 @@ class FusedStep:
             parts[name] = z[k:k + n]
             k += n
         x = parts["x"]
-        torque, integral = pid.expression(parts["rate_sp"], x[S.RATE], parts["freeze"],
-                                          parts["pid_params"], parts["pid_state"])
+        torque, integral = rate_pid_function()(parts["rate_sp"], x[S.RATE], parts["freeze"],
+                                               parts["pid_params"], parts["pid_state"])
         ua, saturated = plant.actuation_expression(ca.vertcat(torque, parts["thrust"]),
-                                                   parts["applied"])
-        fl, fq = disturbances.drag_expression(x[S.LOAD_VEL], x[S.QUAD_VEL], parts["wind"],
-                                              parts["push_load"], parts["push_quad"])
-        xn, tension = plant.taut_step_function(x, ua, fl, fq)
-        outputs = {"x": xn, "tension": tension, "applied": ua, "integral": integral,
-                   "saturated": saturated, "f_load": fl, "f_quad": fq}
-        self._out: dict[str, slice] = {}
+                                                   parts["applied"], parts["actuation"])
+        fl, fq = drag_function(self._disturbances.has_drag)(
+            x[S.LOAD_VEL], x[S.QUAD_VEL], parts["wind"], parts["push_load"],
+            parts["push_quad"], parts["drag"])
+        outputs = {"applied": ua, "integral": integral, "saturated": saturated, "f_load": fl,
+                   "f_quad": fq}
+        if kind == "taut":
+            outputs["x"], outputs["tension"] = plant.taut_step_function(x, ua, fl, fq)
+        elif kind == "paper":
+            outputs["x"] = paper_step_function(plant.dt_s)(x, ua, fl, fq, parts["paper_params"])
+        slices: dict[str, slice] = {}
         k = 0
         for name, e in outputs.items():
-            self._out[name] = slice(k, k + e.numel())
+            slices[name] = slice(k, k + e.numel())
             k += e.numel()
         # one packed input and one packed output: a single buffer copy each way per step
-        self._function = ca.Function("fused_taut_step", [z], [ca.vertcat(*outputs.values())],
-                                     {"cse": True})
-        self._compiled: CompiledFunction | None = None
-        self._unavailable = not plant.compiled
+        fn = ca.Function(f"fused_{kind}_step", [z], [ca.vertcat(*outputs.values())],
+                         {"cse": True})
+        return _Kernel(fn, slices, f"plant fused {kind} step (steps go one by one)")
 
     @classmethod
     def build(cls, plant: CablePlant, pid: RatePid,
               disturbances: Disturbances) -> FusedStep | None:
-        """The fused step of a rigid-cable plant integrated in compiled C, else None."""
-        if plant.model != "rigid" or not plant.compiled:
+        """The fused step of a plant integrated in compiled C, else None."""
+        if not plant.compiled:
             return None
         return cls(plant, pid, disturbances)
 
     def step(self, rate_sp_flu_rad_s: Any, thrust_n: float) -> bool:
         """One plant step under the rate loop's demand (rate setpoint FLU [rad/s], thrust
-        [N]); False, with nothing changed, where the fused step does not apply (then the
+        [N]); False, with nothing changed, where no compiled kernel is available (then the
         caller takes the step by step path)."""
         plant = self._plant
-        if self._unavailable or not plant.taut_free():
-            return False
-        cf = self._compiled
+        kind: FusedKind = ("paper" if plant.model == "paper"
+                           else "taut" if plant.taut_free() else "pieces")
+        kernel = self._kernels[kind]
+        cf = kernel.get()
         if cf is None:
-            cf = try_compile(self._function, "plant fused taut step (steps go one by one)")
-            if cf is None:
-                self._unavailable = True
-                return False
-            self._compiled = cf
-        wind_pushes = self._disturbances.wind_and_pushes(plant.t_s)
-        if wind_pushes is None:
             return False
-        wind, push_load, push_quad = wind_pushes
+        dist = self._disturbances
+        wind, push_load, push_quad = dist.wind_and_pushes(plant.t_s)
         x = plant.state.tolist()
         pid = self._pid
-        cf.inputs[0][:] = [*x, *rate_sp_flu_rad_s, thrust_n, float(plant.quad_grounded),
-                           *pid.parameters(), *pid.state(), *plant.applied_input.tolist(),
-                           *wind, *push_load, *push_quad]
+        z = [*x, *rate_sp_flu_rad_s, thrust_n, float(plant.quad_grounded), *pid.parameters(),
+             *pid.state(), *plant.applied_input.tolist(), *plant.actuation_parameters(),
+             *wind, *push_load, *push_quad, *dist.drag_coefficients()]
+        if kind == "paper":
+            z += self._paper_parameters
+        cf.inputs[0][:] = z
         cf.call()
-        out, o = cf.outputs[0], self._out
+        out, o = cf.outputs[0], kernel.outputs
         i = out[o["integral"]].tolist()
         rate = x[S.RATE]
         pid.set_state((i[0], i[1], i[2]), (rate[0], rate[1], rate[2]))
+        evaluated = None
+        if kind != "pieces":
+            tension = float(out[o["tension"]][0]) if kind == "taut" else 0.0
+            evaluated = (out[o["x"]].copy(), tension)
         # copies: the output buffer is overwritten by the next call
         plant.step_evaluated(out[o["applied"]].copy(), bool(out[o["saturated"]][0]),
-                             out[o["f_load"]].copy(), out[o["f_quad"]].copy(),
-                             (out[o["x"]].copy(), float(out[o["tension"]][0])))
+                             out[o["f_load"]].copy(), out[o["f_quad"]].copy(), evaluated)
         return True
 
 

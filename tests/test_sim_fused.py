@@ -1,5 +1,6 @@
-"""The vehicle's fused taut step (rate loop, actuation, drag, RK4 and projection in one compiled
-call) against the step by step path: the same flight to the last bit."""
+"""The vehicle's fused steps (rate loop, actuation, drag and, where the plant's mode allows, the
+RK4 step in one compiled call) against the step by step path, which evaluates the same pieces
+one call each: the same flight to the last bit."""
 
 from __future__ import annotations
 
@@ -54,22 +55,35 @@ def _fly(cfg: VehicleConfig, fused: bool) -> tuple[list[np.ndarray], list[tuple]
                           Push("quad", 1.4, 0.1, (0.2, 0.0, 0.0))), seed=5),
     VehicleConfig(start="hover", motor_time_constant_s=0.0, saturate=False,
                   wind=WindConfig(quad_drag_n_s2_m2=0.0, load_drag_n_s2_m2=0.0)),
-], ids=["default", "wind-pushes-lag", "bare"])
+    VehicleConfig(plant="paper", start="hover", motor_time_constant_s=0.02,
+                  wind=WindConfig(steady_m_s=(1.0, 0.5, 0.0), gust_std_m_s=0.5),
+                  pushes=(Push("load", 1.0, 0.5, (0.4, 0.0, 0.1)),), seed=3),
+], ids=["default", "wind-pushes-lag", "bare", "paper"])
 def test_fused_step_is_the_step_by_step_path(cfg: VehicleConfig) -> None:
     a_states, a_msgs, a_sum = _fly(cfg, fused=True)
     b_states, b_msgs, b_sum = _fly(cfg, fused=False)
     assert a_sum == b_sum
-    assert a_sum["slack_events"] >= 1 and a_sum["retaut_events"] >= 1  # the hybrid logic ran
+    if cfg.plant == "rigid":  # the hybrid logic ran: the pieces kernel while slack
+        assert a_sum["slack_events"] >= 1 and a_sum["retaut_events"] >= 1
     for k, (a, b) in enumerate(zip(a_states, b_states, strict=True)):
         np.testing.assert_array_equal(a, b, err_msg=f"period {k}")
     assert a_msgs == b_msgs
 
 
-def test_fused_step_declines_outside_its_regime() -> None:
+def test_fused_step_takes_every_mode_of_the_rigid_cable() -> None:
+    # slack: the pieces kernel (rate loop, actuation, drag) and the plant's own slack step
     v = SimVehicle(VehicleConfig(start="hover"), P, hover_state(P, (0.0, 0.0, 2.0)))
+    w = SimVehicle(VehicleConfig(start="hover"), P, hover_state(P, (0.0, 0.0, 2.0)))
+    w._fused = None
     assert v._fused is not None
-    v.plant.taut = False
-    x0 = v.plant.state.copy()
-    assert not v._fused.step(np.zeros(3), P.hover_thrust_n)
-    np.testing.assert_array_equal(v.plant.state, x0)
-    assert v.plant.counters.steps == 0
+    for veh in (v, w):
+        veh.plant.taut = False
+        veh.autopilot.mode = FlightMode.OFFBOARD
+        veh.autopilot.on_setpoint(Setpoint("rates", 0.5 * P.hover_thrust_n,
+                                           rate_sp_flu_rad_s=np.array([0.3, -0.2, 0.1])),
+                                  veh.t_us)
+        veh.advance(50)
+    assert v.plant.counters.steps == 50
+    np.testing.assert_array_equal(v.plant.state, w.plant.state)
+    np.testing.assert_array_equal(v.plant.applied_input, w.plant.applied_input)
+    assert v.rate_pid.state() == w.rate_pid.state()

@@ -377,3 +377,62 @@ def test_held_steps_go_one_by_one_where_something_acts_between_them() -> None:
         np.testing.assert_array_equal(a.state, b.state)
         np.testing.assert_array_equal(a.applied_input, b.applied_input)
         assert vars(a.counters) == vars(b.counters) and a.t_s == b.t_s
+
+
+def test_overlapping_pushes_on_one_body_add_up() -> None:
+    still = WindConfig(quad_drag_n_s2_m2=0.0, load_drag_n_s2_m2=0.0)
+    d = Disturbances(still, (Push("quad", 0.0, 2.0, (0.1, 0.0, 0.0)),
+                             Push("quad", 1.0, 2.0, (0.0, 0.2, -0.3)),
+                             Push("load", 0.5, 1.0, (0.05, 0.0, 0.0))))
+    x = hover_state(P, (0.0, 0.0, 1.0))
+    fl, fq = d.forces(1.2, x)
+    np.testing.assert_allclose(fq, [0.1, 0.2, -0.3], rtol=4 * EPS, atol=4 * EPS)
+    np.testing.assert_allclose(fl, [0.05, 0.0, 0.0], rtol=4 * EPS, atol=4 * EPS)
+    wind, pl, pq = d.wind_and_pushes(2.5)  # the first quad push is over
+    assert (wind, pl, pq) == ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.2, -0.3])
+
+
+def _pieces() -> list[tuple[str, Any, list[int]]]:
+    """Each plant piece's Function and the sizes of its inputs."""
+    from tpf_sim.rate_control import N_PARAMETERS, N_STATE, rate_pid_function
+
+    from tpf_offboard.dynamics.disturbance import drag_function
+    from tpf_offboard.dynamics.plant import actuation_function
+
+    return [("rate_pid", rate_pid_function(), [3, 3, 1, N_PARAMETERS, N_STATE]),
+            *[(f"actuation_{s}_{lag}", actuation_function(s, lag), [4, 4, 3])
+              for s in (False, True) for lag in (False, True)],
+            *[(f"drag_{d}", drag_function(d), [3, 3, 3, 3, 3, 2]) for d in (False, True)]]
+
+
+def test_each_piece_compiled_is_its_virtual_machine_evaluation() -> None:
+    # one expression per piece: its compiled C (the fast path) and casadi's virtual machine (the
+    # fallback without a compiler) are generated from the same Function and agree to a few ulp
+    from tpf_offboard.core.compiled import PackedCall, find_compiler
+
+    if find_compiler() is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(11)
+    for name, fn, sizes in _pieces():
+        fast, vm = PackedCall(fn, name), PackedCall(fn, name, compile=False)
+        for _ in range(50):
+            z = rng.normal(0.0, 2.0, sum(sizes))
+            if name == "rate_pid":  # dt > 0, flags 0/1, positive limits
+                z[6], z[22], z[23], z[30] = rng.integers(0, 2), 0.001, 0.8, rng.integers(0, 2)
+                z[19:22] = np.abs(z[19:22])
+            a, b = fast(z).copy(), vm(z)
+            np.testing.assert_allclose(a, b, rtol=4 * EPS, atol=4 * EPS, err_msg=name)
+
+
+def test_actuation_hand_computed() -> None:
+    # 0.8 N m limit, thrust limit of the vehicle, lag 0.25: values worked out by hand
+    from tpf_offboard.dynamics.plant import actuation_function
+
+    f = actuation_function(True, True)
+    ua, sat = f([1.2, -0.3, -2.0, 50.0], [0.0, 0.4, 0.0, 10.0], [0.25, 0.8, 20.0])
+    np.testing.assert_allclose(np.asarray(ua).ravel(),
+                               [0.2, 0.4 + 0.25 * (-0.7), -0.2, 10.0 + 0.25 * 10.0],
+                               rtol=4 * EPS, atol=4 * EPS)
+    assert float(sat) == 1.0
+    _, sat = f([0.1, 0.0, 0.0, 5.0], [0.0] * 4, [0.25, 0.8, 20.0])
+    assert float(sat) == 0.0

@@ -30,6 +30,7 @@ import shlex
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -249,6 +250,93 @@ class FastCall:
 def fast_call(f: ca.Function, what: str) -> Any:
     """:class:`FastCall` of ``f``: same call, same results, 5-10x cheaper where compiled."""
     return FastCall(f, what)
+
+
+def packed(f: ca.Function, name: str | None = None) -> tuple[ca.Function, tuple[slice, ...]]:
+    """``f`` with its inputs stacked into one column vector and its outputs into another, so
+    that a call copies one buffer each way.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        An SX Function of dense column-vector inputs and outputs.
+    name : str, optional
+        Name of the packed Function (default: ``f``'s name + ``_packed``).
+
+    Returns
+    -------
+    (casadi.Function, tuple of slice)
+        The packed Function ``z -> y`` (``z``: the inputs of ``f`` one after the other, ``y``:
+        its outputs one after the other, each densified) and where each output of ``f`` lies in
+        ``y``.
+    """
+    args = f.sx_in()
+    for a, n in zip(args, f.name_in(), strict=True):
+        if a.size2() != 1:
+            raise ValueError(f"{f.name()}: input {n} is not a column vector")
+    z = ca.SX.sym("z", sum(a.numel() for a in args))
+    parts, k = [], 0
+    for a in args:
+        parts.append(z[k:k + a.numel()])
+        k += a.numel()
+    outs = [ca.densify(o) for o in f.call(parts)]
+    slices, k = [], 0
+    for o in outs:
+        if o.size2() != 1:
+            raise ValueError(f"{f.name()}: an output is not a column vector")
+        slices.append(slice(k, k + o.numel()))
+        k += o.numel()
+    return (ca.Function(name or f"{f.name()}_packed", [z], [ca.vertcat(*outs)], {"cse": True}),
+            tuple(slices))
+
+
+class PackedCall:
+    """A casadi Function evaluated on one packed input vector (:func:`packed`): its compiled
+    C where a C compiler exists (compiled at the first call), else casadi's virtual machine of
+    the same Function (warned once). For the small pieces a physics step runs several times
+    (rate loop, actuation, drag): one list copied in, one buffer out.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The piece (dense column-vector inputs and outputs).
+    what : str
+        What it is, for the warning where it cannot be compiled.
+    compile : bool
+        False: always casadi's virtual machine (e.g. a plant told not to compile).
+    """
+
+    def __init__(self, f: ca.Function, what: str, compile: bool = True) -> None:
+        self.function, self.slices = packed(f)
+        self._what = what
+        self._cf: CompiledFunction | None = None
+        self._fallback = not compile
+
+    def __call__(self, z: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The packed outputs for the packed inputs ``z``.
+
+        Parameters
+        ----------
+        z : sequence of float, shape (n_in,)
+            The inputs of the piece one after the other.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_out,)
+            Its outputs one after the other (:attr:`slices`); where compiled, the output buffer
+            itself, overwritten by the next call: copy what you keep.
+        """
+        cf = self._cf
+        if cf is None:
+            if not self._fallback:
+                cf = self._cf = try_compile(self.function, self._what)
+                self._fallback = cf is None
+            if cf is None:
+                return np.array(self.function(np.asarray(z, dtype=float)),
+                                dtype=float).ravel()
+        cf.inputs[0][:] = z
+        cf.call()
+        return cf.outputs[0]
 
 
 def try_compile(f: ca.Function, what: str) -> CompiledFunction | None:

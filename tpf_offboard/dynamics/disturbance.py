@@ -3,10 +3,15 @@
 All vectors are in the world frame z-up (ENU); forces in N, velocities in m/s. The forces are
 evaluated at the start of a physics step and held over it (they enter the taut-cable tension
 through :class:`tpf_offboard.dynamics.plant.CablePlant.step`).
+
+The drag's arithmetic exists once, as the casadi expression :func:`drag_expression`
+(:meth:`Disturbances.forces` evaluates its compiled Function, the SITL vehicle's fused step
+composes it); the gusts advance in one place, :meth:`Disturbances._advance_gusts`.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -15,9 +20,68 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard.core import state as S
+from tpf_offboard.core.compiled import PackedCall
 
 Body = Literal["load", "quad"]
 Vec3 = tuple[float, float, float]
+_ZERO: list[float] = [0.0, 0.0, 0.0]
+
+
+def drag_expression(
+    v_load: ca.SX, v_quad: ca.SX, wind: ca.SX, push_load: ca.SX, push_quad: ca.SX,
+    drag_coefficients: ca.SX, drag: bool,
+) -> tuple[ca.SX, ca.SX]:
+    """The external forces on the two bodies over a step: quadratic drag plus the pushes.
+
+    Parameters
+    ----------
+    v_load, v_quad : casadi.SX, shape (3,)
+        Payload and vehicle velocity [m/s], world ENU.
+    wind : casadi.SX, shape (3,)
+        Wind velocity [m/s], world ENU (steady + gust).
+    push_load, push_quad : casadi.SX, shape (3,)
+        Sum of the pushes acting on each body [N], world ENU.
+    drag_coefficients : casadi.SX, shape (2,)
+        0.5 rho C_d A of the payload and of the vehicle [N s^2/m^2].
+    drag : bool
+        False: no drag (both coefficients zero), the forces are the pushes alone.
+
+    Returns
+    -------
+    (casadi.SX, casadi.SX)
+        Force on the payload and on the vehicle [N], world ENU (3 each):
+        ``-c |v - wind| (v - wind) + push``.
+    """
+    out = []
+    for v, c, push in ((v_load, drag_coefficients[0], push_load),
+                       (v_quad, drag_coefficients[1], push_quad)):
+        if drag:
+            r = v - wind
+            k = c * ca.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            out.append(-(k * r) + push)
+        else:
+            out.append(push)
+    return out[0], out[1]
+
+
+@functools.cache
+def drag_function(drag: bool) -> ca.Function:
+    """:func:`drag_expression` as one Function (built once per process, cse=True):
+    ``(v_load[3], v_quad[3], wind[3], push_load[3], push_quad[3], coefficients[2]) ->
+    (f_load[3], f_quad[3])``."""
+    vl, vq, wind, pl, pq = (ca.SX.sym(n, 3)
+                            for n in ("v_load", "v_quad", "wind", "push_load", "push_quad"))
+    coefficients = ca.SX.sym("drag_coefficients", 2)
+    args = [vl, vq, wind, pl, pq, coefficients]
+    fl, fq = drag_expression(vl, vq, wind, pl, pq, coefficients, drag)
+    return ca.Function(f"drag_d{int(drag)}", args, [ca.densify(fl), ca.densify(fq)],
+                       ["v_load", "v_quad", "wind", "push_load", "push_quad",
+                        "drag_coefficients"], ["f_load", "f_quad"], {"cse": True})
+
+
+@functools.cache
+def _drag_call() -> PackedCall:
+    return PackedCall(drag_function(True), "drag")
 
 
 @dataclass(frozen=True)
@@ -83,6 +147,9 @@ class Disturbances:
         self._f_load = np.zeros(3)
         self._f_quad = np.zeros(3)
         self._drag = self.wind.quad_drag_n_s2_m2 > 0 or self.wind.load_drag_n_s2_m2 > 0
+        self._coefficients = [float(self.wind.load_drag_n_s2_m2),
+                              float(self.wind.quad_drag_n_s2_m2)]
+        self._drag_call = _drag_call()
         #: the wind as floats while there are no gusts (it never changes then)
         self._steady_wind: list[float] | None = (
             self._steady.tolist() if self._b <= 0 else None)
@@ -92,71 +159,75 @@ class Disturbances:
         """The current wind vector (steady + gust) [m/s]."""
         return self._steady + self._gust
 
-    def wind_and_pushes(self, t_s: float) -> tuple[list[float], list[float], list[float]] | None:
-        """For :meth:`drag_expression`: (wind [m/s], push on the load [N], push on the quad [N])
-        for this step, advancing the gusts by dt as :meth:`forces` does; None (nothing
-        advanced) while two pushes act on one body (:meth:`forces` adds them one by one)."""
-        pl, pq = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-        n_load = n_quad = 0
+    @property
+    def has_drag(self) -> bool:
+        """Either body has a drag coefficient."""
+        return self._drag
+
+    def drag_coefficients(self) -> list[float]:
+        """The ``drag_coefficients`` of :func:`drag_expression` (not to be modified)."""
+        return self._coefficients
+
+    def _advance_gusts(self) -> list[float]:
+        """Advances the gusts by dt (first-order Gauss-Markov per axis); the wind [m/s] of
+        this step, world ENU."""
+        if self._steady_wind is not None:
+            return self._steady_wind
+        self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
+        return (self._steady + self._gust).tolist()
+
+    def _pushes(self, t_s: float) -> tuple[list[float], list[float]]:
+        """The sums of the pushes acting at ``t_s`` on the payload and on the vehicle [N] (not
+        to be modified)."""
+        if not self.pushes:
+            return _ZERO, _ZERO
+        sums: dict[Body, list[float] | None] = {"load": None, "quad": None}
         for p in self.pushes:
             if p.active(t_s):
-                if p.body == "load":
-                    n_load += 1
-                    pl = list(p.force_n)
-                else:
-                    n_quad += 1
-                    pq = list(p.force_n)
-        if n_load > 1 or n_quad > 1:
-            return None
-        if self._steady_wind is not None:
-            return self._steady_wind, pl, pq
-        self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
-        return (self._steady + self._gust).tolist(), pl, pq
+                acc = sums[p.body]
+                f = p.force_n
+                sums[p.body] = (list(f) if acc is None
+                                else [acc[0] + f[0], acc[1] + f[1], acc[2] + f[2]])
+        return sums["load"] or _ZERO, sums["quad"] or _ZERO
 
-    def drag_expression(
-        self, v_load: ca.SX, v_quad: ca.SX, wind: ca.SX, push_load: ca.SX, push_quad: ca.SX
-    ) -> tuple[ca.SX, ca.SX]:
-        """:meth:`forces` as casadi expressions of the two velocities, the wind and the pushes
-        (all world, 3 each; :meth:`wind_and_pushes`): (force on the load, force on the quad)
-        [N], the same operations in the same order (to the sign of a zero)."""
-        out = []
-        for v, c, push in ((v_load, self.wind.load_drag_n_s2_m2, push_load),
-                           (v_quad, self.wind.quad_drag_n_s2_m2, push_quad)):
-            r = v - wind
-            k = c * ca.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
-            out.append(-(k * r) + push if self._drag else push)
-        return out[0], out[1]
+    def wind_and_pushes(self, t_s: float) -> tuple[list[float], list[float], list[float]]:
+        """For :func:`drag_expression`: (wind [m/s], pushes on the payload [N], pushes on the
+        vehicle [N]) of this step, world ENU; advances the gusts by dt as :meth:`forces`
+        does."""
+        wind = self._advance_gusts()
+        pl, pq = self._pushes(t_s)
+        return wind, pl, pq
 
     def forces(self, t_s: float, x18: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(force on the load, force on the quad) [N] for this step; advances the gusts by dt.
+        """The forces of this step (:func:`drag_expression`); advances the gusts by dt.
 
-        The two arrays are this object's, overwritten by the next call. Called every physics
-        step, so the drag is computed on python floats (numpy's operations, same order)."""
+        Parameters
+        ----------
+        t_s : float
+            Time [s] (which pushes act).
+        x18 : numpy.ndarray, shape (18,)
+            Plant state (:mod:`tpf_offboard.core.state`), world ENU.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray)
+            Force on the payload and on the vehicle [N], world ENU, shape (3,) each: this
+            object's arrays, overwritten by the next call.
+        """
         fl = self._f_load
         fq = self._f_quad
-        if self._b > 0:
-            self._gust = self._a * self._gust + self._b * self._rng.standard_normal(3)
-        elif not self._drag and not self.pushes:
+        if self._b <= 0 and not self._drag and not self.pushes:
             # no gusts, no drag, no pushes: nothing ever acts
             fl[:] = 0.0
             fq[:] = 0.0
             return fl, fq
-        if self._drag:
-            wind = self._steady_wind
-            w0, w1, w2 = (self._steady + self._gust).tolist() if wind is None else wind
-            vl = x18[S.LOAD_VEL].tolist()
-            vq = x18[S.QUAD_VEL].tolist()
-            l0, l1, l2 = vl[0] - w0, vl[1] - w1, vl[2] - w2
-            q0, q1, q2 = vq[0] - w0, vq[1] - w1, vq[2] - w2
-            cl = self.wind.load_drag_n_s2_m2 * math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-            cq = self.wind.quad_drag_n_s2_m2 * math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
-            # 0.0 - f rather than -f: a zero force stays +0.0, as numpy's in-place subtraction
-            fl[:] = (0.0 - cl * l0, 0.0 - cl * l1, 0.0 - cl * l2)
-            fq[:] = (0.0 - cq * q0, 0.0 - cq * q1, 0.0 - cq * q2)
-        else:
-            fl[:] = 0.0
-            fq[:] = 0.0
-        for p in self.pushes:
-            if p.active(t_s):
-                (fl if p.body == "load" else fq)[:] += p.force_n
+        wind, pl, pq = self.wind_and_pushes(t_s)
+        if not self._drag:
+            fl[:] = pl
+            fq[:] = pq
+            return fl, fq
+        out = self._drag_call([*x18[S.LOAD_VEL].tolist(), *x18[S.QUAD_VEL].tolist(), *wind,
+                               *pl, *pq, *self._coefficients])
+        fl[:] = out[0:3]
+        fq[:] = out[3:6]
         return fl, fq

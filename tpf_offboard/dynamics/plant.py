@@ -20,6 +20,7 @@ External forces (world frame [N], held over one step) enter the taut tension con
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard.core import state as S
-from tpf_offboard.core.compiled import fast_call
+from tpf_offboard.core.compiled import PackedCall, fast_call
 from tpf_offboard.core.params import VehicleParams
 from tpf_offboard.dynamics.integrate import rk4_step
 from tpf_offboard.dynamics.models import (
@@ -158,6 +159,69 @@ def _plant_functions(p: VehicleParams) -> dict[str, ca.Function]:
     }
 
 
+#: the parameters of :func:`actuation_expression`: the lag's coefficient per step
+#: (1 - exp(-dt / tau)), the torque limit [N m] and the thrust limit [N]
+N_ACTUATION_PARAMETERS = 3
+
+
+def actuation_expression(
+    u: ca.SX, applied: ca.SX, params: ca.SX, saturate: bool, lagged: bool
+) -> tuple[ca.SX, ca.SX]:
+    """The input that acts over a step: the one source of the actuators' arithmetic.
+
+    Parameters
+    ----------
+    u : casadi.SX, shape (4,)
+        Commanded (tau1, tau2, tau3 [N m] body FLU, thrust [N]).
+    applied : casadi.SX, shape (4,)
+        The input that acted over the previous step (the motor lag's state), same layout.
+    params : casadi.SX, shape (N_ACTUATION_PARAMETERS,)
+        Lag coefficient per step (1 - exp(-dt / tau)), torque limit [N m], thrust limit [N].
+    saturate : bool
+        Clamp each torque to +-limit and the thrust to [0, limit] first.
+    lagged : bool
+        Then move from ``applied`` towards the (clamped) command by the lag coefficient (a
+        first-order lag); False: the command acts at once.
+
+    Returns
+    -------
+    (casadi.SX, casadi.SX)
+        The acting input (4, layout of ``u``) and 1 if the clamp changed the command, else 0.
+    """
+    parts = [u[k] for k in range(S.N_INPUT)]
+    saturated = ca.SX(0)
+    if saturate:
+        lim, thrust_max = params[1], params[2]
+        bounds = [(-lim, lim)] * 3 + [(ca.SX(0.0), thrust_max)]
+        clamped = [ca.fmin(ca.fmax(c, lo), hi) for c, (lo, hi) in zip(parts, bounds,
+                                                                        strict=True)]
+        for c, sat in zip(parts, clamped, strict=True):
+            saturated = ca.logic_or(saturated, sat != c)
+        parts = clamped
+    if lagged:
+        alpha = params[0]
+        parts = [applied[k] + alpha * (c - applied[k]) for k, c in enumerate(parts)]
+    return ca.vertcat(*parts), saturated
+
+
+@functools.cache
+def actuation_function(saturate: bool, lagged: bool) -> ca.Function:
+    """:func:`actuation_expression` as one Function (built once per process and options,
+    cse=True): ``(u[4], applied[4], params[3]) -> (applied input[4], saturated[1])``."""
+    u, applied = ca.SX.sym("u", S.N_INPUT), ca.SX.sym("applied", S.N_INPUT)
+    params = ca.SX.sym("params", N_ACTUATION_PARAMETERS)
+    args = [u, applied, params]
+    ua, saturated = actuation_expression(u, applied, params, saturate, lagged)
+    return ca.Function(f"actuation_s{int(saturate)}_l{int(lagged)}", args, [ua, saturated],
+                       ["u", "applied", "params"], ["applied_input", "saturated"],
+                       {"cse": True})
+
+
+@functools.cache
+def _actuation_call(saturate: bool, lagged: bool, compiled: bool) -> PackedCall:
+    return PackedCall(actuation_function(saturate, lagged), "plant actuation", compiled)
+
+
 @dataclass
 class CounterSet:
     slack_events: int = 0
@@ -220,6 +284,10 @@ class CablePlant:
             1.0 - math.exp(-dt / self.motor_time_constant_s)
             if self.motor_time_constant_s > 0.0 else 1.0
         )
+        self._actuation_parameters = [self._lag_alpha, float(self.params.max_torque_nm),
+                                      float(self.params.max_thrust_n)]
+        self._actuation = (_actuation_call(self.saturate, self.lagged, self.compiled)
+                           if self.saturate or self.lagged else None)
         if self.model == "rigid":
             self.taut = bool(self.cable_distance_m() >= self.params.cable_length_m - 1e-9)
         if self.ground_z_m is not None:
@@ -272,28 +340,18 @@ class CablePlant:
         self.applied_input = np.asarray(u, dtype=float).copy()
 
     def _actuate(self, u: np.ndarray) -> np.ndarray:
-        """The input that acts over this step: ``u`` saturated (if enabled) and lagged (if a
-        motor time constant is set). Python floats: four numbers do not pay numpy's per-call
-        overhead; the operations are numpy's (clip = min of max) in the same order."""
-        c0, c1, c2, c3 = np.asarray(u, dtype=float).tolist()
+        """The input that acts over this step (:func:`actuation_expression`): ``u`` saturated
+        (if enabled) and lagged (if a motor time constant is set)."""
+        if self._actuation is None:  # neither: the input as it comes, a new array
+            self.applied_input = np.array(u, dtype=float)
+            return self.applied_input
+        out = self._actuation([*np.asarray(u, dtype=float).tolist(),
+                               *self.applied_input.tolist(), *self._actuation_parameters])
         if self.saturate:
-            p = self.params
-            lim = p.max_torque_nm
-            s0 = min(max(c0, -lim), lim)
-            s1 = min(max(c1, -lim), lim)
-            s2 = min(max(c2, -lim), lim)
-            s3 = min(max(c3, 0.0), p.max_thrust_n)
-            # "!=" as numpy's: a NaN counts as changed
-            self.saturated = s0 != c0 or s1 != c1 or s2 != c2 or s3 != c3
+            self.saturated = bool(out[S.N_INPUT])
             self.counters.saturated_steps += int(self.saturated)
-            c0, c1, c2, c3 = s0, s1, s2, s3
-        a = self._lag_alpha
-        if a < 1.0:
-            p0, p1, p2, p3 = self.applied_input.tolist()
-            c0, c1, c2, c3 = (p0 + a * (c0 - p0), p1 + a * (c1 - p1), p2 + a * (c2 - p2),
-                              p3 + a * (c3 - p3))
         # a new array every step: samples taken earlier may hold views of the previous one
-        self.applied_input = np.array((c0, c1, c2, c3))
+        self.applied_input = out[:S.N_INPUT].copy()
         return self.applied_input
 
     def step(
@@ -337,9 +395,7 @@ class CablePlant:
             self._held[n] = fn
         fl = self._zero3 if force_load_n is None else force_load_n
         fq = self._zero3 if force_quad_n is None else force_quad_n
-        # what _actuate gives without saturation and lag: the input as it comes, a new array
-        ua = np.array(u, dtype=float)
-        self.applied_input = ua
+        ua = self._actuate(u)  # neither saturation nor lag: the input as it comes
         xn, prev = fn(self.state, ua, fl, fq, self._paper_params)
         self.tension_n = self.params.hover_tension_n
         self._last_step = (prev, xn)
@@ -359,41 +415,54 @@ class CablePlant:
         saturated: bool,
         force_load_n: np.ndarray,
         force_quad_n: np.ndarray,
-        taut: tuple[np.ndarray, float],
+        evaluated: tuple[np.ndarray, float] | None,
     ) -> None:
-        """The same step as :meth:`step` for an actuation (``applied_input``, ``saturated``:
-        :meth:`actuation_expression`) and a taut RK4 step (``taut`` = (projected next state,
-        tension): :attr:`taut_step_function`) evaluated by the caller, e.g. in one compiled call
-        with the rate loop. Only for a taut cable over an airborne payload (:meth:`taut_free`);
-        the hybrid logic (slack, floor) is :meth:`step`'s."""
+        """The same step as :meth:`step` for an actuation evaluated by the caller (e.g. in one
+        compiled call with the rate loop: :func:`actuation_expression`).
+
+        Parameters
+        ----------
+        applied_input : numpy.ndarray, shape (4,)
+            The input that acts (tau FLU [N m], thrust [N]), after saturation and lag.
+        saturated : bool
+            The saturation clamped the command.
+        force_load_n, force_quad_n : numpy.ndarray, shape (3,)
+            External forces [N], world ENU, held over the step.
+        evaluated : (numpy.ndarray, float) or None
+            The step's RK4 evaluated by the caller too: for a rigid cable that is taut over an
+            airborne payload (:meth:`taut_free`) the taut step (next state (18) projected on
+            the cable, tension [N]: :attr:`taut_step_function`), for the paper model its step
+            (next state, tension ignored: :func:`paper_step_function`); None: the plant
+            evaluates its step. The hybrid logic (slack, floor) is :meth:`step`'s.
+        """
         if self.saturate:
             self.saturated = saturated
             self.counters.saturated_steps += int(saturated)
         self.applied_input = applied_input
-        self._advance(applied_input, force_load_n, force_quad_n, taut)
+        self._advance(applied_input, force_load_n, force_quad_n, evaluated)
 
     def taut_free(self) -> bool:
         """The rigid cable is taut and the payload airborne: a step starts with the taut RK4."""
         return self.model == "rigid" and self.taut and not self.load_grounded
 
-    def actuation_expression(self, u: ca.SX, applied_input: ca.SX) -> tuple[ca.SX, ca.SX]:
-        """:meth:`_actuate` as casadi expressions of the commanded input ``u`` (4) and the
-        last applied input (4): (applied input (4), saturated (0/1))."""
-        parts = [u[k] for k in range(S.N_INPUT)]
-        saturated = ca.SX(0)
-        if self.saturate:
-            p = self.params
-            lim = p.max_torque_nm
-            bounds = [(-lim, lim)] * 3 + [(0.0, p.max_thrust_n)]
-            clamped = [ca.fmin(ca.fmax(c, lo), hi) for c, (lo, hi) in zip(parts, bounds,
-                                                                            strict=True)]
-            for c, sat in zip(parts, clamped, strict=True):
-                saturated = ca.logic_or(saturated, sat != c)
-            parts = clamped
-        a = self._lag_alpha
-        if a < 1.0:
-            parts = [applied_input[k] + a * (c - applied_input[k]) for k, c in enumerate(parts)]
-        return ca.vertcat(*parts), saturated
+    @property
+    def lagged(self) -> bool:
+        """A motor time constant is set: the input reaches its command through a lag."""
+        return self._lag_alpha < 1.0
+
+    def actuation_parameters(self) -> list[float]:
+        """The ``params`` of :func:`actuation_expression` for this plant (not to be
+        modified)."""
+        return self._actuation_parameters
+
+    def actuation_expression(
+        self, u: ca.SX, applied_input: ca.SX, params: ca.SX
+    ) -> tuple[ca.SX, ca.SX]:
+        """:func:`actuation_expression` with this plant's options: (applied input (4),
+        saturated (0/1)) of the commanded input ``u`` (4), the last applied input (4) and
+        :meth:`actuation_parameters` (3)."""
+        ua, saturated = actuation_function(self.saturate, self.lagged)(u, applied_input, params)
+        return ua, saturated
 
     def _advance(
         self,
@@ -402,11 +471,13 @@ class CablePlant:
         fq: np.ndarray,
         taut: tuple[np.ndarray, float] | None,
     ) -> None:
-        """One step with the acting input ``ua``; ``taut``: the taut RK4 step, if evaluated."""
+        """One step with the acting input ``ua``; ``taut``: the step's first RK4 (taut for a
+        rigid cable, the paper model's), if evaluated (:meth:`step_evaluated`)."""
         x = self.state
         if self.model == "paper":
             self.tension_n = self.params.hover_tension_n
-            xn = np.asarray(self._step_paper(x, ua, fl, fq, self._paper_params)).ravel()
+            xn = (np.asarray(self._step_paper(x, ua, fl, fq, self._paper_params)).ravel()
+                  if taut is None else taut[0])
             if self.ground_z_m is not None:
                 xn = self._ground_load_free(xn)
         else:
