@@ -20,6 +20,7 @@ from tpf_offboard.mission.schema import load_mission
 from tpf_offboard.paths.geometry import PathDistance
 
 from .test_controller import random_states
+from .test_paths import golden_section_distance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -187,7 +188,8 @@ def test_compiled_path_distance_equals_the_golden_section(cache: Path) -> None:
     rng = np.random.default_rng(0)
     for q in path.sample(50) + rng.normal(0, 0.3, (50, 3)):
         idx = int(np.argmin(np.sum((d._pts - q) ** 2, axis=1)))
-        assert d(q) == pytest.approx(d._refine(q, d._lams[idx]), rel=1e-12, abs=1e-12)
+        assert d(q) == pytest.approx(golden_section_distance(d, q, d._lams[idx]), rel=1e-12,
+                                     abs=1e-12)
 
 
 @pytest.mark.parametrize("how", ["TPF_NO_COMPILE", "CC"])

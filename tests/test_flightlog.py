@@ -1,4 +1,5 @@
-"""MCAP flight logs: round trip, crash (kill -9) safety, truncated files."""
+"""MCAP flight logs: round trip, crash (kill -9) safety, truncated files; compressed (zstd, lz4)
+and uncompressed logs (what the first versions wrote) alike."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from mcap.reader import make_reader
 from tpf_offboard.telemetry import keys, synthetic
 from tpf_offboard.telemetry.flightlog import (
     CLOCK_TOPIC,
+    Compression,
     FlightLogWriter,
     iter_log,
     iter_raw,
@@ -43,10 +45,22 @@ def _flight(n: int) -> list[tuple[str, TelemetryMsg]]:
     return out
 
 
-def test_round_trip_every_channel(tmp_path: Path) -> None:
+COMPRESSIONS = ["zstd", "lz4", "none"]
+
+
+def _chunk_compressions(path: Path) -> set[str]:
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return {c.compression for c in summary.chunk_indexes}
+
+
+@pytest.mark.parametrize("compression", COMPRESSIONS)
+def test_round_trip_every_channel(tmp_path: Path, compression: Compression) -> None:
     path = tmp_path / "flight.mcap"
     written = _flight(400)
-    with FlightLogWriter(path, vehicle="v1", metadata={"mission": "synthetic"}) as log:
+    with FlightLogWriter(path, vehicle="v1", metadata={"mission": "synthetic"},
+                         compression=compression) as log:
         for topic, msg in written:
             log.write(topic, msg)
     got = read_log(path)
@@ -89,16 +103,33 @@ def test_round_trip_every_channel(tmp_path: Path) -> None:
                 jsonschema.validate(orjson.loads(record.data), orjson.loads(msg_schema.data))
             n += 1
         assert n == len(written) + len(got[CLOCK_TOPIC])
+    assert _chunk_compressions(path) == {"" if compression == "none" else compression}
     recs = list(iter_log(path))
     assert recs[1].schema == "tpf.State"
     assert recs[1].publish_time_ns == 0  # t_s = 0.0
     assert recs[2].publish_time_ns == 0
 
 
-def test_truncated_file_reads_a_prefix(tmp_path: Path) -> None:
+def test_default_is_zstd_and_much_smaller(tmp_path: Path) -> None:
+    written = _flight(2000)
+    sizes = {}
+    for compression in ("zstd", "none"):
+        path = tmp_path / f"{compression}.mcap"
+        with FlightLogWriter(path, compression=compression) as log:
+            for topic, msg in written:
+                log.write(topic, msg)
+        sizes[compression] = path.stat().st_size
+        assert ([(r.topic, r.data) for r in iter_log(path) if r.topic != CLOCK_TOPIC]
+                == [(t, m.to_dict()) for t, m in written])
+    assert FlightLogWriter(tmp_path / "x.mcap").compression == "zstd"
+    assert sizes["zstd"] < sizes["none"] / 3, sizes
+
+
+@pytest.mark.parametrize("compression", COMPRESSIONS)
+def test_truncated_file_reads_a_prefix(tmp_path: Path, compression: Compression) -> None:
     path = tmp_path / "flight.mcap"
     written = _flight(300)
-    with FlightLogWriter(path, flush_interval_s=0.05) as log:
+    with FlightLogWriter(path, flush_interval_s=0.05, compression=compression) as log:
         for i, (topic, msg) in enumerate(written):
             log.write(topic, msg)
             if i % 200 == 0:
@@ -107,7 +138,8 @@ def test_truncated_file_reads_a_prefix(tmp_path: Path) -> None:
     full = [(r.topic, r.data) for r in iter_log(path)]
     assert len([r for r in full if r[0] != CLOCK_TOPIC]) == len(written)
     counts = []
-    for frac in (0.0, 0.1, 0.33, 0.5, 0.77, 0.9, 0.99, 1.0):
+    fracs = sorted({0.0, 0.1, 0.33, 0.5, 0.77, 0.9, 0.99, 1.0, *(k / 97 for k in range(97))})
+    for frac in fracs:
         cut = tmp_path / f"cut{frac}.mcap"
         cut.write_bytes(data[: int(len(data) * frac)])
         part = [(r.topic, r.data) for r in iter_log(cut)]
@@ -117,9 +149,10 @@ def test_truncated_file_reads_a_prefix(tmp_path: Path) -> None:
     assert 0 < counts[3] < len(full)
 
 
-def _write_until_killed(path: str, started: mp.synchronize.Event) -> None:
+def _write_until_killed(path: str, started: mp.synchronize.Event,
+                        compression: Compression) -> None:
     """Spawned child: logs a state sample every 5 ms, t_s = wall clock, forever."""
-    with FlightLogWriter(path, vehicle="crash") as log:
+    with FlightLogWriter(path, vehicle="crash", compression=compression) as log:
         base = synthetic.sample(0.0)[keys.STATE]
         assert isinstance(base, StateMsg)
         k = 0
@@ -132,11 +165,14 @@ def _write_until_killed(path: str, started: mp.synchronize.Event) -> None:
             time.sleep(0.005)
 
 
-def test_kill_minus_9_loses_at_most_the_last_second(tmp_path: Path) -> None:
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_kill_minus_9_loses_at_most_the_last_second(tmp_path: Path,
+                                                    compression: Compression) -> None:
     path = tmp_path / "crash.mcap"
     ctx = mp.get_context("spawn")
     started = ctx.Event()
-    proc = ctx.Process(target=_write_until_killed, args=(str(path), started), daemon=True)
+    proc = ctx.Process(target=_write_until_killed, args=(str(path), started, compression),
+                       daemon=True)
     proc.start()
     try:
         assert started.wait(30)

@@ -2,12 +2,38 @@
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
 
 from tpf_offboard.core.expr import ExpressionError, parse_expression
 from tpf_offboard.paths import geometry as P
+
+
+def golden_section_distance(d: P.PathDistance, p: np.ndarray, lam0: float) -> float:
+    """The reference of :meth:`PathDistance.refine_expression`, written here on floats: 20
+    golden-section steps on |sigma(lam) - p|^2 over lam0 -+ one sample step."""
+    gr = (math.sqrt(5) - 1) / 2
+    a, b = lam0 - d._step, lam0 + d._step
+
+    def dist2(lv: float) -> float:
+        q = np.asarray(d.path.sigma(lv)).ravel()
+        return float(np.sum((q - p) ** 2))
+
+    c, e = b - gr * (b - a), a + gr * (b - a)
+    fc, fe = dist2(c), dist2(e)
+    for _ in range(20):
+        if fc < fe:
+            b, e, fe = e, c, fc
+            c = b - gr * (b - a)
+            fc = dist2(c)
+        else:
+            a, c, fc = c, e, fe
+            e = a + gr * (b - a)
+            fe = dist2(e)
+    return math.sqrt(min(fc, fe))
 
 BUILTINS = [P.line(), P.sine(), P.circle(), P.ellipse(), P.helix(), P.figure_eight()]
 
@@ -129,4 +155,5 @@ def test_windowed_nearest_sample_is_the_global_one(name: str) -> None:
     assert d.global_searches < len(lams) / 2  # the window served most calls
     for q in path.sample(30) + rng.normal(0.0, 0.2, (30, 3)):
         lam0 = d.global_nearest_lam(q)
-        assert d(q) == pytest.approx(d._refine(q, lam0), rel=1e-12, abs=1e-12)
+        assert d(q) == pytest.approx(golden_section_distance(d, q, lam0), rel=1e-12,
+                                     abs=1e-12)

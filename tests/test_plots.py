@@ -28,7 +28,7 @@ from tpf_offboard.analysis.plots import (
 from tpf_offboard.companion.outputs import mission_message
 from tpf_offboard.mission.schema import load_mission
 from tpf_offboard.telemetry import keys, synthetic
-from tpf_offboard.telemetry.flightlog import FlightLogWriter, read_log
+from tpf_offboard.telemetry.flightlog import Compression, FlightLogWriter, read_log
 from tpf_offboard.telemetry.schemas import EventMsg, TransverseMsg
 
 pytestmark = pytest.mark.unit
@@ -40,11 +40,11 @@ FOLLOW = (2.0, 10.0)  # the synthetic log's path-following window [s]
 
 
 def _write_log(path: Path, duration_s: float = 12.0, rate_hz: float = 50.0,
-               wrap_eta1: bool = False) -> None:
+               wrap_eta1: bool = False, compression: Compression = "zstd") -> None:
     m = load_mission(MISSION)
     period = m.path.along_period
     assert period is not None
-    with FlightLogWriter(path, vehicle="v1") as log:
+    with FlightLogWriter(path, vehicle="v1", compression=compression) as log:
         log.write(keys.MISSION, mission_message(m, MISSION.read_text(encoding="utf-8")))
         log.write(keys.EVENT, EventMsg(FOLLOW[0], "phase", "damp -> follow: swing damped"))
         for k in range(int(duration_s * rate_hz)):
@@ -59,9 +59,11 @@ def _write_log(path: Path, duration_s: float = 12.0, rate_hz: float = 50.0,
                 log.write(topic, msg)
 
 
-def test_plot_log_writes_four_figures_from_the_log(tmp_path: Path) -> None:
+@pytest.mark.parametrize("compression", ["zstd", "none"])  # "none": the first logs' layout
+def test_plot_log_writes_four_figures_from_the_log(tmp_path: Path,
+                                                   compression: Compression) -> None:
     log_path = tmp_path / "flight.mcap"
-    _write_log(log_path)
+    _write_log(log_path, compression=compression)
     paths = plot_log(log_path, tmp_path / "fig")
     assert [p.name for p in paths] == ["path3d.png", "eta_mu.png", "path_error.png",
                                        "inputs.png"]

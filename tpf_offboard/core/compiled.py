@@ -54,7 +54,14 @@ class CompilerUnavailable(RuntimeError):
 
 
 def cache_dir() -> Path:
-    """Directory of the compiled libraries (created on demand)."""
+    """Directory of the compiled libraries (created on demand).
+
+    Returns
+    -------
+    pathlib.Path
+        ``$TPF_CACHE_DIR``, else ``$XDG_CACHE_HOME/tpf-offboard``, else
+        ``~/.cache/tpf-offboard``.
+    """
     env = os.environ.get("TPF_CACHE_DIR")
     if env:
         return Path(env)
@@ -64,7 +71,13 @@ def cache_dir() -> Path:
 
 
 def find_compiler() -> str | None:
-    """Path of the C compiler to use, or None (none found, or ``TPF_NO_COMPILE`` set)."""
+    """The C compiler to use.
+
+    Returns
+    -------
+    str or None
+        Its path; None when none is found or ``TPF_NO_COMPILE`` is set.
+    """
     if os.environ.get("TPF_NO_COMPILE", "") not in ("", "0"):
         return None
     cc = os.environ.get("CC")
@@ -77,8 +90,24 @@ def find_compiler() -> str | None:
 
 
 def dense_function(f: ca.Function, name: str | None = None) -> ca.Function:
-    """The same map with dense outputs (generated C writes nonzeros only). SX Functions only;
-    inputs must already be dense."""
+    """The same map with dense outputs (generated C writes nonzeros only).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        An SX Function of dense inputs.
+    name : str, optional
+        Name of the result (default ``f``'s).
+
+    Returns
+    -------
+    casadi.Function
+
+    Raises
+    ------
+    ValueError
+        An input of ``f`` is sparse.
+    """
     for i in range(f.n_in()):
         if not f.sparsity_in(i).is_dense():
             raise ValueError(f"{f.name()}: input {f.name_in(i)} is sparse")
@@ -89,7 +118,18 @@ def dense_function(f: ca.Function, name: str | None = None) -> ca.Function:
 
 
 def generate_source(f: ca.Function) -> str:
-    """C source of ``f`` (casadi's code generator, no main, no MEX)."""
+    """C source of ``f`` (casadi's code generator, no main, no MEX).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function.
+
+    Returns
+    -------
+    str
+        The C source, entry point named as ``f``.
+    """
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False, "with_mem": False,
                                                  "casadi_int": "long long",
@@ -105,8 +145,28 @@ def generate_source(f: ca.Function) -> str:
 
 
 def build_library(source: str, stem: str, cc: str | None = None) -> Path:
-    """Compile ``source`` to a shared library in :func:`cache_dir` (reused when the source and
-    the compiler command are unchanged); returns its path. Raises :class:`CompilerUnavailable`."""
+    """Compile ``source`` to a shared library in :func:`cache_dir`, reused when the source and
+    the compiler command are unchanged.
+
+    Parameters
+    ----------
+    source : str
+        C source (:func:`generate_source`).
+    stem : str
+        File name stem of the library.
+    cc : str, optional
+        Compiler (default :func:`find_compiler`).
+
+    Returns
+    -------
+    pathlib.Path
+        The library.
+
+    Raises
+    ------
+    CompilerUnavailable
+        No compiler, or it failed (the message has its error output).
+    """
     cc = cc or find_compiler()
     if cc is None:
         raise CompilerUnavailable("no C compiler (TPF_NO_COMPILE set, or neither $CC nor gcc/cc "
@@ -248,7 +308,19 @@ class FastCall:
 
 
 def fast_call(f: ca.Function, what: str) -> Any:
-    """:class:`FastCall` of ``f``: same call, same results, 5-10x cheaper where compiled."""
+    """:class:`FastCall` of ``f``: same call, same results, 5-10x cheaper where compiled.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function.
+    what : str
+        What it is, for the warning where it cannot be compiled.
+
+    Returns
+    -------
+    FastCall
+    """
     return FastCall(f, what)
 
 
@@ -341,7 +413,19 @@ class PackedCall:
 
 def try_compile(f: ca.Function, what: str) -> CompiledFunction | None:
     """:class:`CompiledFunction` of ``f``, or None with a logged warning where it cannot be
-    compiled (the caller then uses casadi's virtual machine)."""
+    compiled (the caller then uses casadi's virtual machine).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function.
+    what : str
+        What it is, for the warning.
+
+    Returns
+    -------
+    CompiledFunction or None
+    """
     try:
         return CompiledFunction(f)
     except CompilerUnavailable as exc:

@@ -42,7 +42,28 @@ class ExpressionError(ValueError):
 
 
 def parse_expression(text: object, variables: Mapping[str, ca.SX]) -> ca.SX:
-    """Parse ``text`` into a casadi expression of ``variables`` (name -> SX scalar)."""
+    """Parse ``text`` into a casadi expression of ``variables``.
+
+    Only arithmetic, the named variables, numbers, ``pi``/``e`` and a fixed list of functions
+    are accepted, with bounds on length and size (no Python evaluation).
+
+    Parameters
+    ----------
+    text : str or float
+        The expression (e.g. ``"2*sin(x)"``) or a number.
+    variables : mapping of str to casadi.SX
+        Name -> scalar symbol the expression may use.
+
+    Returns
+    -------
+    casadi.SX, scalar
+        The expression.
+
+    Raises
+    ------
+    ExpressionError
+        One line saying what is not allowed or does not parse.
+    """
     if isinstance(text, bool) or not isinstance(text, str | int | float):
         kind = type(text).__name__
         raise ExpressionError(f"expected an expression string or a number, got {kind}")

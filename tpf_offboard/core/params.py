@@ -38,6 +38,17 @@ class VehicleParams:
         return self.payload_mass_kg * self.gravity_m_s2
 
     def replace(self, **changes: Any) -> VehicleParams:
+        """A copy with some fields changed.
+
+        Parameters
+        ----------
+        **changes
+            Field name -> new value (units as the field names say).
+
+        Returns
+        -------
+        VehicleParams
+        """
         return dataclasses.replace(self, **changes)
 
     def perturbed(
@@ -47,7 +58,23 @@ class VehicleParams:
         length_frac: float = 0.01,
         inertia_frac: float = 0.10,
     ) -> VehicleParams:
-        """A copy with each parameter scaled by 1 + U(-frac, frac) (the paper's Sec. V levels)."""
+        """A copy with each parameter scaled by 1 + U(-frac, frac) (the paper's Sec. V levels).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The draws' source.
+        mass_frac : float
+            Relative spread of both masses.
+        length_frac : float
+            Relative spread of the cable length.
+        inertia_frac : float
+            Relative spread of each principal inertia.
+
+        Returns
+        -------
+        VehicleParams
+        """
 
         def scale(frac: float) -> float:
             return float(1.0 + rng.uniform(-frac, frac))
@@ -65,13 +92,25 @@ VEHICLE_FIELDS = frozenset(f.name for f in dataclasses.fields(VehicleParams))
 
 
 def default_vehicle_dict() -> dict[str, Any]:
-    """The bundled Table I parameter file (tpf_offboard/data/qdrone.yaml) as a dict."""
+    """The bundled Table I parameter file (tpf_offboard/data/qdrone.yaml) as a dict.
+
+    Returns
+    -------
+    dict
+        Field name -> value, units in the names (``quad_mass_kg``, ...).
+    """
     text = resources.files("tpf_offboard").joinpath("data/qdrone.yaml").read_text()
     data: dict[str, Any] = yaml.safe_load(text)
     return data
 
 
 def default_vehicle() -> VehicleParams:
+    """The bundled Table I vehicle (the QDrone of the paper).
+
+    Returns
+    -------
+    VehicleParams
+    """
     d = default_vehicle_dict()
     d["inertia_kg_m2"] = tuple(d["inertia_kg_m2"])
     return VehicleParams(**d)

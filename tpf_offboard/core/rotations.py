@@ -14,7 +14,18 @@ Vec = NDArray[np.float64]
 
 
 def wrap_pi(a_rad: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
+    """Angle wrapped to (-pi, pi].
+
+    Parameters
+    ----------
+    a_rad : float
+        Angle [rad].
+
+    Returns
+    -------
+    float
+        The same direction [rad] in (-pi, pi].
+    """
     w = math.remainder(a_rad, 2.0 * math.pi)
     return math.pi if w == -math.pi else w
 
@@ -33,7 +44,18 @@ Quat = tuple[float, float, float, float]
 
 def rotation_zyx_rows(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
     """R = Rz(yaw) Ry(pitch) Rx(roll) (body -> world) as rows of floats: the same products as
-    :func:`tpf_offboard.dynamics.models.rotation_zyx`."""
+    :func:`tpf_offboard.dynamics.models.rotation_zyx`.
+
+    Parameters
+    ----------
+    roll_rad, pitch_rad, yaw_rad : float
+        ZYX Euler angles [rad].
+
+    Returns
+    -------
+    Mat3
+        R as three rows of three floats.
+    """
     cf, sf = math.cos(roll_rad), math.sin(roll_rad)
     ct, st = math.cos(pitch_rad), math.sin(pitch_rad)
     cp, sp = math.cos(yaw_rad), math.sin(yaw_rad)
@@ -45,14 +67,35 @@ def rotation_zyx_rows(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3
 
 
 def euler_zyx_to_rotation(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Vec:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) (body -> world), 3x3: the model's own
-    :func:`tpf_offboard.dynamics.models.rotation_zyx`, evaluated numerically."""
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (body -> world): :func:`rotation_zyx_rows` as an array.
+
+    Parameters
+    ----------
+    roll_rad, pitch_rad, yaw_rad : float
+        ZYX Euler angles [rad].
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3)
+        R.
+    """
     return np.array(rotation_zyx_rows(float(roll_rad), float(pitch_rad), float(yaw_rad)))
 
 
 
 def euler_of_rows(m: Mat3) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) [rad] of rows of R = Rz Ry Rx; pitch in [-pi/2, pi/2]."""
+    """ZYX Euler angles of a rotation given as rows.
+
+    Parameters
+    ----------
+    m : Mat3
+        Rows of R = Rz Ry Rx (body -> world).
+
+    Returns
+    -------
+    (float, float, float)
+        (roll, pitch, yaw) [rad]; pitch in [-pi/2, pi/2].
+    """
     pitch = -math.asin(max(-1.0, min(1.0, m[2][0])))
     roll = math.atan2(m[2][1], m[2][2])
     yaw = math.atan2(m[1][0], m[0][0])
@@ -60,7 +103,23 @@ def euler_of_rows(m: Mat3) -> tuple[float, float, float]:
 
 
 def quat_normalized(w: float, x: float, y: float, z: float) -> Quat:
-    """Unit quaternion with w >= 0 (the same rotation)."""
+    """Unit quaternion with w >= 0 (the same rotation).
+
+    Parameters
+    ----------
+    w, x, y, z : float
+        A w-first quaternion (any non-zero length).
+
+    Returns
+    -------
+    Quat
+        (w, x, y, z), unit length, w >= 0.
+
+    Raises
+    ------
+    ValueError
+        A zero or non-finite quaternion.
+    """
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"quaternion {[w, x, y, z]} has no direction")
@@ -69,7 +128,18 @@ def quat_normalized(w: float, x: float, y: float, z: float) -> Quat:
 
 
 def quat_of_rows(m: Mat3) -> Quat:
-    """w-first unit quaternion (w >= 0) of rows of a rotation matrix (Shepperd's method)."""
+    """w-first unit quaternion of rows of a rotation matrix (Shepperd's method).
+
+    Parameters
+    ----------
+    m : Mat3
+        Rows of R (body -> world).
+
+    Returns
+    -------
+    Quat
+        (w, x, y, z), w >= 0.
+    """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
     tr = m00 + m11 + m22
     if tr > 0:
@@ -86,6 +156,23 @@ def quat_of_rows(m: Mat3) -> Quat:
 
 
 def rows_of(r: ArrayLike) -> Mat3:
+    """A 3x3 array as rows of python floats (for the scalar cores).
+
+    Parameters
+    ----------
+    r : array_like, shape (3, 3)
+        The matrix.
+
+    Returns
+    -------
+    Mat3
+        Its rows.
+
+    Raises
+    ------
+    ValueError
+        ``r`` is not 3x3.
+    """
     m = np.asarray(r, dtype=float)
     if m.shape != (3, 3):
         raise ValueError(f"expected a 3x3 matrix, got shape {m.shape}")
@@ -94,11 +181,34 @@ def rows_of(r: ArrayLike) -> Mat3:
 
 
 def rotation_to_euler_zyx(r: ArrayLike) -> Vec:
-    """(roll, pitch, yaw) [rad] of R = Rz Ry Rx; pitch in [-pi/2, pi/2]."""
+    """ZYX Euler angles of R = Rz Ry Rx.
+
+    Parameters
+    ----------
+    r : array_like, shape (3, 3)
+        R (body -> world).
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        (roll, pitch, yaw) [rad]; pitch in [-pi/2, pi/2].
+    """
     return np.array(euler_of_rows(rows_of(r)))
 
 
 def quat_product(a: Quat, b: Quat) -> Quat:
+    """Hamilton product a * b of w-first quaternions (tuples of floats).
+
+    Parameters
+    ----------
+    a, b : Quat
+        (w, x, y, z).
+
+    Returns
+    -------
+    Quat
+        a * b (rotation b first, then a).
+    """
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     return (aw * bw - ax * bx - ay * by - az * bz,
@@ -108,14 +218,41 @@ def quat_product(a: Quat, b: Quat) -> Quat:
 
 
 def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
-    """Hamilton product a * b of w-first quaternions."""
+    """Hamilton product a * b of w-first quaternions.
+
+    Parameters
+    ----------
+    a, b : array_like, shape (4,)
+        (w, x, y, z).
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        a * b.
+    """
     aw, ax, ay, az = np.asarray(a, dtype=float).tolist()
     bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
     return np.array(quat_product((aw, ax, ay, az), (bw, bx, by, bz)))
 
 
 def quat_normalize(q: ArrayLike) -> Vec:
-    """Unit quaternion with w >= 0 (the same rotation)."""
+    """Unit quaternion with w >= 0 (the same rotation).
+
+    Parameters
+    ----------
+    q : array_like, shape (4,)
+        (w, x, y, z), any non-zero length.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        The unit quaternion.
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, zero or non-finite.
+    """
     a = np.asarray(q, dtype=float)
     if a.shape != (4,):
         raise ValueError(f"expected a quaternion (4,), got shape {a.shape}")
@@ -124,7 +261,18 @@ def quat_normalize(q: ArrayLike) -> Vec:
 
 
 def quat_to_rotation(q: ArrayLike) -> Vec:
-    """Rotation matrix (3x3) of a w-first quaternion (normalized first)."""
+    """Rotation matrix of a w-first quaternion (normalized first).
+
+    Parameters
+    ----------
+    q : array_like, shape (4,)
+        (w, x, y, z) of the body -> world rotation.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3)
+        R.
+    """
     w, x, y, z = quat_normalize(q)
     return np.array(
         [
@@ -136,5 +284,16 @@ def quat_to_rotation(q: ArrayLike) -> Vec:
 
 
 def rotation_to_quat(r: ArrayLike) -> Vec:
-    """w-first unit quaternion (w >= 0) of a rotation matrix (Shepperd's method)."""
+    """w-first unit quaternion of a rotation matrix (Shepperd's method).
+
+    Parameters
+    ----------
+    r : array_like, shape (3, 3)
+        R (body -> world).
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        (w, x, y, z), w >= 0.
+    """
     return np.array(quat_of_rows(rows_of(r)))

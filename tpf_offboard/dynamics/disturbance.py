@@ -66,9 +66,19 @@ def drag_expression(
 
 @functools.cache
 def drag_function(drag: bool) -> ca.Function:
-    """:func:`drag_expression` as one Function (built once per process, cse=True):
-    ``(v_load[3], v_quad[3], wind[3], push_load[3], push_quad[3], coefficients[2]) ->
-    (f_load[3], f_quad[3])``."""
+    """:func:`drag_expression` as one Function (built once per process, cse=True).
+
+    Parameters
+    ----------
+    drag : bool
+        As in :func:`drag_expression`.
+
+    Returns
+    -------
+    casadi.Function
+        ``(v_load[3], v_quad[3], wind[3], push_load[3], push_quad[3], coefficients[2]) ->
+        (f_load[3], f_quad[3])``.
+    """
     vl, vq, wind, pl, pq = (ca.SX.sym(n, 3)
                             for n in ("v_load", "v_quad", "wind", "push_load", "push_quad"))
     coefficients = ca.SX.sym("drag_coefficients", 2)
@@ -95,7 +105,22 @@ class Push:
 
     @classmethod
     def parse(cls, text: str) -> Push:
-        """``BODY:START_S:DURATION_S:FX,FY,FZ`` (e.g. ``load:10:2:0.5,0,0``)."""
+        """A push from its command-line form.
+
+        Parameters
+        ----------
+        text : str
+            ``BODY:START_S:DURATION_S:FX,FY,FZ`` (e.g. ``load:10:2:0.5,0,0``), forces [N] world ENU.
+
+        Returns
+        -------
+        Push
+
+        Raises
+        ------
+        ValueError
+            One line naming what is wrong with ``text``.
+        """
         parts = text.split(":")
         if len(parts) != 4 or parts[0] not in ("load", "quad"):
             raise ValueError(f"push {text!r}: expected load|quad:START_S:DURATION_S:FX,FY,FZ")
@@ -112,6 +137,8 @@ class Push:
         return cls(body, start, dur, (f[0], f[1], f[2]))
 
     def active(self, t_s: float) -> bool:
+        """The push acts at ``t_s`` [s] (start included, end excluded).
+        """
         return self.start_s <= t_s < self.start_s + self.duration_s
 
 
@@ -165,7 +192,13 @@ class Disturbances:
         return self._drag
 
     def drag_coefficients(self) -> list[float]:
-        """The ``drag_coefficients`` of :func:`drag_expression` (not to be modified)."""
+        """The ``drag_coefficients`` of :func:`drag_expression` (not to be modified).
+
+        Returns
+        -------
+        list of float
+            Payload's and vehicle's 0.5 rho C_d A [N s^2/m^2].
+        """
         return self._coefficients
 
     def _advance_gusts(self) -> list[float]:
@@ -191,9 +224,20 @@ class Disturbances:
         return sums["load"] or _ZERO, sums["quad"] or _ZERO
 
     def wind_and_pushes(self, t_s: float) -> tuple[list[float], list[float], list[float]]:
-        """For :func:`drag_expression`: (wind [m/s], pushes on the payload [N], pushes on the
-        vehicle [N]) of this step, world ENU; advances the gusts by dt as :meth:`forces`
-        does."""
+        """The inputs of :func:`drag_expression` for this step; advances the gusts by dt as
+        :meth:`forces` does.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s] (which pushes act).
+
+        Returns
+        -------
+        (list of float, list of float, list of float)
+            Wind [m/s], sum of the pushes on the payload [N], on the vehicle [N] (world ENU, 3 each;
+            not to be modified).
+        """
         wind = self._advance_gusts()
         pl, pq = self._pushes(t_s)
         return wind, pl, pq

@@ -29,7 +29,18 @@ Sym: TypeAlias = ca.SX
 
 
 def rotation_zyx(phi: Sym, theta: Sym, psi: Sym) -> Sym:
-    """Body-to-world rotation R(phi, theta, psi) = Rz(psi) Ry(theta) Rx(phi), 3x3."""
+    """Body-to-world rotation ``R = Rz(psi) Ry(theta) Rx(phi)`` (body FLU -> world ENU).
+
+    Parameters
+    ----------
+    phi, theta, psi : casadi.SX
+        Roll, pitch, yaw [rad] (ZYX Euler angles).
+
+    Returns
+    -------
+    casadi.SX, shape (3, 3)
+        R; its columns are the body axes in the world frame (``R[:, 2]`` the thrust direction).
+    """
     cf, sf = ca.cos(phi), ca.sin(phi)
     ct, st = ca.cos(theta), ca.sin(theta)
     cp, sp = ca.cos(psi), ca.sin(psi)
@@ -41,7 +52,18 @@ def rotation_zyx(phi: Sym, theta: Sym, psi: Sym) -> Sym:
 
 
 def euler_rate_matrix(phi: Sym, theta: Sym) -> Sym:
-    """M(phi, theta) with d/dt(phi, theta, psi) = M Omega (Omega in the body frame), 3x3."""
+    """M(phi, theta) with ``d/dt (phi, theta, psi) = M Omega``.
+
+    Parameters
+    ----------
+    phi, theta : casadi.SX
+        Roll and pitch [rad].
+
+    Returns
+    -------
+    casadi.SX, shape (3, 3)
+        M; ``Omega`` is the body rate [rad/s], body FLU. Singular at ``theta = +-pi/2``.
+    """
     cf, sf = ca.cos(phi), ca.sin(phi)
     ct, tt = ca.cos(theta), ca.tan(theta)
     return ca.vertcat(
@@ -76,12 +98,30 @@ def paper_rhs(
     force_quad_n: Sym | None = None,
     cable_length_m: float | Sym | None = None,
 ) -> Sym:
-    """Eq. (2): xdot (18) of the paper model for state x (18) and input u = (tau, u_t) (4).
+    """Eq. (2): the paper model's right-hand side.
 
-    ``tension_n`` (default ``m_l g``), the external forces on the payload and on the vehicle
-    (world frame [N], default none) and the cable length (default ``p``'s) are constants of the
-    model: symbols here become run-time parameters of whatever is built on it (the control
-    law's estimates)."""
+    Parameters
+    ----------
+    x : casadi.SX, shape (18,)
+        Plant state (:mod:`tpf_offboard.core.state`): payload and vehicle position [m] and
+        velocity [m/s] world ENU, Euler angles [rad], body rate [rad/s] body FLU.
+    u : casadi.SX, shape (4,)
+        Torques tau1..tau3 [N m] body FLU and thrust u_t [N].
+    p : VehicleParams
+        Masses, cable length, gravity, inertia (numbers or symbols).
+    tension_n : float or casadi.SX, optional
+        Cable tension [N]; default ``m_l g`` (the paper's constant).
+    force_load_n, force_quad_n : casadi.SX, shape (3,), optional
+        External forces [N] world ENU on the payload and on the vehicle; default none.
+    cable_length_m : float or casadi.SX, optional
+        Cable length [m]; default ``p``'s.
+
+    Returns
+    -------
+    casadi.SX, shape (18,)
+        xdot. Symbols among the constants become run-time parameters of whatever is built on it
+        (the control law's estimates).
+    """
     T = p.hover_tension_n if tension_n is None else tension_n
     xl, vl, xq, vq, euler, rate = _split(x)
     g = p.gravity_m_s2
@@ -106,8 +146,22 @@ def paper_extended_rhs(
     force_quad_n: Sym | None = None,
     cable_length_m: float | Sym | None = None,
 ) -> Sym:
-    """Eqs. (7)-(9): xdot (20) for x = (x1..x18, z1, z2) and v = (tau1, tau2, tau3, u_d);
-    ``tension_n``, the forces and the cable length as in :func:`paper_rhs`."""
+    """Eqs. (7)-(9): the dynamic extension of the thrust.
+
+    Parameters
+    ----------
+    x : casadi.SX, shape (20,)
+        x1..x18 as in :func:`paper_rhs`, z1 = thrust [N], z2 = its rate [N/s].
+    v : casadi.SX, shape (4,)
+        Torques tau1..tau3 [N m] body FLU and u_d = thrust acceleration [N/s^2].
+    p, tension_n, force_load_n, force_quad_n, cable_length_m
+        As in :func:`paper_rhs`.
+
+    Returns
+    -------
+    casadi.SX, shape (20,)
+        xdot.
+    """
     u = ca.vertcat(v[S.TORQUE], x[S.THRUST])
     xdot = paper_rhs(x[: S.N_PLANT], u, p, tension_n, force_load_n, force_quad_n, cable_length_m)
     return ca.vertcat(xdot, x[S.THRUST_RATE], v[3])
@@ -120,12 +174,26 @@ def rigid_tension(
     force_load_n: Sym | None = None,
     force_quad_n: Sym | None = None,
 ) -> Sym:
-    """Taut-cable tension [N] from the constraint |x_l - x_q| = L.
+    """Taut-cable tension from the constraint ``|x_l - x_q| = L`` (docs/model.md).
 
     ``T = m_l m_q/(m_l + m_q) (|v_l - v_q|^2/L + rho.F_l/m_l - rho.(f + F_q)/m_q)`` with ``rho``
-    the unit vector quad -> load, ``f = u_t R b3`` the thrust and ``F_l``, ``F_q`` the external
-    forces on the payload and on the vehicle (world frame). Negative means the cable would go
-    slack.
+    the unit vector quad -> load, ``f = u_t R b3`` the thrust.
+
+    Parameters
+    ----------
+    x : casadi.SX, shape (18,)
+        Plant state (as :func:`paper_rhs`).
+    u : casadi.SX, shape (4,)
+        Torques [N m] body FLU and thrust [N].
+    p : VehicleParams
+        Masses and cable length.
+    force_load_n, force_quad_n : casadi.SX, shape (3,), optional
+        External forces [N] world ENU on the payload and on the vehicle.
+
+    Returns
+    -------
+    casadi.SX, scalar
+        Tension [N]; negative means the cable would go slack.
     """
     xl, vl, xq, vq, euler, _ = _split(x)
     R = rotation_zyx(euler[0], euler[1], euler[2])
@@ -148,7 +216,26 @@ def cable_rhs(
     force_load_n: Sym | None = None,
     force_quad_n: Sym | None = None,
 ) -> Sym:
-    """xdot (18) with the cable pulling with ``tension_n`` along rho (0 for a slack cable)."""
+    """xdot of the two bodies joined by a cable that pulls with ``tension_n`` along rho.
+
+    Parameters
+    ----------
+    x : casadi.SX, shape (18,)
+        Plant state (as :func:`paper_rhs`).
+    u : casadi.SX, shape (4,)
+        Torques [N m] body FLU and thrust [N].
+    p : VehicleParams
+        Masses, gravity, inertia.
+    tension_n : casadi.SX
+        Tension [N] (:func:`rigid_tension` when taut, 0 when slack).
+    force_load_n, force_quad_n : casadi.SX, shape (3,), optional
+        External forces [N] world ENU.
+
+    Returns
+    -------
+    casadi.SX, shape (18,)
+        xdot.
+    """
     xl, vl, xq, vq, euler, rate = _split(x)
     g = p.gravity_m_s2
     R = rotation_zyx(euler[0], euler[1], euler[2])
@@ -180,6 +267,18 @@ class ModelFunctions:
 
 
 def build_model_functions(p: VehicleParams) -> ModelFunctions:
+    """The model's casadi Functions for one parameter set, built once (``cse=True``).
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The vehicle.
+
+    Returns
+    -------
+    ModelFunctions
+        ``paper``, ``paper_extended``, ``rigid`` (with the tension) and ``slack``.
+    """
     x = ca.SX.sym("x", S.N_PLANT)
     xe = ca.SX.sym("x", S.N_EXTENDED)
     u = ca.SX.sym("u", S.N_INPUT)
@@ -203,7 +302,22 @@ def build_model_functions(p: VehicleParams) -> ModelFunctions:
 def hover_state(
     p: VehicleParams, load_pos_m: tuple[float, float, float], yaw_rad: float = 0.0
 ) -> np.ndarray:
-    """State (18) at rest with the payload hanging a cable length below the vehicle."""
+    """State at rest with the payload hanging a cable length below the vehicle.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The vehicle (its cable length).
+    load_pos_m : (float, float, float)
+        Payload position [m], world ENU.
+    yaw_rad : float
+        Heading [rad].
+
+    Returns
+    -------
+    numpy.ndarray, shape (18,)
+        The plant state (velocities, roll, pitch and rates zero).
+    """
     x = np.zeros(S.N_PLANT)
     x[S.LOAD_POS] = load_pos_m
     x[S.QUAD_POS] = np.asarray(load_pos_m) + np.array([0.0, 0.0, p.cable_length_m])
@@ -214,17 +328,45 @@ def hover_state(
 def project_on_cable(
     x: np.ndarray, p: VehicleParams, length_m: float | None = None
 ) -> np.ndarray:
-    """Copy of the state (18 or more) put back on ``|x_l - x_q| = L`` with no radial relative
-    velocity, keeping the centre of mass and the total momentum (the plant and the estimator
-    apply it after each taut step). ``length_m`` defaults to the parameters' cable length."""
+    """The state put back on ``|x_l - x_q| = L`` with no radial relative velocity, keeping the
+    centre of mass and the total momentum (after each taut step of the plant and the estimator).
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (18,) or more
+        Plant state (world ENU); entries past 18 are copied as they are.
+    p : VehicleParams
+        Masses and (default) cable length.
+    length_m : float, optional
+        Cable length [m]; default ``p``'s.
+
+    Returns
+    -------
+    numpy.ndarray, shape of ``x``
+        A projected copy.
+    """
     L = p.cable_length_m if length_m is None else length_m
     out: np.ndarray = _projection(x, p, L, np.linalg.norm, np.dot, x.copy())
     return out
 
 
 def cable_projection(x: ca.SX, p: VehicleParams, length_m: ca.SX | float) -> ca.SX:
-    """:func:`project_on_cable` as a casadi expression of ``x`` (18 or more) and the cable length
-    [m], to be folded into compiled steps (the plant's and the estimator's taut steps)."""
+    """:func:`project_on_cable` as a casadi expression, to be folded into compiled steps.
+
+    Parameters
+    ----------
+    x : casadi.SX, shape (18,) or more
+        Plant state.
+    p : VehicleParams
+        Masses.
+    length_m : casadi.SX or float
+        Cable length [m].
+
+    Returns
+    -------
+    casadi.SX, shape of ``x``
+        The projected state.
+    """
     out: ca.SX = _projection(x, p, length_m, ca.norm_2, ca.dot, ca.SX(x))
     return out
 

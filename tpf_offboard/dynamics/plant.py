@@ -82,18 +82,35 @@ PAPER_PARAMETERS = ("quad_mass_kg", "payload_mass_kg", "cable_length_m", "gravit
 
 
 def paper_parameters(p: VehicleParams) -> np.ndarray:
-    """The values of :data:`PAPER_PARAMETERS` of ``p``."""
+    """The values of :data:`PAPER_PARAMETERS` of ``p``.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The vehicle.
+
+    Returns
+    -------
+    numpy.ndarray, shape (7,)
+        Quad mass, payload mass [kg], cable length [m], gravity [m/s^2], inertia x, y, z [kg m^2].
+    """
     return np.array([p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m, p.gravity_m_s2,
                      *p.inertia_kg_m2], dtype=float)
 
 
 def paper_forced_rhs() -> ca.Function:
-    """The paper model's right-hand side with the external forces,
-    ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xdot``, the parameters
-    (:data:`PAPER_PARAMETERS`) as an input: ``models.paper_rhs`` of symbolic masses, length,
-    gravity and inertia. The same operations in the same order as :func:`_plant_functions`'s
-    ``paper`` of numeric parameters, so the same results to the last bit
-    (tests/test_sim_physics.py)."""
+    """The paper model's right-hand side with the external forces and run-time parameters.
+
+    ``models.paper_rhs`` of symbolic masses, length, gravity and inertia: the same operations in
+    the same order as the ``paper`` of numeric parameters, so the same results to the last bit
+    (tests/test_sim_physics.py).
+
+    Returns
+    -------
+    casadi.Function
+        ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xdot[18]``; forces [N] world ENU,
+        ``params`` as :func:`paper_parameters`.
+    """
     x = ca.SX.sym("x", S.N_PLANT)
     u = ca.SX.sym("u", S.N_INPUT)
     fl = ca.SX.sym("f_load", 3)
@@ -110,13 +127,36 @@ def paper_forced_rhs() -> ca.Function:
 
 
 def paper_step_function(dt: float) -> ca.Function:
-    """One RK4 step of the paper model ``(x, u, f_load, f_quad, params) -> xn``."""
+    """One RK4 step of the paper model with run-time parameters.
+
+    Parameters
+    ----------
+    dt : float
+        Step [s].
+
+    Returns
+    -------
+    casadi.Function
+        ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xn[18]`` (as :func:`paper_forced_rhs`).
+    """
     return _rk4(paper_forced_rhs(), "rk4_paper_parametric", dt, 2, n_params=len(PAPER_PARAMETERS))
 
 
 def held_steps_function(step: ca.Function, n: int) -> ca.Function:
-    """``n`` successive calls of ``step`` (``(x, *held) -> xn``) unrolled into one Function
-    ``(x, *held) -> (x after n steps, x after n - 1 steps)``."""
+    """``n`` successive calls of ``step`` unrolled into one Function.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        ``(x, *held) -> xn``.
+    n : int
+        Number of steps (>= 1).
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, *held) -> (x after n steps, x after n - 1 steps)``.
+    """
     args = step.sx_in()
     xn = prev = args[0]
     for _ in range(n):
@@ -206,8 +246,18 @@ def actuation_expression(
 
 @functools.cache
 def actuation_function(saturate: bool, lagged: bool) -> ca.Function:
-    """:func:`actuation_expression` as one Function (built once per process and options,
-    cse=True): ``(u[4], applied[4], params[3]) -> (applied input[4], saturated[1])``."""
+    """:func:`actuation_expression` as one Function (built once per process and options, cse=True).
+
+    Parameters
+    ----------
+    saturate, lagged : bool
+        As in :func:`actuation_expression`.
+
+    Returns
+    -------
+    casadi.Function
+        ``(u[4], applied[4], params[3]) -> (applied input[4], saturated[1])``.
+    """
     u, applied = ca.SX.sym("u", S.N_INPUT), ca.SX.sym("applied", S.N_INPUT)
     params = ca.SX.sym("params", N_ACTUATION_PARAMETERS)
     args = [u, applied, params]
@@ -333,10 +383,18 @@ class CablePlant:
         return (xn[S.QUAD_VEL] - x[S.QUAD_VEL]) / self.dt_s
 
     def cable_distance_m(self) -> float:
+        """Distance [m] between the payload and the vehicle (L when the rigid cable is taut).
+        """
         return float(np.linalg.norm(self.state[S.LOAD_POS] - self.state[S.QUAD_POS]))
 
     def reset_actuators(self, u: np.ndarray) -> None:
-        """Set the motor-lag state (e.g. to the hover input of a start in the air)."""
+        """Set the motor-lag state (e.g. to the hover input of a start in the air).
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (4,)
+            Torques [N m] body FLU and thrust [N] taken to be acting.
+        """
         self.applied_input = np.asarray(u, dtype=float).copy()
 
     def _actuate(self, u: np.ndarray) -> np.ndarray:
@@ -381,9 +439,21 @@ class CablePlant:
         force_load_n: np.ndarray | None = None,
         force_quad_n: np.ndarray | None = None,
     ) -> None:
-        """``n`` steps with ``u`` and the forces held: the same as ``n`` calls of :meth:`step`
-        (the same states to the last bit), in one compiled call where nothing acts between the
-        steps (the paper model without floor, saturation or motor lag), else step by step."""
+        """``n`` steps with ``u`` and the forces held.
+
+        The same as ``n`` calls of :meth:`step` (the same states to the last bit), in one compiled
+        call where nothing acts between the steps (the paper model without floor, saturation or
+        motor lag), else step by step.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (4,)
+            Commanded torques [N m] body FLU and thrust [N].
+        n : int
+            Number of steps of ``dt_s``.
+        force_load_n, force_quad_n : numpy.ndarray, shape (3,), optional
+            External forces [N] world ENU, held over the ``n`` steps.
+        """
         if n < 2 or not self._holds_steps():
             for _ in range(n):
                 self.step(u, force_load_n, force_quad_n)
@@ -442,7 +512,8 @@ class CablePlant:
         self._advance(applied_input, force_load_n, force_quad_n, evaluated)
 
     def taut_free(self) -> bool:
-        """The rigid cable is taut and the payload airborne: a step starts with the taut RK4."""
+        """The rigid cable is taut and the payload airborne: a step starts with the taut RK4.
+        """
         return self.model == "rigid" and self.taut and not self.load_grounded
 
     @property
@@ -451,16 +522,34 @@ class CablePlant:
         return self._lag_alpha < 1.0
 
     def actuation_parameters(self) -> list[float]:
-        """The ``params`` of :func:`actuation_expression` for this plant (not to be
-        modified)."""
+        """The ``params`` of :func:`actuation_expression` for this plant (not to be modified).
+
+        Returns
+        -------
+        list of float
+            Lag coefficient per step, torque limit [N m], thrust limit [N].
+        """
         return self._actuation_parameters
 
     def actuation_expression(
         self, u: ca.SX, applied_input: ca.SX, params: ca.SX
     ) -> tuple[ca.SX, ca.SX]:
-        """:func:`actuation_expression` with this plant's options: (applied input (4),
-        saturated (0/1)) of the commanded input ``u`` (4), the last applied input (4) and
-        :meth:`actuation_parameters` (3)."""
+        """:func:`actuation_expression` with this plant's options (saturation, lag).
+
+        Parameters
+        ----------
+        u : casadi.SX, shape (4,)
+            Commanded torques [N m] body FLU and thrust [N].
+        applied_input : casadi.SX, shape (4,)
+            The input that acted over the previous step.
+        params : casadi.SX, shape (3,)
+            :meth:`actuation_parameters`.
+
+        Returns
+        -------
+        (casadi.SX, casadi.SX)
+            Applied input (4) and saturated (0/1).
+        """
         ua, saturated = actuation_function(self.saturate, self.lagged)(u, applied_input, params)
         return ua, saturated
 
@@ -614,8 +703,26 @@ def ground_state(
     ground_z_m: float = 0.0,
     offset_fraction: float = 0.5,
 ) -> np.ndarray:
-    """State (18) at rest on the floor: the payload at ``load_xy_m``, the vehicle beside it at
-    ``offset_fraction * L`` along world x (so the cable is slack), level, heading ``yaw_rad``."""
+    """State at rest on the floor with a slack cable.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The vehicle (its cable length).
+    load_xy_m : (float, float)
+        Payload position [m] on the floor, world ENU.
+    yaw_rad : float
+        Heading [rad].
+    ground_z_m : float
+        Floor height [m], world z-up.
+    offset_fraction : float
+        The vehicle stands this fraction of L beside the payload along world x.
+
+    Returns
+    -------
+    numpy.ndarray, shape (18,)
+        The plant state, level and at rest.
+    """
     x = np.zeros(S.N_PLANT)
     x[S.LOAD_POS] = (load_xy_m[0], load_xy_m[1], ground_z_m)
     x[S.QUAD_POS] = (load_xy_m[0] + offset_fraction * p.cable_length_m, load_xy_m[1], ground_z_m)

@@ -42,7 +42,18 @@ class Path:
         return self.along_period is not None
 
     def sample(self, n: int = 400) -> np.ndarray:
-        """Points of the curve, shape (n, 3)."""
+        """Points of the curve.
+
+        Parameters
+        ----------
+        n : int
+            Number of points, evenly spaced in ``lam`` over the domain.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, 3)
+            sigma(lam) [m], world ENU.
+        """
         lam = np.linspace(self.domain[0], self.domain[1], n)
         return np.asarray(self.sigma.map(n)(lam.reshape(1, -1))).T
 
@@ -85,7 +96,21 @@ def line(
     direction: tuple[float, float, float] = (1.0, 0.0, 0.0),
     length_m: float = 10.0,
 ) -> Path:
-    """Straight line through ``start_m`` along ``direction``; along = arc length from start."""
+    """Straight line through ``start_m`` along ``direction``; along = arc length from start.
+
+    Parameters
+    ----------
+    start_m : (float, float, float)
+        A point of the line [m], world ENU (along = 0 there).
+    direction : (float, float, float)
+        Its direction (any length, not zero), world ENU.
+    length_m : float
+        Length of the parameter domain [m].
+
+    Returns
+    -------
+    Path
+    """
     y, _, _, _, lam = _sym()
     p0 = np.asarray(start_m, dtype=float)
     d = np.asarray(direction, dtype=float)
@@ -104,7 +129,23 @@ def sine(
     x_range_m: tuple[float, float] = (0.0, 40.0),
 ) -> Path:
     """The paper's Sec. V curve ``lam -> (lam, A sin(k lam), h)`` with the outputs of eq. (23):
-    s = (y - A sin(k x), z - h) and along = x (so the speed reference is dx/dt)."""
+    s = (y - A sin(k x), z - h) and along = x (so the speed reference is dx/dt).
+
+    Parameters
+    ----------
+    amplitude_m : float
+        A [m].
+    wavenumber_rad_m : float
+        k [rad/m].
+    height_m : float
+        h [m], world z-up.
+    x_range_m : (float, float)
+        The domain of x [m].
+
+    Returns
+    -------
+    Path
+    """
     y, px, py, pz, lam = _sym()
     A, k, h = amplitude_m, wavenumber_rad_m, height_m
     s = ca.vertcat(py - A * ca.sin(k * px), pz - h)
@@ -118,7 +159,21 @@ def circle(
     center_m: tuple[float, float] = (0.0, 0.0),
 ) -> Path:
     """Horizontal circle (Sec. VI). s1 = (r^2 - R^2)/(2R) ~ radial error [m], s2 = z - h;
-    along = R atan2(...) = arc length, counter-clockwise seen from above, period 2 pi R."""
+    along = R atan2(...) = arc length, counter-clockwise seen from above, period 2 pi R.
+
+    Parameters
+    ----------
+    radius_m : float
+        R [m].
+    height_m : float
+        h [m], world z-up.
+    center_m : (float, float)
+        Centre (x, y) [m], world ENU.
+
+    Returns
+    -------
+    Path
+    """
     y, px, py, pz, lam = _sym()
     R, h = radius_m, height_m
     dx, dy = px - center_m[0], py - center_m[1]
@@ -135,7 +190,21 @@ def ellipse(
     center_m: tuple[float, float] = (0.0, 0.0),
 ) -> Path:
     """Horizontal ellipse. along = r_mean * theta with theta the eccentric angle and
-    r_mean = (a + b)/2 (approximately arc length), period 2 pi r_mean."""
+    r_mean = (a + b)/2 (approximately arc length), period 2 pi r_mean.
+
+    Parameters
+    ----------
+    semi_axis_x_m, semi_axis_y_m : float
+        a, b [m] along world x and y.
+    height_m : float
+        Height [m], world z-up.
+    center_m : (float, float)
+        Centre (x, y) [m], world ENU.
+
+    Returns
+    -------
+    Path
+    """
     y, px, py, pz, lam = _sym()
     a, b, h = semi_axis_x_m, semi_axis_y_m, height_m
     rm = 0.5 * (a + b)
@@ -156,7 +225,25 @@ def helix(
 ) -> Path:
     """Helix (x, y) = center + R (cos th, sin th), z = z0 + c th, c = climb/(2 pi). With th(z)
     from the height, s = (radial offset, scaled tangential offset) of (x, y) in the frame turned
-    by th(z); along = arc length k th with k = sqrt(R^2 + c^2)."""
+    by th(z); along = arc length k th with k = sqrt(R^2 + c^2).
+
+    Parameters
+    ----------
+    radius_m : float
+        R [m].
+    climb_per_turn_m : float
+        Height gained per turn [m].
+    start_height_m : float
+        z0 [m], world z-up.
+    turns : float
+        Number of turns of the domain.
+    center_m : (float, float)
+        Axis (x, y) [m], world ENU.
+
+    Returns
+    -------
+    Path
+    """
     y, px, py, pz, lam = _sym()
     R, z0 = radius_m, start_height_m
     c = climb_per_turn_m / (2 * math.pi)
@@ -185,7 +272,23 @@ def figure_eight(
 ) -> Path:
     """Closed figure-eight that does not cross itself: sigma(th) = (a sin th, a sin th cos th,
     h + c cos th) (a lemniscate of Gerono in the top view; the two lobes meet at heights h +- c).
-    s1 = (x/a)^2 + ((z - h)/c)^2 - 1, s2 = y - x (z - h)/c; along = a * th, period 2 pi a."""
+    s1 = (x/a)^2 + ((z - h)/c)^2 - 1, s2 = y - x (z - h)/c; along = a * th, period 2 pi a.
+
+    Parameters
+    ----------
+    half_width_m : float
+        a [m].
+    height_m : float
+        h [m], world z-up.
+    height_swing_m : float
+        c [m] (> 0).
+    center_m : (float, float)
+        Centre (x, y) [m], world ENU.
+
+    Returns
+    -------
+    Path
+    """
     y, px, py, pz, lam = _sym()
     a, h, c = half_width_m, height_m, height_swing_m
     X = px - center_m[0]
@@ -205,8 +308,22 @@ def graph(
     along_range_m: tuple[float, float],
 ) -> Path:
     """A user curve given as a graph over one axis, e.g. ``y = f(x), z = g(x)``; along = that
-    axis' coordinate. ``expressions`` maps the two other axis names to expression strings of the
-    along axis name."""
+    axis' coordinate.
+
+    Parameters
+    ----------
+    along_axis : {"x", "y", "z"}
+        The axis the curve is a graph over.
+    expressions : mapping of str to str
+        The two other axis names -> expression strings (:mod:`tpf_offboard.core.expr`) of the
+        along axis name [m].
+    along_range_m : (float, float)
+        The domain of the along axis [m].
+
+    Returns
+    -------
+    Path
+    """
     if along_axis not in ("x", "y", "z"):
         raise ExpressionError(f"along axis must be x, y or z, not {along_axis!r}")
     y, *_, lam = _sym()
@@ -235,7 +352,25 @@ def implicit(
     along_period: float | None = None,
 ) -> Path:
     """A user curve in full: s1, s2 and along as expressions of x, y, z; sigma as three
-    expressions of ``lam``."""
+    expressions of ``lam``.
+
+    Parameters
+    ----------
+    s_exprs : (str, str)
+        s1, s2: expressions of x, y, z [m] that vanish on the curve.
+    along_expr : str
+        The along-path coordinate as an expression of x, y, z.
+    sigma_exprs : (str, str, str)
+        The curve's parameterization x, y, z [m] as expressions of ``lam``.
+    domain : (float, float)
+        The domain of ``lam``.
+    along_period : float, optional
+        Period of the along coordinate of a closed curve.
+
+    Returns
+    -------
+    Path
+    """
     y, px, py, pz, lam = _sym()
     v = {"x": px, "y": py, "z": pz}
     s = ca.vertcat(*(parse_expression(e, v) for e in s_exprs))
@@ -273,7 +408,22 @@ def check_path(path: Path, samples: int = 200, tol: float = 1e-6) -> PathCheck:
     """Check at ``samples`` points sigma(lam) of the domain that: s(sigma) = 0 (the map and the
     parameterization describe the same curve); rank ds = 2 (Assumption 2);
     span{d alpha1, d alpha2, sigma'} = R^3 (Lemma IV.4); and span{d alpha1, d alpha2, d alpha3}
-    = R^3 (so that the decoupling matrix can be invertible). Returns the first failing point."""
+    = R^3 (so that the decoupling matrix can be invertible).
+
+    Parameters
+    ----------
+    path : Path
+        The path to check.
+    samples : int
+        Number of points.
+    tol : float
+        Tolerance of the checks (|s| [m], singular values).
+
+    Returns
+    -------
+    PathCheck
+        Whether it passed and the first failing point.
+    """
     y = ca.SX.sym("y", 3)
     lam = ca.SX.sym("lam")
     ds = ca.jacobian(path.s(y), y)
@@ -365,7 +515,18 @@ class PathDistance:
         return sq - 2.0 * ((cols[0] * px + cols[1] * py) + cols[2] * pz)
 
     def nearest_lam(self, point: np.ndarray) -> float:
-        """The parameter of the sample nearest to ``point`` (the first of equally near ones)."""
+        """The parameter of the sample nearest to ``point`` (the first of equally near ones).
+
+        Parameters
+        ----------
+        point : numpy.ndarray, shape (3,)
+            Position [m], world ENU.
+
+        Returns
+        -------
+        float
+            lam of the nearest sample.
+        """
         px, py, pz = np.asarray(point, dtype=float).ravel().tolist()
         win = self._win
         if win is not None:
@@ -397,7 +558,18 @@ class PathDistance:
         return idx
 
     def global_nearest_lam(self, point: np.ndarray) -> float:
-        """:meth:`nearest_lam` by the global search alone (no window; nothing remembered)."""
+        """:meth:`nearest_lam` by the global search alone (no window; nothing remembered).
+
+        Parameters
+        ----------
+        point : numpy.ndarray, shape (3,)
+            Position [m], world ENU.
+
+        Returns
+        -------
+        float
+            lam of the nearest sample.
+        """
         px, py, pz = np.asarray(point, dtype=float).ravel().tolist()
         sc = self._scores(self._cols, self._pts_sq, px, py, pz)
         return float(self._lams[int(sc.argmin())])
@@ -411,7 +583,7 @@ class PathDistance:
         return float(self._fast_refine(p, self.nearest_lam(p)))
 
     def _refine_function(self) -> ca.Function:
-        """:meth:`_refine` as one casadi Function ``(p[3], lam0) -> distance`` (the same
+        """:meth:`refine_expression` as one casadi Function ``(p[3], lam0) -> distance`` (the same
         golden-section steps, unrolled with ``if_else``), compiled by :func:`fast_call`."""
         p = ca.SX.sym("p", 3)
         lam0 = ca.SX.sym("lam0")
@@ -419,8 +591,21 @@ class PathDistance:
                            {"cse": True})
 
     def refine_expression(self, p: ca.SX, lam0: ca.SX) -> ca.SX:
-        """The refined distance from ``p`` (3) given the nearest sample's parameter ``lam0``, as
-        an expression (to be composed into a larger compiled Function)."""
+        """The refined distance from ``p`` given the nearest sample's parameter ``lam0``, as an
+        expression (to be composed into a larger compiled Function).
+
+        Parameters
+        ----------
+        p : casadi.SX, shape (3,)
+            Position [m], world ENU.
+        lam0 : casadi.SX
+            Parameter of the nearest sample.
+
+        Returns
+        -------
+        casadi.SX, scalar
+            Distance [m] from ``p`` to the curve (golden-section search about ``lam0``).
+        """
         gr = (math.sqrt(5) - 1) / 2
 
         def dist2(lv: ca.SX) -> ca.SX:
@@ -437,24 +622,3 @@ class PathDistance:
             c, d = ca.if_else(left, x, d), ca.if_else(left, c, x)
             fc, fd = ca.if_else(left, fx, fd), ca.if_else(left, fc, fx)
         return ca.sqrt(ca.fmin(fc, fd))
-
-    def _refine(self, p: np.ndarray, lam0: float) -> float:
-        a, b = lam0 - self._step, lam0 + self._step
-        gr = (math.sqrt(5) - 1) / 2
-
-        def dist2(lv: float) -> float:
-            q = np.asarray(self.path.sigma(lv)).ravel()
-            return float(np.sum((q - p) ** 2))
-
-        c, d = b - gr * (b - a), a + gr * (b - a)
-        fc, fd = dist2(c), dist2(d)
-        for _ in range(20):
-            if fc < fd:
-                b, d, fd = d, c, fc
-                c = b - gr * (b - a)
-                fc = dist2(c)
-            else:
-                a, c, fc = c, d, fd
-                d = a + gr * (b - a)
-                fd = dist2(d)
-        return math.sqrt(min(fc, fd))

@@ -13,6 +13,10 @@ has seen (0 before any). The wall clock is in channel ``log/clock`` (:class:`Log
 message per flush: the vehicle time and the Unix time of the flush) and in the ``tpf``
 metadata (``created_unix_s``).
 
+Chunks are compressed with zstd (``compression``; a lockstep circle flight's log went from 19.1
+to 7.1 MB, docs/foxglove.md "Size"); the readers read compressed and uncompressed logs alike
+(each MCAP chunk record says how it is compressed).
+
 Crash safety: chunks are closed and the file flushed at least every ``flush_interval_s``
 (0.5 s by default) by a background thread, so a ``kill -9`` loses at most the samples of the
 last interval; :func:`read_log` reads such a truncated file (no summary, no footer, maybe a
@@ -37,7 +41,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Annotated, Any, ClassVar, Final
+from typing import IO, Annotated, Any, ClassVar, Final, Literal
 
 import orjson
 from mcap.exceptions import McapError
@@ -56,6 +60,10 @@ LIBRARY: Final = "tpf-offboard"
 _CHUNK_BYTES: Final = 8 * 1024 * 1024
 #: topic of the wall-clock records
 CLOCK_TOPIC: Final = "log/clock"
+#: chunk compression of a log (the MCAP names)
+Compression = Literal["zstd", "lz4", "none"]
+_COMPRESSION: Final[dict[str, CompressionType]] = {
+    "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
 @dataclass(frozen=True)
@@ -92,6 +100,19 @@ class FlightLogWriter:
     ``async with``, which opens and finishes the file in a worker thread). ``write`` only
     appends the (immutable) message to a queue, so a control loop never waits for the disk;
     the flusher thread encodes, writes a chunk and flushes the file every ``flush_interval_s``.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The MCAP file (created, its folder too; overwritten).
+    vehicle : str
+        Vehicle name, in the metadata and every channel's metadata.
+    flush_interval_s : float
+        Longest time [s, wall clock] a message waits in memory: what a crash can lose.
+    metadata : dict of str to str, optional
+        More entries of the ``tpf`` metadata record.
+    compression : {"zstd", "lz4", "none"}
+        Chunk compression (``none``: the plain layout of the first logs).
     """
 
     def __init__(
@@ -101,8 +122,10 @@ class FlightLogWriter:
         vehicle: str = "",
         flush_interval_s: float = 0.5,
         metadata: dict[str, str] | None = None,
+        compression: Compression = "zstd",
     ) -> None:
         self.path = Path(path)
+        self.compression = compression
         self.vehicle = vehicle
         self.flush_interval_s = flush_interval_s
         self.metadata = dict(metadata or {})
@@ -138,7 +161,7 @@ class FlightLogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")  # closed in __exit__
         self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES,
-                              compression=CompressionType.NONE)
+                              compression=_COMPRESSION[self.compression])
         self._writer.start(profile=PROFILE, library=LIBRARY)
         meta = {"vehicle": self.vehicle, "created_unix_s": f"{time.time():.3f}", **self.metadata}
         self._writer.add_metadata("tpf", meta)
@@ -300,13 +323,14 @@ class LogRecord:
 _TRUNCATION_ERRORS: Final = (McapError, ValueError, struct.error, EOFError)
 
 
-def iter_log(path: str | Path) -> Iterator[LogRecord]:
-    """The log's JSON messages in file order, stopping quietly where a truncated file ends."""
+def _messages(path: str | Path) -> Iterator[tuple[Message, Channel, Schema | None]]:
+    """Every message of the log in file order with its channel and schema (the one record
+    loop of the readers), compressed chunks or not, stopping quietly where a truncated file
+    ends."""
     with open(path, "rb") as f:
-        reader = StreamReader(f, validate_crcs=True)
-        schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
-        records = reader.records
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        records = StreamReader(f, validate_crcs=True).records
         while True:
             try:
                 rec = next(records)
@@ -315,14 +339,33 @@ def iter_log(path: str | Path) -> Iterator[LogRecord]:
             except _TRUNCATION_ERRORS:
                 return
             if isinstance(rec, Schema):
-                schemas[rec.id] = rec.name
+                schemas[rec.id] = rec
             elif isinstance(rec, Channel):
-                if rec.message_encoding == "json":  # the 3D channels: see iter_raw
-                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-            elif isinstance(rec, Message) and rec.channel_id in channels:
-                topic, schema = channels[rec.channel_id]
-                yield LogRecord(topic, schema, rec.log_time, rec.publish_time,
-                                orjson.loads(rec.data))
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is not None:
+                    yield rec, ch, schemas.get(ch.schema_id)
+
+
+def iter_log(path: str | Path) -> Iterator[LogRecord]:
+    """The log's JSON messages in file order, stopping quietly where a truncated file ends.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        An MCAP flight log (chunks compressed or not; complete or cut short by a crash).
+
+    Yields
+    ------
+    LogRecord
+        Topic, schema name, log and publish time [ns, vehicle clock] and the decoded JSON of
+        each message of a JSON channel (the 3D channels: :func:`iter_raw`).
+    """
+    for rec, ch, sc in _messages(path):
+        if ch.message_encoding == "json":
+            yield LogRecord(ch.topic, sc.name if sc else "", rec.log_time, rec.publish_time,
+                            orjson.loads(rec.data))
 
 
 @dataclass(frozen=True)
@@ -340,28 +383,21 @@ class RawRecord:
 
 
 def iter_raw(path: str | Path) -> Iterator[RawRecord]:
-    """Every message of the log (the 3D channels too) in file order, undecoded."""
-    with open(path, "rb") as f:
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        records = StreamReader(f, validate_crcs=True).records
-        while True:
-            try:
-                rec = next(records)
-            except StopIteration:
-                return
-            except _TRUNCATION_ERRORS:
-                return
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Message) and rec.channel_id in channels:
-                ch = channels[rec.channel_id]
-                sc = schemas.get(ch.schema_id)
-                yield RawRecord(ch.topic, sc.name if sc else "", sc.encoding if sc else "",
-                                sc.data if sc else b"", ch.message_encoding, rec.log_time,
-                                rec.data)
+    """Every message of the log (the 3D channels too) in file order, undecoded.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        An MCAP flight log (as :func:`iter_log`).
+
+    Yields
+    ------
+    RawRecord
+        Each message with its channel's topic, schema and encoding, log time [ns] and bytes.
+    """
+    for rec, ch, sc in _messages(path):
+        yield RawRecord(ch.topic, sc.name if sc else "", sc.encoding if sc else "",
+                        sc.data if sc else b"", ch.message_encoding, rec.log_time, rec.data)
 
 
 def read_log(path: str | Path) -> dict[str, list[dict[str, Any]]]:
