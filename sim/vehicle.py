@@ -149,8 +149,13 @@ class _Kernel:
     function: ca.Function
     outputs: dict[str, slice]
     what: str
+    #: length of the inputs that change every step; the constants (gains, limits, drag and
+    #: model parameters) follow them in the packed input
+    n_varying: int
     compiled: CompiledFunction | None = None
     unavailable: bool = False
+    #: the rate loop's parameter list the constants were written with (a new list on new gains)
+    written_with: list[float] | None = None
 
     def get(self) -> CompiledFunction | None:
         if self.compiled is None and not self.unavailable:
@@ -194,10 +199,11 @@ class FusedStep:
 
     def _build(self, kind: FusedKind) -> _Kernel:
         plant = self._plant
-        sizes = {"x": S.N_PLANT, "rate_sp": 3, "thrust": 1, "freeze": 1,
-                 "pid_params": RatePid.N_PARAMETERS, "pid_state": RatePid.N_STATE,
-                 "applied": S.N_INPUT, "actuation": N_ACTUATION_PARAMETERS, "wind": 3,
-                 "push_load": 3, "push_quad": 3, "drag": 2}
+        varying = {"x": S.N_PLANT, "rate_sp": 3, "thrust": 1, "freeze": 1,
+                   "pid_state": RatePid.N_STATE, "applied": S.N_INPUT, "wind": 3,
+                   "push_load": 3, "push_quad": 3}
+        sizes = {**varying, "pid_params": RatePid.N_PARAMETERS,
+                 "actuation": N_ACTUATION_PARAMETERS, "drag": 2}
         if kind == "paper":
             sizes["paper_params"] = len(PAPER_PARAMETERS)
         z = ca.SX.sym("z", sum(sizes.values()))
@@ -228,7 +234,8 @@ class FusedStep:
         # one packed input and one packed output: a single buffer copy each way per step
         fn = ca.Function(f"fused_{kind}_step", [z], [ca.vertcat(*outputs.values())],
                          {"cse": True})
-        return _Kernel(fn, slices, f"plant fused {kind} step (steps go one by one)")
+        return _Kernel(fn, slices, f"plant fused {kind} step (steps go one by one)",
+                       sum(varying.values()))
 
     @classmethod
     def build(cls, plant: CablePlant, pid: RatePid,
@@ -250,15 +257,17 @@ class FusedStep:
         if cf is None:
             return False
         dist = self._disturbances
+        pid = self._pid
+        buf, n = cf.inputs[0], kernel.n_varying
+        gains = pid.parameters()
+        if kernel.written_with is not gains:  # the constants: once, and after new gains
+            buf[n:] = [*gains, *plant.actuation_parameters(), *dist.drag_coefficients(),
+                       *(self._paper_parameters if kind == "paper" else ())]
+            kernel.written_with = gains
         wind, push_load, push_quad = dist.wind_and_pushes(plant.t_s)
         x = plant.state.tolist()
-        pid = self._pid
-        z = [*x, *rate_sp_flu_rad_s, thrust_n, float(plant.quad_grounded), *pid.parameters(),
-             *pid.state(), *plant.applied_input.tolist(), *plant.actuation_parameters(),
-             *wind, *push_load, *push_quad, *dist.drag_coefficients()]
-        if kind == "paper":
-            z += self._paper_parameters
-        cf.inputs[0][:] = z
+        buf[:n] = [*x, *rate_sp_flu_rad_s, thrust_n, float(plant.quad_grounded), *pid.state(),
+                   *plant.applied_input.tolist(), *wind, *push_load, *push_quad]
         cf.call()
         out, o = cf.outputs[0], kernel.outputs
         i = out[o["integral"]].tolist()
