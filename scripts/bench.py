@@ -5,6 +5,8 @@ side by side (so that the ratios hold on a noisy machine): prints a Markdown tab
   of the one-Function law (the fallback where no C compiler exists) and its compiled C through
   ctypes; also the whole ``TransverseController.step`` (guards, bookkeeping) for each backend;
 * the estimator's add (predict + update) and estimate (scripts/bench_estimator.py);
+* the SITL plant's physics step (rate loop, actuation, drag, RK4, hybrid cable logic): rigid with
+  the fused step, rigid step by step, paper plant;
 * the offline ``simulate`` real-time factor (sine, 40 s, paper plant);
 * the lockstep SITL (tpf-sim and tpf-offboard as two processes over loopback UDP, sine mission):
   real-time factor and the companion's end-to-end latency (TIMESYNC marker datagram in ->

@@ -38,8 +38,10 @@ def test_bench_quick_writes_every_figure(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     p = _run("scripts/bench.py", "--quick", "--json", str(out))
     r = json.loads(out.read_text())
-    assert set(r) >= {"machine", "reference", "law", "estimator", "simulate", "lockstep", "zenoh",
-                      "montecarlo"}
+    assert set(r) >= {"machine", "reference", "law", "estimator", "plant", "simulate", "lockstep",
+                      "zenoh", "montecarlo"}
+    for k in ("rigid_fused", "rigid_step_by_step", "paper"):
+        _positive(r["plant"][k], "median_us", "p99_us")
     for k in ("law_casadi_call", "law_compiled", "controller_step_compiled",
               "controller_step_casadi"):
         _positive(r["law"][k], "median_us", "p99_us")
@@ -60,7 +62,8 @@ def test_bench_quick_writes_every_figure(tmp_path: Path) -> None:
     mc = r["montecarlo"]
     assert mc["runs"] == 20 and mc["failed"] == 0
     # the table names each target
-    for label in ("control law, compiled C", "lockstep SITL real-time factor", "ping-pong",
+    for label in ("control law, compiled C", "plant physics step", "lockstep SITL real-time factor",
+                  "ping-pong",
                   "offline simulate real-time factor", "Monte Carlo"):
         assert label in p.stdout
 
