@@ -20,6 +20,7 @@ External forces (world frame [N], held over one step) enter the taut tension con
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard.core import state as S
-from tpf_offboard.core.compiled import fast_call
+from tpf_offboard.core.compiled import PackedCall, fast_call
 from tpf_offboard.core.params import VehicleParams
 from tpf_offboard.dynamics.integrate import rk4_step
 from tpf_offboard.dynamics.models import (
@@ -81,18 +82,35 @@ PAPER_PARAMETERS = ("quad_mass_kg", "payload_mass_kg", "cable_length_m", "gravit
 
 
 def paper_parameters(p: VehicleParams) -> np.ndarray:
-    """The values of :data:`PAPER_PARAMETERS` of ``p``."""
+    """The values of :data:`PAPER_PARAMETERS` of ``p``.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The vehicle.
+
+    Returns
+    -------
+    numpy.ndarray, shape (7,)
+        Quad mass, payload mass [kg], cable length [m], gravity [m/s^2], inertia x, y, z [kg m^2].
+    """
     return np.array([p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m, p.gravity_m_s2,
                      *p.inertia_kg_m2], dtype=float)
 
 
 def paper_forced_rhs() -> ca.Function:
-    """The paper model's right-hand side with the external forces,
-    ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xdot``, the parameters
-    (:data:`PAPER_PARAMETERS`) as an input: ``models.paper_rhs`` of symbolic masses, length,
-    gravity and inertia. The same operations in the same order as :func:`_plant_functions`'s
-    ``paper`` of numeric parameters, so the same results to the last bit
-    (tests/test_sim_physics.py)."""
+    """The paper model's right-hand side with the external forces and run-time parameters.
+
+    ``models.paper_rhs`` of symbolic masses, length, gravity and inertia: the same operations in
+    the same order as the ``paper`` of numeric parameters, so the same results to the last bit
+    (tests/test_sim_physics.py).
+
+    Returns
+    -------
+    casadi.Function
+        ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xdot[18]``; forces [N] world ENU,
+        ``params`` as :func:`paper_parameters`.
+    """
     x = ca.SX.sym("x", S.N_PLANT)
     u = ca.SX.sym("u", S.N_INPUT)
     fl = ca.SX.sym("f_load", 3)
@@ -109,13 +127,36 @@ def paper_forced_rhs() -> ca.Function:
 
 
 def paper_step_function(dt: float) -> ca.Function:
-    """One RK4 step of the paper model ``(x, u, f_load, f_quad, params) -> xn``."""
+    """One RK4 step of the paper model with run-time parameters.
+
+    Parameters
+    ----------
+    dt : float
+        Step [s].
+
+    Returns
+    -------
+    casadi.Function
+        ``(x[18], u[4], f_load[3], f_quad[3], params[7]) -> xn[18]`` (as :func:`paper_forced_rhs`).
+    """
     return _rk4(paper_forced_rhs(), "rk4_paper_parametric", dt, 2, n_params=len(PAPER_PARAMETERS))
 
 
 def held_steps_function(step: ca.Function, n: int) -> ca.Function:
-    """``n`` successive calls of ``step`` (``(x, *held) -> xn``) unrolled into one Function
-    ``(x, *held) -> (x after n steps, x after n - 1 steps)``."""
+    """``n`` successive calls of ``step`` unrolled into one Function.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        ``(x, *held) -> xn``.
+    n : int
+        Number of steps (>= 1).
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, *held) -> (x after n steps, x after n - 1 steps)``.
+    """
     args = step.sx_in()
     xn = prev = args[0]
     for _ in range(n):
@@ -156,6 +197,79 @@ def _plant_functions(p: VehicleParams) -> dict[str, ca.Function]:
         "anchored": ca.Function("anchored", args, [anchored], opts),
         "anchored_tension": ca.Function("anchored_tension", args, [t_anchor], opts),
     }
+
+
+#: the parameters of :func:`actuation_expression`: the lag's coefficient per step
+#: (1 - exp(-dt / tau)), the torque limit [N m] and the thrust limit [N]
+N_ACTUATION_PARAMETERS = 3
+
+
+def actuation_expression(
+    u: ca.SX, applied: ca.SX, params: ca.SX, saturate: bool, lagged: bool
+) -> tuple[ca.SX, ca.SX]:
+    """The input that acts over a step: the one source of the actuators' arithmetic.
+
+    Parameters
+    ----------
+    u : casadi.SX, shape (4,)
+        Commanded (tau1, tau2, tau3 [N m] body FLU, thrust [N]).
+    applied : casadi.SX, shape (4,)
+        The input that acted over the previous step (the motor lag's state), same layout.
+    params : casadi.SX, shape (N_ACTUATION_PARAMETERS,)
+        Lag coefficient per step (1 - exp(-dt / tau)), torque limit [N m], thrust limit [N].
+    saturate : bool
+        Clamp each torque to +-limit and the thrust to [0, limit] first.
+    lagged : bool
+        Then move from ``applied`` towards the (clamped) command by the lag coefficient (a
+        first-order lag); False: the command acts at once.
+
+    Returns
+    -------
+    (casadi.SX, casadi.SX)
+        The acting input (4, layout of ``u``) and 1 if the clamp changed the command, else 0.
+    """
+    parts = [u[k] for k in range(S.N_INPUT)]
+    saturated = ca.SX(0)
+    if saturate:
+        lim, thrust_max = params[1], params[2]
+        bounds = [(-lim, lim)] * 3 + [(ca.SX(0.0), thrust_max)]
+        clamped = [ca.fmin(ca.fmax(c, lo), hi) for c, (lo, hi) in zip(parts, bounds,
+                                                                        strict=True)]
+        for c, sat in zip(parts, clamped, strict=True):
+            saturated = ca.logic_or(saturated, sat != c)
+        parts = clamped
+    if lagged:
+        alpha = params[0]
+        parts = [applied[k] + alpha * (c - applied[k]) for k, c in enumerate(parts)]
+    return ca.vertcat(*parts), saturated
+
+
+@functools.cache
+def actuation_function(saturate: bool, lagged: bool) -> ca.Function:
+    """:func:`actuation_expression` as one Function (built once per process and options, cse=True).
+
+    Parameters
+    ----------
+    saturate, lagged : bool
+        As in :func:`actuation_expression`.
+
+    Returns
+    -------
+    casadi.Function
+        ``(u[4], applied[4], params[3]) -> (applied input[4], saturated[1])``.
+    """
+    u, applied = ca.SX.sym("u", S.N_INPUT), ca.SX.sym("applied", S.N_INPUT)
+    params = ca.SX.sym("params", N_ACTUATION_PARAMETERS)
+    args = [u, applied, params]
+    ua, saturated = actuation_expression(u, applied, params, saturate, lagged)
+    return ca.Function(f"actuation_s{int(saturate)}_l{int(lagged)}", args, [ua, saturated],
+                       ["u", "applied", "params"], ["applied_input", "saturated"],
+                       {"cse": True})
+
+
+@functools.cache
+def _actuation_call(saturate: bool, lagged: bool, compiled: bool) -> PackedCall:
+    return PackedCall(actuation_function(saturate, lagged), "plant actuation", compiled)
 
 
 @dataclass
@@ -220,6 +334,10 @@ class CablePlant:
             1.0 - math.exp(-dt / self.motor_time_constant_s)
             if self.motor_time_constant_s > 0.0 else 1.0
         )
+        self._actuation_parameters = [self._lag_alpha, float(self.params.max_torque_nm),
+                                      float(self.params.max_thrust_n)]
+        self._actuation = (_actuation_call(self.saturate, self.lagged, self.compiled)
+                           if self.saturate or self.lagged else None)
         if self.model == "rigid":
             self.taut = bool(self.cable_distance_m() >= self.params.cable_length_m - 1e-9)
         if self.ground_z_m is not None:
@@ -265,35 +383,33 @@ class CablePlant:
         return (xn[S.QUAD_VEL] - x[S.QUAD_VEL]) / self.dt_s
 
     def cable_distance_m(self) -> float:
+        """Distance [m] between the payload and the vehicle (L when the rigid cable is taut).
+        """
         return float(np.linalg.norm(self.state[S.LOAD_POS] - self.state[S.QUAD_POS]))
 
     def reset_actuators(self, u: np.ndarray) -> None:
-        """Set the motor-lag state (e.g. to the hover input of a start in the air)."""
+        """Set the motor-lag state (e.g. to the hover input of a start in the air).
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (4,)
+            Torques [N m] body FLU and thrust [N] taken to be acting.
+        """
         self.applied_input = np.asarray(u, dtype=float).copy()
 
     def _actuate(self, u: np.ndarray) -> np.ndarray:
-        """The input that acts over this step: ``u`` saturated (if enabled) and lagged (if a
-        motor time constant is set). Python floats: four numbers do not pay numpy's per-call
-        overhead; the operations are numpy's (clip = min of max) in the same order."""
-        c0, c1, c2, c3 = np.asarray(u, dtype=float).tolist()
+        """The input that acts over this step (:func:`actuation_expression`): ``u`` saturated
+        (if enabled) and lagged (if a motor time constant is set)."""
+        if self._actuation is None:  # neither: the input as it comes, a new array
+            self.applied_input = np.array(u, dtype=float)
+            return self.applied_input
+        out = self._actuation([*np.asarray(u, dtype=float).tolist(),
+                               *self.applied_input.tolist(), *self._actuation_parameters])
         if self.saturate:
-            p = self.params
-            lim = p.max_torque_nm
-            s0 = min(max(c0, -lim), lim)
-            s1 = min(max(c1, -lim), lim)
-            s2 = min(max(c2, -lim), lim)
-            s3 = min(max(c3, 0.0), p.max_thrust_n)
-            # "!=" as numpy's: a NaN counts as changed
-            self.saturated = s0 != c0 or s1 != c1 or s2 != c2 or s3 != c3
+            self.saturated = bool(out[S.N_INPUT])
             self.counters.saturated_steps += int(self.saturated)
-            c0, c1, c2, c3 = s0, s1, s2, s3
-        a = self._lag_alpha
-        if a < 1.0:
-            p0, p1, p2, p3 = self.applied_input.tolist()
-            c0, c1, c2, c3 = (p0 + a * (c0 - p0), p1 + a * (c1 - p1), p2 + a * (c2 - p2),
-                              p3 + a * (c3 - p3))
         # a new array every step: samples taken earlier may hold views of the previous one
-        self.applied_input = np.array((c0, c1, c2, c3))
+        self.applied_input = out[:S.N_INPUT].copy()
         return self.applied_input
 
     def step(
@@ -323,9 +439,21 @@ class CablePlant:
         force_load_n: np.ndarray | None = None,
         force_quad_n: np.ndarray | None = None,
     ) -> None:
-        """``n`` steps with ``u`` and the forces held: the same as ``n`` calls of :meth:`step`
-        (the same states to the last bit), in one compiled call where nothing acts between the
-        steps (the paper model without floor, saturation or motor lag), else step by step."""
+        """``n`` steps with ``u`` and the forces held.
+
+        The same as ``n`` calls of :meth:`step` (the same states to the last bit), in one compiled
+        call where nothing acts between the steps (the paper model without floor, saturation or
+        motor lag), else step by step.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (4,)
+            Commanded torques [N m] body FLU and thrust [N].
+        n : int
+            Number of steps of ``dt_s``.
+        force_load_n, force_quad_n : numpy.ndarray, shape (3,), optional
+            External forces [N] world ENU, held over the ``n`` steps.
+        """
         if n < 2 or not self._holds_steps():
             for _ in range(n):
                 self.step(u, force_load_n, force_quad_n)
@@ -337,9 +465,7 @@ class CablePlant:
             self._held[n] = fn
         fl = self._zero3 if force_load_n is None else force_load_n
         fq = self._zero3 if force_quad_n is None else force_quad_n
-        # what _actuate gives without saturation and lag: the input as it comes, a new array
-        ua = np.array(u, dtype=float)
-        self.applied_input = ua
+        ua = self._actuate(u)  # neither saturation nor lag: the input as it comes
         xn, prev = fn(self.state, ua, fl, fq, self._paper_params)
         self.tension_n = self.params.hover_tension_n
         self._last_step = (prev, xn)
@@ -359,41 +485,73 @@ class CablePlant:
         saturated: bool,
         force_load_n: np.ndarray,
         force_quad_n: np.ndarray,
-        taut: tuple[np.ndarray, float],
+        evaluated: tuple[np.ndarray, float] | None,
     ) -> None:
-        """The same step as :meth:`step` for an actuation (``applied_input``, ``saturated``:
-        :meth:`actuation_expression`) and a taut RK4 step (``taut`` = (projected next state,
-        tension): :attr:`taut_step_function`) evaluated by the caller, e.g. in one compiled call
-        with the rate loop. Only for a taut cable over an airborne payload (:meth:`taut_free`);
-        the hybrid logic (slack, floor) is :meth:`step`'s."""
+        """The same step as :meth:`step` for an actuation evaluated by the caller (e.g. in one
+        compiled call with the rate loop: :func:`actuation_expression`).
+
+        Parameters
+        ----------
+        applied_input : numpy.ndarray, shape (4,)
+            The input that acts (tau FLU [N m], thrust [N]), after saturation and lag.
+        saturated : bool
+            The saturation clamped the command.
+        force_load_n, force_quad_n : numpy.ndarray, shape (3,)
+            External forces [N], world ENU, held over the step.
+        evaluated : (numpy.ndarray, float) or None
+            The step's RK4 evaluated by the caller too: for a rigid cable that is taut over an
+            airborne payload (:meth:`taut_free`) the taut step (next state (18) projected on
+            the cable, tension [N]: :attr:`taut_step_function`), for the paper model its step
+            (next state, tension ignored: :func:`paper_step_function`); None: the plant
+            evaluates its step. The hybrid logic (slack, floor) is :meth:`step`'s.
+        """
         if self.saturate:
             self.saturated = saturated
             self.counters.saturated_steps += int(saturated)
         self.applied_input = applied_input
-        self._advance(applied_input, force_load_n, force_quad_n, taut)
+        self._advance(applied_input, force_load_n, force_quad_n, evaluated)
 
     def taut_free(self) -> bool:
-        """The rigid cable is taut and the payload airborne: a step starts with the taut RK4."""
+        """The rigid cable is taut and the payload airborne: a step starts with the taut RK4.
+        """
         return self.model == "rigid" and self.taut and not self.load_grounded
 
-    def actuation_expression(self, u: ca.SX, applied_input: ca.SX) -> tuple[ca.SX, ca.SX]:
-        """:meth:`_actuate` as casadi expressions of the commanded input ``u`` (4) and the
-        last applied input (4): (applied input (4), saturated (0/1))."""
-        parts = [u[k] for k in range(S.N_INPUT)]
-        saturated = ca.SX(0)
-        if self.saturate:
-            p = self.params
-            lim = p.max_torque_nm
-            bounds = [(-lim, lim)] * 3 + [(0.0, p.max_thrust_n)]
-            clamped = [ca.fmin(ca.fmax(c, lo), hi) for c, (lo, hi) in zip(parts, bounds,
-                                                                            strict=True)]
-            for c, sat in zip(parts, clamped, strict=True):
-                saturated = ca.logic_or(saturated, sat != c)
-            parts = clamped
-        a = self._lag_alpha
-        if a < 1.0:
-            parts = [applied_input[k] + a * (c - applied_input[k]) for k, c in enumerate(parts)]
-        return ca.vertcat(*parts), saturated
+    @property
+    def lagged(self) -> bool:
+        """A motor time constant is set: the input reaches its command through a lag."""
+        return self._lag_alpha < 1.0
+
+    def actuation_parameters(self) -> list[float]:
+        """The ``params`` of :func:`actuation_expression` for this plant (not to be modified).
+
+        Returns
+        -------
+        list of float
+            Lag coefficient per step, torque limit [N m], thrust limit [N].
+        """
+        return self._actuation_parameters
+
+    def actuation_expression(
+        self, u: ca.SX, applied_input: ca.SX, params: ca.SX
+    ) -> tuple[ca.SX, ca.SX]:
+        """:func:`actuation_expression` with this plant's options (saturation, lag).
+
+        Parameters
+        ----------
+        u : casadi.SX, shape (4,)
+            Commanded torques [N m] body FLU and thrust [N].
+        applied_input : casadi.SX, shape (4,)
+            The input that acted over the previous step.
+        params : casadi.SX, shape (3,)
+            :meth:`actuation_parameters`.
+
+        Returns
+        -------
+        (casadi.SX, casadi.SX)
+            Applied input (4) and saturated (0/1).
+        """
+        ua, saturated = actuation_function(self.saturate, self.lagged)(u, applied_input, params)
+        return ua, saturated
 
     def _advance(
         self,
@@ -402,11 +560,13 @@ class CablePlant:
         fq: np.ndarray,
         taut: tuple[np.ndarray, float] | None,
     ) -> None:
-        """One step with the acting input ``ua``; ``taut``: the taut RK4 step, if evaluated."""
+        """One step with the acting input ``ua``; ``taut``: the step's first RK4 (taut for a
+        rigid cable, the paper model's), if evaluated (:meth:`step_evaluated`)."""
         x = self.state
         if self.model == "paper":
             self.tension_n = self.params.hover_tension_n
-            xn = np.asarray(self._step_paper(x, ua, fl, fq, self._paper_params)).ravel()
+            xn = (np.asarray(self._step_paper(x, ua, fl, fq, self._paper_params)).ravel()
+                  if taut is None else taut[0])
             if self.ground_z_m is not None:
                 xn = self._ground_load_free(xn)
         else:
@@ -543,8 +703,26 @@ def ground_state(
     ground_z_m: float = 0.0,
     offset_fraction: float = 0.5,
 ) -> np.ndarray:
-    """State (18) at rest on the floor: the payload at ``load_xy_m``, the vehicle beside it at
-    ``offset_fraction * L`` along world x (so the cable is slack), level, heading ``yaw_rad``."""
+    """State at rest on the floor with a slack cable.
+
+    Parameters
+    ----------
+    p : VehicleParams
+        The vehicle (its cable length).
+    load_xy_m : (float, float)
+        Payload position [m] on the floor, world ENU.
+    yaw_rad : float
+        Heading [rad].
+    ground_z_m : float
+        Floor height [m], world z-up.
+    offset_fraction : float
+        The vehicle stands this fraction of L beside the payload along world x.
+
+    Returns
+    -------
+    numpy.ndarray, shape (18,)
+        The plant state, level and at rest.
+    """
     x = np.zeros(S.N_PLANT)
     x[S.LOAD_POS] = (load_xy_m[0], load_xy_m[1], ground_z_m)
     x[S.QUAD_POS] = (load_xy_m[0] + offset_fraction * p.cable_length_m, load_xy_m[1], ground_z_m)
