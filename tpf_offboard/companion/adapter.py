@@ -11,11 +11,12 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
-from tpf_offboard.estimation.ekf import (
+from tpf_offboard.estimation.samples import (
+    AccelSample,
     AttitudeSample,
     GyroSample,
     Measurement,
@@ -23,6 +24,12 @@ from tpf_offboard.estimation.ekf import (
     QuadPoseSample,
 )
 from tpf_offboard.mavlink import frames
+
+
+#: HIGHRES_IMU ``fields_updated`` bits (HIGHRES_IMU_UPDATED_XACC..ZACC, ..XGYRO..ZGYRO): a field
+#: whose bit is clear holds a repeated or missing value
+HIGHRES_ACCEL_BITS: Final = 0b000111
+HIGHRES_GYRO_BITS: Final = 0b111000
 
 
 def _finite(*vals: float) -> bool:
@@ -44,7 +51,7 @@ class TelemetryAdapter:
     """Turns the vehicle's and the payload's MAVLink messages into samples.
 
     * vehicle (``vehicle_system``): ATTITUDE_QUATERNION (31) -> attitude + gyro; HIGHRES_IMU
-      (105) -> gyro; ODOMETRY (331) or VISION_POSITION_ESTIMATE (102) or ATT_POS_MOCAP (138)
+      (105) -> gyro and accelerometer (specific force, FRD -> FLU); ODOMETRY (331) or VISION_POSITION_ESTIMATE (102) or ATT_POS_MOCAP (138)
       -> vehicle pose; LOCAL_POSITION_NED (32) is not used (mocap is better);
     * payload (``payload_system``): ODOMETRY (331), VISION_POSITION_ESTIMATE (102) or
       LOCAL_POSITION_NED (32) -> payload position.
@@ -85,10 +92,20 @@ class TelemetryAdapter:
             qe = frames.quat_ned_frd_to_enu_flu_floats(*q)
             return [AttitudeSample(t, qe), GyroSample(t, frames.frd_to_flu_floats(w))]
         if kind == "HIGHRES_IMU":
-            w = [m.xgyro, m.ygyro, m.zgyro]
-            if not _finite(*w):
-                raise ValueError("non-finite")
-            return [GyroSample(m.time_usec * 1e-6, frames.frd_to_flu_floats(w))]
+            w, a = [m.xgyro, m.ygyro, m.zgyro], [m.xacc, m.yacc, m.zacc]
+            t = m.time_usec * 1e-6
+            upd = int(m.fields_updated)
+            out: list[Measurement] = []
+            if upd & HIGHRES_GYRO_BITS == HIGHRES_GYRO_BITS:
+                if not _finite(*w):
+                    raise ValueError("non-finite")
+                out.append(GyroSample(t, frames.frd_to_flu_floats(w)))
+            if upd & HIGHRES_ACCEL_BITS == HIGHRES_ACCEL_BITS:
+                if not _finite(*a):
+                    raise ValueError("non-finite")
+                # specific force FRD -> FLU (a vector: no gravity is added or removed here)
+                out.append(AccelSample(t, frames.frd_to_flu_floats(a)))
+            return out
         if kind == "ODOMETRY":
             if m.frame_id not in (1, 20):  # MAV_FRAME_LOCAL_NED, LOCAL_FRD
                 raise ValueError("frame")

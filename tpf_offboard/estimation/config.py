@@ -1,0 +1,79 @@
+"""The estimator's configuration: noise levels, gates, thresholds, and the layout of the
+force-bias states."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Final, Literal
+
+EstimatorModel = Literal["rigid", "paper"]
+
+#: indices of the force-bias states in the augmented filter state: payload then vehicle,
+#: world z-up [N]
+BIAS_LOAD: Final = slice(18, 21)
+BIAS_QUAD: Final = slice(21, 24)
+N_BIAS: Final = 6
+#: the cable length is learnt from the fused positions while taut, within this fraction of the
+#: nominal length, with this gain per position update (about 1 s at 120 Hz mocap)
+CABLE_LENGTH_TOLERANCE: Final = 0.15
+CABLE_LENGTH_GAIN: Final = 0.01
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise levels, gates and thresholds. Process-noise densities are per sqrt(Hz)."""
+
+    mocap_pos_std_m: float = 0.001
+    mocap_angle_std_rad: float = math.radians(0.2)
+    attitude_std_rad: float = math.radians(0.2)
+    gyro_std_rad_s: float = 0.01
+    #: accelerometer (specific force) noise per sample [m/s^2], model mismatch included (the
+    #: thrust acts through the motors' lag, which the model leaves out)
+    accel_std_m_s2: float = 0.05
+    #: fuse the accelerometer (AccelSample); off, they are counted as rejected
+    use_accel: bool = True
+    #: let the accelerometer correct the plant states too, not only the force biases
+    accel_corrects_state: bool = False
+    #: white acceleration on both bodies (unmodelled forces) [m/s^2/sqrt(Hz)]
+    accel_noise_m_s2_rt_hz: float = 0.1
+    #: white angular acceleration (torque and inertia error, rate-loop mismatch) [rad/s^2/sqrt(Hz)]
+    angular_accel_noise_rad_s2_rt_hz: float = 3.0
+    pos_noise_m_rt_hz: float = 1e-4
+    angle_noise_rad_rt_hz: float = 1e-3
+    #: estimate the external force on the payload and on the vehicle (6 extra states, world [N])
+    estimate_force_bias: bool = True
+    #: prior std of each force-bias component [N]. An equal and opposite pull along the cable is
+    #: unobservable from positions (it only changes the tension): the prior decides which body
+    #: gets a vertical bias, and the payload's mass is the usual unknown, so it gets the most
+    load_force_bias_init_std_n: float = 0.5
+    quad_force_bias_init_std_n: float = 0.1
+    #: random-walk densities of the force bias [N/sqrt(Hz)]
+    load_force_bias_noise_n_rt_hz: float = 0.3
+    quad_force_bias_noise_n_rt_hz: float = 0.3
+    #: the bias decays to zero with this time constant [s]: it bounds the one unobservable
+    #: combination (an internal pull along the cable, which only changes the tension)
+    force_bias_time_constant_s: float = 20.0
+    init_vel_std_m_s: float = 0.5
+    init_rate_std_rad_s: float = 0.5
+    #: longest RK4 step of the prediction [s]
+    max_step_s: float = 0.005
+    #: how far back a late sample can still be fused [s]
+    history_s: float = 0.5
+    #: the payload track is lost when the last payload fix is older than this [s]
+    max_payload_age_s: float = 0.3
+    #: Mahalanobis gate on each 3-D innovation (chi-square, 3 dof; 16.27 is 99.9 %)
+    gate_chi2: float = 16.27
+    #: after this many consecutive gated samples of one stream, accept anyway (re-lock)
+    gate_max_consecutive: int = 30
+    #: ... and of the accelerometer: a force that starts is a run of large innovations (a
+    #: 0.5 N push on the vehicle is 12 sigma at once), so it re-locks after a few samples
+    accel_gate_max_consecutive: int = 2
+    converged_pos_std_m: float = 0.005
+    converged_vel_std_m_s: float = 0.05
+    #: after an update the cable counts as taut when |x_l - x_q| >= L - this [m]
+    taut_band_m: float = 0.01
+    #: optional floor (world z) neither body falls through in the prediction [m]
+    ground_z_m: float | None = None
+    #: thrust assumed before the first InputSample [N]; None = hover thrust
+    initial_thrust_n: float | None = None

@@ -1,0 +1,176 @@
+"""The filter's memory: a time-ordered window of measurements with the filter node after each
+(a late sample is inserted where it belongs and the nodes after it are recomputed), and the
+timeline of commanded inputs (each holds from its timestamp until the next). Pure bookkeeping:
+the maths of a node comes from a :class:`NodeProcessor` (the filter)."""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+
+from .samples import ORDER, Measurement
+
+
+@dataclass
+class Node:
+    """Filter state after one measurement event (never mutated once stored).
+
+    ``t_s`` [s, vehicle clock]; ``x`` (n,) and ``P`` (n, n) the filter state (the plant state
+    of :mod:`tpf_offboard.core.state`, then the force biases [N]) and its covariance; ``taut``
+    the cable mode; ``last_payload_t_s`` [s] the newest fused payload fix; ``reject_run`` the
+    consecutive gated samples per stream; ``cable_m`` [m] the learnt cable length (part of the
+    node so that a rewind replays it too)."""
+
+    t_s: float
+    x: np.ndarray
+    P: np.ndarray
+    taut: bool
+    last_payload_t_s: float
+    reject_run: tuple[int, ...]
+    cable_m: float = 0.0
+
+
+class NodeProcessor(Protocol):
+    """What the window needs from the filter: the node after one measurement."""
+
+    def process(self, prev: Node, sample: Measurement, first: bool) -> tuple[Node, bool]:
+        """The node after ``sample`` starting from ``prev``, and whether the sample was used;
+        ``first``: it is offered for the first time (not replayed)."""
+        ...
+
+
+@dataclass(frozen=True)
+class Replay:
+    """What a replay did: how many of the new samples were used, how many older ones were
+    processed again, and whether it rewound behind newer events."""
+
+    used: int
+    replayed: int
+    rewound: bool
+
+
+class EventWindow:
+    """Measurements and the nodes after them, oldest first; index 0 is the base (no sample)."""
+
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self._keys: list[tuple[float, int]] = []
+        self._samples: list[Measurement | None] = []
+        self.nodes: list[Node] = []
+
+    def __bool__(self) -> bool:
+        return bool(self.nodes)
+
+    def reset(self, node: Node) -> None:
+        """Start over from ``node`` as the base."""
+        self.times = [node.t_s]
+        self._keys = [(node.t_s, -1)]
+        self._samples = [None]
+        self.nodes = [node]
+
+    def insert(self, sample: Measurement) -> int | Literal["too_old", "duplicate"]:
+        """Put ``sample`` into the window (with a placeholder node, for :meth:`replay`); its
+        index, or why not."""
+        t = float(sample.t_s)
+        if t < self.times[0]:
+            return "too_old"
+        key = (t, ORDER[type(sample)])
+        i = bisect.bisect_left(self._keys, key)
+        if i < len(self._keys) and self._keys[i] == key and i > 0:
+            return "duplicate"
+        i = max(i, 1)  # never before the base
+        self._keys.insert(i, key)
+        self.times.insert(i, t)
+        self._samples.insert(i, sample)
+        self.nodes.insert(i, self.nodes[i - 1])  # placeholder, recomputed by replay
+        return i
+
+    def replay(self, i: int, processor: NodeProcessor,
+               new: frozenset[int] | set[int] = frozenset()) -> Replay:
+        """Recompute nodes ``i..`` from node ``i-1``; ``new``: ids of the samples offered now."""
+        rewound = i < len(self.times) - len(new)
+        used = replayed = 0
+        for k in range(i, len(self.times)):
+            s = self._samples[k]
+            assert s is not None
+            is_new = id(s) in new
+            node, ok = processor.process(self.nodes[k - 1], s, first=is_new)
+            self.nodes[k] = node
+            if is_new:
+                used += ok
+            else:
+                replayed += 1
+        return Replay(used, replayed, rewound)
+
+    def trim(self, history_s: float) -> float | None:
+        """Forget what is older than ``history_s`` [s] before the newest event, keeping the
+        newest node at or before that horizon as the base; the new base time [s], or None if
+        nothing was dropped."""
+        horizon = self.times[-1] - history_s
+        k = bisect.bisect_right(self.times, horizon) - 1
+        if k <= 0:
+            return None
+        del self.times[:k]
+        del self._keys[:k]
+        del self._samples[:k]
+        del self.nodes[:k]
+        self._samples[0] = None
+        return self.times[0]
+
+    def index_at(self, t_s: float) -> int:
+        """Index of the newest node at or before ``t_s`` (0 before the window)."""
+        return max(bisect.bisect_right(self.times, t_s) - 1, 0)
+
+    def first_after(self, t_s: float) -> int:
+        """Index of the first node after ``t_s``."""
+        return bisect.bisect_right(self.times, t_s)
+
+
+class InputTimeline:
+    """Commanded inputs u (4,) by their time [s]; ``base`` holds before the first."""
+
+    def __init__(self, base: np.ndarray) -> None:
+        self.base = base
+        self.times: list[float] = []
+        self._values: list[np.ndarray] = []
+
+    def add(self, t_s: float, u: np.ndarray) -> bool:
+        """Insert ``u`` from ``t_s`` on; False (nothing changed) for a duplicate time."""
+        i = bisect.bisect_left(self.times, t_s)
+        if i < len(self.times) and self.times[i] == t_s:
+            return False
+        self.times.insert(i, t_s)
+        self._values.insert(i, u)
+        return True
+
+    def at(self, t_s: float) -> np.ndarray:
+        """The input in effect at ``t_s``."""
+        k = bisect.bisect_right(self.times, t_s) - 1
+        return self._values[k] if k >= 0 else self.base
+
+    def trim(self, t_s: float) -> None:
+        """Drop inputs before ``t_s`` except the one in effect at ``t_s``."""
+        k = bisect.bisect_right(self.times, t_s) - 1
+        if k > 0:
+            del self.times[:k]
+            del self._values[:k]
+
+    def segments(self, t0_s: float, t1_s: float) -> Iterator[tuple[float, np.ndarray]]:
+        """(duration [s], input) of each piece of [t0_s, t1_s] over which one input holds, in
+        order; pieces of zero length are skipped."""
+        t = t0_s
+        k = bisect.bisect_right(self.times, t)
+        times, values = self.times, self._values
+        while t < t1_s:
+            t_end = times[k] if k < len(times) else t1_s
+            t_end = min(t_end, t1_s)
+            u = values[k - 1] if k > 0 else self.base
+            dt = t_end - t
+            if dt > 0.0:
+                yield dt, u
+            t = t_end
+            k += 1
