@@ -49,8 +49,24 @@ class EstimatorConfig:
     load_force_bias_init_std_n: float = 0.5
     quad_force_bias_init_std_n: float = 0.1
     #: random-walk densities of the force bias [N/sqrt(Hz)]
-    load_force_bias_noise_n_rt_hz: float = 0.3
-    quad_force_bias_noise_n_rt_hz: float = 0.3
+    load_force_bias_noise_n_rt_hz: float = 0.02
+    quad_force_bias_noise_n_rt_hz: float = 0.005
+    #: agility: a force that starts shows as a run of large innovations (the payload's fixes
+    #: for its force, the accelerometer's for the vehicle's). While the running mean of a
+    #: stream's squared Mahalanobis distance (3 dof: 3 on average) is above the trigger, and for
+    #: the hold time after, that body's force bias walks with the agile density instead: quiet
+    #: in steady flight, fast when pushed
+    agile_load_force_noise_n_rt_hz: float = 0.5
+    agile_quad_force_noise_n_rt_hz: float = 0.3
+    agile_trigger_chi2: float = 9.0
+    #: weight of the newest squared distance in the running mean
+    agile_innovation_weight: float = 0.3
+    agile_hold_s: float = 0.3
+    #: when a body's bias turns agile, its covariance grows by this std per component [N] (the
+    #: push started before it was detected), and the stream's gate is open while it is agile
+    #: (its large innovations are the push, not outliers)
+    agile_load_jump_std_n: float = 0.3
+    agile_quad_jump_std_n: float = 0.3
     #: the bias decays to zero with this time constant [s]: it bounds the one unobservable
     #: combination (an internal pull along the cable, which only changes the tension)
     force_bias_time_constant_s: float = 20.0

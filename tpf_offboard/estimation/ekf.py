@@ -153,8 +153,17 @@ class PayloadEKF:
         if cfg.estimate_force_bias:
             q[BIAS_LOAD] = cfg.load_force_bias_noise_n_rt_hz**2
             q[BIAS_QUAD] = cfg.quad_force_bias_noise_n_rt_hz**2
-        #: continuous process-noise density (diagonal), Q_d = diag(q) h
-        self._q_density = q
+        #: continuous process-noise density (diagonal), Q_d = diag(q) h, by (payload agile,
+        #: vehicle agile)
+        self._q_density: dict[tuple[bool, bool], np.ndarray] = {}
+        for agile_load in (False, True):
+            for agile_quad in (False, True):
+                qa = q.copy()
+                if cfg.estimate_force_bias and agile_load:
+                    qa[BIAS_LOAD] = cfg.agile_load_force_noise_n_rt_hz**2
+                if cfg.estimate_force_bias and agile_quad:
+                    qa[BIAS_QUAD] = cfg.agile_quad_force_noise_n_rt_hz**2
+                self._q_density[agile_load, agile_quad] = qa
         self._diag = np.arange(n) * (n + 1)  # flat indices of P's diagonal
         thrust0 = (
             self.params.hover_thrust_n if cfg.initial_thrust_n is None else cfg.initial_thrust_n
@@ -450,16 +459,48 @@ class PayloadEKF:
         ``node``'s arrays."""
         return self._gated(node, stream, self._fns.updates[stream](node.x, node.P, z), first)
 
+    def _agility(self, node: Node, load: bool, d2: float) -> None:
+        """Follow the running mean of the stream's squared distances (gated or not: a push
+        is gated at first) and keep that body's force bias agile while it is high."""
+        cfg = self.config
+        a = cfg.agile_innovation_weight
+        if load:
+            node.innovation_load += a * (d2 - node.innovation_load)
+            if node.innovation_load > cfg.agile_trigger_chi2:
+                if node.t_s >= node.agile_load_until_s:
+                    self._inflate(node, BIAS_LOAD, cfg.agile_load_jump_std_n)
+                node.agile_load_until_s = node.t_s + cfg.agile_hold_s
+        else:
+            node.innovation_quad += a * (d2 - node.innovation_quad)
+            if node.innovation_quad > cfg.agile_trigger_chi2:
+                if node.t_s >= node.agile_quad_until_s:
+                    self._inflate(node, BIAS_QUAD, cfg.agile_quad_jump_std_n)
+                node.agile_quad_until_s = node.t_s + cfg.agile_hold_s
+
+    def _inflate(self, node: Node, idx: slice, std_n: float) -> None:
+        """Grow the covariance of the force bias ``idx`` by ``std_n`` [N] per component (a new
+        array: stored nodes are never mutated)."""
+        if self._n <= S.N_PLANT or std_n <= 0.0:
+            return
+        P = node.P.copy()
+        k = np.arange(idx.start, idx.stop)
+        P[k, k] += std_n**2
+        node.P = P
+
     def _gated(self, node: Node, stream: str, out: Sequence[np.ndarray], first: bool) -> bool:
         """Apply an update's ``(x_new, P_new, d2)`` to ``node`` unless the gate refuses it."""
         x_new, P_new, d2 = out
         si = STREAMS.index(stream)
+        if stream in ("payload", "accel"):
+            self._agility(node, stream == "payload", float(d2))
         run = list(node.reject_run)
         # the payload re-locks by time too: counted in samples alone, a run of gated fixes
         # under packet loss outlasts max_payload_age_s and trips a false "payload lost"
         relock = stream == "payload" and \
             node.t_s - node.last_payload_t_s >= 0.5 * self.config.max_payload_age_s
-        if float(d2) > self.config.gate_chi2:
+        agile = (stream == "payload" and node.t_s < node.agile_load_until_s) or \
+            (stream == "accel" and node.t_s < node.agile_quad_until_s)
+        if float(d2) > self.config.gate_chi2 and not agile:
             run[si] += 1
             limit = (self.config.accel_gate_max_consecutive if stream == "accel"
                      else self.config.gate_max_consecutive)
@@ -480,17 +521,25 @@ class PayloadEKF:
         """New node at ``t_s`` >= ``prev.t_s``: RK4 steps of at most ``max_step_s``, split at
         every input change in between (each input holds from its timestamp on)."""
         x, P, taut = prev.x, prev.P, prev.taut
+        q = self._q_density[prev.t_s < prev.agile_load_until_s,
+                            prev.t_s < prev.agile_quad_until_s]
         for dt, u in self._inputs.segments(prev.t_s, t_s):
             steps = max(1, math.ceil(dt / self.config.max_step_s - 1e-9))
             h = dt / steps
             for _ in range(steps):
-                x, P, taut = self._step(x, P, u, taut, h, prev.cable_m)
+                x, P, taut = self._step(x, P, u, taut, h, prev.cable_m, q)
         return Node(t_s=t_s, x=x, P=P, taut=taut, last_payload_t_s=prev.last_payload_t_s,
-                     reject_run=prev.reject_run, cable_m=prev.cable_m)
+                    reject_run=prev.reject_run, cable_m=prev.cable_m,
+                    innovation_load=prev.innovation_load, innovation_quad=prev.innovation_quad,
+                    agile_load_until_s=prev.agile_load_until_s,
+                    agile_quad_until_s=prev.agile_quad_until_s)
 
     def _step(
-        self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float, cable_m: float
+        self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float, cable_m: float,
+        q: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """One RK4 step of ``h`` [s] with the input ``u`` and the process-noise density ``q``
+        (n,), switching the cable mode as the plant does."""
         rigid = self.model == "rigid"
         steps = self._fns.steps
         xn: np.ndarray | None = None
@@ -514,7 +563,7 @@ class PayloadEKF:
                     xn[vel.start + 2] = max(xn[vel.start + 2], 0.0)
         F = np.asarray(F, dtype=float)
         Pn = F @ P @ F.T
-        Pn.flat[self._diag] += self._q_density * h
+        Pn.flat[self._diag] += q * h
         return xn, Pn, taut
 
     def _output(self, node: Node, t_s: float) -> StateEstimate:

@@ -6,6 +6,7 @@ the maths of a node comes from a :class:`NodeProcessor` (the filter)."""
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -23,7 +24,8 @@ class Node:
     of :mod:`tpf_offboard.core.state`, then the force biases [N]) and its covariance; ``taut``
     the cable mode; ``last_payload_t_s`` [s] the newest fused payload fix; ``reject_run`` the
     consecutive gated samples per stream; ``cable_m`` [m] the learnt cable length (part of the
-    node so that a rewind replays it too)."""
+    node so that a rewind replays it too); the agility state of the force biases (see
+    :class:`~tpf_offboard.estimation.config.EstimatorConfig`)."""
 
     t_s: float
     x: np.ndarray
@@ -32,6 +34,12 @@ class Node:
     last_payload_t_s: float
     reject_run: tuple[int, ...]
     cable_m: float = 0.0
+    #: running means of the payload's and the accelerometer's squared Mahalanobis distances,
+    #: and until when [s] the payload's / the vehicle's force bias is agile
+    innovation_load: float = 3.0
+    innovation_quad: float = 3.0
+    agile_load_until_s: float = -math.inf
+    agile_quad_until_s: float = -math.inf
 
 
 class NodeProcessor(Protocol):
