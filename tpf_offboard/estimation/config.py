@@ -63,10 +63,12 @@ class EstimatorConfig:
     agile_innovation_weight: float = 0.3
     agile_hold_s: float = 0.3
     #: when a body's bias turns agile, its covariance grows by this std per component [N] (the
-    #: push started before it was detected), and the stream's gate is open while it is agile
-    #: (its large innovations are the push, not outliers)
+    #: push started before it was detected), and the stream's gate widens to
+    #: ``agile_gate_chi2`` while it is agile (its large innovations are the push; a mocap glitch
+    #: of centimetres is still refused, and feeds neither the running mean)
     agile_load_jump_std_n: float = 0.3
     agile_quad_jump_std_n: float = 0.3
+    agile_gate_chi2: float = 400.0
     #: the bias decays to zero with this time constant [s]: it bounds the one unobservable
     #: combination (an internal pull along the cable, which only changes the tension)
     force_bias_time_constant_s: float = 20.0

@@ -491,7 +491,8 @@ class PayloadEKF:
         """Apply an update's ``(x_new, P_new, d2)`` to ``node`` unless the gate refuses it."""
         x_new, P_new, d2 = out
         si = STREAMS.index(stream)
-        if stream in ("payload", "accel"):
+        cfg = self.config
+        if stream in ("payload", "accel") and float(d2) <= cfg.agile_gate_chi2:
             self._agility(node, stream == "payload", float(d2))
         run = list(node.reject_run)
         # the payload re-locks by time too: counted in samples alone, a run of gated fixes
@@ -500,7 +501,7 @@ class PayloadEKF:
             node.t_s - node.last_payload_t_s >= 0.5 * self.config.max_payload_age_s
         agile = (stream == "payload" and node.t_s < node.agile_load_until_s) or \
             (stream == "accel" and node.t_s < node.agile_quad_until_s)
-        if float(d2) > self.config.gate_chi2 and not agile:
+        if float(d2) > (cfg.agile_gate_chi2 if agile else cfg.gate_chi2):
             run[si] += 1
             limit = (self.config.accel_gate_max_consecutive if stream == "accel"
                      else self.config.gate_max_consecutive)
