@@ -1,5 +1,6 @@
 """Time one predict+update of the payload EKF (median and p99 [us]) on a hovering vehicle with
-mocap at 120 Hz, attitude and gyro at 250 Hz and inputs at 200 Hz, on time and 20 ms late.
+mocap at 120 Hz, attitude, gyro and accelerometer at 250 Hz and inputs at 200 Hz, on time and
+20 ms late.
 
 Usage: .venv/bin/python scripts/bench_estimator.py [seconds]
 """
@@ -16,6 +17,7 @@ from tpf_offboard.core import state as S
 from tpf_offboard.core.params import VehicleParams
 from tpf_offboard.dynamics.models import hover_state
 from tpf_offboard.estimation.ekf import (
+    AccelSample,
     AttitudeSample,
     GyroSample,
     InputSample,
@@ -40,6 +42,8 @@ def stream(p: VehicleParams, duration_s: float, rng: np.random.Generator) -> lis
         out.append(AttitudeSample(t, (1.0, h[0], h[1], h[2])))
         g = rng.normal(0, 0.01, 3)
         out.append(GyroSample(t, (g[0], g[1], g[2])))
+        a = rng.normal(0, 0.05, 3) + (0.0, 0.0, p.gravity_m_s2)
+        out.append(AccelSample(t, (a[0], a[1], a[2])))
     return out
 
 

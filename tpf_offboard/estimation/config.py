@@ -49,8 +49,8 @@ class EstimatorConfig:
     load_force_bias_init_std_n: float = 0.5
     quad_force_bias_init_std_n: float = 0.1
     #: random-walk densities of the force bias [N/sqrt(Hz)]
-    load_force_bias_noise_n_rt_hz: float = 0.02
-    quad_force_bias_noise_n_rt_hz: float = 0.005
+    load_force_bias_noise_n_rt_hz: float = 0.1
+    quad_force_bias_noise_n_rt_hz: float = 0.1
     #: agility: a force that starts shows as a run of large innovations (the payload's fixes
     #: for its force, the accelerometer's for the vehicle's). While the running mean of a
     #: stream's squared Mahalanobis distance (3 dof: 3 on average) is above the trigger, and for

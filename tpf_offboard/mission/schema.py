@@ -173,7 +173,7 @@ class CompensationSpec(_Strict):
     the offline loop has no estimator and flies the paper's law)."""
 
     tension: bool = Compensation.tension
-    forces: bool = True
+    forces: bool = Compensation.forces
     cable_length: bool = Compensation.cable_length
     #: the law's low-pass on the estimates [s] (0: none)
     filter_time_constant_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = \
