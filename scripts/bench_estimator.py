@@ -42,7 +42,7 @@ def stream(p: VehicleParams, duration_s: float, rng: np.random.Generator) -> lis
         out.append(AttitudeSample(t, (1.0, h[0], h[1], h[2])))
         g = rng.normal(0, 0.01, 3)
         out.append(GyroSample(t, (g[0], g[1], g[2])))
-        a = rng.normal(0, 0.05, 3) + (0.0, 0.0, p.gravity_m_s2)
+        a = rng.normal(0, 0.05, 3) + np.array([0.0, 0.0, p.gravity_m_s2])
         out.append(AccelSample(t, (a[0], a[1], a[2])))
     return out
 

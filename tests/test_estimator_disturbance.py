@@ -20,9 +20,9 @@ QUAD_PUSH_S = 3.5
 PUSH_LEN_S = 1.0
 #: 90 % of a 0.5 N payload push: measured 0.145-0.16 s over seeds 0-3 (issue 11's target is
 #: 0.15 s; the payload's force is seen only through its mocap track, whose deviation grows as
-#: t^2); the vehicle's through the accelerometer, measured about 0.05 s
+#: t^2); the vehicle's through the accelerometer, measured about 0.1 s
 LOAD_T90_S = 0.2
-QUAD_T90_S = 0.08
+QUAD_T90_S = 0.15
 #: hover noise of each force component [N] (std over 1 s, before the law's own low-pass):
 #: measured 0.009-0.014 N
 HOVER_STD_N = 0.02

@@ -67,15 +67,16 @@ def test_highres_imu_bytes_to_flu_specific_force() -> None:
 
 def test_highres_imu_fields_not_updated_are_not_used() -> None:
     """A HIGHRES_IMU whose accelerometer bits are clear holds no new accelerometer reading: only
-    the gyro is converted (and none at all with every bit clear)."""
+    the gyro is converted. A mask of 0 is a sender that does not fill it: both are."""
     data = _imu_bytes((0.1, 0.0, 0.0), np.zeros(3), np.zeros(3), fields_updated=0b111000)
     msgs = codec.parse_datagram(data)
     assert msgs is not None
     out = TelemetryAdapter().convert(msgs[0])
     assert [type(s) for s in out] == [GyroSample]
-    none = codec.parse_datagram(_imu_bytes((0.1, 0.0, 0.0), np.zeros(3), np.zeros(3),
+    zero = codec.parse_datagram(_imu_bytes((0.1, 0.0, 0.0), np.zeros(3), np.zeros(3),
                                            fields_updated=0))
-    assert none is not None and TelemetryAdapter().convert(none[0]) == []
+    assert zero is not None
+    assert [type(s) for s in TelemetryAdapter().convert(zero[0])] == [GyroSample, AccelSample]
 
 
 def test_highres_imu_non_finite_accel_rejected() -> None:

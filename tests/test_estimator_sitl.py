@@ -12,7 +12,7 @@ from tests.sitl_helpers import fly
 from tests.test_sitl import report
 
 #: issue 11: "steady wind 2 m/s with 0.5 m/s gusts: settled error <= 1 cm" (mean cross-track
-#: over the last 10 s; measured 0.65 cm, 3.43 cm on main before the accelerometer and agility)
+#: over the last 10 s; measured 0.614 cm, 3.43 cm on main before the accelerometer and agility)
 SETTLED_LIMIT_M = 0.01
 
 

@@ -25,9 +25,9 @@ from tpf_offboard.estimation.samples import (
 )
 from tpf_offboard.mavlink import frames
 
-
-#: HIGHRES_IMU ``fields_updated`` bits (HIGHRES_IMU_UPDATED_XACC..ZACC, ..XGYRO..ZGYRO): a field
-#: whose bit is clear holds a repeated or missing value
+#: HIGHRES_IMU ``fields_updated`` bits (HIGHRES_IMU_UPDATED_XACC..ZACC, ..XGYRO..ZGYRO): PX4
+#: sets the bits of the sensors that updated; a field whose bit is clear (in a non-zero mask)
+#: holds a repeated value
 HIGHRES_ACCEL_BITS: Final = 0b000111
 HIGHRES_GYRO_BITS: Final = 0b111000
 
@@ -51,8 +51,10 @@ class TelemetryAdapter:
     """Turns the vehicle's and the payload's MAVLink messages into samples.
 
     * vehicle (``vehicle_system``): ATTITUDE_QUATERNION (31) -> attitude + gyro; HIGHRES_IMU
-      (105) -> gyro and accelerometer (specific force, FRD -> FLU); ODOMETRY (331) or VISION_POSITION_ESTIMATE (102) or ATT_POS_MOCAP (138)
-      -> vehicle pose; LOCAL_POSITION_NED (32) is not used (mocap is better);
+      (105) -> gyro and accelerometer (specific force, FRD -> FLU), each only when its
+      ``fields_updated`` bits are set (or the mask is 0); ODOMETRY (331) or
+      VISION_POSITION_ESTIMATE (102) or ATT_POS_MOCAP (138) -> vehicle pose;
+      LOCAL_POSITION_NED (32) is not used (mocap is better);
     * payload (``payload_system``): ODOMETRY (331), VISION_POSITION_ESTIMATE (102) or
       LOCAL_POSITION_NED (32) -> payload position.
     """
@@ -94,7 +96,8 @@ class TelemetryAdapter:
         if kind == "HIGHRES_IMU":
             w, a = [m.xgyro, m.ygyro, m.zgyro], [m.xacc, m.yacc, m.zacc]
             t = m.time_usec * 1e-6
-            upd = int(m.fields_updated)
+            # a sender that leaves the bitmask at 0 does not use it: every field counts as new
+            upd = int(m.fields_updated) or HIGHRES_GYRO_BITS | HIGHRES_ACCEL_BITS
             out: list[Measurement] = []
             if upd & HIGHRES_GYRO_BITS == HIGHRES_GYRO_BITS:
                 if not _finite(*w):

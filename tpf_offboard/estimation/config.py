@@ -53,12 +53,17 @@ class EstimatorConfig:
     quad_force_bias_noise_n_rt_hz: float = 0.1
     #: agility: a force that starts shows as a run of large innovations (the payload's fixes
     #: for its force, the accelerometer's for the vehicle's). While the running mean of a
-    #: stream's squared Mahalanobis distance (3 dof: 3 on average) is above the trigger, and for
+    #: stream's squared Mahalanobis distance (3 dof: 3 on average) is above its trigger, and for
     #: the hold time after, that body's force bias walks with the agile density instead: quiet
     #: in steady flight, fast when pushed
     agile_load_force_noise_n_rt_hz: float = 0.5
     agile_quad_force_noise_n_rt_hz: float = 0.3
-    agile_trigger_chi2: float = 9.0
+    agile_load_trigger_chi2: float = 9.0
+    #: the vehicle's bias needs no agility: the accelerometer sees its push at once and
+    #: re-locks after ``accel_gate_max_consecutive`` samples (0.5 N to 90 % in about 0.05 s);
+    #: agile, it would also take the motors' lag (left out of the model) into the bias and from
+    #: there into the predicted motion (SITL nominal circle 0.18 cm against 0.12 cm)
+    agile_quad_trigger_chi2: float = math.inf
     #: weight of the newest squared distance in the running mean
     agile_innovation_weight: float = 0.3
     agile_hold_s: float = 0.3

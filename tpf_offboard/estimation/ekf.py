@@ -466,13 +466,13 @@ class PayloadEKF:
         a = cfg.agile_innovation_weight
         if load:
             node.innovation_load += a * (d2 - node.innovation_load)
-            if node.innovation_load > cfg.agile_trigger_chi2:
+            if node.innovation_load > cfg.agile_load_trigger_chi2:
                 if node.t_s >= node.agile_load_until_s:
                     self._inflate(node, BIAS_LOAD, cfg.agile_load_jump_std_n)
                 node.agile_load_until_s = node.t_s + cfg.agile_hold_s
         else:
             node.innovation_quad += a * (d2 - node.innovation_quad)
-            if node.innovation_quad > cfg.agile_trigger_chi2:
+            if node.innovation_quad > cfg.agile_quad_trigger_chi2:
                 if node.t_s >= node.agile_quad_until_s:
                     self._inflate(node, BIAS_QUAD, cfg.agile_quad_jump_std_n)
                 node.agile_quad_until_s = node.t_s + cfg.agile_hold_s
