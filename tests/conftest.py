@@ -9,12 +9,15 @@
 
 A test without an explicit tier marker gets one from what its code calls: ``fly``/``Flight``
 with ``lockstep=False`` -> realtime; ``fly``/``Flight``/``Proc``/``subprocess``/``run_cli``/
-``_exe`` -> sitl; otherwise unit. Mark a test explicitly where that guess would be wrong.
+``_exe``, multiprocessing (in the test or in a function of its module that it calls) -> sitl;
+otherwise unit. Mark a test explicitly where that guess would be wrong.
 """
 
 from __future__ import annotations
 
+import ast
 import inspect
+import re
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +26,45 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "missions"
 TIERS = ("unit", "sitl", "realtime", "bench")
-_CHILD_PROCESS_NAMES = ("fly(", "Flight(", "Proc(", "subprocess.", "run_cli(", "_exe(",
-                        "start_proxy(", "run_sim(", "run_companion(")
+#: what starts a child process in a test's code (names as calls, not as parts of other names)
+_CHILD_PROCESS_RX = re.compile(
+    r"(?<![\w.])(fly|Flight|Proc|run_cli|_exe|start_proxy|run_sim|run_companion|Popen"
+    r"|LocalCluster)\(|subprocess\.|create_subprocess|\.Process\(|ProcessPoolExecutor\(")
+
+
+_SPAWNERS: dict[str, frozenset[str]] = {}
+
+
+def _module_spawners(module: Any) -> frozenset[str]:
+    """Names of the module's functions that start child processes, directly or through
+    another function of the module (a test that calls a helper that flies is not a unit
+    test)."""
+    name = getattr(module, "__name__", "")
+    if name not in _SPAWNERS:
+        try:
+            tree = ast.parse(inspect.getsource(module))
+        except (OSError, TypeError, SyntaxError):
+            _SPAWNERS[name] = frozenset()
+            return _SPAWNERS[name]
+        calls: dict[str, set[str]] = {}
+        direct: set[str] = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                seg = ast.unparse(node)
+                if _CHILD_PROCESS_RX.search(seg):
+                    direct.add(node.name)
+                calls[node.name] = {c.func.id for c in ast.walk(node)
+                                    if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)}
+        spawners = set(direct)
+        grew = True
+        while grew:
+            grew = False
+            for fn, called in calls.items():
+                if fn not in spawners and called & spawners:
+                    spawners.add(fn)
+                    grew = True
+        _SPAWNERS[name] = frozenset(spawners)
+    return _SPAWNERS[name]
 
 
 def _guess_tier(item: pytest.Function) -> str:
@@ -34,7 +74,9 @@ def _guess_tier(item: pytest.Function) -> str:
         return "unit"
     if "lockstep=False" in src:
         return "realtime"
-    if any(name in src for name in _CHILD_PROCESS_NAMES):
+    if _CHILD_PROCESS_RX.search(src):
+        return "sitl"
+    if item.function.__name__ in _module_spawners(item.module):
         return "sitl"
     return "unit"
 
