@@ -23,9 +23,11 @@ fi
 echo "== ruff"; ruff check tpf_offboard sim tests scripts
 echo "== mypy"; mypy
 echo "== import contracts"; lint-imports --no-cache | grep -E "KEPT|BROKEN|^Contracts|->"
-# The unit and sitl tiers run on two workers (lockstep flights do not depend on the wall clock,
-# so a neighbour only slows them); the realtime tier runs alone afterwards, one flight at a time.
-workers=(-n 2 --dist loadfile)
+# The unit and sitl tiers run on two workers, each taking the next test when it is free
+# (worksteal: slow flights do not queue behind one another on one worker). Lockstep flights do
+# not depend on the wall clock, so a neighbour only slows them; the realtime tier runs alone
+# afterwards, one flight at a time.
+workers=(-n 2 --dist worksteal)
 if [ "$fast" = 1 ]; then
     echo "== pytest (unit tier)"; python -m pytest -q -m unit "${workers[@]}" ${args[@]+"${args[@]}"}
 elif [ ${#args[@]} -gt 0 ]; then
