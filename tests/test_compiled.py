@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tpf_offboard.control.config import ETA_ORDER, Reference, RefMode
+from tpf_offboard.control.config import ETA_ORDER, Envelope, Recovery, Reference, RefMode
 from tpf_offboard.control.law import N_IN, VMFunction, build_control_law
 from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import compiled
@@ -37,7 +37,10 @@ def _controller(name: str, backend: str, **kw: object) -> TransverseController:
     args: dict[str, object] = dict(path=m.path, params=m.vehicle, reference=m.reference,
                                    poles=m.poles, guards=m.guards, shaping=m.shaping,
                                    integral=m.integral, integral_poles=m.integral_poles,
-                                   dt_s=1.0 / m.control_rate_hz)
+                                   dt_s=1.0 / m.control_rate_hz,
+                                   # the law alone: no supervisor (random states leave its
+                                   # envelope)
+                                   envelope=Envelope(recovery=Recovery(enabled=False)))
     args.update(kw)
     return TransverseController(backend=backend, **args)  # type: ignore[arg-type]
 

@@ -595,6 +595,10 @@ class Companion:
         except ControllerRefusal as exc:
             self.fail(f"controller refused: {exc}")
             return 0.0, np.zeros(3), np.zeros(3), False
+        if isinstance(self.controller, TransverseController):
+            # the supervisor's hand-overs between the paper's law and the recovery law
+            for sw in self.controller.take_switches():
+                self.event("recovery", f"{sw.to.value}: {sw.why}")
         rate = self.torque_to_rate(est.x[S.RATE], cmd.torque_nm)
         self.metrics.add(self.t_s, est.x, cmd.thrust_n, cmd.torque_nm, cmd.saturated)
         self.cross_track_m = self.metrics.cross[-1]

@@ -9,7 +9,7 @@ the same frozen values and neither imports the other's internals.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
@@ -79,6 +79,52 @@ class Guards:
 
 
 @dataclass(frozen=True)
+class Recovery:
+    """The supervisor's envelope and the recovery law's tuning (mission ``recovery:``).
+
+    Leave path following when the chain position error ``hypot(xi1 - r, zeta1 - r)`` exceeds
+    ``trigger_error_m`` or the tilt exceeds ``trigger_tilt_rad``. Come back when the payload is
+    within ``reentry_error_m`` of the recovery target, slower than ``reentry_speed_m_s``
+    relative to it, the tilt below ``reentry_tilt_rad``, the chains' velocity and acceleration
+    errors below ``reentry_chain_rate_m_s`` and ``reentry_chain_accel_m_s2``, all for
+    ``reentry_hold_s``.
+    """
+
+    enabled: bool = True
+    trigger_error_m: float = 0.10
+    #: the recovery law gives up (the controller refuses: the flight's failsafe) with the
+    #: payload this far from its target [m]
+    abort_error_m: float = 1.0
+    trigger_tilt_rad: float = math.radians(20.0)
+    #: the tilt trigger looks this far ahead along the current roll and pitch rates [s]
+    tilt_horizon_s: float = 0.15
+    #: poles of the horizontal chain (integrator, y, y', y'', y''') in units of the
+    #: pendulum's frequency sqrt(g / L) (a longer cable swings slower: the same factors fit)
+    horizontal_pole_factors: tuple[float, ...] = (-0.2, -0.6, -0.7, -0.8, -0.9)
+    #: poles [1/s] of the vertical PID (integrator, z, z')
+    vertical_poles: tuple[float, ...] = (-1.0, -2.5, -3.0)
+    max_tilt_rad: float = math.radians(30.0)
+    #: the disturbance observer's double pole [rad/s] (0: none, the force estimate or the
+    #: integrators alone)
+    observer_rad_s: float = 10.0
+    #: attitude loop: body rate [rad/s] per rad of attitude error (PX4's MC_ROLL_P), into the
+    #: vehicle's rate loop of gains ``rate_p`` (``flight.rate_p``, normalized torque per rad/s)
+    attitude_gain_1_s: float = 12.0
+    rate_p: tuple[float, float, float] = (0.5, 0.5, 0.6)
+    #: the attitude loop's body-rate bound [rad/s]
+    max_rate_rad_s: float = 6.0
+    reentry_error_m: float = 0.02
+    reentry_speed_m_s: float = 0.1
+    reentry_tilt_rad: float = math.radians(10.0)
+    reentry_chain_rate_m_s: float = 0.1
+    reentry_chain_accel_m_s2: float = 0.5
+    reentry_hold_s: float = 0.5
+    #: feed the estimator's payload force into the recovery law (else its integrators
+    #: take the push)
+    use_force_estimate: bool = False
+
+
+@dataclass(frozen=True)
 class Envelope:
     """The attitude envelope of the law (see :mod:`tpf_offboard.control.law`): roll and pitch
     stay within ``max_tilt_rad``. Near the limit the law's angular acceleration towards it is
@@ -94,6 +140,8 @@ class Envelope:
     schedule: bool = True
     schedule_onset: float = 0.5
     min_bandwidth_scale: float = 0.4
+    #: the supervisor and its recovery law (:mod:`tpf_offboard.control.recovery`)
+    recovery: Recovery = field(default_factory=Recovery)
 
 
 @dataclass(frozen=True)

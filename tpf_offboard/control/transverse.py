@@ -10,6 +10,7 @@ inputs are (tau1, tau2, tau3 [N m], u_d [N/s^2]). All Lie derivatives are built 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -27,6 +28,7 @@ from tpf_offboard.control.config import (
     Shaping,
     law_gains,
 )
+from tpf_offboard.control.recovery import ChainErrors, Mode, RecoveryLaw, Supervisor, Switch
 from tpf_offboard.control.shaping import Transition, duration_for, ramp_duration_for
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import CompiledFunction, try_compile
@@ -164,6 +166,9 @@ class SaturationCounters:
     steps: int = 0
     #: steps where the attitude envelope replaced the law's torque
     envelope: int = 0
+    #: hand-overs to the recovery law, and the steps it flew
+    recoveries: int = 0
+    recovery_steps: int = 0
 
 
 @dataclass
@@ -203,6 +208,13 @@ class TransverseController:
         #: inputs of the law (:meth:`set_disturbance`); nominal: the paper's law
         self.disturbance = nominal_disturbance(self.params)
         self._law = _make_law(self)
+        #: the large-signal supervisor and its recovery law (mission ``recovery:``)
+        self.supervisor = Supervisor(self.envelope.recovery)
+        self.recovery_law = RecoveryLaw(self.params, self.envelope.recovery, self.dt_s)
+        self._project = _projection(self.path)
+        #: the estimator's payload force (along-cable part removed), for the recovery law
+        self.force_load_est_n = np.zeros(3)
+        self._switches_taken = 0
         self.reset()
 
     def reset(self, thrust_n: float | None = None) -> None:
@@ -213,6 +225,9 @@ class TransverseController:
         self._x20 = np.zeros(S.N_EXTENDED)
         self.t_s = 0.0
         self._transitions: tuple[Transition, Transition, Transition] | None = None
+        self.supervisor.reset()
+        self.force_load_est_n[:] = 0.0
+        self._e1 = np.zeros(2)
 
     def set_disturbance(
         self,
@@ -254,17 +269,18 @@ class TransverseController:
         tension: the payload force's component along the cable goes into the tension, and the
         vehicle's force takes it back, so that both bodies see the same total force."""
         c = self.compensation
-        if c.forces or c.tension:
-            d_lq = x18[S.LOAD_POS] - x18[S.QUAD_POS]
-            rho = d_lq / max(float(np.linalg.norm(d_lq)), 1e-9)
-            along = float(force_bias_n[:3] @ rho)
-            tension_n = tension_n - along
-            force_bias_n = np.r_[force_bias_n[:3] - along * rho, force_bias_n[3:6] + along * rho]
+        # (also with forces and tension off: the recovery law takes the payload force)
+        d_lq = x18[S.LOAD_POS] - x18[S.QUAD_POS]
+        rho = d_lq / max(float(np.linalg.norm(d_lq)), 1e-9)
+        along = float(force_bias_n[:3] @ rho)
+        tension_n = tension_n - along
+        force_bias_n = np.r_[force_bias_n[:3] - along * rho, force_bias_n[3:6] + along * rho]
         # first-order low-pass: the estimates (the tension above all) carry the estimator's
         # noise, which the chains' high gains would amplify
         a = 1.0 if c.filter_time_constant_s <= 0.0 else \
             1.0 - math.exp(-self.dt_s / c.filter_time_constant_s)
         d = self.disturbance
+        self.force_load_est_n += a * (force_bias_n[:3] - self.force_load_est_n)
         if c.tension:
             floor = c.min_tension_fraction * self.params.hover_tension_n
             t = max(float(tension_n), floor)
@@ -302,6 +318,13 @@ class TransverseController:
         else:
             eta = Transition(ref.acceleration, ref.acceleration, t0_s, 0.0)
         return xi, zeta, eta
+
+    def _approaching(self) -> bool:
+        """The shaped approach to the path (the xi and zeta transitions) is still under way."""
+        if self._transitions is None:
+            return True
+        tx, tz, _ = self._transitions
+        return self.t_s < max(tx.t0_s + tx.duration_s, tz.t0_s + tz.duration_s)
 
     def planned_offset(self) -> float:
         """Where the shaped approach wants the payload now: hypot of the xi and zeta references
@@ -353,12 +376,34 @@ class TransverseController:
         x[S.THRUST], x[S.THRUST_RATE] = self.z
         if not np.all(np.isfinite(x)):
             raise ControllerRefusal("state estimate is not finite")
+        if self.supervisor.mode is Mode.RECOVER:
+            return self._recover_step(x18)
         tilt = max(abs(x[S.ROLL]), abs(x[S.PITCH]))
         if tilt > g.max_tilt_rad:
+            # past the guard even the recovery comes too late (the flight's tilt failsafe
+            # is far below it): refuse
             raise ControllerRefusal(
                 f"|roll| or |pitch| = {math.degrees(tilt):.1f} deg exceeds "
-                f"{math.degrees(g.max_tilt_rad):.1f} deg (Euler singularity at 90 deg)"
-            )
+                f"{math.degrees(g.max_tilt_rad):.1f} deg (Euler singularity at 90 deg)")
+        try:
+            cmd = self._follow_step(x)
+        except ControllerRefusal as exc:
+            if self.supervisor.refused(self.t_s, str(exc)) is None:
+                raise
+            return self._start_recovery(x18)
+        # the chains' position error against their references (this step's law output)
+        err = math.hypot(float(self._e1[0]), float(self._e1[1]))
+        # the tilt a little ahead (body rates as Euler rates: small angles), so that the
+        # hand-over comes before the law has the vehicle tumbling
+        h = self.envelope.recovery.tilt_horizon_s
+        ahead = max(abs(x[S.ROLL] + h * x[S.RATE.start]), abs(x[S.PITCH] + h * x[S.RATE.start + 1]))
+        if self.supervisor.follow_step(self.t_s, max(tilt, ahead), ChainErrors(err, 0.0, 0.0),
+                                       self._approaching()) is not None:
+            return self._start_recovery(x18)
+        return cmd
+
+    def _follow_step(self, x: np.ndarray) -> Command:
+        """One period of the paper's law at the extended state ``x`` (see :meth:`step`)."""
         law = self._law
         buf = law.inputs[0]
         buf[L.P_X] = x
@@ -368,7 +413,7 @@ class TransverseController:
         if self._transitions is None:
             law.call()
             self._check_condition(law.outputs[0])
-            self._transitions = self._plan(_law_coordinates(law.outputs[0].copy()))
+            self._transitions = self._plan(_law_coordinates(law.outputs[0].copy()), self.t_s)
             buf[L.P_TRANSITIONS] = np.concatenate([L.transition_params(tr)
                                                    for tr in self._transitions])
         law.call()
@@ -381,6 +426,7 @@ class TransverseController:
         sat_torque, sat_thrust = bool(y[L.Y_SAT_TORQUE]), bool(y[L.Y_SAT_THRUST])
         z2 = float(self.z[1])
         self.z = y[L.Y_Z]
+        self._e1 = y[L.Y_E1]
         self.integrators += self.dt_s * y[L.Y_E1]
         self.t_s += self.dt_s
         self.counters.torque += sat_torque
@@ -388,6 +434,63 @@ class TransverseController:
         return Command(thrust_n=float(y[L.Y_THRUST]), torque_nm=y[L.Y_TORQUE],
                        thrust_rate_n_s=z2, u_d=float(y[L.Y_U][3]),
                        saturated=sat_torque or sat_thrust, coords=c)
+
+    def _start_recovery(self, x18: np.ndarray) -> Command:
+        """Hand over to the recovery law: hold the payload at the path's point nearest to it,
+        heading as the reference asks."""
+        self.counters.recoveries += 1
+        # where the payload comes to rest (it stops within about one time constant of the
+        # recovery's slowest chain pole), on the path
+        ahead = np.asarray(x18[S.LOAD_POS], dtype=float) \
+            + self.recovery_law.stop_time_s * np.asarray(x18[S.LOAD_VEL], dtype=float)
+        self.recovery_law.start(self._project(ahead), self.reference.heading_rad)
+        return self._recover_step(x18)
+
+    def _recover_step(self, x18: np.ndarray) -> Command:
+        """One period of the recovery law; back to the paper's law when the supervisor says
+        so (its references re-planned from this state at the next step)."""
+        rc = self.recovery_law
+        use_force = self.envelope.recovery.use_force_estimate
+        cmd = rc.step(x18, self.force_load_est_n if use_force else None)
+        # the law's coordinates at this state (telemetry, and the chains' rest for re-entry)
+        law = self._law
+        law.inputs[0][L.P_X] = self._x20
+        law.inputs[0][L.P_T] = self.t_s
+        law.inputs[0][L.P_DISTURBANCE] = self.disturbance
+        law.call()
+        c = _law_coordinates(law.outputs[0].copy())
+        chain = ChainErrors(math.hypot(c.xi[0], c.zeta[0]), math.hypot(c.xi[1], c.zeta[1]),
+                            math.hypot(c.xi[2], c.zeta[2]))
+        pl = x18[S.LOAD_POS]
+        tilt = max(abs(float(x18[S.ROLL])), abs(float(x18[S.PITCH])))
+        off = float(np.linalg.norm(pl - rc.target_m))
+        if off > self.envelope.recovery.abort_error_m:
+            raise ControllerRefusal(f"recovery failed: payload {off:.2f} m from its target "
+                                    f"(limit {self.envelope.recovery.abort_error_m:g} m)")
+        sw = self.supervisor.recover_step(self.t_s, off, float(np.linalg.norm(x18[S.LOAD_VEL])),
+                                          tilt, chain)
+        if sw is not None:
+            # re-enter: the extension starts at the thrust now, the references from this state
+            self.z = np.array([cmd.thrust_n, 0.0])
+            self.integrators = np.zeros(2)
+            self._transitions = None
+        self.counters.steps += 1
+        self.counters.recovery_steps += 1
+        self.counters.torque += cmd.saturated
+        self.t_s += self.dt_s
+        return Command(thrust_n=cmd.thrust_n, torque_nm=cmd.torque_nm, thrust_rate_n_s=0.0,
+                       u_d=0.0, saturated=cmd.saturated, coords=c)
+
+    @property
+    def mode(self) -> Mode:
+        """Which law flies: the paper's (FOLLOW) or the recovery law (RECOVER)."""
+        return self.supervisor.mode
+
+    def take_switches(self) -> list[Switch]:
+        """The supervisor's hand-overs since the last call (for the log)."""
+        new = self.supervisor.switches[self._switches_taken:]
+        self._switches_taken = len(self.supervisor.switches)
+        return new
 
     def _check_condition(self, y: np.ndarray) -> Coordinates:
         c = _law_coordinates(y)
@@ -399,6 +502,30 @@ class TransverseController:
                     f"{self.guards.max_condition:.3g})"
                 )
         return c
+
+
+#: Gauss-Newton iterations of :func:`_projection` (quadratic convergence from centimetres)
+PROJECTION_ITERATIONS = 8
+
+
+def _projection(path: Path) -> Callable[[np.ndarray], np.ndarray]:
+    """A point of the path near ``y`` (world z-up [m]): Gauss-Newton on ``s(y) = 0`` (the
+    minimum-norm step), from ``y``."""
+    y = ca.SX.sym("y", 3)
+    s = path.s(y)
+    fn = ca.Function("path_projection_step", [y], [y - ca.pinv(ca.jacobian(s, y)) @ s],
+                     {"cse": True})
+
+    def project(p: np.ndarray) -> np.ndarray:
+        q = np.asarray(p, dtype=float)
+        for _ in range(PROJECTION_ITERATIONS):
+            q2 = np.asarray(fn(q)).ravel()
+            if not np.all(np.isfinite(q2)):
+                return np.asarray(p, dtype=float).copy()
+            q = q2
+        return q
+
+    return project
 
 
 def _law_coordinates(y: np.ndarray) -> Coordinates:

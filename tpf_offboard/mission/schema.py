@@ -24,6 +24,7 @@ from tpf_offboard.control.config import (
     Envelope,
     Guards,
     Poles,
+    Recovery,
     Reference,
     RefMode,
     Shaping,
@@ -188,6 +189,48 @@ class EnvelopeSpec(_Strict):
     max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = math.degrees(Envelope.max_tilt_rad)
 
 
+_RECOVERY = Recovery()
+NegFloat = Annotated[float, Field(lt=0, allow_inf_nan=False)]
+Tilt = Annotated[float, Field(gt=0, lt=90)]
+
+
+class RecoverySpec(_Strict):
+    """The large-signal supervisor and its recovery law (:mod:`tpf_offboard.control.recovery`,
+    docs/control-in-the-large.md): on by default."""
+
+    enabled: bool = _RECOVERY.enabled
+    trigger_error_m: PosFloat = _RECOVERY.trigger_error_m
+    trigger_tilt_deg: Tilt = math.degrees(_RECOVERY.trigger_tilt_rad)
+    tilt_horizon_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
+        _RECOVERY.tilt_horizon_s
+    abort_error_m: PosFloat = _RECOVERY.abort_error_m
+    horizontal_pole_factors: tuple[NegFloat, NegFloat, NegFloat, NegFloat, NegFloat] = \
+        _RECOVERY.horizontal_pole_factors  # type: ignore[assignment]
+    vertical_poles: tuple[NegFloat, NegFloat, NegFloat] = \
+        _RECOVERY.vertical_poles  # type: ignore[assignment]
+    max_tilt_deg: Tilt = math.degrees(_RECOVERY.max_tilt_rad)
+    observer_rad_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
+        _RECOVERY.observer_rad_s
+    attitude_gain_1_s: PosFloat = _RECOVERY.attitude_gain_1_s
+    max_rate_rad_s: PosFloat = _RECOVERY.max_rate_rad_s
+    reentry_error_m: PosFloat = _RECOVERY.reentry_error_m
+    reentry_speed_m_s: PosFloat = _RECOVERY.reentry_speed_m_s
+    reentry_tilt_deg: Tilt = math.degrees(_RECOVERY.reentry_tilt_rad)
+    reentry_chain_rate_m_s: PosFloat = _RECOVERY.reentry_chain_rate_m_s
+    reentry_chain_accel_m_s2: PosFloat = _RECOVERY.reentry_chain_accel_m_s2
+    reentry_hold_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
+        _RECOVERY.reentry_hold_s
+    use_force_estimate: bool = _RECOVERY.use_force_estimate
+
+    def to_config(self, rate_p: tuple[float, float, float]) -> Recovery:
+        """The control layer's :class:`Recovery`, with the vehicle's rate-loop gains."""
+        d = self.model_dump()
+        d["rate_p"] = tuple(rate_p)
+        for k in ("trigger_tilt", "max_tilt", "reentry_tilt"):
+            d[f"{k}_rad"] = math.radians(d.pop(f"{k}_deg"))
+        return Recovery(**d)
+
+
 class GuardsSpec(_Strict):
     max_condition: PosFloat = Guards.max_condition
     max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = math.degrees(Guards.max_tilt_rad)
@@ -266,6 +309,7 @@ class MissionSpec(_Strict):
     integral: IntegralSpec = IntegralSpec()
     compensation: CompensationSpec = CompensationSpec()
     envelope: EnvelopeSpec = EnvelopeSpec()
+    recovery: RecoverySpec = RecoverySpec()
     guards: GuardsSpec = GuardsSpec()
     shaping: ShapingSpec = ShapingSpec()
     start: StartSpec = StartSpec()
@@ -519,6 +563,19 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         raise fail(("envelope", "max_tilt_deg"),
                    f"{spec.envelope.max_tilt_deg} deg must be below flight.max_tilt_deg "
                    f"({spec.flight.max_tilt_deg} deg), whose failsafe it is meant to avoid")
+    rec = spec.recovery
+    if rec.enabled and rec.max_tilt_deg >= spec.flight.max_tilt_deg:
+        raise fail(("recovery", "max_tilt_deg"),
+                   f"{rec.max_tilt_deg} deg must be below flight.max_tilt_deg "
+                   f"({spec.flight.max_tilt_deg} deg): the recovery law is to avoid its failsafe")
+    if rec.enabled and rec.trigger_tilt_deg >= spec.flight.max_tilt_deg:
+        raise fail(("recovery", "trigger_tilt_deg"),
+                   f"{rec.trigger_tilt_deg} deg must be below flight.max_tilt_deg "
+                   f"({spec.flight.max_tilt_deg} deg)")
+    if rec.reentry_error_m >= rec.trigger_error_m:
+        raise fail(("recovery", "reentry_error_m"),
+                   f"{rec.reentry_error_m} m must be below trigger_error_m "
+                   f"({rec.trigger_error_m} m), or the supervisor would switch back and forth")
     hover = vehicle.hover_thrust_n
     if hover >= vehicle.max_thrust_n:
         raise fail(("vehicle",), f"hover thrust {hover:.2f} N exceeds max_thrust_n "
@@ -549,7 +606,8 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         integral_poles=spec.integral.poles,
         compensation=Compensation(**spec.compensation.model_dump()),
         envelope=Envelope(enabled=spec.envelope.enabled,
-                          max_tilt_rad=math.radians(spec.envelope.max_tilt_deg)),
+                          max_tilt_rad=math.radians(spec.envelope.max_tilt_deg),
+                          recovery=spec.recovery.to_config(spec.flight.rate_p)),
         start_load_position_m=spec.start.load_position_m,
         start_yaw_rad=math.radians(spec.start.yaw_deg),
         control_rate_hz=spec.control_rate_hz,

@@ -1,0 +1,150 @@
+"""The large-signal supervisor and its recovery law (tpf_offboard.control.recovery): the switching
+logic without sockets, the recovery law's limits, and an offline push on the rigid plant with
+noise (docs/control-in-the-large.md, section 6)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tpf_offboard.analysis.simulate import SimOptions, simulate
+from tpf_offboard.control.config import Recovery
+from tpf_offboard.control.recovery import ChainErrors, Mode, RecoveryLaw, Supervisor
+from tpf_offboard.core import state as S
+from tpf_offboard.dynamics.disturbance import Push
+from tpf_offboard.mission.schema import MissionError, load_mission
+
+pytestmark = pytest.mark.unit
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ChainErrors(0.01, 0.01, 0.05)
+
+
+def test_supervisor_leaves_on_chain_error_and_tilt_but_not_during_the_approach() -> None:
+    cfg = Recovery(trigger_error_m=0.06, trigger_tilt_rad=math.radians(20.0))
+    sup = Supervisor(cfg)
+    assert sup.follow_step(1.0, math.radians(5.0), ChainErrors(0.059, 0, 0)) is None
+    # the approach: the chains start wherever the payload hangs; only the tilt counts
+    assert sup.follow_step(1.0, math.radians(5.0), ChainErrors(0.3, 0, 0), approaching=True) \
+        is None
+    sw = sup.follow_step(2.0, math.radians(5.0), ChainErrors(0.061, 0, 0))
+    assert sw is not None and sw.to is Mode.RECOVER and "6.1 cm > 6.0 cm" in sw.why
+    assert sup.mode is Mode.RECOVER
+    sup.reset()
+    sw = sup.follow_step(3.0, math.radians(20.5), SMALL, approaching=True)
+    assert sw is not None and "tilt 20.5 deg > 20.0 deg" in sw.why
+    sup.reset()
+    sw = sup.follow_step(4.0, 0.0, ChainErrors(math.nan, 0, 0))
+    assert sw is not None  # a NaN error is not "inside"
+    assert [s.t_s for s in sup.switches] == [2.0, 3.0, 4.0]
+    off = Supervisor(dataclasses.replace(cfg, enabled=False))
+    assert off.follow_step(1.0, 1.0, ChainErrors(1.0, 0, 0)) is None
+    assert off.refused(1.0, "near singular") is None
+
+
+def test_supervisor_returns_only_after_everything_was_small_for_the_hold_time() -> None:
+    cfg = Recovery(reentry_hold_s=0.5)
+    sup = Supervisor(cfg)
+    sup.refused(0.0, "decoupling matrix near singular")
+    assert sup.mode is Mode.RECOVER and "law refused" in sup.switches[-1].why
+    t = 0.0
+    # calm for 0.4 s, then one sample with the payload too fast: the hold starts over
+    for _ in range(80):
+        assert sup.recover_step(t, 0.01, 0.02, 0.05, SMALL) is None
+        t += 0.005
+    assert sup.recover_step(t, 0.01, 0.5, 0.05, SMALL) is None
+    back = None
+    steps = 0
+    while back is None:
+        t += 0.005
+        steps += 1
+        back = sup.recover_step(t, 0.01, 0.02, 0.05, SMALL)
+    assert back.to is Mode.FOLLOW and sup.mode is Mode.FOLLOW
+    assert steps * 0.005 == pytest.approx(0.5, abs=0.006)
+    # each condition alone keeps it recovering
+    for args in ((0.03, 0.02, 0.05, SMALL), (0.01, 0.2, 0.05, SMALL),
+                 (0.01, 0.02, math.radians(15.0), SMALL),
+                 (0.01, 0.02, 0.05, ChainErrors(0.01, 0.2, 0.05)),
+                 (0.01, 0.02, 0.05, ChainErrors(0.01, 0.01, 0.8))):
+        s = Supervisor(cfg)
+        s.refused(0.0, "x")
+        assert all(s.recover_step(0.005 * k, *args) is None for k in range(400))
+
+
+def _hover(params: object, target: np.ndarray) -> np.ndarray:
+    x = np.zeros(S.N_PLANT)
+    x[S.LOAD_POS] = target
+    x[S.QUAD_POS] = target + np.array([0.0, 0.0, params.cable_length_m])  # type: ignore[attr-defined]
+    return x
+
+
+def test_recovery_law_holds_a_hanging_payload_and_clamps_the_tilt() -> None:
+    m = load_mission(ROOT / "missions" / "circle.yaml")
+    p = m.vehicle
+    cfg = Recovery(max_tilt_rad=math.radians(30.0))
+    law = RecoveryLaw(p, cfg, 0.005)
+    target = np.array([1.0, 0.0, 0.3])
+    law.start(target, 0.0)
+    cmd = law.step(_hover(p, target))
+    assert cmd.thrust_n == pytest.approx(p.hover_thrust_n, rel=1e-9)
+    np.testing.assert_allclose(cmd.torque_nm, 0.0, atol=1e-12)
+    assert not cmd.saturated
+    # 2 m off: the demanded thrust direction is clamped, the torque within the limit
+    law.start(target + np.array([2.0, 0.0, 0.0]), 0.0)
+    cmd = law.step(_hover(p, target))
+    assert cmd.saturated
+    assert np.all(np.abs(cmd.torque_nm) <= p.max_torque_nm)
+    assert 0.0 < cmd.thrust_n <= p.max_thrust_n
+
+
+def _push_flight(recovery: bool) -> dict[str, object]:
+    m = load_mission(ROOT / "missions" / "circle.yaml")
+    env = dataclasses.replace(m.envelope,
+                              recovery=dataclasses.replace(m.envelope.recovery, enabled=recovery))
+    m = dataclasses.replace(m, envelope=env)
+    r = simulate(m, SimOptions(plant="rigid", duration_s=40.0, seed=0,
+                               pushes=(Push("load", 26.0, 2.0, (0.5, 0.0, 0.0)),)))
+    s = dict(r.summary)
+    tilt = np.maximum(np.abs(r.states[:, S.ROLL]), np.abs(r.states[:, S.PITCH]))
+    s["tilt_max_deg"] = float(np.degrees(tilt.max())) if len(tilt) else math.nan
+    return s
+
+
+def test_offline_push_of_half_a_newton_ends_without_refusal_with_the_supervisor() -> None:
+    """Rigid plant, default perturbations and sensor noise, circle, 0.5 N on the payload along
+    +x for 2 s at t = 26 s. The paper's law alone refuses (80 deg); with the supervisor the
+    recovery law takes it, keeps the tilt below 35 deg, and the payload is back on the path.
+    Measured (seed 0): peak 41.9 cm, tilt 26.7 deg, final error 0.14 cm."""
+    paper = _push_flight(recovery=False)
+    assert paper["refusal"] is not None and "exceeds" in str(paper["refusal"])
+    s = _push_flight(recovery=True)
+    assert s["refusal"] is None
+    assert s["simulated_s"] == pytest.approx(40.0, abs=0.01)
+    assert float(s["tilt_max_deg"]) <= 35.0  # type: ignore[arg-type]
+    assert float(s["cross_track_peak_m"]) <= 0.5  # type: ignore[arg-type]
+    assert s["recovered_after_s"] is not None
+    assert float(s["cross_track_final_m"]) <= 0.02  # type: ignore[arg-type]
+
+
+def test_recovery_section_is_validated_with_file_line_and_key(tmp_path: Path) -> None:
+    src = (ROOT / "missions" / "circle.yaml").read_text(encoding="utf-8")
+    bad = tmp_path / "m.yaml"
+    bad.write_text(src + "recovery:\n  max_tilt_deg: 50\n", encoding="utf-8")
+    with pytest.raises(MissionError, match=r"m\.yaml:\d+: recovery\.max_tilt_deg: 50"):
+        load_mission(bad)
+    bad.write_text(src + "recovery:\n  reentry_error_m: 0.1\n", encoding="utf-8")
+    with pytest.raises(MissionError, match=r"recovery\.reentry_error_m: 0\.1 m must be below"):
+        load_mission(bad)
+    bad.write_text(src + "recovery:\n  horizontal_pole_factors: [-1, -2, 3, -4, -5]\n",
+                   encoding="utf-8")
+    with pytest.raises(MissionError, match=r"recovery\.horizontal_pole_factors"):
+        load_mission(bad)
+    ok = tmp_path / "ok.yaml"
+    ok.write_text(src + "recovery:\n  enabled: false\n  trigger_error_m: 0.1\n",
+                  encoding="utf-8")
+    rec = load_mission(ok).envelope.recovery
+    assert not rec.enabled and rec.trigger_error_m == 0.1

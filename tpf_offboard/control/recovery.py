@@ -1,0 +1,273 @@
+"""Large-signal recovery: a supervisor around the paper's law and a saturated payload-position
+controller it hands over to.
+
+The paper's law linearizes the payload's motion into chains of six integrators with gains of
+thousands of s^-6. Inside a small error the chains are linear and the law is exact; a push that
+the design model does not know (a payload force, a tension far from ``m_l g``) makes the law ask
+for tilts no vehicle survives (docs/control-in-the-large.md). :class:`Supervisor` watches the
+chain error and the tilt; when either leaves its envelope it switches to :class:`RecoveryLaw`,
+a low-order controller whose tilt is clamped by construction, and switches back (the law's
+reference re-planned from the state then) once the payload is back, slow and the chains'
+errors are small again. Both are pure (no clock, no I/O): the caller passes the state and the
+time, and every switch comes back with its reason.
+
+The recovery law (world z-up, body FLU):
+
+* horizontal, per axis, the payload position ``y`` is a flat output of the hanging pendulum:
+  ``y'' = g d_h / d_z`` (``d`` = vehicle minus payload position), and with the vehicle's
+  horizontal acceleration ``a`` as input ``y'''' = (g / L)(a - y'')``. A pole-placed chain of
+  four states plus an integrator gives ``v = y''''``, and ``a = y'' + (L / g) v``;
+* vertical: the payload's height by a PID on the vehicle's vertical acceleration (rigid cable);
+* the thrust vector ``f = m_q (a + g e_z) + T n`` (``n`` the cable's unit vector from payload to
+  vehicle, ``T`` the quasi-static tension) has its horizontal part clamped so that its tilt
+  stays below ``max_tilt_rad``; the attitude follows by a PD on SO(3) (Lee's error) within the
+  torque limit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from tpf_offboard.control.config import Recovery
+from tpf_offboard.control.gains import chain_gains
+from tpf_offboard.core import state as S
+from tpf_offboard.core.params import VehicleParams
+from tpf_offboard.core.rotations import rotation_zyx_rows
+
+
+class Mode(StrEnum):
+    FOLLOW = "follow"  # the paper's law
+    RECOVER = "recover"  # the recovery law
+
+
+@dataclass(frozen=True)
+class Switch:
+    """One hand-over: controller time [s], the mode entered and why."""
+
+    t_s: float
+    to: Mode
+    why: str
+
+
+@dataclass(frozen=True)
+class ChainErrors:
+    """The transverse chains' errors against their references at one step (xi, zeta): position
+    [about m], rate [about m/s] and acceleration [about m/s^2] (hypot of the two chains)."""
+
+    position: float
+    rate: float
+    accel: float
+
+
+class Supervisor:
+    """The switching logic, pure: :meth:`follow_step` in FOLLOW, :meth:`recover_step` in
+    RECOVER, each returning the :class:`Switch` to take or None."""
+
+    def __init__(self, cfg: Recovery) -> None:
+        self.cfg = cfg
+        self.mode = Mode.FOLLOW
+        self._ok_since_s: float | None = None
+        self.switches: list[Switch] = []
+
+    def reset(self) -> None:
+        self.mode = Mode.FOLLOW
+        self._ok_since_s = None
+
+    def follow_step(self, t_s: float, tilt_rad: float, chain: ChainErrors,
+                    approaching: bool = False) -> Switch | None:
+        """In FOLLOW: leave it when the chain error or the tilt (the larger of now and a
+        little ahead) is out of the envelope. While ``approaching`` (the shaped approach to
+        the path is under way: the chains start from rest wherever the payload hangs, and
+        their error may be large) only the tilt counts."""
+        c = self.cfg
+        if not c.enabled:
+            return None
+        why = None
+        limit = c.trigger_error_m
+        if not approaching and not chain.position <= limit:  # NaN leaves too
+            why = f"chain error {chain.position * 100:.1f} cm > {limit * 100:.1f} cm"
+        elif tilt_rad > c.trigger_tilt_rad:
+            why = (f"tilt {math.degrees(tilt_rad):.1f} deg > "
+                   f"{math.degrees(c.trigger_tilt_rad):.1f} deg")
+        if why is None:
+            return None
+        return self._switch(t_s, Mode.RECOVER, why)
+
+    def refused(self, t_s: float, why: str) -> Switch | None:
+        """The law refused at a finite state: recover instead (None if recovery is off)."""
+        if not self.cfg.enabled:
+            return None
+        return self._switch(t_s, Mode.RECOVER, f"law refused: {why}")
+
+    def recover_step(self, t_s: float, error_m: float, speed_m_s: float, tilt_rad: float,
+                     chain: ChainErrors) -> Switch | None:
+        """In RECOVER: back to FOLLOW once everything has been small for ``reentry_hold_s``.
+
+        ``error_m`` is the payload's distance to the recovery target [m], ``speed_m_s`` its
+        speed [m/s], ``chain`` the law's chain errors at this state (against a reference that
+        starts here: rate and acceleration as the law's model sees them)."""
+        c = self.cfg
+        ok = (error_m < c.reentry_error_m and speed_m_s < c.reentry_speed_m_s
+              and tilt_rad < c.reentry_tilt_rad and chain.rate < c.reentry_chain_rate_m_s
+              and chain.accel < c.reentry_chain_accel_m_s2)
+        if not ok:
+            self._ok_since_s = None
+            return None
+        if self._ok_since_s is None:
+            self._ok_since_s = t_s
+        if t_s - self._ok_since_s < c.reentry_hold_s:
+            return None
+        return self._switch(t_s, Mode.FOLLOW,
+                            f"payload {error_m * 100:.1f} cm from the target at "
+                            f"{speed_m_s:.2f} m/s for {c.reentry_hold_s:g} s")
+
+    def _switch(self, t_s: float, to: Mode, why: str) -> Switch:
+        self.mode = to
+        self._ok_since_s = None
+        sw = Switch(t_s, to, why)
+        self.switches.append(sw)
+        return sw
+
+
+@dataclass(frozen=True)
+class RecoveryCommand:
+    thrust_n: float
+    torque_nm: np.ndarray  # (3,) body FLU
+    saturated: bool  # tilt clamp or torque limit acted
+
+
+class RecoveryLaw:
+    """The saturated cascade of the module doc; :meth:`start` at the hand-over, then
+    :meth:`step` once per period."""
+
+    def __init__(self, params: VehicleParams, cfg: Recovery, dt_s: float) -> None:
+        self.params = params
+        self.cfg = cfg
+        self.dt_s = dt_s
+        self._J = np.asarray(params.inertia_kg_m2, dtype=float)
+        #: the vehicle's own rate loop [N m s] (the torque per rad/s of rate error): the law's
+        #: torque is what that loop applies for its rate setpoint, so that in rate mode the
+        #: setpoint sent is the law's rate exactly
+        self._rate_gain_nm_s = params.max_torque_nm * np.asarray(cfg.rate_p, dtype=float)
+        wo = cfg.observer_rad_s
+        self._l_obs = (2.0 * wo, wo * wo)
+        #: chain gains: horizontal (integral, y, y', y'', y'''), vertical (integral, z, z')
+        pendulum = math.sqrt(params.gravity_m_s2 / params.cable_length_m)
+        self._kh = chain_gains([pendulum * f for f in cfg.horizontal_pole_factors])
+        #: about how long the payload takes to stop [s] (the second-slowest horizontal pole:
+        #: the slowest is the integrator's)
+        self.stop_time_s = 1.0 / (pendulum * sorted(abs(f) for f in
+                                                    cfg.horizontal_pole_factors)[1])
+        self._kv = chain_gains(cfg.vertical_poles)
+        self.target_m = np.zeros(3)
+        self.yaw_rad = 0.0
+        self._int = np.zeros(3)
+        #: the disturbance observer: the payload's velocity, and its acceleration that the
+        #: cable does not explain (an external force / m_l, world z-up [m/s^2])
+        self._v_hat = np.zeros(3)
+        self.w_hat = np.zeros(3)
+        self._started = False
+
+    def start(self, target_m: np.ndarray, yaw_rad: float) -> None:
+        """Hold the payload at ``target_m`` (world z-up [m]) with heading ``yaw_rad``."""
+        self.target_m = np.asarray(target_m, dtype=float).copy()
+        self.yaw_rad = yaw_rad
+        self._int[:] = 0.0
+        self._started = False
+
+    def step(self, x18: np.ndarray, force_load_n: np.ndarray | None = None) -> RecoveryCommand:
+        """One period.
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The state (:mod:`tpf_offboard.core.state`, world z-up, body FLU).
+        force_load_n : numpy.ndarray, shape (3,), optional
+            An estimate of the external force on the payload (world z-up [N]) that starts the
+            disturbance observer (none: it starts from zero).
+
+        Returns
+        -------
+        RecoveryCommand
+            Thrust [N] and body torque [N m], within the vehicle's limits.
+        """
+        p, c, dt = self.params, self.cfg, self.dt_s
+        g, L = p.gravity_m_s2, p.cable_length_m
+        ml, mq = p.payload_mass_kg, p.quad_mass_kg
+        ez = np.array([0.0, 0.0, g])
+        pl, vl = x18[S.LOAD_POS], x18[S.LOAD_VEL]
+        pq, vq = x18[S.QUAD_POS], x18[S.QUAD_VEL]
+        d = pq - pl
+        dist = float(np.linalg.norm(d))
+        n = d / dist if dist > 1e-6 else np.array([0.0, 0.0, 1.0])
+        # the cable's pull on the payload per unit mass, quasi-static (the vertical balance)
+        cable_acc = (g / max(float(n[2]), MIN_CABLE_COS)) * n - ez
+        if not self._started:
+            self._v_hat[:] = vl
+            self.w_hat[:] = 0.0 if force_load_n is None else np.asarray(force_load_n) / ml
+            self.w_hat[2] = 0.0
+            self._started = True
+        # horizontal, per axis: the flat output y (the payload) with y'' = cable + w and
+        # y'''' = (g / L)(a - y''): a = y'' + (L / g) v, v from the pole-placed chain
+        e = pl - self.target_m
+        self._int += dt * e
+        kh, kv = self._kh, self._kv
+        dz = max(float(d[2]), MIN_CABLE_COS * L)
+        a_q = np.zeros(3)
+        for i in (0, 1):
+            acc = cable_acc[i] + self.w_hat[i]
+            jerk = g * ((vq[i] - vl[i]) * dz - d[i] * (vq[2] - vl[2])) / (dz * dz)
+            v4 = -(kh[0] * self._int[i] + kh[1] * e[i] + kh[2] * vl[i] + kh[3] * acc
+                   + kh[4] * jerk)
+            a_q[i] = acc + (L / g) * v4
+        # vertical: the rigid cable moves the payload with the vehicle
+        a_q[2] = -(kv[0] * self._int[2] + kv[1] * e[2] + kv[2] * vl[2])
+        tension = ml * g / max(float(n[2]), MIN_CABLE_COS)
+        f = mq * (a_q + ez) + tension * n
+        f[2] = max(float(f[2]), MIN_THRUST_FRACTION * mq * g)
+        saturated = False
+        horiz = math.hypot(f[0], f[1])
+        max_h = f[2] * math.tan(c.max_tilt_rad)
+        if horiz > max_h:
+            f[:2] *= max_h / horiz
+            saturated = True
+            self._int[:2] -= dt * e[:2]  # anti-windup: no integration while clamped
+        if c.observer_rad_s > 0:
+            # explicit Euler over the period (the observer's poles well below 1 / dt)
+            l1, l2 = self._l_obs
+            innov = vl - self._v_hat
+            self._v_hat += dt * (cable_acc + self.w_hat + l1 * innov)
+            self.w_hat += dt * l2 * innov
+            # vertically the rigid cable ties the payload to the vehicle: nothing to observe
+            # there (the vehicle's own acceleration would feed back)
+            self._v_hat[2] = vl[2]
+            self.w_hat[2] = 0.0
+        roll, pitch, yaw = (float(v) for v in x18[S.EULER])
+        R = np.array(rotation_zyx_rows(roll, pitch, yaw))
+        b3 = f / float(np.linalg.norm(f))
+        c1 = np.array([math.cos(self.yaw_rad), math.sin(self.yaw_rad), 0.0])
+        b2 = np.cross(b3, c1)
+        b2 /= float(np.linalg.norm(b2))
+        Rd = np.column_stack((np.cross(b2, b3), b2, b3))
+        m = Rd.T @ R - R.T @ Rd
+        e_r = 0.5 * np.array([m[2, 1], m[0, 2], m[1, 0]])
+        w = np.asarray(x18[S.RATE], dtype=float)
+        # attitude error -> bounded body rate -> torque (the angle loop cannot ask for more
+        # rate than the torque can stop: no bang-bang limit cycle at the torque limit)
+        w_des = np.clip(-c.attitude_gain_1_s * e_r, -c.max_rate_rad_s, c.max_rate_rad_s)
+        tau = self._rate_gain_nm_s * (w_des - w) + np.cross(w, self._J * w)
+        tmax = p.max_torque_nm
+        torque = np.clip(tau, -tmax, tmax)
+        saturated = saturated or bool(np.any(torque != tau))
+        thrust = float(np.clip(f @ R[:, 2], 0.0, p.max_thrust_n))
+        return RecoveryCommand(thrust, torque, saturated)
+
+
+#: the cable counts at most this far from the vertical (cosine) in the recovery law's model
+MIN_CABLE_COS = 0.2
+#: the recovery law's vertical thrust is at least this fraction of the vehicle's weight
+MIN_THRUST_FRACTION = 0.1
