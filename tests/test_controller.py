@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tpf_offboard.control.config import Guards, Reference
+from tpf_offboard.control.config import Envelope, Guards, Recovery, Reference
 from tpf_offboard.control.gains import chain_gains
 from tpf_offboard.control.shaping import Transition, smoothstep
 from tpf_offboard.control.transverse import (
@@ -21,6 +21,9 @@ from tpf_offboard.core import state as S
 from tpf_offboard.core.params import default_vehicle
 from tpf_offboard.dynamics.models import paper_extended_rhs
 from tpf_offboard.paths import geometry as P
+
+#: the law alone, without the large-signal supervisor
+NO_SUPERVISOR = Envelope(recovery=Recovery(enabled=False))
 
 
 def random_states(n: int, seed: int = 0) -> np.ndarray:
@@ -152,8 +155,9 @@ def test_controller_refuses_near_the_euler_singularity() -> None:
 
 
 def test_controller_refuses_an_ill_conditioned_decoupling_matrix() -> None:
+    # the law's own guard (the supervisor, off here, would hand over to the recovery law)
     ctrl = TransverseController(P.sine(), default_vehicle(), Reference(),
-                                guards=Guards(max_condition=10.0))
+                                guards=Guards(max_condition=10.0), envelope=NO_SUPERVISOR)
     with pytest.raises(ControllerRefusal, match="condition number"):
         ctrl.step(_hover_x18())
 
@@ -168,7 +172,8 @@ def test_controller_refuses_non_finite_states() -> None:
 
 def test_outputs_are_saturated_and_counted() -> None:
     p = default_vehicle()
-    ctrl = TransverseController(P.sine(), p, Reference(speed=1.0))
+    # the law's saturation (the supervisor, off here, would hand over at 10 cm)
+    ctrl = TransverseController(P.sine(), p, Reference(speed=1.0), envelope=NO_SUPERVISOR)
     ctrl.shaping = type(ctrl.shaping)(enabled=False)
     x = _hover_x18(offset=-10.0)  # 10 m off the path, no shaping: a huge demand
     for _ in range(100):
