@@ -25,12 +25,19 @@ SMALL = ChainErrors(0.01, 0.01, 0.05)
 
 
 def test_supervisor_leaves_on_chain_error_and_tilt_but_not_during_the_approach() -> None:
-    cfg = Recovery(trigger_error_m=0.06, trigger_tilt_rad=math.radians(20.0))
+    cfg = Recovery(trigger_error_m=0.06, arm_error_m=0.03, trigger_tilt_rad=math.radians(20.0))
     sup = Supervisor(cfg)
-    assert sup.follow_step(1.0, math.radians(5.0), ChainErrors(0.059, 0, 0)) is None
-    # the approach: the chains start wherever the payload hangs; only the tilt counts
+    # the approach and its transient: the chains start wherever the payload hangs; until
+    # they have converged (below 3 cm after the approach) only the tilt counts
     assert sup.follow_step(1.0, math.radians(5.0), ChainErrors(0.3, 0, 0), approaching=True) \
         is None
+    assert sup.follow_step(1.0, math.radians(5.0), ChainErrors(0.02, 0, 0), approaching=True) \
+        is None
+    assert sup.follow_step(1.5, math.radians(5.0), ChainErrors(0.2, 0, 0)) is None
+    assert not sup.armed
+    assert sup.follow_step(1.6, math.radians(5.0), ChainErrors(0.029, 0, 0)) is None
+    assert sup.armed
+    assert sup.follow_step(1.7, math.radians(5.0), ChainErrors(0.059, 0, 0)) is None
     sw = sup.follow_step(2.0, math.radians(5.0), ChainErrors(0.061, 0, 0))
     assert sw is not None and sw.to is Mode.RECOVER and "6.1 cm > 6.0 cm" in sw.why
     assert sup.mode is Mode.RECOVER
@@ -38,6 +45,7 @@ def test_supervisor_leaves_on_chain_error_and_tilt_but_not_during_the_approach()
     sw = sup.follow_step(3.0, math.radians(20.5), SMALL, approaching=True)
     assert sw is not None and "tilt 20.5 deg > 20.0 deg" in sw.why
     sup.reset()
+    sup.follow_step(3.5, 0.0, ChainErrors(0.01, 0, 0))
     sw = sup.follow_step(4.0, 0.0, ChainErrors(math.nan, 0, 0))
     assert sw is not None  # a NaN error is not "inside"
     assert [s.t_s for s in sup.switches] == [2.0, 3.0, 4.0]

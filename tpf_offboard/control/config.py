@@ -92,6 +92,9 @@ class Recovery:
 
     enabled: bool = True
     trigger_error_m: float = 0.10
+    #: the chain-error trigger is armed once the error has been below this [m] after the
+    #: shaped approach (a hand-over right after take-off leaves a transient of centimetres)
+    arm_error_m: float = 0.03
     #: the recovery law gives up (the controller refuses: the flight's failsafe) with the
     #: payload this far from its target [m]
     abort_error_m: float = 1.0

@@ -71,11 +71,15 @@ class Supervisor:
         self.cfg = cfg
         self.mode = Mode.FOLLOW
         self._ok_since_s: float | None = None
+        #: the chain-error trigger is armed once the chains have converged (error below
+        #: ``arm_error_m`` after the approach); before that only the tilt counts
+        self.armed = False
         self.switches: list[Switch] = []
 
     def reset(self) -> None:
         self.mode = Mode.FOLLOW
         self._ok_since_s = None
+        self.armed = False
 
     def follow_step(self, t_s: float, tilt_rad: float, chain: ChainErrors,
                     approaching: bool = False) -> Switch | None:
@@ -86,9 +90,11 @@ class Supervisor:
         c = self.cfg
         if not c.enabled:
             return None
+        if not approaching and chain.position < c.arm_error_m:
+            self.armed = True
         why = None
         limit = c.trigger_error_m
-        if not approaching and not chain.position <= limit:  # NaN leaves too
+        if self.armed and not chain.position <= limit:  # NaN leaves too
             why = f"chain error {chain.position * 100:.1f} cm > {limit * 100:.1f} cm"
         elif tilt_rad > c.trigger_tilt_rad:
             why = (f"tilt {math.degrees(tilt_rad):.1f} deg > "
@@ -128,6 +134,7 @@ class Supervisor:
     def _switch(self, t_s: float, to: Mode, why: str) -> Switch:
         self.mode = to
         self._ok_since_s = None
+        self.armed = False
         sw = Switch(t_s, to, why)
         self.switches.append(sw)
         return sw

@@ -200,6 +200,7 @@ class RecoverySpec(_Strict):
 
     enabled: bool = _RECOVERY.enabled
     trigger_error_m: PosFloat = _RECOVERY.trigger_error_m
+    arm_error_m: PosFloat = _RECOVERY.arm_error_m
     trigger_tilt_deg: Tilt = math.degrees(_RECOVERY.trigger_tilt_rad)
     tilt_horizon_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
         _RECOVERY.tilt_horizon_s
@@ -572,6 +573,9 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         raise fail(("recovery", "trigger_tilt_deg"),
                    f"{rec.trigger_tilt_deg} deg must be below flight.max_tilt_deg "
                    f"({spec.flight.max_tilt_deg} deg)")
+    if rec.arm_error_m >= rec.trigger_error_m:
+        raise fail(("recovery", "arm_error_m"),
+                   f"{rec.arm_error_m} m must be below trigger_error_m ({rec.trigger_error_m} m)")
     if rec.reentry_error_m >= rec.trigger_error_m:
         raise fail(("recovery", "reentry_error_m"),
                    f"{rec.reentry_error_m} m must be below trigger_error_m "
