@@ -1,8 +1,9 @@
 """The large-signal supervisor in SITL (issue 11's principle: a disturbance the vehicle can
 reject never ends in a failsafe): lockstep ``tpf-sim`` + ``tpf-offboard`` over loopback UDP,
-circle mission, rigid plant, rate mode, ``--start hover``, a 0.5 N push on the payload along +x
-for 2 s at plant time 26 s. Without the supervisor this flight ends in the 45 deg tilt failsafe
-(LAND, exit 3). Figures and what is still missed: docs/control-in-the-large.md, section 6.
+circle mission, rigid plant, rate mode, from the ground (as the scenario suite flies it), a
+0.5 N push on the payload along +x for 2 s at plant time 26 s. Without the supervisor this
+flight ends in the 45 deg tilt failsafe (LAND, exit 3). Figures and what is still missed:
+docs/control-in-the-large.md, section 6.
 """
 
 from __future__ import annotations
@@ -18,18 +19,18 @@ pytestmark = pytest.mark.sitl
 
 def test_half_newton_push_ends_without_failsafe(tmp_path: Path) -> None:
     r = fly(tmp_path, "circle", mode="rates", plant="rigid",
-            sim_args=["--start", "hover", "--push", "load:26:2:0.5,0,0"], timeout=300)
+            sim_args=["--start", "ground", "--push", "load:26:2:0.5,0,0"], timeout=300)
     t = r.truth
     info = f"companion exit {r.companion_rc}; truth {t}"
     assert r.companion_rc == 0, info
     assert t["failsafe"] is None, info
-    # measured: the supervisor hands over at 26.275 s (chain error 10.1 cm > 10 cm)
+    # measured on main 3d2b14d + this branch: the hand-over at 26.27 s (chain error 10.0 cm)
     assert "recovery: recover: chain error" in r.companion_log, info
     assert t["disturbance_s"] == [26.0, 28.0], info
     # measured 30.4 deg: the recovery law's clamp is 30 deg, the target 35 deg
     assert t["max_tilt_deg"] <= 35.0, info
-    # measured 28.0 cm peak, back within 2 cm 6.3 s after the push (the issue's 15 cm and
-    # 2 s are missed), settled 0.55 cm
-    assert t["cross_track_peak_m"] <= 0.35, info
-    assert t["recovered_after_s"] is not None and t["recovered_after_s"] <= 9.0, info
+    # measured 35.0 cm peak, back within 2 cm 4.34 s after the push (the issue's 15 cm and
+    # 2 s are missed), settled 0.62 cm
+    assert t["cross_track_peak_m"] <= 0.45, info
+    assert t["recovered_after_s"] is not None and t["recovered_after_s"] <= 6.0, info
     assert t["cross_track_settled_m"] <= 0.02, info
