@@ -52,7 +52,7 @@ from tpf_offboard.control.factory import ControllerKind, PathFollowingController
 from tpf_offboard.control.metrics import FlightMetrics
 from tpf_offboard.control.position import PositionController
 from tpf_offboard.control.rates import TorqueToRate
-from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
+from tpf_offboard.control.transverse import ControllerRefusal
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
 from tpf_offboard.estimation.ekf import (
@@ -586,10 +586,9 @@ class Companion:
         self, est: StateEstimate
     ) -> tuple[float, np.ndarray, np.ndarray, bool]:
         # the estimator's tension, external forces and cable length replace the design
-        # model's constants, so that the exact feedback cancels them
-        if isinstance(self.controller, TransverseController):
-            self.controller.compensate(est.x, est.tension_n, est.force_bias_n,
-                                       self.estimator.cable_length_m)
+        # model's constants, so that the feedback cancels them (each law takes what it models)
+        self.controller.compensate(est.x, est.tension_n, est.force_bias_n,
+                                   self.estimator.cable_length_m)
         try:
             cmd = self.controller.step(est.x)
         except ControllerRefusal as exc:

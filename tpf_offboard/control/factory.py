@@ -3,7 +3,7 @@ law flies: the :class:`PathFollowingController` contract, and :func:`make_contro
 place that turns ``controller: transverse | geometric`` into a controller.
 
 :class:`~tpf_offboard.control.transverse.TransverseController` and
-:class:`~tpf_offboard.control.geometric.GeometricController` satisfy the contract as they are.
+:class:`~tpf_offboard.control.geometric.GeometricController` satisfy the contract.
 :func:`make_controller` reads its configuration through :class:`ControllerSpec`, which a
 :class:`~tpf_offboard.mission.schema.Mission` satisfies (the control layer does not import the
 mission layer).
@@ -63,6 +63,29 @@ class PathFollowingController(Protocol):
         ----------
         x18 : numpy.ndarray, shape (18,)
             The plant state (paper order, world z-up, body FLU, SI units).
+        """
+
+    def compensate(
+        self,
+        x18: np.ndarray,
+        tension_n: float,
+        force_bias_n: np.ndarray,
+        cable_length_m: float,
+    ) -> None:
+        """Hand the estimator's view of the design model's constants to the next :meth:`step`
+        (each law takes what its model has and its ``compensation`` selects; :meth:`reset`
+        restores the nominal ones).
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The estimated state the estimates go with.
+        tension_n : float
+            The cable tension [N].
+        force_bias_n : numpy.ndarray, shape (6,)
+            External forces on the payload then on the vehicle [N], world z-up.
+        cable_length_m : float
+            The cable length [m].
         """
 
     def reset(self, thrust_n: float | None = None) -> None:
@@ -153,5 +176,5 @@ def make_controller(
         return GeometricController(
             path=spec.path, params=p, reference=spec.reference, gains=spec.geometric,
             guards=spec.guards, shaping=spec.shaping, integral=spec.integral, dt_s=dt,
-            backend=backend)
+            backend=backend, compensation=spec.compensation)
     raise ValueError(f"controller {kind!r}: expected one of {', '.join(CONTROLLERS)}")

@@ -35,7 +35,7 @@ from typing import Any, Final
 import casadi as ca
 import numpy as np
 
-from tpf_offboard.control.config import Guards, Reference, RefMode, Shaping
+from tpf_offboard.control.config import Compensation, Guards, Reference, RefMode, Shaping
 from tpf_offboard.control.law import N_TRANSITION, VMFunction, _transition_at, transition_params
 from tpf_offboard.control.shaping import ORDER, Transition, duration_for, ramp_duration_for
 from tpf_offboard.control.transverse import ControllerRefusal, SaturationCounters
@@ -93,7 +93,13 @@ P_T: Final = 18  # controller time [s]
 P_LAM: Final = slice(19, 21)  # (lambda, lambda_dot) integrated by the caller in some modes
 P_INTEGRAL: Final = slice(21, 23)  # int (s(x_l) - s(x_d)) dt, the path's transverse map [m s]
 P_TRANSITIONS: Final = slice(23, 23 + N_TRS * N_TRANSITION)
-N_IN: Final = 23 + N_TRS * N_TRANSITION
+_P_EST: Final = 23 + N_TRS * N_TRANSITION
+#: the estimates :meth:`GeometricController.compensate` hands in (nominal: no force, the design
+#: cable length): external forces on the payload and on the vehicle (world z-up [N]), cable [m]
+P_FORCE_LOAD: Final = slice(_P_EST, _P_EST + 3)
+P_FORCE_QUAD: Final = slice(_P_EST + 3, _P_EST + 6)
+P_CABLE: Final = _P_EST + 6
+N_IN: Final = _P_EST + 7
 
 Y_THRUST: Final = 0  # clamped [N]
 Y_TORQUE: Final = slice(1, 4)  # clamped [N m], body FLU
@@ -163,40 +169,54 @@ class FlatReference:
     omega_dot: Any
 
 
-def flat_reference(xj: Any, psij: Any, p: VehicleParams) -> FlatReference:
+def flat_reference(xj: Any, psij: Any, p: VehicleParams, cable_length_m: Any = None,
+                   force_load_n: Any = None, force_quad_n: Any = None) -> FlatReference:
     """The flat map of Sreenath et al. (Sec. III): from the payload's trajectory jet ``xj``
     (3 x 7, column k = k-th derivative) and the heading jet ``psij`` (3: psi, psi', psi''),
-    the cable direction and its derivatives, the thrust vector, the attitude and its rate."""
+    the cable direction and its derivatives, the thrust vector, the attitude and its rate.
+
+    ``cable_length_m`` (default: the design one) and constant external forces on the payload
+    and on the vehicle (world z-up [N], default none) make it the flat map of the forced model:
+    the cable pulls the payload with ``m_l (a_l + g e3) - F_l``, so ``q`` is along minus that,
+    and ``f R e3 = m_q (a_q + g e3) + m_l (a_l + g e3) - F_l - F_q``."""
     jet = ca.vertcat(ca.vec(xj[:, :-1]), psij[:2])
     shift = ca.vertcat(ca.vec(xj[:, 1:]), psij[1:])
-    mq, ml, L, g = p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m, p.gravity_m_s2
+    mq, ml, g = p.quad_mass_kg, p.payload_mass_kg, p.gravity_m_s2
+    L = p.cable_length_m if cable_length_m is None else cable_length_m
+    fl = ca.DM.zeros(3) if force_load_n is None else force_load_n
+    fq = ca.DM.zeros(3) if force_quad_n is None else force_quad_n
     e3 = ca.DM([0.0, 0.0, 1.0])
     t = xj[:, 2] + g * e3
-    q = -_normalize(t)  # the tension pulls the payload along -q
+    q = -_normalize(ml * t - fl)  # the tension pulls the payload along -q
     q1 = _d(q, jet, shift)
     q2 = _d(q1, jet, shift)
-    force = (mq + ml) * t - mq * L * q2  # f R e3 = m_q (a_q + g e3) + m_l (a_l + g e3)
+    force = (mq + ml) * t - mq * L * q2 - fl - fq
     R = attitude_from(_normalize(force), psij[0])
     omega = vee(R.T @ _d(R, jet, shift))
     omega_dot = _d(omega, jet, shift)
     return FlatReference(q, q1, q2, force, R, omega, omega_dot)
 
 
-def command_rates(xj: Any, err: Any, gains: GeometricGains, p: VehicleParams) -> tuple[Any, Any]:
+def command_rates(xj: Any, err: Any, gains: GeometricGains, p: VehicleParams,
+                  cable_length_m: Any = None, force_load_n: Any = None) -> tuple[Any, Any]:
     """q_c_dot and q_c_ddot: the time derivatives of ``q_c = -A/|A|`` along the trajectory (jet
     ``xj``, 3 x 7) and the payload loop's ideal closed loop ``e_ddot = -kx e - kv e_dot`` from
     the error ``err = (e_x, e_v)`` (3 x 2). On the trajectory they are the flat ones; off it they
-    carry the rate of the feedback's own correction, which the cable loop must follow too."""
-    mq, ml, L, g = p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m, p.gravity_m_s2
+    carry the rate of the feedback's own correction, which the cable loop must follow too.
+    ``cable_length_m`` and a constant force on the payload ``force_load_n`` (world z-up [N]) as
+    in :func:`flat_reference` (defaults: the design cable, no force)."""
+    mq, ml, g = p.quad_mass_kg, p.payload_mass_kg, p.gravity_m_s2
+    L = p.cable_length_m if cable_length_m is None else cable_length_m
+    fl = ca.DM.zeros(3) if force_load_n is None else force_load_n
     e3 = ca.DM([0.0, 0.0, 1.0])
     e, e1 = err[:, 0], err[:, 1]
     e2 = -gains.kx * e - gains.kv * e1
     jet = ca.vertcat(ca.vec(xj[:, :-1]), e, e1)
     shift = ca.vertcat(ca.vec(xj[:, 1:]), e1, e2)
-    qd = -_normalize(xj[:, 2] + g * e3)
+    qd = -_normalize(ml * (xj[:, 2] + g * e3) - fl)
     qd1 = _d(qd, jet, shift)
     A = ((mq + ml) * (-gains.kx * e - gains.kv * e1 + xj[:, 2] + g * e3)
-         + mq * L * ca.dot(qd1, qd1) * qd)
+         + mq * L * ca.dot(qd1, qd1) * qd - (mq + ml) / ml * fl)
     qc = -_normalize(A)
     qc1 = _d(qc, jet, shift)
     return qc1, _d(qc1, jet, shift)
@@ -237,13 +257,17 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
     sig = _jet_of_sigma(ctrl.path, lamj)
     xj = ca.horzcat(*(sig[k] + ca.vertcat(ox[k], oy[k], oz[k]) for k in range(N_JET)))
     psij = ca.vertcat(r_psi[0], r_psi[1], r_psi[2])
+    # the estimates (compensate): constant along the flow, like the trajectory's parameters
+    f_l, f_q, L = p[P_FORCE_LOAD], p[P_FORCE_QUAD], p[P_CABLE]
     xs, ps = ca.SX.sym("xj", 3, N_JET), ca.SX.sym("psij", 3)
-    sym = flat_reference(xs, ps, par)
-    es = ca.SX.sym("err", 3, 2)
-    rates = command_rates(xs, es, gains, par)
-    flat = ca.Function("flat", [xs, ps, es], [*rates, sym.omega, sym.omega_dot])
+    es, ls, fls, fqs = (ca.SX.sym("err", 3, 2), ca.SX.sym("L"), ca.SX.sym("fl", 3),
+                        ca.SX.sym("fq", 3))
+    sym = flat_reference(xs, ps, par, ls, fls, fqs)
+    rates = command_rates(xs, es, gains, par, ls, fls)
+    flat = ca.Function("flat", [xs, ps, es, ls, fls, fqs],
+                       [*rates, sym.omega, sym.omega_dot])
 
-    mq, ml, L, g = par.quad_mass_kg, par.payload_mass_kg, par.cable_length_m, par.gravity_m_s2
+    mq, ml, g = par.quad_mass_kg, par.payload_mass_kg, par.gravity_m_s2
     e3 = ca.DM([0.0, 0.0, 1.0])
     xl, vl, xq, vq = x[S.LOAD_POS], x[S.LOAD_VEL], x[S.QUAD_POS], x[S.QUAD_VEL]
     eul, w = x[S.EULER], x[S.RATE]
@@ -255,17 +279,22 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
     # payload position loop
     ex = xl - xj[:, 0]
     ev = vl - xj[:, 1]
-    m_tot, m_cable = mq + ml, mq * L  # the loops' gains are per unit of these (see the gains)
+    # the loops' gains are per unit of these (see the gains), at the design cable length: the
+    # estimated one enters the model's terms only
+    m_tot, m_cable = mq + ml, mq * par.cable_length_m
     # the integral acts across the path only, as the transverse controller's (on xi1, zeta1):
     # on the path's transverse map s (zero on the path), pulled back along its gradient
     s_l = ctrl.path.s(xl)
     e_s = s_l - ctrl.path.s(xj[:, 0])
     grad_s = ca.jacobian(s_l, x)[:, S.LOAD_POS]  # 2 x 3
+    # A: what the whole system must feel, (m_q + m_l)(a_l + g e3) + m_q L |q_dot|^2 q, with the
+    # payload's own force taken out along the cable's direction: the cable must pull the
+    # payload with m_l (a_l + g e3) - F_l (docs/geometric-controller.md, *Estimates*)
     A = (-gains.kx * m_tot * ex - gains.kv * m_tot * ev + (mq + ml) * (xj[:, 2] + g * e3)
          - (gains.ki * m_tot if ctrl.integral else 0.0) * (grad_s.T @ integ)
-         + mq * L * ca.dot(q_dot, q_dot) * q)
+         + mq * L * ca.dot(q_dot, q_dot) * q - m_tot / ml * f_l)
     qc = -_normalize(A)
-    qc_dot, qc_ddot, wc, wc_dot = flat(xj, psij, ca.horzcat(ex, ev))
+    qc_dot, qc_ddot, wc, wc_dot = flat(xj, psij, ca.horzcat(ex, ev), L, f_l, f_q)
     # cable direction loop on S^2
     eq = ca.cross(q, ca.cross(q, qc))
     eq_dot = q_dot - ca.cross(ca.cross(qc, qc_dot), q)
@@ -273,7 +302,9 @@ def build_geometric_law(ctrl: GeometricController) -> ca.Function:
     f_pd = -gains.kq * m_cable * eq - gains.kw * m_cable * eq_dot
     f_ff = (mq * L * ca.dot(q, ca.cross(qc, qc_dot)) * ca.cross(q, q_dot)
             + mq * L * ca.cross(ca.cross(qc, qc_ddot), q))
-    F = f_n - f_pd - f_ff
+    # the forces' feedforward: -F_q cancels the vehicle's, + (m_q/m_l) F_l the payload's part
+    # that the cable's rotation carries to the vehicle (zero without estimates)
+    F = f_n - f_pd - f_ff - f_q + (mq / ml) * f_l
     thrust = ca.dot(F, R[:, 2])
     Rc = attitude_from(_normalize(F), r_psi[0])
     # attitude loop on SO(3)
@@ -343,6 +374,9 @@ class GeometricController:
     shaping: Shaping = field(default_factory=Shaping)
     integral: bool = False  # the integral of e_x (gain ``gains.ki``)
     dt_s: float = 0.005
+    #: which estimates :meth:`compensate` lets into the law (forces, cable length; the tension
+    #: is not a constant of this law's rigid-cable model)
+    compensation: Compensation = field(default_factory=Compensation)
     #: "compiled" (C through :mod:`tpf_offboard.core.compiled`), "casadi" (the same Function on
     #: casadi's virtual machine) or "auto" (compiled where a C compiler is available)
     backend: str = "auto"
@@ -367,6 +401,10 @@ class GeometricController:
         ``thrust_n`` is accepted for the common interface (this law has no thrust state)."""
         del thrust_n
         self.t_s = 0.0
+        #: the estimates in effect: forces on the payload then the vehicle (6, world z-up
+        #: [N]) and the cable length [m]; nominal: none, the design cable (the paper's law)
+        self.force_n = np.zeros(6)
+        self.cable_length_m = self.params.cable_length_m
         self._lam = np.zeros(2)
         self.integrator_m_s = np.zeros(2)
         self._transitions: tuple[Transition, ...] | None = None
@@ -405,6 +443,38 @@ class GeometricController:
         buf[P_TRANSITIONS] = np.concatenate([transition_params(tr) for tr in trs])
         return trs
 
+    def compensate(
+        self,
+        x18: np.ndarray,
+        tension_n: float,
+        force_bias_n: np.ndarray,
+        cable_length_m: float,
+    ) -> None:
+        """Hand the estimator's view of the model's constants to the next :meth:`step`, as
+        :attr:`compensation` selects: the external forces on the payload then the vehicle
+        (shape (6,), world z-up [N]) as feedforward in the force ``F`` and the cable's
+        commanded direction, the cable length [m] in the model's terms (the centripetal term,
+        ``F_ff``, the flat rates; the gains stay those of the design length). ``tension_n`` is
+        accepted for the common interface: the rigid-cable law has no tension constant (its
+        tension follows from the accelerations).
+
+        As for the transverse law, the payload force's component along the cable (which the
+        estimator cannot tell from a change of tension) is moved to the vehicle: on a taut
+        cable both act the same on the pair, and the payload loop would amplify it by
+        ``(m_q + m_l)/m_l`` (at the estimated state ``x18``)."""
+        del tension_n
+        c = self.compensation
+        a = 1.0 if c.filter_time_constant_s <= 0.0 else \
+            1.0 - math.exp(-self.dt_s / c.filter_time_constant_s)
+        if c.forces:
+            d_lq = x18[S.LOAD_POS] - x18[S.QUAD_POS]
+            rho = d_lq / max(float(np.linalg.norm(d_lq)), 1e-9)
+            along = float(force_bias_n[:3] @ rho)
+            f = np.r_[force_bias_n[:3] - along * rho, force_bias_n[3:6] + along * rho]
+            self.force_n += a * (f - self.force_n)  # the same low-pass as the transverse law's
+        if c.cable_length:
+            self.cable_length_m += a * (float(cable_length_m) - self.cable_length_m)
+
     def planned_offset(self) -> float:
         """How far the shaped approach still wants the payload from the path now [m] (0 once
         the approach is over or before the first step)."""
@@ -430,6 +500,9 @@ class GeometricController:
         buf[P_T] = self.t_s
         buf[P_LAM] = self._lam
         buf[P_INTEGRAL] = self.integrator_m_s
+        buf[P_FORCE_LOAD] = self.force_n[:3]
+        buf[P_FORCE_QUAD] = self.force_n[3:]
+        buf[P_CABLE] = self.cable_length_m
         law.call()
         y = law.outputs[0]
         if not math.isfinite(float(y[Y_THRUST] + y[Y_TORQUE].sum())):
