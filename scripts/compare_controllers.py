@@ -10,7 +10,14 @@ Three parts, each optional:
 * ``sitl``: lockstep SITL flights from the ground (``tpf-sim --plant rigid`` + the companion in
   rate mode), the figures from the plant's ground truth; plus the 0.5 N, 2 s push on the payload
   of the circle mission (``tpf-sim --push``) with the truth record, for the figure;
-* ``suite``: ``tpf-offboard scenarios --controller NAME --json`` where that sub-command exists.
+* ``suite``: the robustness scenario suite (``tpf-offboard scenarios --controller NAME``, one
+  flight at a time, the lockstep ones then the real-time ones), both controllers, the same
+  harness and plant seeds; ``--suite-json NAME=FILE`` takes one controller's rows from an earlier
+  ``scenarios --json`` instead of flying them;
+* ``forces``: the push, wind and gust scenarios of the suite again with the mission's
+  ``compensation.forces`` on (the estimator's external forces into the law), for the
+  controllers of ``--forces-controllers`` (default geometric): against the suite's rows, which
+  fly the default (forces off).
 
 Writes one JSON (``--json``), prints a Markdown table (``--table``: also to a file), and the
 figure of the cross-track error under the push (``--figure``).
@@ -39,7 +46,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from tpf_offboard.analysis.scenarios import (
+    Scenario,
+    SuiteOptions,
+    default_scenarios,
+    mission_file,
+    run_suite,
+    to_json,
+)
 from tpf_offboard.analysis.simulate import SimOptions, simulate
 from tpf_offboard.control.factory import CONTROLLERS, ControllerKind, make_controller
 from tpf_offboard.control.transverse import ControllerRefusal
@@ -285,17 +301,47 @@ def _cross_series(m: Mission, record: Path) -> dict[str, list[float]]:
     return {"t_s": t, "cross_m": c}
 
 
-def suite(work: Path) -> dict[str, Any]:
-    """The robustness suite, where this checkout has it."""
+def suite(work: Path, reuse: dict[str, Path]) -> dict[str, Any]:
+    """The robustness suite for both controllers (``reuse``: controller -> an earlier
+    ``tpf-offboard scenarios --json`` to take instead of flying), one flight at a time."""
     exe = _exe("tpf-offboard")
-    probe = subprocess.run([exe, "scenarios", "--list"], capture_output=True, text=True)
-    if probe.returncode != 0:
-        return {"available": False, "why": "no `tpf-offboard scenarios` in this checkout"}
     out: dict[str, Any] = {"available": True}
     for kind in CONTROLLERS:
-        j = work / f"suite-{kind}.json"
-        subprocess.run([exe, "scenarios", "--controller", kind, "--json", str(j)], check=False)
+        j = reuse.get(kind)
+        if j is None:
+            j = work / f"suite-{kind}.json"
+            subprocess.run([exe, "scenarios", "--controller", kind, "--jobs", "1", "--json",
+                            str(j), "--keep", str(work / f"suite-{kind}")], check=False)
         out[kind] = json.loads(j.read_text()) if j.exists() else None
+        out[f"{kind}_load_avg_after"] = os.getloadavg()
+        print(f"suite {kind}: done", file=sys.stderr)
+    return out
+
+
+#: the suite's scenarios that put an external force on the plant
+FORCE_SCENARIOS = ("push-", "wind-", "gust-")
+
+
+def forces(work: Path, kinds: Sequence[str]) -> dict[str, Any]:
+    """The push, wind and gust scenarios with ``compensation.forces: true`` in the mission
+    copy (else as the suite flies them), lockstep, one at a time."""
+    out: dict[str, Any] = {}
+    for kind in kinds:
+        scs: list[Scenario] = []
+        for sc in default_scenarios():
+            if sc.realtime or not sc.name.startswith(FORCE_SCENARIOS):
+                continue
+            src = mission_file(sc.mission)
+            dst = work / "missions-forces" / src.name
+            if not dst.exists():
+                data = yaml.safe_load(src.read_text(encoding="utf-8"))
+                data.setdefault("compensation", {})["forces"] = True
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                dst.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+            scs.append(Scenario(**{**sc.__dict__, "mission": str(dst)}))
+        opts = SuiteOptions(controller=kind, jobs=1, keep_dir=work / f"forces-{kind}")
+        out[kind] = to_json(run_suite(scs, opts), opts)
+        print(f"forces {kind}: done", file=sys.stderr)
     return out
 
 
@@ -359,7 +405,66 @@ def table(data: dict[str, Any]) -> str:
     su = data.get("suite")
     if su is not None and not su.get("available"):
         lines += [f"Robustness suite: not run ({su.get('why')}).", ""]
+    elif su is not None:
+        lines += suite_table({k: su.get(k) for k in CONTROLLERS})
+    fo = data.get("forces")
+    if fo and su is not None:
+        for kind, rows in fo.items():
+            lines += [f"The force scenarios, {kind}: `compensation.forces` off (the suite's rows) "
+                      "and on (the estimator's external forces in the law):", ""]
+            lines += suite_table({"off": su.get(kind), "on": rows}, only_in="on")
     return "\n".join(lines)
+
+
+def _row_cells(r: dict[str, Any] | None) -> list[str]:
+    """exit/failsafe, peak, back within 2 cm, max tilt, RMS, settled of one suite row."""
+    if r is None:
+        return ["-"] * 6
+    fs = r.get("error") or r.get("failsafe")
+    if r.get("exit_status") == 0 and not fs:
+        status = "ok"
+    else:
+        status = _short_failsafe(fs, r.get("exit_status"))
+    rec = r.get("recovered_after_s")
+    rec_s = _f(rec) if rec is not None else (
+        "never" if (r.get("truth") or {}).get("disturbance_s") is not None else "-")
+    return [status, _f(r.get("peak_cm")), rec_s, _f(r.get("max_tilt_deg"), 1, 1),
+            _f(r.get("rms_cm")), _f(r.get("settled_cm"))]
+
+
+def _short_failsafe(fs: Any, status: Any) -> str:
+    text = str(fs or f"exit {status}")
+    if "roll/pitch" in text or "tilt" in text:
+        return "tilt failsafe"
+    if "from the path" in text:
+        return "cross-track failsafe"
+    if "still running" in text:
+        return "timeout (wall)"
+    return text.replace("|", "/")[:40]
+
+
+def suite_table(sides: dict[str, Any], only_in: str | None = None) -> list[str]:
+    """One row per scenario, the two sides' columns next to each other (``only_in``: the
+    scenarios of that side only)."""
+    by: dict[str, dict[str, dict[str, Any]]] = {}
+    order: list[str] = []
+    for side, data in sides.items():
+        for r in (data or {}).get("scenarios", []):
+            if r["name"] not in order:
+                order.append(r["name"])
+            by.setdefault(r["name"], {})[side] = r
+    if only_in is not None:
+        order = [n for n in order if only_in in by[n]]
+    a, b = list(sides)
+    cols = ("outcome", "peak [cm]", "back within 2 cm [s]", "max tilt [deg]", "RMS [cm]",
+            "settled [cm]")
+    head = " | ".join(f"{c} ({a})" for c in cols) + " | " + " | ".join(f"{c} ({b})"
+                                                                     for c in cols)
+    lines = [f"| scenario | {head} |", "|---" * (1 + 2 * len(cols)) + "|"]
+    for n in order:
+        cells = _row_cells(by[n].get(a)) + _row_cells(by[n].get(b))
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def figure(data: dict[str, Any], path: Path) -> None:
@@ -404,8 +509,13 @@ def _on_sigterm(signum: int, frame: object) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _on_sigterm)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    ap.add_argument("--parts", default="offline,sitl,suite",
-                    help="comma-separated: offline, sitl, suite (default all)")
+    ap.add_argument("--parts", default="offline,sitl,suite,forces",
+                    help="comma-separated: offline, sitl, suite, forces (default all)")
+    ap.add_argument("--suite-json", action="append", default=[], metavar="NAME=FILE",
+                    help="take the suite rows of controller NAME from this `tpf-offboard "
+                    "scenarios --json` file instead of flying them (repeatable)")
+    ap.add_argument("--forces-controllers", default="geometric",
+                    help="comma-separated controllers of the forces part (default geometric)")
     ap.add_argument("--seeds", type=int, default=5, help="offline seeds 0..N-1 (default 5)")
     ap.add_argument("--duration", type=float, default=40.0, help="offline seconds (default 40)")
     ap.add_argument("--only", help="comma-separated SITL flights to (re)fly, e.g. sine/transverse"
@@ -432,7 +542,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if "sitl" in parts:
             data["sitl"] = {**data.get("sitl", {}), **sitl(work, only)}
         if "suite" in parts:
-            data["suite"] = suite(work)
+            reuse = {}
+            for item in args.suite_json:
+                name, _, file = item.partition("=")
+                if name not in CONTROLLERS or not file:
+                    ap.error(f"--suite-json {item!r}: expected NAME=FILE with NAME one of "
+                             f"{', '.join(CONTROLLERS)}")
+                reuse[name] = Path(file)
+            data["suite"] = suite(work, reuse)
+        if "forces" in parts:
+            data["forces"] = forces(work, args.forces_controllers.split(","))
     finally:
         if tmp is not None and args.work is None and args.json is None:
             tmp.cleanup()

@@ -22,6 +22,11 @@ the commands (``q_c_dot``, ``q_c_ddot``, ``W_c``, ``W_c_dot``) are the different
 that trajectory (the load trajectory's derivatives up to the sixth): exact on the trajectory,
 and they avoid differentiating the measured state four times.
 
+:meth:`GeometricController.compensate` (the contract's) lets the estimator's external forces on
+the payload ``F_l`` and the vehicle ``F_q`` in as feedforward (``A - (m/m_l) F_l`` sets ``q_c``,
+``F`` takes ``- F_q + (m_q/m_l) F_l`` more; the flat map uses the same forced model) and the
+estimated cable length into the model's terms; ``docs/geometric-controller.md``, *Estimates*.
+
 The whole step (trajectory jets, flat feedforward, the three loops, saturation) is one casadi
 Function (``cse=True``), compiled by :mod:`tpf_offboard.core.compiled` like the transverse law.
 """
