@@ -322,14 +322,14 @@ def suite(work: Path, reuse: dict[str, Path]) -> dict[str, Any]:
 FORCE_SCENARIOS = ("push-", "wind-", "gust-")
 
 
-def forces(work: Path, kinds: Sequence[str]) -> dict[str, Any]:
+def forces(work: Path, kinds: Sequence[str], skip: Sequence[str] = ()) -> dict[str, Any]:
     """The push, wind and gust scenarios with ``compensation.forces: true`` in the mission
-    copy (else as the suite flies them), lockstep, one at a time."""
+    copy (else as the suite flies them), lockstep, one at a time; ``skip`` names some out."""
     out: dict[str, Any] = {}
     for kind in kinds:
         scs: list[Scenario] = []
         for sc in default_scenarios():
-            if sc.realtime or not sc.name.startswith(FORCE_SCENARIOS):
+            if sc.realtime or not sc.name.startswith(FORCE_SCENARIOS) or sc.name in skip:
                 continue
             src = mission_file(sc.mission)
             dst = work / "missions-forces" / src.name
@@ -444,8 +444,8 @@ def _short_failsafe(fs: Any, status: Any) -> str:
 
 
 def suite_table(sides: dict[str, Any], only_in: str | None = None) -> list[str]:
-    """One row per scenario, the two sides' columns next to each other (``only_in``: the
-    scenarios of that side only)."""
+    """One row per scenario, each cell ``a / b`` for the two sides (``only_in``: the scenarios
+    of that side only)."""
     by: dict[str, dict[str, dict[str, Any]]] = {}
     order: list[str] = []
     for side, data in sides.items():
@@ -456,14 +456,14 @@ def suite_table(sides: dict[str, Any], only_in: str | None = None) -> list[str]:
     if only_in is not None:
         order = [n for n in order if only_in in by[n]]
     a, b = list(sides)
-    cols = ("outcome", "peak [cm]", "back within 2 cm [s]", "max tilt [deg]", "RMS [cm]",
+    cols = ("outcome", "peak [cm]", "back within 2 cm after [s]", "max tilt [deg]", "RMS [cm]",
             "settled [cm]")
-    head = " | ".join(f"{c} ({a})" for c in cols) + " | " + " | ".join(f"{c} ({b})"
-                                                                     for c in cols)
-    lines = [f"| scenario | {head} |", "|---" * (1 + 2 * len(cols)) + "|"]
+    lines = [f"Each cell: {a} / {b}.", "",
+             "| scenario | " + " | ".join(cols) + " |", "|---" * (1 + len(cols)) + "|"]
     for n in order:
-        cells = _row_cells(by[n].get(a)) + _row_cells(by[n].get(b))
-        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+        ca_, cb = _row_cells(by[n].get(a)), _row_cells(by[n].get(b))
+        lines.append(f"| {n} | " + " | ".join(f"{x} / {y}" for x, y in zip(ca_, cb, strict=True))
+                     + " |")
     return [*lines, ""]
 
 
@@ -502,6 +502,22 @@ def figure(data: dict[str, Any], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+#: what the JSON keeps of each suite row's companion summary (the rest: loop timings, counters)
+ESTIMATE_KEYS = ("failsafe", "controller", "converged", "cross_track_rms_m")
+
+
+def _slim(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with the suite rows' companion summaries cut to :data:`ESTIMATE_KEYS` (the
+    figures come from the plant's truth, which is kept whole)."""
+    out = json.loads(json.dumps(data, default=float))
+    for part in ("suite", "forces"):
+        for v in (out.get(part) or {}).values():
+            for r in (v.get("scenarios", []) if isinstance(v, dict) else []):
+                est = r.get("estimate") or {}
+                r["estimate"] = {k: est[k] for k in ESTIMATE_KEYS if k in est}
+    return out
+
+
 def _on_sigterm(signum: int, frame: object) -> None:
     raise SystemExit(128 + signum)  # through the finally blocks: the flights' processes end
 
@@ -516,6 +532,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "scenarios --json` file instead of flying them (repeatable)")
     ap.add_argument("--forces-controllers", default="geometric",
                     help="comma-separated controllers of the forces part (default geometric)")
+    ap.add_argument("--forces-skip", default="",
+                    help="comma-separated scenarios the forces part leaves out (e.g. one that "
+                    "never reaches path following, where the compensation never acts)")
     ap.add_argument("--seeds", type=int, default=5, help="offline seeds 0..N-1 (default 5)")
     ap.add_argument("--duration", type=float, default=40.0, help="offline seconds (default 40)")
     ap.add_argument("--only", help="comma-separated SITL flights to (re)fly, e.g. sine/transverse"
@@ -551,7 +570,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 reuse[name] = Path(file)
             data["suite"] = suite(work, reuse)
         if "forces" in parts:
-            data["forces"] = forces(work, args.forces_controllers.split(","))
+            data["forces"] = forces(work, args.forces_controllers.split(","),
+                                    [n for n in args.forces_skip.split(",") if n])
     finally:
         if tmp is not None and args.work is None and args.json is None:
             tmp.cleanup()
@@ -563,7 +583,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.table.write_text(text + "\n")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(data, indent=1, default=float) + "\n")
+        args.json.write_text(json.dumps(_slim(data), indent=1, default=float) + "\n")
     if args.figure and "sitl" in parts:
         figure(data, args.figure)
     if tmp is not None:
