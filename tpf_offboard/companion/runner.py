@@ -52,7 +52,7 @@ from tpf_offboard.control.factory import ControllerKind, PathFollowingController
 from tpf_offboard.control.metrics import FlightMetrics
 from tpf_offboard.control.position import PositionController
 from tpf_offboard.control.rates import TorqueToRate
-from tpf_offboard.control.transverse import ControllerRefusal
+from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
 from tpf_offboard.estimation.ekf import (
