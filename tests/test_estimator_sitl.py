@@ -20,7 +20,8 @@ SETTLED_LIMIT_M = 0.01
 def test_wind_with_gusts_settles_within_a_centimetre(tmp_path: Path) -> None:
     r = fly(tmp_path, "circle", mode="rates", plant="rigid",
             sim_args=["--start", "hover", "--wind-enu", "2,0,0", "--gust-std", "0.5"],
-            mission_overrides={"compensation": {"forces": True}}, timeout=600)
+            mission_overrides={"compensation": {"forces": True, "accelerometer": True}},
+            timeout=600)
     report(r, "circle wind 2 m/s + 0.5 gusts, forces compensated")
     info = f"\n--- companion ---\n{r.companion_log[-3000:]}\n--- sim ---\n{r.sim_log[-2000:]}"
     assert r.companion_rc == 0, info

@@ -196,14 +196,15 @@ def test_signed_link_a_signed_frame_moves_the_pin_an_unsigned_heartbeat_does_not
 # --- a full disk under the flight log ----------------------------------------------------------
 
 _WRITER = """
-import json, sys, time
+import json, os, sys, time
 from tpf_offboard.telemetry.flightlog import FlightLogWriter
 from tpf_offboard.telemetry.schemas import EventMsg
 stopped = []
 with FlightLogWriter(sys.argv[1], flush_interval_s=0.05) as log:
     log.on_error = stopped.append
     for i in range(4000):
-        log.write("events", EventMsg(i * 0.01, "info", "x" * 200))
+        # random text: the chunks are compressed, and repeated text would not fill the disk
+        log.write("events", EventMsg(i * 0.01, "info", os.urandom(100).hex()))
         if i % 100 == 99:
             log.flush()
 after = log.stopped

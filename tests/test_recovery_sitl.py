@@ -8,6 +8,7 @@ docs/control-in-the-large.md, section 6.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -19,13 +20,17 @@ pytestmark = pytest.mark.sitl
 
 def test_half_newton_push_ends_without_failsafe(tmp_path: Path) -> None:
     r = fly(tmp_path, "circle", mode="rates", plant="rigid",
-            sim_args=["--start", "ground", "--push", "load:26:2:0.5,0,0"], timeout=300)
+            sim_args=["--start", "ground", "--push", "load:26:2:0.5,0,0"], timeout=300,
+            # as measured: the accelerometer in the estimates (off by default, see
+            # Compensation.accelerometer)
+            mission_overrides={"compensation": {"accelerometer": True}})
     t = r.truth
     info = f"companion exit {r.companion_rc}; truth {t}"
     assert r.companion_rc == 0, info
     assert t["failsafe"] is None, info
-    # measured on main 3d2b14d + this branch: the hand-over at 26.27 s (chain error 10.0 cm)
-    assert "recovery: recover: chain error" in r.companion_log, info
+    # measured on main 3d2b14d + this branch: the hand-over at 26.27 s (chain error 10.0 cm);
+    # lockstep flights are not bit-reproducible, and in some the tilt trigger comes first
+    assert re.search(r"recovery: recover: (chain error|tilt)", r.companion_log), info
     assert t["disturbance_s"] == [26.0, 28.0], info
     # measured 30.4 deg: the recovery law's clamp is 30 deg, the target 35 deg
     assert t["max_tilt_deg"] <= 35.0, info

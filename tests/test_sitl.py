@@ -76,7 +76,11 @@ def test_other_modes_and_plants(tmp_path: Path, mission: str, mode: str, plant: 
     # the paper plant's cable is the design model's spring (its length varies with the
     # tension): the cable-length estimate fed to the law is for a rigid cable, so a
     # paper-plant mission turns it off
-    over = {"compensation": {"cable_length": False}} if plant == "paper" else None
+    # The supervisor's recovery law is a rigid-pendulum design: on the spring it hands over at
+    # the approach and does not bring the payload back (circle, torque: cross-track failsafe;
+    # rates: converged after 19.7 s), so a paper-plant mission turns it off too.
+    over = ({"compensation": {"cable_length": False}, "recovery": {"enabled": False}}
+            if plant == "paper" else None)
     r = fly(tmp_path, mission, mode=mode, plant=plant, sim_args=["--seed", "2"],
             companion_args=["--duration", str(follow_s)], timeout=240, mission_overrides=over)
     report(r, f"{mission} {mode} {plant} {follow_s} s")
@@ -113,13 +117,19 @@ def test_failsafe_payload_too_far_from_the_path(tmp_path: Path) -> None:
 
 
 def test_failsafe_large_roll_pitch(tmp_path: Path) -> None:
-    r = fly(tmp_path, "short_circle", mission_overrides={"flight": {"max_tilt_deg": 1.0}},
+    # a 1 deg limit is below the recovery law's tilt clamp (the mission would be refused with
+    # the supervisor on: test_recovery): the failsafe itself, with the supervisor off
+    r = fly(tmp_path, "short_circle", mission_overrides={"flight": {"max_tilt_deg": 1.0},
+                                                         "recovery": {"enabled": False}},
             timeout=120)
     assert_failsafe(r, r"roll/pitch [0-9.]+ deg exceeds 1.0 deg", "LAND")
 
 
 def test_failsafe_near_singular_decoupling_matrix(tmp_path: Path) -> None:
-    r = fly(tmp_path, "short_circle", mission_overrides={"guards": {"max_condition": 10.0}},
+    # with the supervisor on, a refusal hands over to the recovery law (test_recovery); the
+    # failsafe behind it, with the supervisor off
+    r = fly(tmp_path, "short_circle", mission_overrides={"guards": {"max_condition": 10.0},
+                                                         "recovery": {"enabled": False}},
             timeout=120)
     assert_failsafe(r, r"controller refused: decoupling matrix D is near singular", "LAND")
 

@@ -192,8 +192,9 @@ class Companion:
         self.params = p
         self.dt_s = 1.0 / mission.control_rate_hz
         self.adapter = TelemetryAdapter(options.target_system, options.payload_system)
-        self.estimator = PayloadEKF(p, EstimatorConfig(ground_z_m=GROUND_Z_M,
-                                                       max_payload_age_s=self.flight.max_payload_age_s))
+        self.estimator = PayloadEKF(p, EstimatorConfig(
+            ground_z_m=GROUND_Z_M, max_payload_age_s=self.flight.max_payload_age_s,
+            use_accel=mission.compensation.accelerometer))
         self.controller_kind: ControllerKind = options.controller or mission.controller
         self.controller: PathFollowingController = make_controller(mission, self.controller_kind)
         self.position = PositionController(p)

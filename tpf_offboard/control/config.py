@@ -162,6 +162,10 @@ class Compensation:
     min_tension_fraction: float = 0.25
     #: time constant of the low-pass on the estimates [s] (0: none)
     filter_time_constant_s: float = 0.1
+    #: the estimator fuses the vehicle's accelerometer (HIGHRES_IMU) into the force estimates:
+    #: faster and quieter (docs/estimation.md), but off by default: at the lift-off a run of
+    #: its innovations has made the filter diverge on a loaded machine (not yet understood)
+    accelerometer: bool = False
 
 
 @dataclass(frozen=True)

@@ -179,6 +179,8 @@ class CompensationSpec(_Strict):
     #: the law's low-pass on the estimates [s] (0: none)
     filter_time_constant_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = \
         Compensation.filter_time_constant_s
+    #: fuse the vehicle's accelerometer into the force estimates (see Compensation)
+    accelerometer: bool = Compensation.accelerometer
 
 
 class EnvelopeSpec(_Strict):
