@@ -16,7 +16,9 @@ from tests.test_sitl import report
 SETTLED_LIMIT_M = 0.01
 
 
-@pytest.mark.sitl
+# lockstep, but with the accelerometer in the estimates its outcome depends on the load
+# (an intermittent divergence at the lift-off: docs/estimation.md), so it flies alone
+@pytest.mark.realtime
 def test_wind_with_gusts_settles_within_a_centimetre(tmp_path: Path) -> None:
     r = fly(tmp_path, "circle", mode="rates", plant="rigid",
             sim_args=["--start", "hover", "--wind-enu", "2,0,0", "--gust-std", "0.5"],

@@ -15,7 +15,9 @@ import pytest
 
 from tests.sitl_helpers import fly
 
-pytestmark = pytest.mark.sitl
+# lockstep, but with the accelerometer in the estimates its outcome depends on the load
+# (an intermittent divergence at the lift-off: docs/estimation.md), so it flies alone
+pytestmark = pytest.mark.realtime
 
 
 def test_half_newton_push_ends_without_failsafe(tmp_path: Path) -> None:
