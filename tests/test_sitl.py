@@ -70,9 +70,10 @@ def test_rigid_plant_rate_mode_full_mission(tmp_path: Path, mission: str) -> Non
     ],
 )
 def test_other_modes_and_plants(tmp_path: Path, mission: str, mode: str, plant: str) -> None:
-    """Torque mode and the paper plant hold the same 3 cm bound (20 s of path following on the
-    circle, 30 s on the sine, whose approach from 9 m takes about 12 s)."""
-    follow_s = 20 if mission == "circle" else 30
+    """Torque mode and the paper plant hold the same 3 cm bound (25 s of path following on the
+    circle, 30 s on the sine, whose approach from 9 m takes about 12 s). The paper plant's
+    circle converges after 10-13 s (the spring cable's hand-over swing), hence 25 s."""
+    follow_s = 25 if mission == "circle" else 30
     # the paper plant's cable is the design model's spring (its length varies with the
     # tension): the cable-length estimate fed to the law is for a rigid cable, so a
     # paper-plant mission turns it off

@@ -55,6 +55,7 @@ from tpf_offboard.control.rates import TorqueToRate
 from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
+from tpf_offboard.estimation.config import WITHOUT_ACCELEROMETER
 from tpf_offboard.estimation.ekf import (
     EstimatorConfig,
     InputSample,
@@ -194,7 +195,7 @@ class Companion:
         self.adapter = TelemetryAdapter(options.target_system, options.payload_system)
         self.estimator = PayloadEKF(p, EstimatorConfig(
             ground_z_m=GROUND_Z_M, max_payload_age_s=self.flight.max_payload_age_s,
-            use_accel=mission.compensation.accelerometer))
+            **({} if mission.compensation.accelerometer else WITHOUT_ACCELEROMETER)))  # type: ignore[arg-type]
         self.controller_kind: ControllerKind = options.controller or mission.controller
         self.controller: PathFollowingController = make_controller(mission, self.controller_kind)
         self.position = PositionController(p)

@@ -100,3 +100,16 @@ class EstimatorConfig:
     ground_z_m: float | None = None
     #: thrust assumed before the first InputSample [N]; None = hover thrust
     initial_thrust_n: float | None = None
+
+
+#: what a filter without the accelerometer changes from the defaults above (the companion's
+#: default, ``compensation.accelerometer: false``): the slower force walks and no agility of
+#: the earlier filter. The agile gate and the faster walks were tuned with the accelerometer;
+#: without it they cost the paper-plant flights their convergence (tilt failsafe 1.6 s into
+#: path following on the spring cable)
+WITHOUT_ACCELEROMETER: dict[str, float | bool] = {
+    "use_accel": False,
+    "load_force_bias_noise_n_rt_hz": 0.02,
+    "quad_force_bias_noise_n_rt_hz": 0.005,
+    "agile_load_trigger_chi2": math.inf,
+}
