@@ -28,7 +28,7 @@ def test_supervisor_leaves_on_chain_error_and_tilt_but_not_during_the_approach()
     cfg = Recovery(trigger_error_m=0.06, arm_error_m=0.03, trigger_tilt_rad=math.radians(20.0))
     sup = Supervisor(cfg)
     # the approach and its transient: the chains start wherever the payload hangs; until
-    # they have converged (below 3 cm after the approach) only the tilt counts
+    # they have converged (below 3 cm after the approach) neither trigger counts
     assert sup.follow_step(1.0, math.radians(5.0), ChainErrors(0.3, 0, 0), approaching=True) \
         is None
     assert sup.follow_step(1.0, math.radians(5.0), ChainErrors(0.02, 0, 0), approaching=True) \
@@ -42,13 +42,15 @@ def test_supervisor_leaves_on_chain_error_and_tilt_but_not_during_the_approach()
     assert sw is not None and sw.to is Mode.RECOVER and "6.1 cm > 6.0 cm" in sw.why
     assert sup.mode is Mode.RECOVER
     sup.reset()
-    sw = sup.follow_step(3.0, math.radians(20.5), SMALL, approaching=True)
+    assert sup.follow_step(3.0, math.radians(20.5), SMALL, approaching=True) is None
+    assert sup.follow_step(3.1, 0.0, ChainErrors(0.01, 0, 0)) is None  # arms
+    sw = sup.follow_step(3.2, math.radians(20.5), SMALL)
     assert sw is not None and "tilt 20.5 deg > 20.0 deg" in sw.why
     sup.reset()
     sup.follow_step(3.5, 0.0, ChainErrors(0.01, 0, 0))
     sw = sup.follow_step(4.0, 0.0, ChainErrors(math.nan, 0, 0))
     assert sw is not None  # a NaN error is not "inside"
-    assert [s.t_s for s in sup.switches] == [2.0, 3.0, 4.0]
+    assert [s.t_s for s in sup.switches] == [2.0, 3.2, 4.0]
     off = Supervisor(dataclasses.replace(cfg, enabled=False))
     assert off.follow_step(1.0, 1.0, ChainErrors(1.0, 0, 0)) is None
     assert off.refused(1.0, "near singular") is None

@@ -86,7 +86,9 @@ class Supervisor:
         """In FOLLOW: leave it when the chain error or the tilt (the larger of now and a
         little ahead) is out of the envelope. While ``approaching`` (the shaped approach to
         the path is under way: the chains start from rest wherever the payload hangs, and
-        their error may be large) only the tilt counts."""
+        their error may be large) nothing counts: both triggers arm once the chains have been
+        within ``arm_error_m`` (a tilt trigger in the approach handed over 0.42 m off the path,
+        where the 0.5 m cross-track failsafe then took the flight)."""
         c = self.cfg
         if not c.enabled:
             return None
@@ -96,7 +98,7 @@ class Supervisor:
         limit = c.trigger_error_m
         if self.armed and not chain.position <= limit:  # NaN leaves too
             why = f"chain error {chain.position * 100:.1f} cm > {limit * 100:.1f} cm"
-        elif tilt_rad > c.trigger_tilt_rad:
+        elif self.armed and tilt_rad > c.trigger_tilt_rad:
             why = (f"tilt {math.degrees(tilt_rad):.1f} deg > "
                    f"{math.degrees(c.trigger_tilt_rad):.1f} deg")
         if why is None:
