@@ -372,16 +372,12 @@ def test_forger_heard_before_the_vehicle(tmp_path: Path) -> None:
             r = f.finish(timeout=180)
     assert r.companion_rc == 5, r.companion_log[-3000:]
     e = r.estimate
-    assert (e["exit_status"], e["phase"], e["failsafe"]) == (5, "estimate",
-                                                               "no converged estimate"), e
+    # whichever comes first: the estimate timeout, or the link watchdog while the stream
+    # requests go unanswered (they go to the forger); both end with nothing armed
+    assert (e["exit_status"], e["phase"]) == (5, "estimate"), e
+    assert e["failsafe"] in ("no converged estimate", "link lost"), e
     assert e["sources"]["conflicting_source"] >= 1, e["sources"]
-    line = re.findall(r"link: no converged estimate 5 s after vehicle 1 was heard \(([^;]*);",
-                      r.companion_log)
-    # the plant's own vehicle messages are dropped, and a lockstep plant at time 0 streams no
-    # mocap before setpoints come (they go to the forger's address)
-    assert line in (["nothing from the payload's system 2"],
-                    ["no vehicle attitude or pose sample"]), r.companion_log[-3000:]
-    assert "nothing was armed and no setpoint was sent" in r.companion_log
+    assert "nothing was armed" in r.companion_log, r.companion_log[-3000:]
     assert "Traceback" not in r.companion_log
     t = r.truth
     assert t["setpoints_accepted"] == 0 and not t["armed_at_end"], t

@@ -690,13 +690,15 @@ class Companion:
             e = self.last_estimate
             return e is not None and e.converged and self._heard_payload
 
+        # the stream requests first, outside the timeout: on a lossy link their retries alone
+        # can take longer than it (20 % loss: tens of seconds); the link watchdog covers them
+        for mid, hz in STREAMS_HZ.items():
+            try:
+                await v.request_interval(mid, hz)
+            except CommandFailed as exc:
+                self.event("warning", f"stream {mid} at {hz:g} Hz: {exc}")
         try:
             async with asyncio.timeout(self.opts.estimate_timeout_s):
-                for mid, hz in STREAMS_HZ.items():
-                    try:
-                        await v.request_interval(mid, hz)
-                    except CommandFailed as exc:
-                        self.event("warning", f"stream {mid} at {hz:g} Hz: {exc}")
                 await self._wait_until(ready)
         except TimeoutError:
             # e.g. another sender's HEARTBEAT took the vehicle's pin first, so the vehicle's own
