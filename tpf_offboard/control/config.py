@@ -15,6 +15,7 @@ from enum import StrEnum
 import numpy as np
 
 from tpf_offboard.control.gains import chain_gains
+from tpf_offboard.core import state as S
 
 
 class RefMode(StrEnum):
@@ -166,6 +167,38 @@ class Compensation:
     #: faster and quieter (docs/estimation.md), but off by default: at the lift-off a run of
     #: its innovations has made the filter diverge on a loaded machine (not yet understood)
     accelerometer: bool = False
+
+    def low_pass_gain(self, dt_s: float) -> float:
+        """The first-order low-pass's gain per control period ``dt_s`` [s] (1: no filter)."""
+        tau = self.filter_time_constant_s
+        return 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt_s / tau)
+
+
+def split_along_cable(x18: np.ndarray, force_bias_n: np.ndarray) -> tuple[float, np.ndarray]:
+    """The payload force's component along the cable, moved to the vehicle.
+
+    An equal and opposite pull along the cable cannot be told from a change of tension, so the
+    estimator leaves it wherever its prior put it; on a taut cable it acts on the pair the same
+    on either body.
+
+    Parameters
+    ----------
+    x18 : numpy.ndarray, shape (18,)
+        The state (world z-up); the cable direction is from the vehicle to the payload.
+    force_bias_n : numpy.ndarray, shape (6,)
+        External forces on the payload then the vehicle, world z-up [N].
+
+    Returns
+    -------
+    along_n : float
+        The payload force's component along the cable (towards the payload) [N].
+    forces_n : numpy.ndarray, shape (6,)
+        The forces with that component taken from the payload and given to the vehicle [N].
+    """
+    d_lq = x18[S.LOAD_POS] - x18[S.QUAD_POS]
+    rho = d_lq / max(float(np.linalg.norm(d_lq)), 1e-9)
+    along = float(force_bias_n[:3] @ rho)
+    return along, np.r_[force_bias_n[:3] - along * rho, force_bias_n[3:6] + along * rho]
 
 
 @dataclass(frozen=True)

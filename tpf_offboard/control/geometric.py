@@ -40,7 +40,14 @@ from typing import Any, Final
 import casadi as ca
 import numpy as np
 
-from tpf_offboard.control.config import Compensation, Guards, Reference, RefMode, Shaping
+from tpf_offboard.control.config import (
+    Compensation,
+    Guards,
+    Reference,
+    RefMode,
+    Shaping,
+    split_along_cable,
+)
 from tpf_offboard.control.law import N_TRANSITION, VMFunction, _transition_at, transition_params
 from tpf_offboard.control.shaping import ORDER, Transition, duration_for, ramp_duration_for
 from tpf_offboard.control.transverse import ControllerRefusal, SaturationCounters
@@ -469,13 +476,9 @@ class GeometricController:
         ``(m_q + m_l)/m_l`` (at the estimated state ``x18``)."""
         del tension_n
         c = self.compensation
-        a = 1.0 if c.filter_time_constant_s <= 0.0 else \
-            1.0 - math.exp(-self.dt_s / c.filter_time_constant_s)
+        a = c.low_pass_gain(self.dt_s)
         if c.forces:
-            d_lq = x18[S.LOAD_POS] - x18[S.QUAD_POS]
-            rho = d_lq / max(float(np.linalg.norm(d_lq)), 1e-9)
-            along = float(force_bias_n[:3] @ rho)
-            f = np.r_[force_bias_n[:3] - along * rho, force_bias_n[3:6] + along * rho]
+            _, f = split_along_cable(x18, force_bias_n)
             self.force_n += a * (f - self.force_n)  # the same low-pass as the transverse law's
         if c.cable_length:
             self.cable_length_m += a * (float(cable_length_m) - self.cable_length_m)

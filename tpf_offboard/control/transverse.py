@@ -27,6 +27,7 @@ from tpf_offboard.control.config import (
     RefMode,
     Shaping,
     law_gains,
+    split_along_cable,
 )
 from tpf_offboard.control.recovery import ChainErrors, Mode, RecoveryLaw, Supervisor, Switch
 from tpf_offboard.control.shaping import Transition, duration_for, ramp_duration_for
@@ -270,15 +271,11 @@ class TransverseController:
         vehicle's force takes it back, so that both bodies see the same total force."""
         c = self.compensation
         # (also with forces and tension off: the recovery law takes the payload force)
-        d_lq = x18[S.LOAD_POS] - x18[S.QUAD_POS]
-        rho = d_lq / max(float(np.linalg.norm(d_lq)), 1e-9)
-        along = float(force_bias_n[:3] @ rho)
+        along, force_bias_n = split_along_cable(x18, force_bias_n)
         tension_n = tension_n - along
-        force_bias_n = np.r_[force_bias_n[:3] - along * rho, force_bias_n[3:6] + along * rho]
         # first-order low-pass: the estimates (the tension above all) carry the estimator's
         # noise, which the chains' high gains would amplify
-        a = 1.0 if c.filter_time_constant_s <= 0.0 else \
-            1.0 - math.exp(-self.dt_s / c.filter_time_constant_s)
+        a = c.low_pass_gain(self.dt_s)
         d = self.disturbance
         self.force_load_est_n += a * (force_bias_n[:3] - self.force_load_est_n)
         if c.tension:
