@@ -236,3 +236,41 @@ def test_disk_full_stops_the_log_not_the_writer(tmp_path: Path) -> None:
     print(f"\ndisk full ({disk.how}): log kept {r['kept']} of 4000 messages, up to t = "
           f"{r['last_t_s']:.2f} s; {r['dropped']} dropped; {r['error']}")
 
+
+
+_SWEEP = """
+import json, os, resource, signal, sys
+from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, FlightLogWriter, read_log
+from tpf_offboard.telemetry.schemas import EventMsg
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+folder, first, last, step = sys.argv[1], *map(int, sys.argv[2:])
+out = []
+for limit in range(first, last, step):
+    path = os.path.join(folder, f"{limit}.mcap")
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+    with FlightLogWriter(path, flush_interval_s=3600) as log:
+        for i in range(200):
+            # eight channels: each flush writes a chunk, then eight message indexes after it
+            log.write(f"events/{i % 8}", EventMsg(i * 0.01, "info", os.urandom(40).hex()))
+            if i % 20 == 19:
+                log.flush()
+    resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+    kept = log.stopped.messages_kept if log.stopped else None
+    out.append([limit, kept, sum(len(v) for k, v in read_log(path).items() if k != CLOCK_TOPIC)])
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.sitl
+def test_a_flush_that_fails_anywhere_leaves_exactly_the_kept_messages(tmp_path: Path) -> None:
+    """The file-size limit swept byte by byte over a range of flushes (each a chunk and then
+    its message indexes): wherever the write fails, in a chunk or in the indexes after a whole
+    chunk, the file reads back exactly the ``messages_kept`` reported, whole flushes of 20."""
+    p = subprocess.run([sys.executable, "-c", _SWEEP, str(tmp_path), "1500", "9000", "7"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    rows = json.loads(p.stdout.strip().splitlines()[-1])
+    assert len(rows) > 1000
+    wrong = [r for r in rows if r[1] is None or r[1] != r[2] or r[1] % 20]
+    assert not wrong, wrong[:10]
+    assert len({r[1] for r in rows}) >= 3, rows  # the sweep crossed several flushes

@@ -23,7 +23,9 @@ last interval; :func:`read_log` reads such a truncated file (no summary, no foot
 partial last record) up to its last complete chunk.
 
 A full disk (or any failing write) stops the log, never the flight: the writer keeps what it
-had flushed, drops what comes after (counted in ``dropped``), records where it stopped
+had flushed, cuts the file back to the end of the last complete flush (a failed flush can leave
+its chunk whole on disk with only its index missing, which a reader would still read), drops
+what comes after (counted in ``dropped``), records where it stopped
 (:attr:`FlightLogWriter.stopped`: the error, the messages and the last ``t_s`` safely in the
 file) and reports it once through ``on_error``.
 """
@@ -34,6 +36,7 @@ import asyncio
 import collections
 import contextlib
 import math
+import os
 import struct
 import threading
 import time
@@ -41,7 +44,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Annotated, Any, ClassVar, Final, Literal
+from typing import IO, Annotated, Any, ClassVar, Final, Literal, cast
 
 import orjson
 from mcap.exceptions import McapError
@@ -64,6 +67,38 @@ CLOCK_TOPIC: Final = "log/clock"
 Compression = Literal["zstd", "lz4", "none"]
 _COMPRESSION: Final[dict[str, CompressionType]] = {
     "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+class _LogFile:
+    """The log's file: ``write`` writes all its bytes or raises (the MCAP writer ignores a
+    short count), nothing is buffered here (the writer hands over whole records at each flush),
+    and ``cut_back`` returns the file to a size it had (after a failed write)."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            self._pos += n
+            view = view[n:]
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Nothing to do: every ``write`` is already in the OS."""
+
+    def cut_back(self, size: int) -> None:
+        os.ftruncate(self._fd, size)
+        os.lseek(self._fd, size, os.SEEK_SET)
+        self._pos = size
+
+    def close(self) -> None:
+        os.close(self._fd)
 
 
 @dataclass(frozen=True)
@@ -131,7 +166,7 @@ class FlightLogWriter:
         self.metadata = dict(metadata or {})
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._file: IO[bytes] | None = None
+        self._file: _LogFile | None = None
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -154,18 +189,21 @@ class FlightLogWriter:
         self._kept = 0
         self._kept_t_s: float | None = None
         self._batch_t_s: float | None = None
+        #: the file's size after the last complete flush
+        self._good_bytes = 0
 
     # -- lifetime ------------------------------------------------------------------------------
 
     def __enter__(self) -> FlightLogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # closed in __exit__
-        self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES,
+        self._file = _LogFile(self.path)  # closed in __exit__
+        self._writer = Writer(cast(IO[Any], self._file), chunk_size=_CHUNK_BYTES,
                               compression=_COMPRESSION[self.compression])
         self._writer.start(profile=PROFILE, library=LIBRARY)
         meta = {"vehicle": self.vehicle, "created_unix_s": f"{time.time():.3f}", **self.metadata}
         self._writer.add_metadata("tpf", meta)
         self._writer.flush()
+        self._good_bytes = self._file.tell()
         self._stop.clear()
         self._thread = threading.Thread(target=self._flusher, name="tpf-flightlog", daemon=True)
         self._thread.start()
@@ -193,7 +231,7 @@ class FlightLogWriter:
                 if self._file is not None:
                     try:
                         self._file.close()
-                    except OSError as exc:  # the buffer's last bytes did not fit either
+                    except OSError as exc:  # a close can report a failed write-back (NFS)
                         self._stop_logging(exc)
                     self._file = None
 
@@ -286,12 +324,20 @@ class FlightLogWriter:
                 return
             self._kept += n
             self._kept_t_s = self._batch_t_s if self._batch_t_s is not None else self._kept_t_s
+            if self._file is not None:
+                self._good_bytes = self._file.tell()
 
     def _stop_logging(self, exc: OSError, lost: int = 0) -> None:
         """After a failed write (lock held): keep what is in the file, drop the rest (``lost``
         messages of the failed chunk and those still queued), say so once."""
         if self.stopped is not None:
             return
+        if self._file is not None:
+            # what the failed flush did write (a whole chunk, say, without its index) goes too,
+            # so the file holds exactly the messages_kept it is reported to; shrinking a file
+            # needs no space
+            with contextlib.suppress(OSError):
+                self._file.cut_back(self._good_bytes)
         self.dropped += len(self._pending) + lost
         self._pending.clear()
         self.stopped = LogStopped(str(self.path), exc.strerror or str(exc), self._kept,
