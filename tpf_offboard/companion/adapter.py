@@ -42,6 +42,8 @@ def _vec(v: np.ndarray) -> tuple[float, float, float]:
 
 @dataclass
 class AdapterCounters:
+    """Messages converted and rejected, by MAVLink message name (rejected: ``name:reason``)."""
+
     converted: Counter[str] = field(default_factory=Counter)
     rejected: Counter[str] = field(default_factory=Counter)
 
@@ -66,6 +68,21 @@ class TelemetryAdapter:
     latest_t_s: float = -math.inf
 
     def convert(self, msg: Any) -> list[Measurement]:
+        """Convert one MAVLink message into estimator samples.
+
+        Parameters
+        ----------
+        msg : pymavlink message
+            A decoded message from the vehicle or the payload system (others are ignored).
+
+        Returns
+        -------
+        list of Measurement
+            The samples in the internal frames (world ENU z-up positions [m], body FLU rates
+            [rad/s] and specific force [m/s^2], attitude body -> world), stamped with the vehicle's
+            clock [s]; empty for a message of another system, an unused type, or a rejected one
+            (a non-finite field: counted in ``counters.rejected``).
+        """
         src = msg.get_srcSystem()
         kind = msg.get_type()
         try:

@@ -39,6 +39,13 @@ from tpf_offboard.telemetry.zenoh_io import TelemetryPublisher, TelemetrySubscri
 
 
 def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
+    """Add the options of ``tpf-offboard fly`` (link, mission, setpoint mode, outputs) to ``ap``.
+
+    Parameters
+    ----------
+    ap : argparse.ArgumentParser
+        The ``fly`` subcommand's parser; it is changed in place.
+    """
     ap.add_argument("--connect", required=True, metavar="URL",
                     help="MAVLink connection: udpin:HOST:PORT (or udp:, listen; replies go to "
                     "the vehicle heard), udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, or a "
@@ -302,6 +309,19 @@ def _print_summary(s: dict[str, Any], json_file: str | None) -> None:
 
 
 def fly_main(args: argparse.Namespace) -> int:
+    """Run ``tpf-offboard fly``: fly the mission, print (and write) the flight summary.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The options of :func:`add_fly_arguments`.
+
+    Returns
+    -------
+    int
+        The companion's exit status (0 when the mission completed; the runner's ``EXIT_*``
+        codes otherwise).
+    """
     status, summary = asyncio.run(_fly(args))
     if summary is not None:
         _print_summary(summary, args.summary_json)

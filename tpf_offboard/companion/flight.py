@@ -55,7 +55,14 @@ class Decision:
 
 
 class FlightStateMachine:
-    """The airborne phases of one mission (TAKEOFF, LIFT, DAMP, FOLLOW, LOWER)."""
+    """The airborne phases of one mission (TAKEOFF, LIFT, DAMP, FOLLOW, LOWER).
+
+    Parameters
+    ----------
+    mission : Mission
+        The validated mission: the flight spec (margins, speeds, timeouts), the vehicle's
+        cable length and hover tension, the start position of the payload and the path.
+    """
 
     def __init__(self, mission: Mission) -> None:
         self.mission = mission
@@ -74,7 +81,16 @@ class FlightStateMachine:
         self.along_travel = 0.0
 
     def follow_started(self, t_s: float, along: float) -> None:
-        """Path following starts at vehicle time ``t_s`` [s] with the payload at ``along``."""
+        """Path following starts at vehicle time ``t_s`` [s] with the payload at ``along``.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s] at which the path following starts.
+        along : float
+            The payload's along-path coordinate there (the path's parameter, [m] for an
+            arc-length parametrised path).
+        """
         self._follow_start_s = t_s
         self._along_last = along
         self.along_travel = 0.0
@@ -95,6 +111,12 @@ class FlightStateMachine:
             This period's estimate (world z-up state, tension [N], taut flag).
         along : float, optional
             The payload's along-path coordinate (FOLLOW only).
+
+        Returns
+        -------
+        Decision
+            The vehicle's position target (world ENU [m], yaw [rad]) or None, the phase to enter
+            (None: stay) and why.
         """
         f, x, yaw = self.flight, est.x, self.mission.start_yaw_rad
         if phase is Phase.TAKEOFF:

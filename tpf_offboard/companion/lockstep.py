@@ -48,7 +48,19 @@ class ClockCheck:
     _told: bool = False
 
     def on_marker(self, t_s: float) -> str | None:
-        """A TIMESYNC with ``tc1 = 0`` from the vehicle, ``ts1`` as ``t_s`` [s]."""
+        """A TIMESYNC with ``tc1 = 0`` from the vehicle, ``ts1`` as ``t_s`` [s].
+
+        Parameters
+        ----------
+        t_s : float
+            The marker's ``ts1`` as plant time [s].
+
+        Returns
+        -------
+        str or None
+            The reason to stop (once), when the markers show a lockstep plant but the companion
+            runs in real time; else None.
+        """
         self._marker_seen = True
         if self.lockstep:
             return None
@@ -58,7 +70,19 @@ class ClockCheck:
         return self._tell(LOCKSTEP_PLANT) if self._run >= MARKERS_TO_TELL else None
 
     def on_sample(self, t_s: float) -> str | None:
-        """The vehicle time [s] of the newest telemetry sample."""
+        """The vehicle time [s] of the newest telemetry sample.
+
+        Parameters
+        ----------
+        t_s : float
+            The sample's vehicle time [s].
+
+        Returns
+        -------
+        str or None
+            The reason to stop (once), when a companion started with ``--lockstep`` has seen
+            :data:`NO_MARKER_AFTER_S` of telemetry without a marker; else None.
+        """
         if not self.lockstep or self._marker_seen:
             return None
         if self._first_sample_s is None:

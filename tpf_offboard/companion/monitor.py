@@ -47,7 +47,13 @@ class Verdict:
 class FailsafeMonitor:
     """Checks, in order, each period: the vehicle still in OFFBOARD and armed, telemetry
     fresh, the estimate finite and not diverged, tilt, geofence, payload track, distance from the
-    path during following. Holds only the timer of the divergence check."""
+    path during following. Holds only the timer of the divergence check.
+
+    Parameters
+    ----------
+    flight : FlightSpec
+        The mission's flight limits (timeouts [s], tilt [rad], geofence [m], track limits [m]).
+    """
 
     def __init__(self, flight: FlightSpec) -> None:
         self.flight = flight
@@ -76,6 +82,11 @@ class FailsafeMonitor:
         planned_offset_m : float
             Where the shaped approach wants the payload now [m off the path]: a payload that
             starts far off is not "too far" while it is on its way in.
+
+        Returns
+        -------
+        Verdict or None
+            The failsafe to take (reason, whether to command it), or None when every check holds.
         """
         f = self.flight
         airborne = phase in AIRBORNE

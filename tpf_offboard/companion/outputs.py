@@ -38,6 +38,21 @@ Sink: TypeAlias = Callable[[str, TelemetryMsg], None]
 
 
 def mission_message(mission: Mission, raw_yaml: str) -> MissionMsg:
+    """The mission as a telemetry message: the path sampled at 300 points and the vehicle's limits.
+
+    Parameters
+    ----------
+    mission : Mission
+        The validated mission.
+    raw_yaml : str
+        The mission file's text, kept in the message for the flight log.
+
+    Returns
+    -------
+    MissionMsg
+        Name, path points (world ENU [m], 300 of them), max thrust [N], max torque [N m],
+        cable length [m] and the raw YAML.
+    """
     pts = mission.path.sample(300)
     return MissionMsg(
         name=mission.name,
@@ -50,7 +65,17 @@ def mission_message(mission: Mission, raw_yaml: str) -> MissionMsg:
 
 
 class FlightOutputs:
-    """Turns the companion's steps and events into telemetry messages for every sink."""
+    """Turns the companion's steps and events into telemetry messages for every sink.
+
+    Parameters
+    ----------
+    vehicle : str
+        The vehicle's name in the key expressions (:mod:`tpf_offboard.telemetry.keys`).
+    sinks : list of Sink
+        The writers (Zenoh publisher, flight log); none: nothing is built.
+    drops : list, optional
+        Objects whose ``dropped`` counts go into the status messages (the publishers' queues).
+    """
 
     def __init__(self, vehicle: str, sinks: list[Sink], drops: list[object] | None = None) -> None:
         self.vehicle = vehicle
@@ -59,13 +84,40 @@ class FlightOutputs:
         self._drop_sources = drops or []
 
     def emit(self, suffix: str, msg: TelemetryMsg) -> None:
+        """Write one message to every sink.
+
+        Parameters
+        ----------
+        suffix : str
+            The key suffix (:mod:`tpf_offboard.telemetry.keys`), e.g. ``keys.STATE``.
+        msg : TelemetryMsg
+            The message.
+        """
         for sink in self.sinks:
             sink(suffix, msg)
 
     def on_event(self, ev: Event) -> None:
+        """Publish a companion event (phase change, failsafe, warning).
+
+        Parameters
+        ----------
+        ev : Event
+            The event: vehicle time [s], kind and text.
+        """
         self.emit(keys.EVENT, EventMsg(ev.t_s, ev.kind, ev.text))
 
     def on_step(self, c: Companion, t_s: float) -> None:
+        """Publish one control period: estimate, setpoint, transverse state, status.
+
+        The status message goes out at :data:`STATUS_RATE_HZ`, the others every period.
+
+        Parameters
+        ----------
+        c : Companion
+            The companion after its step (its last estimate and command).
+        t_s : float
+            The step's vehicle time [s].
+        """
         if not self.sinks:
             return  # no log, no Zenoh: nothing to build the messages for
         est = c.last_estimate

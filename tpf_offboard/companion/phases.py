@@ -6,6 +6,8 @@ from enum import StrEnum
 
 
 class Phase(StrEnum):
+    """The phases of a flight, in their order, and the two ends (DONE, FAILSAFE)."""
+
     CONNECT = "connect"  # waiting for the vehicle's heartbeat and telemetry
     ESTIMATE = "estimate"  # waiting for a converged estimate
     ARM = "arm"  # streaming idle setpoints, arming

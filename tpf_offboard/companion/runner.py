@@ -108,6 +108,8 @@ STAMP_RESOLUTION_S = 0.001
 
 @dataclass(frozen=True)
 class CompanionOptions:
+    """How the companion runs: setpoint mode, lockstep, system ids, timeouts [s], controller."""
+
     mode: SetpointMode = "rates"
     lockstep: bool = False
     target_system: int = 1
@@ -127,6 +129,8 @@ class CompanionOptions:
 
 @dataclass
 class Event:
+    """One event of the flight at vehicle time ``t_s`` [s]: its ``kind`` and ``text``."""
+
     t_s: float
     kind: str
     text: str
@@ -146,6 +150,13 @@ class LoopTiming:
     _last: float | None = None
 
     def mark(self, start: float, end: float) -> None:
+        """Record one control step's wall-clock start and end.
+
+        Parameters
+        ----------
+        start, end : float
+            ``time.perf_counter()`` at the step's start and end [s].
+        """
         if end - start > self.period_s:
             self.overruns += 1
         if self._last is not None:
@@ -157,6 +168,14 @@ class LoopTiming:
             del self.compute[:10000]
 
     def summary(self) -> dict[str, float]:
+        """The timing figures of the flight for its summary.
+
+        Returns
+        -------
+        dict of str to float
+            Period and compute-time percentiles [ms], and the lockstep marker -> setpoint
+            latencies (``e2e_*`` [ms]; all, and path following only) with their count.
+        """
         def pct(a: list[float], q: float) -> float:
             return float(np.percentile(a, q) * 1000) if a else float("nan")
 
@@ -175,7 +194,21 @@ class LoopTiming:
 
 
 class Companion:
-    """Flies one mission on one vehicle; :meth:`run` returns the exit status."""
+    """Flies one mission on one vehicle; :meth:`run` returns the exit status.
+
+    Parameters
+    ----------
+    mission : Mission
+        The validated mission.
+    vehicle : VehicleLink
+        The vehicle's MAVLink link (not yet running; :meth:`run` starts it).
+    options : CompanionOptions
+        Setpoint mode, lockstep, system ids, timeouts, controller.
+    on_event : callable, optional
+        Called with each :class:`Event` (the telemetry outputs).
+    on_step : callable, optional
+        Called after each control step with the companion and the vehicle time [s].
+    """
 
     def __init__(
         self,
@@ -270,6 +303,15 @@ class Companion:
     # --- events and phases ----------------------------------------------------------
 
     def event(self, kind: str, text: str) -> None:
+        """Record, print and forward one event at the current vehicle time.
+
+        Parameters
+        ----------
+        kind : str
+            The event's kind (``phase``, ``failsafe``, ``warning``, ...).
+        text : str
+            What happened, one line.
+        """
         ev = Event(self.t_s, kind, text)
         self.events.append(ev)
         print(f"[{self.t_s:8.3f} s] {kind}: {text}", file=sys.stderr, flush=True)
@@ -285,7 +327,16 @@ class Companion:
 
     def fail(self, reason: str, command: bool = True) -> None:
         """Take the failsafe: command HOLD or LAND (unless ``command`` is False: the autopilot
-        has already taken over), end with EXIT_FAILSAFE."""
+        has already taken over), end with EXIT_FAILSAFE.
+
+        Parameters
+        ----------
+        reason : str
+            Why, one line (kept as ``failsafe_reason`` in the summary).
+        command : bool
+            Command the failsafe action (HOLD or LAND per the mission); False when the autopilot
+            already owns the vehicle.
+        """
         if self.phase in (Phase.FAILSAFE, Phase.DONE):
             return
         if self.phase is Phase.FOLLOW:
@@ -419,7 +470,13 @@ class Companion:
         loaded machine), so it can step back when a batch of samples comes late; the setpoint
         stamps are kept increasing on their own (:meth:`_send`). Phases, timeouts and the
         payload's age run on it; the act time of a setpoint (:meth:`_act_time_s`) on the
-        TIMESYNC clock."""
+        TIMESYNC clock.
+
+        Returns
+        -------
+        float
+            Vehicle time [s]; 0 before the first telemetry sample.
+        """
         if not math.isfinite(self._last_sample_t_s):
             return 0.0
         return self._last_sample_t_s + (time.monotonic() - self._telemetry_wall_s)
@@ -474,7 +531,13 @@ class Companion:
     # --- the control step -----------------------------------------------------------
 
     def step(self, t_s: float) -> None:
-        """One control period at vehicle time ``t_s``: estimate -> phase logic -> setpoint."""
+        """One control period at vehicle time ``t_s``: estimate -> phase logic -> setpoint.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s] of this period.
+        """
         start = time.perf_counter()
         self._flush_samples()  # everything received before this step
         self.t_s = t_s
@@ -855,6 +918,16 @@ class Companion:
                   file=sys.stderr, flush=True)
 
     def interrupt(self, signame: str) -> None:
+        """Take the defined safe action for a signal.
+
+        Before take-off: disarm and exit; airborne: the mission's failsafe action (HOLD or LAND),
+        then exit with EXIT_INTERRUPTED.
+
+        Parameters
+        ----------
+        signame : str
+            The signal's name (``SIGINT``, ``SIGTERM``), for the log.
+        """
         if self.phase in (Phase.CONNECT, Phase.ESTIMATE, Phase.ARM):
             self.event("interrupt", f"{signame} before take-off: disarming and exiting")
             self.failsafe_reason = f"interrupted by {signame}"
@@ -883,6 +956,15 @@ class Companion:
             self.predictor.prepare()
 
     async def run(self) -> int:
+        """Fly the mission: connect, estimate, arm, offboard, the phases, then stop.
+
+        SIGINT and SIGTERM go to :meth:`interrupt`; every exit path takes a defined safe action.
+
+        Returns
+        -------
+        int
+            The exit status (0: mission complete; the ``EXIT_*`` codes otherwise).
+        """
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -922,7 +1004,13 @@ class Companion:
         return status
 
     def counters(self) -> dict[str, int]:
-        """Counters for the status message: rejections, saturation, link, estimator."""
+        """Counters for the status message: rejections, saturation, link, estimator.
+
+        Returns
+        -------
+        dict of str to int
+            Steps, saturations, setpoints sent, link and estimator counters.
+        """
         out: dict[str, int] = {"steps": self.steps,
                                "saturated_thrust": self.controller.counters.thrust,
                                "saturated_torque": self.controller.counters.torque,
@@ -935,6 +1023,14 @@ class Companion:
         return out
 
     def summary(self) -> dict[str, Any]:
+        """The flight's summary (printed and written by ``tpf-offboard fly``).
+
+        Returns
+        -------
+        dict
+            The flight metrics (errors [m], speeds [m/s], ...) of the estimate, mission, mode,
+            controller, final phase, failsafe reason, exit status, counters and loop timing [ms].
+        """
         s: dict[str, Any] = dict(self.metrics.summary() if self.metrics.t else
                                  {"converged": False})
         s.update(

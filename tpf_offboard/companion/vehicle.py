@@ -54,11 +54,14 @@ class VehicleStatus:
 
     @property
     def mode(self) -> FlightMode | None:
+        """The PX4 flight mode of ``custom_mode``, or None for an unknown one."""
         return FlightMode.from_custom_mode(self.custom_mode)
 
 
 @dataclass
 class LinkStats:
+    """Counts of the vehicle link: messages by name, other systems, ACKs, setpoints sent."""
+
     received: Counter[str] = field(default_factory=Counter)
     other_system: int = 0
     acks: Counter[str] = field(default_factory=Counter)
@@ -71,6 +74,15 @@ class VehicleLink:
     Incoming messages from the vehicle update :attr:`status`; COMMAND_ACKs resolve pending
     commands; everything else from the vehicle or the payload system is passed to
     ``on_telemetry``.
+
+    Parameters
+    ----------
+    link : MavLink
+        The started MAVLink transport.
+    target_system, target_component : int
+        The vehicle's MAVLink system and component ids.
+    payload_system : int
+        The system id of the payload's motion-capture stream.
     """
 
     def __init__(
@@ -171,6 +183,7 @@ class VehicleLink:
     # --- sending --------------------------------------------------------------------
 
     def send_heartbeat(self) -> None:
+        """Send our HEARTBEAT (an onboard controller, active): PX4 requires one at >= 1 Hz."""
         self.link.send(self.link.mav.heartbeat_encode(
             M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
 
@@ -178,7 +191,24 @@ class VehicleLink:
         self, command: int, *params: float, timeout_s: float | None = None, retries: int = 4
     ) -> None:
         """COMMAND_LONG, retried until a COMMAND_ACK; raises :class:`CommandFailed` unless it is
-        MAV_RESULT_ACCEPTED. Timeouts are wall-clock: an ACK is an immediate reply."""
+        MAV_RESULT_ACCEPTED. Timeouts are wall-clock: an ACK is an immediate reply.
+
+        Parameters
+        ----------
+        command : int
+            The MAV_CMD id.
+        *params : float
+            Its parameters 1..7 (missing ones are 0).
+        timeout_s : float, optional
+            Wall-clock wait [s] for each ACK (default: ``command_timeout_s``).
+        retries : int
+            Resends after the first attempt.
+
+        Raises
+        ------
+        CommandFailed
+            The vehicle refused the command or never acknowledged it.
+        """
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
         loop = asyncio.get_running_loop()
@@ -200,30 +230,79 @@ class VehicleLink:
         raise CommandFailed(f"command {command}: no COMMAND_ACK after {retries + 1} tries")
 
     async def arm(self, arm: bool = True, force: bool = False) -> None:
+        """Arm (or disarm) the vehicle (MAV_CMD_COMPONENT_ARM_DISARM).
+
+        Parameters
+        ----------
+        arm : bool
+            True to arm, False to disarm.
+        force : bool
+            Force it (PX4's magic 21196: disarms in the air too).
+        """
         await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
                            21196.0 if force else 0.0)
 
     async def set_mode(self, mode: FlightMode) -> None:
+        """Switch the vehicle to a PX4 mode (MAV_CMD_DO_SET_MODE, custom mode).
+
+        Parameters
+        ----------
+        mode : FlightMode
+            The PX4 main and sub mode.
+        """
         main, sub = mode.value
         await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
 
     async def request_interval(self, msg_id: int, rate_hz: float) -> None:
+        """Ask for a message stream at a rate (MAV_CMD_SET_MESSAGE_INTERVAL).
+
+        Parameters
+        ----------
+        msg_id : int
+            The MAVLink message id.
+        rate_hz : float
+            The rate [Hz]; <= 0 stops the stream.
+        """
         interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
         await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
     def send_timesync(self, ts1_ns: int) -> None:
         """TIMESYNC request (tc1 = 0, ts1 = our clock [ns]); the vehicle answers with its own
-        time in tc1 and our ts1 (MAVLink's time synchronisation, as PX4)."""
+        time in tc1 and our ts1 (MAVLink's time synchronisation, as PX4).
+
+        Parameters
+        ----------
+        ts1_ns : int
+            Our clock [ns].
+        """
         self.link.send(self.link.mav.timesync_encode(0, ts1_ns))
 
     def send_eval_marker(self, t_s: float, active: bool) -> None:
         """NAMED_VALUE_INT ``tpf_eval`` = 1/0: opens/closes the window that a SITL plant's truth
-        summary evaluates (the path-following segment); a real autopilot ignores it."""
+        summary evaluates (the path-following segment); a real autopilot ignores it.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s] (the message's ``time_boot_ms``).
+        active : bool
+            True opens the window, False closes it.
+        """
         self.link.send(self.link.mav.named_value_int_encode(_ms(t_s), b"tpf_eval",
                                                             1 if active else 0))
 
     def send_rates(self, t_s: float, thrust_norm: float, rate_flu_rad_s: np.ndarray) -> None:
-        """SET_ATTITUDE_TARGET, type_mask 128: body rates (FLU in, FRD on the wire), thrust 0..1."""
+        """SET_ATTITUDE_TARGET, type_mask 128: body rates (FLU in, FRD on the wire), thrust 0..1.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s] (``time_boot_ms``).
+        thrust_norm : float
+            Collective thrust, normalised 0..1 of the vehicle's maximum.
+        rate_flu_rad_s : numpy.ndarray, shape (3,)
+            Body rates, FLU [rad/s].
+        """
         r = frames.flu_to_frd(rate_flu_rad_s)
         self.link.send(self.link.mav.set_attitude_target_encode(
             _ms(t_s), self.target_system, self.target_component, RATE_TYPE_MASK,
@@ -232,7 +311,17 @@ class VehicleLink:
 
     def send_torque(self, t_s: float, thrust_norm: float, torque_norm_flu: np.ndarray) -> None:
         """SET_ACTUATOR_CONTROL_TARGET group 0: torques normalized -1..1 (FLU in, FRD on the
-        wire) in controls 0..2, thrust 0..1 in control 3 (this project's plant contract)."""
+        wire) in controls 0..2, thrust 0..1 in control 3 (this project's plant contract).
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s] (``time_usec``).
+        thrust_norm : float
+            Collective thrust, normalised 0..1 of the vehicle's maximum.
+        torque_norm_flu : numpy.ndarray, shape (3,)
+            Body torques, FLU, normalised -1..1 of the vehicle's maximum torque.
+        """
         t = frames.flu_to_frd(torque_norm_flu)
         controls = [float(t[0]), float(t[1]), float(t[2]), float(thrust_norm), 0, 0, 0, 0]
         self.link.send(self.link.mav.set_actuator_control_target_encode(
