@@ -17,7 +17,9 @@ function, and not nested in a function. Rules, for each public function and meth
   the class docstring or of ``__init__``'s.
 
 Exempt, as one-line summaries suffice there: dunder methods, properties (``@property``,
-``@cached_property``, setters), ``@overload`` stubs, and ``main`` entry points' ``argv``.
+``@cached_property``, setters) and methods like them (no parameters, a one-line docstring: the
+summary says what they return), ``@overload`` stubs, and the modules' ``main(argv) -> int``
+entry points.
 
 Usage: ``python scripts/check_docstrings.py [PATH ...]`` (default: ``tpf_offboard sim``). Prints
 one ``path:line: name: what is missing`` line per finding and exits 1 if there is any.
@@ -85,13 +87,15 @@ def _check_function(fn: Function, method: bool, where: str) -> Iterator[str]:
     doc = ast.get_docstring(fn)
     if doc is None:
         return  # ruff's D102 / D103 report it
+    if fn.name == "main" and not method:
+        return  # an entry point: argv in, the exit status out, as every program's
     params = _parameters(fn, method)
-    if fn.name == "main":
-        params = [p for p in params if p != "argv"]
     missing = []
     if params and not _PARAMS.search(doc):
         missing.append(f"a Parameters section ({', '.join(params)})")
-    if _returns_value(fn) and not _RETURNS.search(doc):
+    # a method without parameters and a one-line docstring is an accessor (like a property)
+    accessor = method and not params and "\n" not in doc.strip()
+    if _returns_value(fn) and not accessor and not _RETURNS.search(doc):
         missing.append(f"a Returns section (-> {ast.unparse(fn.returns)})")  # type: ignore[arg-type]
     if missing:
         yield f"{where}:{fn.lineno}: {fn.name}: no {' and no '.join(missing)}"

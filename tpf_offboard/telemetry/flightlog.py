@@ -123,6 +123,7 @@ class LogStopped:
     last_t_s: float | None
 
     def describe(self) -> str:
+        """The one line that tells the user where the log stopped and why."""
         at = f"t = {self.last_t_s:.3f} s" if self.last_t_s is not None else "no timed message"
         return (f"flight log {self.path}: write failed ({self.error}); logging stopped after "
                 f"{self.messages_kept} messages ({at}); the flight goes on without a log")
@@ -250,7 +251,22 @@ class FlightLogWriter:
 
     def write(self, topic: str, msg: TelemetryMsg, log_time_ns: int | None = None) -> None:
         """Queues ``msg`` for channel ``topic`` (a key suffix such as ``telemetry/state``);
-        ``log_time_ns`` defaults to the message's vehicle time (see the module docstring)."""
+        ``log_time_ns`` defaults to the message's vehicle time (see the module docstring).
+
+        Parameters
+        ----------
+        topic : str
+            The channel: a key suffix (:mod:`tpf_offboard.telemetry.keys`).
+        msg : TelemetryMsg
+            The message.
+        log_time_ns : int, optional
+            The record's log time [ns]; default: the message's vehicle time ``t_s``.
+
+        Raises
+        ------
+        RuntimeError
+            Used outside its ``with`` block.
+        """
         if self._writer is None:
             raise RuntimeError("FlightLogWriter used outside 'with'")
         if self.stopped is not None:
@@ -447,7 +463,18 @@ def iter_raw(path: str | Path) -> Iterator[RawRecord]:
 
 
 def read_log(path: str | Path) -> dict[str, list[dict[str, Any]]]:
-    """``{topic: [message dict, ...]}`` in write order (also from a truncated file)."""
+    """``{topic: [message dict, ...]}`` in write order (also from a truncated file).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        An MCAP flight log.
+
+    Returns
+    -------
+    dict of str to list of dict
+        The decoded messages of each topic (key suffix), as plain JSON values.
+    """
     out: dict[str, list[dict[str, Any]]] = {}
     for rec in iter_log(path):
         out.setdefault(rec.topic, []).append(rec.data)
@@ -455,7 +482,18 @@ def read_log(path: str | Path) -> dict[str, list[dict[str, Any]]]:
 
 
 def read_log_metadata(path: str | Path) -> dict[str, str]:
-    """The ``tpf`` metadata record (vehicle, creation time, whatever the writer added)."""
+    """The ``tpf`` metadata record (vehicle, creation time, whatever the writer added).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        An MCAP flight log.
+
+    Returns
+    -------
+    dict of str to str
+        The metadata; empty when the file has none (or is cut before it).
+    """
     with open(path, "rb") as f, contextlib.suppress(*_TRUNCATION_ERRORS):
         for rec in StreamReader(f).records:
             if isinstance(rec, Metadata) and rec.name == "tpf":

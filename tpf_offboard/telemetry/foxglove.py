@@ -103,18 +103,22 @@ class SceneStyle:
 
     @property
     def scene_topic(self) -> str:
+        """The Foxglove topic of this source's SceneUpdate (payload, vehicle, cable)."""
         return self.prefix + "scene"
 
     @property
     def tf_topic(self) -> str:
+        """The Foxglove topic of this source's frame transform (world -> vehicle)."""
         return self.prefix + "tf"
 
     @property
     def vehicle_pose_topic(self) -> str:
+        """The Foxglove topic of this source's vehicle PoseInFrame."""
         return self.prefix + "vehicle_pose"
 
     @property
     def payload_pose_topic(self) -> str:
+        """The Foxglove topic of this source's payload PoseInFrame."""
         return self.prefix + "payload_pose"
 
 
@@ -150,14 +154,38 @@ class FoxgloveMessage:
 
 
 def time_ns(t_s: float) -> int:
-    """Vehicle time [s] as MCAP / Foxglove nanoseconds (negative or non-finite -> 0)."""
+    """Vehicle time [s] as MCAP / Foxglove nanoseconds (negative or non-finite -> 0).
+
+    Parameters
+    ----------
+    t_s : float
+        Vehicle time [s].
+
+    Returns
+    -------
+    int
+        Nanoseconds, >= 0.
+    """
     return round(t_s * 1e9) if math.isfinite(t_s) and t_s > 0 else 0
 
 
 def quat_xyzw_of_euler(euler_rad: Sequence[float], yaw_offset_rad: float = 0.0,
                        ) -> tuple[float, float, float, float]:
     """Body FLU -> world ENU rotation of ZYX ``euler_rad`` (roll, pitch, yaw [rad]), turned by
-    ``yaw_offset_rad`` about the body z axis first, as Foxglove's (x, y, z, w) quaternion."""
+    ``yaw_offset_rad`` about the body z axis first, as Foxglove's (x, y, z, w) quaternion.
+
+    Parameters
+    ----------
+    euler_rad : sequence of float, length 3
+        Roll, pitch, yaw [rad], ZYX, body FLU w.r.t. world ENU.
+    yaw_offset_rad : float
+        A turn about the body z axis [rad] applied first (a model's own heading).
+
+    Returns
+    -------
+    tuple of 4 float
+        The quaternion (x, y, z, w), body -> world.
+    """
     r = euler_zyx_to_rotation(float(euler_rad[0]), float(euler_rad[1]), float(euler_rad[2]))
     if yaw_offset_rad:
         r = r @ euler_zyx_to_rotation(0.0, 0.0, yaw_offset_rad)
@@ -171,6 +199,13 @@ class SceneBuilder:
     ``feed(suffix, msg)`` takes every message (the key suffix as on Zenoh and in the log) and
     returns the Foxglove messages it makes, possibly none: poses are decimated to ``rate_hz``
     per source on the vehicle clock; the path needs the mission first.
+
+    Parameters
+    ----------
+    rate_hz : float
+        The poses' rate per source [Hz, vehicle clock].
+    path_repeat_s : float
+        The path is sent again after this much vehicle time [s] (late joiners, seeks).
     """
 
     def __init__(self, rate_hz: float = SCENE_RATE_HZ,
@@ -182,6 +217,20 @@ class SceneBuilder:
         self._path_next_s = -math.inf
 
     def feed(self, suffix: str, msg: TelemetryMsg) -> list[FoxgloveMessage]:
+        """Take one telemetry message; return the Foxglove messages it makes.
+
+        Parameters
+        ----------
+        suffix : str
+            The message's key suffix (:mod:`tpf_offboard.telemetry.keys`).
+        msg : TelemetryMsg
+            The message: a mission (keeps its path), a state or a truth (poses); others are ignored.
+
+        Returns
+        -------
+        list of FoxgloveMessage
+            Topic, vehicle time [ns] and message of each; empty when nothing is due.
+        """
         if isinstance(msg, MissionMsg):
             self._path_m = np.asarray(msg.path_points_m, dtype=float).reshape(-1, 3)
             self._path_next_s = -math.inf  # a new path goes out with the next pose
@@ -231,7 +280,20 @@ def _quat(q: tuple[float, float, float, float]) -> Any:
 
 def path_scene(path_m: np.ndarray, t_s: float) -> Any:
     """``foxglove.SceneUpdate`` with entity ``path``: the path's samples ``path_m`` (N, 3) [m,
-    world ENU] as a line strip."""
+    world ENU] as a line strip.
+
+    Parameters
+    ----------
+    path_m : numpy.ndarray, shape (N, 3)
+        The path's points [m], world ENU.
+    t_s : float
+        Vehicle time [s] of the update.
+
+    Returns
+    -------
+    foxglove.SceneUpdate
+        The update with the one entity ``path``.
+    """
 
     pts = [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in path_m]
     line = LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=_PATH_WIDTH_PX,
@@ -247,11 +309,22 @@ def pose_messages(style: SceneStyle, t_s: float, load_pos_m: Sequence[float],
 
     Parameters
     ----------
-    style : which source (topics, frame, colours)
-    t_s : vehicle time [s]
-    load_pos_m, quad_pos_m : payload and vehicle positions [m], world ENU, shape (3,)
-    euler_rad : vehicle roll, pitch, yaw [rad], ZYX, body FLU w.r.t. world ENU
-    taut : whether the cable is taut (slack is drawn in another colour)
+    style : SceneStyle
+        Which source (topics, frame, colours): estimate or truth.
+    t_s : float
+        Vehicle time [s].
+    load_pos_m, quad_pos_m : sequence of float, shape (3,)
+        Payload and vehicle positions [m], world ENU.
+    euler_rad : sequence of float, shape (3,)
+        Vehicle roll, pitch, yaw [rad], ZYX, body FLU w.r.t. world ENU.
+    taut : bool
+        Whether the cable is taut (slack is drawn in another colour).
+
+    Returns
+    -------
+    list of FoxgloveMessage
+        ``(topic, message, log_time_ns)``: the SceneUpdate, the FrameTransform and the vehicle's
+        and payload's PoseInFrame.
     """
 
     ts, ns = _ts(t_s), time_ns(t_s)
@@ -296,7 +369,18 @@ def pose_messages(style: SceneStyle, t_s: float, load_pos_m: Sequence[float],
 
 def parse_address(text: str) -> tuple[str, int]:
     """``"[HOST:]PORT"`` -> ``(host, port)``; the host defaults to 127.0.0.1, port 0 picks a
-    free one. Raises ``ValueError`` with a one-line reason."""
+    free one. Raises ``ValueError`` with a one-line reason.
+
+    Parameters
+    ----------
+    text : str
+        ``PORT``, ``HOST:PORT`` or ``[IPV6]:PORT``.
+
+    Returns
+    -------
+    tuple of (str, int)
+        Host and port.
+    """
     host, sep, port_text = text.rpartition(":")
     if not sep:
         host = DEFAULT_HOST
@@ -321,6 +405,19 @@ class FoxgloveServer:
     keys.STATE, msg)``; ``port=0`` picks a free port (``fx.port`` tells which). ``publish`` has
     the signature of every telemetry sink and never blocks (see the module docstring); ``drops``
     counts the samples dropped because the queue was full.
+
+    Parameters
+    ----------
+    host : str
+        The address to listen on (loopback by default).
+    port : int
+        The TCP port; 0 picks a free one.
+    name : str
+        The server name shown in Foxglove.
+    queue_size : int
+        Messages held for the server thread; the oldest is dropped beyond it.
+    builder : SceneBuilder, optional
+        The telemetry -> Foxglove conversion (default: a new :class:`SceneBuilder`).
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
@@ -345,6 +442,7 @@ class FoxgloveServer:
 
     @property
     def url(self) -> str:
+        """The WebSocket URL clients connect to (``ws://host:port``)."""
         return f"ws://{self.host}:{self.port}"
 
     async def __aenter__(self) -> FoxgloveServer:
@@ -379,7 +477,15 @@ class FoxgloveServer:
             self._server = None
 
     def publish(self, suffix: str, msg: TelemetryMsg) -> None:
-        """Queues ``msg`` (key suffix ``suffix``) for the clients; drops the oldest if full."""
+        """Queues ``msg`` (key suffix ``suffix``) for the clients; drops the oldest if full.
+
+        Parameters
+        ----------
+        suffix : str
+            The key suffix (:mod:`tpf_offboard.telemetry.keys`).
+        msg : TelemetryMsg
+            The message.
+        """
         with self._lock:
             if len(self._queue) >= self.queue_size:
                 self._queue.popleft()

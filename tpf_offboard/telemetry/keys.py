@@ -60,23 +60,77 @@ _VEHICLE_RE: Final = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 
 def check_vehicle(vehicle: str) -> str:
-    """Returns ``vehicle`` if it is a valid single key chunk, else raises ``ValueError``."""
+    """Returns ``vehicle`` if it is a valid single key chunk, else raises ``ValueError``.
+
+    Parameters
+    ----------
+    vehicle : str
+        A vehicle name.
+
+    Returns
+    -------
+    str
+        ``vehicle``, unchanged.
+
+    Raises
+    ------
+    ValueError
+        The name is not a single key chunk (letters, digits, ``_``, ``-``, ``.``).
+    """
     if not _VEHICLE_RE.match(vehicle):
         raise ValueError(f"vehicle name {vehicle!r}: use letters, digits, '_', '-', '.'")
     return vehicle
 
 
 def key(vehicle: str, suffix: str) -> str:
-    """``tpf/<vehicle>/<suffix>``."""
+    """``tpf/<vehicle>/<suffix>``.
+
+    Parameters
+    ----------
+    vehicle : str
+        The vehicle's name (checked by :func:`check_vehicle`).
+    suffix : str
+        The key suffix, e.g. :data:`STATE`.
+
+    Returns
+    -------
+    str
+        The key expression.
+    """
     return f"{ROOT}/{check_vehicle(vehicle)}/{suffix}"
 
 
 def alive_key(vehicle: str) -> str:
+    """``tpf/<vehicle>/alive``: the liveliness token of the vehicle's publishers.
+
+    Parameters
+    ----------
+    vehicle : str
+        The vehicle's name.
+
+    Returns
+    -------
+    str
+        The key expression.
+    """
     return key(vehicle, ALIVE)
 
 
 def latest_key(vehicle: str, suffix: str) -> str:
-    """Where the queryable answers the latest sample of ``suffix``."""
+    """Where the queryable answers the latest sample of ``suffix``.
+
+    Parameters
+    ----------
+    vehicle : str
+        The vehicle's name.
+    suffix : str
+        The key suffix.
+
+    Returns
+    -------
+    str
+        ``tpf/<vehicle>/latest/<suffix>``.
+    """
     return key(vehicle, f"{LATEST}/{suffix}")
 
 
@@ -84,6 +138,16 @@ def split_key(key_expr: str) -> tuple[str, str] | None:
     """``tpf/<vehicle>/<suffix>`` -> ``(vehicle, suffix)``; ``None`` for keys outside ``tpf/``.
 
     A ``latest/<suffix>`` reply maps to ``<suffix>``, so replies and live samples look alike.
+
+    Parameters
+    ----------
+    key_expr : str
+        A key expression as received.
+
+    Returns
+    -------
+    tuple of (str, str) or None
+        Vehicle and suffix, or None outside ``tpf/``.
     """
     parts = key_expr.split("/", 2)
     if len(parts) < 3 or parts[0] != ROOT:

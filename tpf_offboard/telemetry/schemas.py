@@ -51,17 +51,40 @@ class TelemetryMsg:
     SCHEMA: ClassVar[str]
 
     def to_json(self) -> bytes:
-        """The message as UTF-8 JSON (numpy arrays and scalars accepted in fields)."""
+        """The message as UTF-8 JSON (numpy arrays and scalars accepted in fields).
+
+        Returns
+        -------
+        bytes
+            The JSON text (non-finite floats as ``null``).
+        """
         return orjson.dumps(self, option=_ORJSON_OPTS)
 
     def to_dict(self) -> dict[str, Any]:
-        """The message as plain JSON-compatible Python values."""
+        """The message as plain JSON-compatible Python values.
+
+        Returns
+        -------
+        dict
+            Field name -> value (lists, numbers, strings, None).
+        """
         out: dict[str, Any] = orjson.loads(self.to_json())
         return out
 
     @classmethod
     def from_dict(cls: type[T], data: dict[str, Any]) -> T:
-        """Builds the message from decoded JSON (lists -> tuples, ``null`` floats -> NaN)."""
+        """Builds the message from decoded JSON (lists -> tuples, ``null`` floats -> NaN).
+
+        Parameters
+        ----------
+        data : dict
+            Field name -> decoded JSON value; a missing field takes its default.
+
+        Returns
+        -------
+        TelemetryMsg
+            The message of this class.
+        """
         hints = get_type_hints(cls)
         kwargs = {
             f.name: _from_json_value(hints[f.name], data[f.name])
@@ -72,11 +95,29 @@ class TelemetryMsg:
 
     @classmethod
     def from_json(cls: type[T], payload: bytes | str) -> T:
+        """Build the message from its JSON text (see :meth:`from_dict`).
+
+        Parameters
+        ----------
+        payload : bytes or str
+            The JSON text.
+
+        Returns
+        -------
+        TelemetryMsg
+            The message of this class.
+        """
         return cls.from_dict(orjson.loads(payload))
 
     @classmethod
     def json_schema(cls) -> dict[str, Any]:
-        """JSON Schema of the message, generated from the dataclass fields and their types."""
+        """JSON Schema of the message, generated from the dataclass fields and their types.
+
+        Returns
+        -------
+        dict
+            The schema (draft 2020-12) with each field's type and, where annotated, its description.
+        """
         hints = get_type_hints(cls, include_extras=True)
         props: dict[str, Any] = {}
         for f in dataclasses.fields(cls):  # type: ignore[arg-type]
@@ -167,7 +208,24 @@ class StateMsg(TelemetryMsg):
         cls, t_s: float, x: Sequence[float] | np.ndarray, tension_n: float, pos_std_m: float
     ) -> StateMsg:
         """From the plant/controller state vector ``x`` (:mod:`tpf_offboard.core.state` layout,
-        at least 18 entries, world ENU / body FLU)."""
+        at least 18 entries, world ENU / body FLU).
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s].
+        x : sequence of float or numpy.ndarray, shape (>= 18,)
+            The state vector.
+        tension_n : float
+            Cable tension [N].
+        pos_std_m : float
+            The payload position's standard deviation [m] (largest axis).
+
+        Returns
+        -------
+        StateMsg
+            The message.
+        """
         return cls(t_s, *_state_fields(x), float(tension_n), float(pos_std_m))
 
     t_s: Annotated[float, "time [s], sender's mission clock"]
@@ -191,7 +249,24 @@ class TruthMsg(TelemetryMsg):
     def from_state_vector(
         cls, t_s: float, x: Sequence[float] | np.ndarray, tension_n: float, taut: bool
     ) -> TruthMsg:
-        """From the plant's true state vector ``x`` (:mod:`tpf_offboard.core.state` layout)."""
+        """From the plant's true state vector ``x`` (:mod:`tpf_offboard.core.state` layout).
+
+        Parameters
+        ----------
+        t_s : float
+            Plant time [s].
+        x : sequence of float or numpy.ndarray, shape (>= 18,)
+            The true state vector (world ENU / body FLU).
+        tension_n : float
+            Cable tension [N].
+        taut : bool
+            Whether the cable is taut.
+
+        Returns
+        -------
+        TruthMsg
+            The message.
+        """
         return cls(t_s, *_state_fields(x), float(tension_n), 0.0, bool(taut))
 
     t_s: Annotated[float, "time [s], plant clock"]
@@ -290,11 +365,35 @@ MESSAGE_TYPES: Final[dict[str, type[TelemetryMsg]]] = {
 
 
 def decode(schema: str, payload: bytes | str) -> TelemetryMsg:
-    """Decodes a payload whose schema name is known (``KeyError`` for an unknown schema)."""
+    """Decodes a payload whose schema name is known (``KeyError`` for an unknown schema).
+
+    Parameters
+    ----------
+    schema : str
+        The schema name (a key of :data:`MESSAGE_TYPES`, as in the Zenoh encoding).
+    payload : bytes or str
+        The JSON text.
+
+    Returns
+    -------
+    TelemetryMsg
+        The decoded message.
+    """
     return MESSAGE_TYPES[schema].from_json(payload)
 
 
 def json_schema_text(cls: type[TelemetryMsg]) -> bytes:
-    """The JSON Schema as bytes (for MCAP schema records)."""
+    """The JSON Schema as bytes (for MCAP schema records).
+
+    Parameters
+    ----------
+    cls : type
+        A :class:`TelemetryMsg` subclass.
+
+    Returns
+    -------
+    bytes
+        The indented JSON Schema.
+    """
     return orjson.dumps(cls.json_schema(), option=orjson.OPT_INDENT_2)
 

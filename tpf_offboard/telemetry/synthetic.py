@@ -46,6 +46,20 @@ TAU_S: Final = 2.0
 
 
 def mission(name: str = "synthetic-circle", n: int = 300) -> MissionMsg:
+    """A circle mission message (radius :data:`RADIUS_M`, height :data:`HEIGHT_M`).
+
+    Parameters
+    ----------
+    name : str
+        The mission's name.
+    n : int
+        Segments of the path (n + 1 points, closed).
+
+    Returns
+    -------
+    MissionMsg
+        The message (path world ENU [m], limits, raw YAML).
+    """
     pts = tuple(
         (RADIUS_M * math.cos(2 * math.pi * k / n), RADIUS_M * math.sin(2 * math.pi * k / n),
          HEIGHT_M)
@@ -56,11 +70,37 @@ def mission(name: str = "synthetic-circle", n: int = 300) -> MissionMsg:
 
 
 def phase_at(t_s: float) -> str:
+    """The synthetic flight's phase at ``t_s`` [s] (``takeoff`` for 1 s, then ``follow``).
+
+    Parameters
+    ----------
+    t_s : float
+        Flight time [s].
+
+    Returns
+    -------
+    str
+        The phase's name.
+    """
     return "takeoff" if t_s < 1.0 else "follow"
 
 
 def sample(t_s: float, vehicle: str = "v1") -> dict[str, TelemetryMsg]:
-    """The control-rate messages at time ``t_s`` [s]: state, transverse, setpoint, truth."""
+    """The control-rate messages at time ``t_s`` [s]: state, transverse, setpoint, truth.
+
+    Parameters
+    ----------
+    t_s : float
+        Flight time [s].
+    vehicle : str
+        The vehicle's name.
+
+    Returns
+    -------
+    dict of str to TelemetryMsg
+        Key suffix -> message; the payload goes round the circle at :data:`SPEED_M_S` with an
+        error that decays with :data:`TAU_S`.
+    """
     w = SPEED_M_S / RADIUS_M
     th = w * t_s
     off = 0.5 * math.exp(-t_s / TAU_S)  # radial error [m], decays onto the path
@@ -97,6 +137,24 @@ def sample(t_s: float, vehicle: str = "v1") -> dict[str, TelemetryMsg]:
 
 
 def status(t_s: float, vehicle: str, drops: int, ticks: int) -> StatusMsg:
+    """A status message with fixed loop figures.
+
+    Parameters
+    ----------
+    t_s : float
+        Flight time [s].
+    vehicle : str
+        The vehicle's name.
+    drops : int
+        Samples the publisher has dropped.
+    ticks : int
+        Periods published so far.
+
+    Returns
+    -------
+    StatusMsg
+        The message.
+    """
     return StatusMsg(
         t_s, vehicle, phase_at(t_s), None, {"ticks": ticks},
         {"period_p50_ms": 5.0, "period_p99_ms": 5.4, "period_max_ms": 6.0, "overruns": 0.0},
@@ -111,7 +169,21 @@ async def run(
     duration_s: float | None = None,
     status_hz: float = 5.0,
 ) -> None:
-    """Publishes the synthetic flight of ``vehicle`` at ``rate_hz`` for ``duration_s`` [s]."""
+    """Publishes the synthetic flight of ``vehicle`` at ``rate_hz`` for ``duration_s`` [s].
+
+    Parameters
+    ----------
+    vehicle : str
+        The vehicle's name in the keys.
+    config : ZenohConfig
+        The Zenoh session's configuration.
+    rate_hz : float
+        Samples per second [Hz] (wall clock).
+    duration_s : float, optional
+        How long [s]; None: until cancelled.
+    status_hz : float
+        Status messages per second [Hz].
+    """
     period = 1.0 / rate_hz
     every = max(1, round(rate_hz / status_hz))
     async with TelemetryPublisher(vehicle, config) as pub:
@@ -134,6 +206,7 @@ async def run(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tpf_offboard.telemetry.synthetic``: publish a synthetic flight; returns 0."""
     p = argparse.ArgumentParser(description="publish a synthetic flight on every telemetry key")
     p.add_argument("--vehicle", default="v1")
     p.add_argument("--rate", type=float, default=50.0, help="Hz")

@@ -66,28 +66,83 @@ class ZenohConfig:
 
     @classmethod
     def hub(cls, listen: Sequence[str] = (DEFAULT_ENDPOINT,)) -> ZenohConfig:
-        """The companion's default: a peer listening on a loopback endpoint."""
+        """The companion's default: a peer listening on a loopback endpoint.
+
+        Parameters
+        ----------
+        listen : sequence of str
+            Zenoh endpoints to listen on (``tcp/127.0.0.1:7447``).
+
+        Returns
+        -------
+        ZenohConfig
+            The configuration.
+        """
         return cls(mode="peer", listen=tuple(listen), connect=())
 
     @classmethod
     def viewer(cls, connect: Sequence[str] = (DEFAULT_ENDPOINT,)) -> ZenohConfig:
-        """Dashboards and ``tpf-echo``: a peer that listens nowhere and connects to ``connect``."""
+        """Dashboards and ``tpf-echo``: a peer that listens nowhere and connects to ``connect``.
+
+        Parameters
+        ----------
+        connect : sequence of str
+            Zenoh endpoints to connect to.
+
+        Returns
+        -------
+        ZenohConfig
+            The configuration.
+        """
         return cls(mode="peer", listen=(), connect=tuple(connect))
 
     @classmethod
     def attached(cls, connect: Sequence[str] = (DEFAULT_ENDPOINT,)) -> ZenohConfig:
-        """A further publisher on the companion's machine (the SITL plant): a client of the hub."""
+        """A further publisher on the companion's machine (the SITL plant): a client of the hub.
+
+        Parameters
+        ----------
+        connect : sequence of str
+            The hub's endpoints.
+
+        Returns
+        -------
+        ZenohConfig
+            The configuration.
+        """
         return cls(mode="client", listen=(), connect=tuple(connect))
 
     @classmethod
     def from_file(cls, path: str | Path) -> ZenohConfig:
-        """A JSON5 file in Zenoh's configuration format (read when the session opens)."""
+        """A JSON5 file in Zenoh's configuration format (read when the session opens).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The JSON5 file.
+
+        Returns
+        -------
+        ZenohConfig
+            The configuration (the file is read by :meth:`to_zenoh`).
+        """
         return cls(listen=(), connect=(), file=Path(path))
 
     def with_endpoints(
         self, connect: Sequence[str] = (), listen: Sequence[str] = ()
     ) -> ZenohConfig:
-        """A copy whose connect and listen endpoints are replaced where given (non-empty)."""
+        """A copy whose connect and listen endpoints are replaced where given (non-empty).
+
+        Parameters
+        ----------
+        connect, listen : sequence of str
+            Zenoh endpoints; an empty one keeps the current endpoints.
+
+        Returns
+        -------
+        ZenohConfig
+            The new configuration.
+        """
         return dataclasses.replace(
             self,
             connect=tuple(connect) or self.connect,
@@ -95,7 +150,13 @@ class ZenohConfig:
         )
 
     def to_zenoh(self) -> zenoh.Config:
-        """The ``zenoh.Config`` (reads ``file`` if set)."""
+        """The ``zenoh.Config`` (reads ``file`` if set).
+
+        Returns
+        -------
+        zenoh.Config
+            The configuration for ``zenoh.open``.
+        """
         if self.file is not None:
             cfg = zenoh.Config.from_file(str(self.file))
             if self.connect:
@@ -116,13 +177,20 @@ class ZenohConfig:
         return cfg
 
     def describe(self) -> str:
+        """One line for the logs: the mode and endpoints, or the file."""
         if self.file is not None:
             return f"zenoh config {self.file}"
         return f"zenoh {self.mode}, listen {list(self.listen)}, connect {list(self.connect)}"
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Adds ``--zenoh-config FILE``, ``--connect ENDPOINT`` and ``--listen ENDPOINT``."""
+    """Adds ``--zenoh-config FILE``, ``--connect ENDPOINT`` and ``--listen ENDPOINT``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The program's parser; changed in place.
+    """
     g = parser.add_argument_group("zenoh")
     g.add_argument("--zenoh-config", metavar="FILE", type=Path, default=None,
                    help="Zenoh JSON5 configuration (router, client, TLS, access control)")
@@ -136,7 +204,21 @@ def zenoh_config_from_args(
     args: argparse.Namespace, role: Literal["hub", "viewer", "attached"]
 ) -> ZenohConfig:
     """The configuration selected by :func:`add_zenoh_arguments`' options for a program whose
-    embedded default is ``role``."""
+    embedded default is ``role``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+    role : {"hub", "viewer", "attached"}
+        The program's default configuration (:meth:`ZenohConfig.hub`, ``viewer``,
+        ``attached``), whose endpoints the options replace.
+
+    Returns
+    -------
+    ZenohConfig
+        The configuration.
+    """
     if args.zenoh_config is not None:
         base = ZenohConfig.from_file(args.zenoh_config)
     elif role == "hub":
@@ -149,12 +231,34 @@ def zenoh_config_from_args(
 
 
 def json_encoding(schema: str) -> zenoh.Encoding:
-    """``application/json;<schema>``."""
+    """``application/json;<schema>``.
+
+    Parameters
+    ----------
+    schema : str
+        The message's schema name.
+
+    Returns
+    -------
+    zenoh.Encoding
+        The encoding.
+    """
     return zenoh.Encoding.APPLICATION_JSON.with_schema(schema)
 
 
 def schema_of(encoding: zenoh.Encoding | str | None) -> str | None:
-    """The schema part of an encoding string ``type/subtype;schema`` (``None`` if absent)."""
+    """The schema part of an encoding string ``type/subtype;schema`` (``None`` if absent).
+
+    Parameters
+    ----------
+    encoding : zenoh.Encoding or str or None
+        A sample's encoding.
+
+    Returns
+    -------
+    str or None
+        The schema name.
+    """
     if encoding is None:
         return None
     _, sep, schema = str(encoding).partition(";")
@@ -187,6 +291,19 @@ class TelemetryPublisher:
     status and the mission for late joiners), including samples the queue dropped.
 
     Use as ``async with TelemetryPublisher("v1", cfg) as pub: pub.publish(keys.STATE, msg)``.
+
+    Parameters
+    ----------
+    vehicle : str
+        The vehicle's name (a single key chunk).
+    config : ZenohConfig, optional
+        The session's configuration (default: :meth:`ZenohConfig.hub`).
+    queue_size : int
+        Samples queued for the worker thread; the oldest is dropped beyond it.
+    role : str, optional
+        The publisher's role in its liveliness token (``plant``).
+    open_timeout_s : float
+        Wall-clock wait [s] for the session to open before ``async with`` fails.
     """
 
     def __init__(
@@ -221,7 +338,15 @@ class TelemetryPublisher:
     # -- caller side (event loop); never blocks ------------------------------------------------
 
     def publish(self, key_suffix: str, msg: TelemetryMsg) -> None:
-        """Queues ``msg`` for ``tpf/<vehicle>/<key_suffix>``; drops the oldest sample if full."""
+        """Queues ``msg`` for ``tpf/<vehicle>/<key_suffix>``; drops the oldest sample if full.
+
+        Parameters
+        ----------
+        key_suffix : str
+            The key suffix (:mod:`tpf_offboard.telemetry.keys`).
+        msg : TelemetryMsg
+            The message.
+        """
         with self._lock:
             if len(self._queue) >= self.queue_size:
                 self._queue.popleft()
@@ -243,12 +368,20 @@ class TelemetryPublisher:
         return self._opened.is_set() and self._open_error is None
 
     def stats(self) -> PublisherStats:
+        """The publisher's counters now.
+
+        Returns
+        -------
+        PublisherStats
+            Queued, published, dropped, put errors, and the queue's current length.
+        """
         with self._lock:
             return PublisherStats(self._queued, self._published, self._dropped,
                                   self._put_errors, len(self._queue))
 
     @property
     def alive_key(self) -> str:
+        """The key of this publisher's liveliness token."""
         suffix = keys.ALIVE if self.role is None else f"{keys.ALIVE}/{self.role}"
         return keys.key(self.vehicle, suffix)
 
@@ -383,10 +516,18 @@ class Received:
     rx_time_s: float
 
     def json(self) -> Any:
+        """The payload decoded as JSON.
+
+        Returns
+        -------
+        Any
+            The decoded value.
+        """
         return orjson.loads(self.payload)
 
     @property
     def vehicle(self) -> str | None:
+        """The vehicle in the key, or None for a key outside ``tpf/``."""
         split = keys.split_key(self.key)
         return None if split is None else split[0]
 
@@ -415,6 +556,18 @@ class TelemetrySubscriber:
     Zenoh's callbacks copy the sample and pass it with ``loop.call_soon_threadsafe`` into a
     bounded queue; when the consumer falls behind the oldest sample is dropped (``drops``).
     Iterate with ``async for s in sub`` or ``await sub.recv()``.
+
+    Parameters
+    ----------
+    config : ZenohConfig, optional
+        The session's configuration (default: :meth:`ZenohConfig.viewer`).
+    key_exprs : sequence of str
+        Key expressions to subscribe to (default: every vehicle's telemetry).
+    liveliness : str, optional
+        A key expression whose liveliness tokens to follow (``alive``/``gone`` samples);
+        None: none.
+    queue_size : int
+        Samples held for the consumer; the oldest is dropped beyond it.
     """
 
     def __init__(
@@ -502,6 +655,18 @@ class TelemetrySubscriber:
         q.put_nowait(item)
 
     async def recv(self) -> Received:
+        """The next sample (waits for it).
+
+        Returns
+        -------
+        Received
+            The sample.
+
+        Raises
+        ------
+        RuntimeError
+            Used outside ``async with``.
+        """
         if self._queue is None:
             raise RuntimeError("TelemetrySubscriber used outside 'async with'")
         return await self._queue.get()
@@ -513,7 +678,20 @@ class TelemetrySubscriber:
         return await self.recv()
 
     async def query(self, selector: str, timeout_s: float = 2.0) -> list[Received]:
-        """Asks the queryables (e.g. ``tpf/*/latest/**``); returns the replies that came."""
+        """Asks the queryables (e.g. ``tpf/*/latest/**``); returns the replies that came.
+
+        Parameters
+        ----------
+        selector : str
+            The query's selector.
+        timeout_s : float
+            Wall-clock wait [s] for the replies.
+
+        Returns
+        -------
+        list of Received
+            The replies (kind ``reply``).
+        """
         session = self._session
         if session is None:
             raise RuntimeError("TelemetrySubscriber used outside 'async with'")
