@@ -61,6 +61,18 @@ class VehicleView:
     samples: int = 0
 
     def hist(self, channel: str) -> collections.deque[list[Any]]:
+        """The kept history of one channel (created empty on first use).
+
+        Parameters
+        ----------
+        channel : str
+            The channel (``state``, ``transverse``, ``setpoint``, ...).
+
+        Returns
+        -------
+        collections.deque of list
+            Rows of :data:`ROW_FIELDS`' channel, at most ``history_len`` of them.
+        """
         h = self.history.get(channel)
         if h is None:
             h = self.history[channel] = collections.deque(maxlen=self.history_len)
@@ -68,7 +80,13 @@ class VehicleView:
 
 
 class Aggregator:
-    """Folds received samples into per-vehicle views; ``tick()`` yields the browser update."""
+    """Folds received samples into per-vehicle views; ``tick()`` yields the browser update.
+
+    Parameters
+    ----------
+    history_len : int
+        Rows of history kept per vehicle and channel.
+    """
 
     def __init__(self, history_len: int = 1200) -> None:
         self.history_len = history_len
@@ -83,7 +101,13 @@ class Aggregator:
         return v
 
     def ingest(self, r: Received) -> None:
-        """One sample, liveliness change or query reply (keys outside ``tpf/`` are ignored)."""
+        """One sample, liveliness change or query reply (keys outside ``tpf/`` are ignored).
+
+        Parameters
+        ----------
+        r : Received
+            The sample as the subscriber got it.
+        """
         vehicle, suffix = r.vehicle, r.suffix
         if vehicle is None or suffix is None:
             return

@@ -45,7 +45,18 @@ _SEND_TIMEOUT_S: Final = 2.0
 
 
 def plotly_js_path() -> Path:
-    """``plotly.min.js`` inside the installed ``plotly`` package."""
+    """``plotly.min.js`` inside the installed ``plotly`` package.
+
+    Returns
+    -------
+    pathlib.Path
+        The file (served to the browsers, no CDN).
+
+    Raises
+    ------
+    FileNotFoundError
+        The plotly package lacks it.
+    """
     p = Path(str(importlib.resources.files("plotly") / "package_data" / "plotly.min.js"))
     if not p.is_file():
         raise FileNotFoundError(f"{p} not found: is the 'plotly' package installed?")
@@ -62,6 +73,19 @@ class DashboardServer:
 
     ``port=0`` picks a free port (``srv.port`` tells which). ``rate_hz`` is the update rate to
     the browsers [Hz]; ``history_s`` how much downsampled history [s] a new browser gets.
+
+    Parameters
+    ----------
+    config : ZenohConfig, optional
+        The Zenoh session's configuration (default: :meth:`ZenohConfig.viewer`).
+    host : str
+        The address to serve on (loopback by default).
+    port : int
+        The TCP port; 0 picks a free one.
+    rate_hz : float
+        Updates to the browsers [Hz].
+    history_s : float
+        History [s] a newly opened page gets.
     """
 
     def __init__(
@@ -88,6 +112,7 @@ class DashboardServer:
 
     @property
     def url(self) -> str:
+        """The page's URL (``http://host:port/``)."""
         return f"http://{self.host}:{self.port}/"
 
     async def __aenter__(self) -> DashboardServer:
@@ -218,6 +243,18 @@ class DashboardServer:
 
 
 async def serve(args: argparse.Namespace) -> int:
+    """Serve the dashboard until SIGINT or SIGTERM.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options of :func:`build_parser` (with the Zenoh options).
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     config = zenoh_config_from_args(args, "viewer")
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -231,6 +268,13 @@ async def serve(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``tpf-dashboard``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser.
+    """
     p = argparse.ArgumentParser(prog="tpf-dashboard",
                                 description="live web dashboard of the vehicles on Zenoh")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default loopback)")
@@ -243,6 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``tpf-dashboard``: serve the live dashboard; returns the exit status."""
     return asyncio.run(serve(build_parser().parse_args(argv)))
 
 

@@ -52,6 +52,8 @@ class _Strict(BaseModel):
 
 
 class VehicleSpec(_Strict):
+    """``vehicle``: overrides of the bundled vehicle parameters (SI units, all > 0)."""
+
     quad_mass_kg: PosFloat | None = None
     payload_mass_kg: PosFloat | None = None
     inertia_kg_m2: tuple[PosFloat, PosFloat, PosFloat] | None = None
@@ -62,6 +64,9 @@ class VehicleSpec(_Strict):
 
 
 class LinePath(_Strict):
+    """``path`` of type ``line``: from ``start_m`` [m, world ENU] along ``direction``
+    (normalised) for ``length_m``."""
+
     type: Literal["line"]
     start_m: Vec3 = (0.0, 0.0, 1.0)
     direction: Vec3 = (1.0, 0.0, 0.0)
@@ -76,6 +81,9 @@ class LinePath(_Strict):
 
 
 class SinePath(_Strict):
+    """``path`` of type ``sine`` (the paper's eq. 23): ``y = A sin(k x)`` at height ``height_m``
+    [m]."""
+
     type: Literal["sine"]
     amplitude_m: Finite = 1.0
     wavenumber_rad_m: PosFloat = 1.0
@@ -84,6 +92,8 @@ class SinePath(_Strict):
 
 
 class CirclePath(_Strict):
+    """``path`` of type ``circle``: radius [m] about ``center_m`` (x, y) [m] at ``height_m``."""
+
     type: Literal["circle"]
     radius_m: PosFloat = 1.0
     height_m: Finite = 0.3
@@ -91,6 +101,9 @@ class CirclePath(_Strict):
 
 
 class EllipsePath(_Strict):
+    """``path`` of type ``ellipse``: semi-axes along x and y [m] about ``center_m``, a height
+    [m]."""
+
     type: Literal["ellipse"]
     semi_axis_x_m: PosFloat = 1.5
     semi_axis_y_m: PosFloat = 1.0
@@ -99,6 +112,8 @@ class EllipsePath(_Strict):
 
 
 class HelixPath(_Strict):
+    """``path`` of type ``helix``: radius [m], climb per turn [m], start height [m], turns."""
+
     type: Literal["helix"]
     radius_m: PosFloat = 1.0
     climb_per_turn_m: PosFloat = 0.5
@@ -108,6 +123,9 @@ class HelixPath(_Strict):
 
 
 class FigureEightPath(_Strict):
+    """``path`` of type ``figure_eight``: half width [m], height and its swing [m] (lobes apart
+    in z)."""
+
     type: Literal["figure_eight"]
     half_width_m: PosFloat = 1.5
     height_m: Finite = 1.2
@@ -119,6 +137,9 @@ Expr = str | float
 
 
 class GraphPath(_Strict):
+    """``path`` of type ``graph``: two axes as expressions of the ``along`` axis over ``range_m``
+    [m]."""
+
     type: Literal["graph"]
     along: Literal["x", "y", "z"] = "x"
     x: Expr | None = None
@@ -128,6 +149,9 @@ class GraphPath(_Strict):
 
 
 class ImplicitPath(_Strict):
+    """``path`` of type ``implicit``: ``s`` and ``along`` in x, y, z; ``sigma`` in ``lam`` over
+    ``domain``."""
+
     type: Literal["implicit"]
     s: tuple[Expr, Expr]
     along: Expr
@@ -144,6 +168,9 @@ PathSpec = Annotated[
 
 
 class ReferenceSpec(_Strict):
+    """``reference``: the along-path motion (speed, stop point or acceleration) and the heading
+    [deg]."""
+
     mode: Literal["speed", "stop", "acceleration"] = "speed"
     speed: Finite = 0.5
     stop_at: Finite = 0.0
@@ -158,6 +185,8 @@ ETA_DEFAULT_POLES = (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)
 
 
 class PolesSpec(_Strict):
+    """``poles``: closed-loop poles [1/s], all < 0, of the xi, zeta, eta and mu chains."""
+
     xi: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = _DEFAULT_POLES.xi  # type: ignore[assignment]
     zeta: tuple[Pole, Pole, Pole, Pole, Pole, Pole] = _DEFAULT_POLES.zeta  # type: ignore[assignment]
     eta: list[Pole] | None = None
@@ -165,6 +194,8 @@ class PolesSpec(_Strict):
 
 
 class IntegralSpec(_Strict):
+    """``integral``: integral action on xi1 and zeta1, and the extra pole [1/s] of each chain."""
+
     enabled: bool = True
     poles: tuple[Pole, Pole] = (-1.0, -1.0)
 
@@ -226,7 +257,48 @@ class RecoverySpec(_Strict):
     use_force_estimate: bool = _RECOVERY.use_force_estimate
 
     def to_config(self, rate_p: tuple[float, float, float]) -> Recovery:
-        """The control layer's :class:`Recovery`, with the vehicle's rate-loop gains."""
+        """The control layer's :class:`Recovery`, with the vehicle's rate-loop gains.
+
+        Parameters
+        ----------
+        rate_p : tuple of 3 float
+            The vehicle's rate-loop proportional gains (roll, pitch, yaw).
+
+        Returns
+        -------
+        Recovery
+            The recovery settings, angles in [rad].
+
+        Parameters
+        ----------
+        rate_p : tuple of 3 float
+            The vehicle's rate-loop proportional gains (roll, pitch, yaw).
+
+        Returns
+        -------
+        Recovery
+            The recovery settings, angles in [rad].
+
+        Parameters
+        ----------
+        rate_p : tuple of 3 float
+            The vehicle's rate-loop proportional gains (roll, pitch, yaw).
+
+        Returns
+        -------
+        Recovery
+            The recovery settings, angles in [rad].
+
+        Parameters
+        ----------
+        rate_p : tuple of 3 float
+            The vehicle's rate-loop proportional gains (roll, pitch, yaw).
+
+        Returns
+        -------
+        Recovery
+            The recovery settings, angles in [rad].
+        """
         d = self.model_dump()
         d["rate_p"] = tuple(rate_p)
         for k in ("trigger_tilt", "max_tilt", "reentry_tilt"):
@@ -235,12 +307,17 @@ class RecoverySpec(_Strict):
 
 
 class GuardsSpec(_Strict):
+    """``guards``: refusal thresholds of the law: cond(D), tilt [deg], least thrust [N]."""
+
     max_condition: PosFloat = Guards.max_condition
     max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = math.degrees(Guards.max_tilt_rad)
     min_thrust_n: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Guards.min_thrust_n
 
 
 class ShapingSpec(_Strict):
+    """``shaping``: smooth reference transitions: largest acceleration [m/s^2], least duration
+    [s]."""
+
     enabled: bool = True
     max_accel_mps2: PosFloat = Shaping.max_accel_mps2
     min_duration_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Shaping.min_duration_s
@@ -263,11 +340,16 @@ class GeometricSpec(_Strict):
 
 
 class StartSpec(_Strict):
+    """``start``: the payload's start position [m, world ENU] (at rest, hanging) and yaw [deg]."""
+
     load_position_m: Vec3 = (0.0, 0.0, 1.0)
     yaw_deg: Finite = 0.0
 
 
 class NoiseSpec(_Strict):
+    """``noise``: sensor noise std of the offline loop: position [m], velocity [m/s], angle
+    [deg], rate [rad/s]."""
+
     position_m: Annotated[float, Field(ge=0)] = Noise.position_m
     velocity_m_s: Annotated[float, Field(ge=0)] = Noise.velocity_m_s
     angle_deg: Annotated[float, Field(ge=0)] = math.degrees(Noise.angle_rad)
@@ -275,6 +357,8 @@ class NoiseSpec(_Strict):
 
 
 class GeofenceSpec(_Strict):
+    """``flight.geofence``: the box [m, world ENU] vehicle and payload must stay in."""
+
     min_m: Vec3
     max_m: Vec3
 
@@ -301,6 +385,9 @@ class FlightSpec(_Strict):
 
 
 class MissionSpec(_Strict):
+    """The whole mission file as validated (README's mission table); :class:`Mission` is what is
+    used."""
+
     name: str | None = None
     description: str = ""
     vehicle: VehicleSpec = VehicleSpec()
@@ -353,7 +440,48 @@ class Mission:
 
     def initial_state(self, params: VehicleParams | None = None) -> np.ndarray:
         """Plant state (18) at rest with the payload at the start position, hanging a cable
-        length (of ``params``, default the mission's vehicle) below the vehicle."""
+        length (of ``params``, default the mission's vehicle) below the vehicle.
+
+        Parameters
+        ----------
+        params : VehicleParams, optional
+            The vehicle whose cable length is used (the true, perturbed one in a simulation).
+
+        Returns
+        -------
+        numpy.ndarray, shape (18,)
+            The state in the :mod:`tpf_offboard.core.state` layout (world ENU z-up, body FLU).
+
+        Parameters
+        ----------
+        params : VehicleParams, optional
+            The vehicle whose cable length is used (the true, perturbed one in a simulation).
+
+        Returns
+        -------
+        numpy.ndarray, shape (18,)
+            The state in the :mod:`tpf_offboard.core.state` layout (world ENU z-up, body FLU).
+
+        Parameters
+        ----------
+        params : VehicleParams, optional
+            The vehicle whose cable length is used (the true, perturbed one in a simulation).
+
+        Returns
+        -------
+        numpy.ndarray, shape (18,)
+            The state in the :mod:`tpf_offboard.core.state` layout (world ENU z-up, body FLU).
+
+        Parameters
+        ----------
+        params : VehicleParams, optional
+            The vehicle whose cable length is used (the true, perturbed one in a simulation).
+
+        Returns
+        -------
+        numpy.ndarray, shape (18,)
+            The state in the :mod:`tpf_offboard.core.state` layout (world ENU z-up, body FLU).
+        """
         p = self.vehicle if params is None else params
         x = np.zeros(S.N_PLANT)
         x[S.LOAD_POS] = self.start_load_position_m
@@ -467,7 +595,84 @@ def load_mission(path: str | FsPath, check_path: bool = True) -> Mission:
 
 
 def parse_mission(text: str, source: str = "<mission>", check_path: bool = True) -> Mission:
-    """:func:`load_mission` of YAML text; ``source`` names it in error messages."""
+    """:func:`load_mission` of YAML text; ``source`` names it in error messages.
+
+    Parameters
+    ----------
+    text : str
+        The YAML text.
+    source : str
+        Its name in error messages (the file's path).
+    check_path : bool
+        Sample the path and verify the paper's assumptions on it (as :func:`load_mission`).
+
+    Returns
+    -------
+    Mission
+        The validated mission.
+
+    Raises
+    ------
+    MissionError
+        One line with the file, line, key and what is wrong.
+
+    Parameters
+    ----------
+    text : str
+        The YAML text.
+    source : str
+        Its name in error messages (the file's path).
+    check_path : bool
+        Sample the path and verify the paper's assumptions on it (as :func:`load_mission`).
+
+    Returns
+    -------
+    Mission
+        The validated mission.
+
+    Raises
+    ------
+    MissionError
+        One line with the file, line, key and what is wrong.
+
+    Parameters
+    ----------
+    text : str
+        The YAML text.
+    source : str
+        Its name in error messages (the file's path).
+    check_path : bool
+        Sample the path and verify the paper's assumptions on it (as :func:`load_mission`).
+
+    Returns
+    -------
+    Mission
+        The validated mission.
+
+    Raises
+    ------
+    MissionError
+        One line with the file, line, key and what is wrong.
+
+    Parameters
+    ----------
+    text : str
+        The YAML text.
+    source : str
+        Its name in error messages (the file's path).
+    check_path : bool
+        Sample the path and verify the paper's assumptions on it (as :func:`load_mission`).
+
+    Returns
+    -------
+    Mission
+        The validated mission.
+
+    Raises
+    ------
+    MissionError
+        One line with the file, line, key and what is wrong.
+    """
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)

@@ -69,6 +69,16 @@ def parse_fields(text: str) -> tuple[FieldPath, ...]:
     ------
     EchoUsageError
         An empty field or an empty part of one (``"a,,b"``, ``"b..c"``), naming it.
+
+    Parameters
+    ----------
+    text : str
+        The ``--fields`` option: comma-separated dotted names.
+
+    Returns
+    -------
+    tuple of FieldPath
+        Each field's path of keys (str) and list indexes (int).
     """
     out: list[FieldPath] = []
     for item in text.split(","):
@@ -96,7 +106,20 @@ def _lookup(data: Any, path: FieldPath) -> Any:
 
 def select(data: Any, fields: Sequence[FieldPath]) -> dict[str, Any]:
     """The requested fields of a decoded payload, by their dotted names (absent ones left
-    out)."""
+    out).
+
+    Parameters
+    ----------
+    data : Any
+        A decoded JSON payload.
+    fields : sequence of FieldPath
+        The fields (:func:`parse_fields`).
+
+    Returns
+    -------
+    dict of str to Any
+        Dotted name -> value, in the order asked.
+    """
     out: dict[str, Any] = {}
     for path in fields:
         value = _lookup(data, path)
@@ -106,7 +129,20 @@ def select(data: Any, fields: Sequence[FieldPath]) -> dict[str, Any]:
 
 
 def round_floats(obj: Any, digits: int) -> Any:
-    """``obj`` with every float rounded to ``digits`` significant digits (non-finite kept)."""
+    """``obj`` with every float rounded to ``digits`` significant digits (non-finite kept).
+
+    Parameters
+    ----------
+    obj : Any
+        A decoded JSON value (floats, lists, dicts, others kept as they are).
+    digits : int
+        Significant digits.
+
+    Returns
+    -------
+    Any
+        A copy with the floats rounded.
+    """
     if isinstance(obj, float):
         return float(f"{obj:.{digits}g}") if math.isfinite(obj) else obj
     if isinstance(obj, list):
@@ -118,7 +154,20 @@ def round_floats(obj: Any, digits: int) -> Any:
 
 def format_float(x: float, digits: int) -> str:
     """``digits`` significant digits, without an exponent for magnitudes up to 1e15 (those of
-    ``10**digits`` and more print as rounded integers: 12346, not 1.235e+04)."""
+    ``10**digits`` and more print as rounded integers: 12346, not 1.235e+04).
+
+    Parameters
+    ----------
+    x : float
+        The value.
+    digits : int
+        Significant digits.
+
+    Returns
+    -------
+    str
+        The text.
+    """
     if math.isfinite(x) and 10.0**digits <= abs(x) < NO_EXPONENT_BELOW:
         return str(round(x))
     return f"{x:.{digits}g}"
@@ -126,7 +175,20 @@ def format_float(x: float, digits: int) -> str:
 
 def format_value(value: Any, digits: int) -> str:
     """One value, compact: floats to ``digits`` significant digits, JSON's true/false/null,
-    bare strings unless they hold spaces or separators, long lists abbreviated."""
+    bare strings unless they hold spaces or separators, long lists abbreviated.
+
+    Parameters
+    ----------
+    value : Any
+        A decoded JSON value.
+    digits : int
+        Significant digits of floats.
+
+    Returns
+    -------
+    str
+        The text.
+    """
     if isinstance(value, bool):
         return "true" if value else "false"
     if value is None:
@@ -149,7 +211,20 @@ def format_value(value: Any, digits: int) -> str:
 
 
 def flatten(data: Any, prefix: str = "") -> list[tuple[str, Any]]:
-    """Nested objects as ``(dotted name, leaf value)`` pairs, in order."""
+    """Nested objects as ``(dotted name, leaf value)`` pairs, in order.
+
+    Parameters
+    ----------
+    data : Any
+        A decoded JSON value.
+    prefix : str
+        The dotted name of ``data`` itself ("" at the top).
+
+    Returns
+    -------
+    list of (str, Any)
+        The leaves; list items are named by their index.
+    """
     if isinstance(data, dict) and (data or not prefix):
         out: list[tuple[str, Any]] = []
         for k, v in data.items():
@@ -162,7 +237,24 @@ def wrap(head: str, pieces: Sequence[str], width: int | None,
          indent: str = CONTINUATION) -> list[str]:
     """``head`` and the pieces joined by spaces, broken into lines of at most ``width``
     characters (None: one line): breaks fall between pieces; a piece longer than a line is
-    split; continuation lines are indented by ``indent``."""
+    split; continuation lines are indented by ``indent``.
+
+    Parameters
+    ----------
+    head : str
+        The first piece (the key and schema).
+    pieces : sequence of str
+        The ``name=value`` pieces.
+    width : int or None
+        The line width [characters]; None: no limit.
+    indent : str
+        The continuation lines' indent.
+
+    Returns
+    -------
+    list of str
+        The lines.
+    """
     if width is None:
         return [" ".join([head, *pieces])]
     width = max(width, MIN_WIDTH, len(indent) + MIN_WIDTH // 2)
@@ -196,6 +288,20 @@ class RateLimiter:
     _last: dict[str, float] = field(default_factory=dict)
 
     def accept(self, key: str, t_s: float) -> bool:
+        """Whether the sample of ``key`` at ``t_s`` passes (and, if so, note it).
+
+        Parameters
+        ----------
+        key : str
+            The sample's key expression.
+        t_s : float
+            The sample's time [s] (its ``t_s``, else the arrival time).
+
+        Returns
+        -------
+        bool
+            True if it passes.
+        """
         last = self._last.get(key)
         if last is not None and last <= t_s < last + 1.0 / self.rate_hz:
             return False
@@ -220,7 +326,18 @@ class EchoFormat:
 
     def lines(self, r: Received) -> list[str]:
         """The lines of one received sample (none: a data sample without any of the
-        requested fields)."""
+        requested fields).
+
+        Parameters
+        ----------
+        r : Received
+            The sample, liveliness change or query reply.
+
+        Returns
+        -------
+        list of str
+            The lines to print.
+        """
         if r.kind in ("alive", "gone"):
             return [f"{r.key} [{r.kind}]"]
         tag = r.schema or "-"
@@ -281,14 +398,36 @@ def _latest_selector(key_expr: str) -> str | None:
 
 def terminal_width(requested: int | None) -> int | None:
     """``--width``: N columns, 0 = no limit; unset: the terminal's (COLUMNS, else the tty,
-    else FALLBACK_WIDTH)."""
+    else FALLBACK_WIDTH).
+
+    Parameters
+    ----------
+    requested : int or None
+        The ``--width`` option.
+
+    Returns
+    -------
+    int or None
+        The width [columns]; None: no limit.
+    """
     if requested is not None:
         return requested or None
     return shutil.get_terminal_size((FALLBACK_WIDTH, 24)).columns
 
 
 def format_from_args(args: argparse.Namespace) -> EchoFormat:
-    """The :class:`EchoFormat` of the command line (raises :class:`EchoUsageError`)."""
+    """The :class:`EchoFormat` of the command line (raises :class:`EchoUsageError`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options of :func:`build_parser`.
+
+    Returns
+    -------
+    EchoFormat
+        The format.
+    """
     fields = parse_fields(args.fields) if args.fields is not None else ()
     if args.precision is not None and not 1 <= args.precision <= 17:
         raise EchoUsageError(f"--precision {args.precision}: expected 1..17 significant digits")
@@ -300,6 +439,20 @@ def format_from_args(args: argparse.Namespace) -> EchoFormat:
 
 
 async def echo(args: argparse.Namespace, out: TextIO) -> int:
+    """Print the samples of ``args.keyexpr`` (after the latest values if asked) until the count.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options of :func:`build_parser`.
+    out : TextIO
+        Where the lines go (stdout).
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     fmt = format_from_args(args)
     limiter = RateLimiter(args.rate) if args.rate is not None else None
     config = zenoh_config_from_args(args, "viewer")
@@ -327,6 +480,13 @@ async def echo(args: argparse.Namespace, out: TextIO) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``tpf-echo``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser.
+    """
     p = argparse.ArgumentParser(prog="tpf-echo", description=__doc__.splitlines()[0])
     p.add_argument("keyexpr", metavar="KEYEXPR", nargs="?", default="tpf/**",
                    help="key expression, e.g. 'tpf/*/telemetry/status' (default tpf/**)")
@@ -352,6 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``tpf-echo``: print Zenoh telemetry; returns the exit status (2: a bad option)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -63,7 +63,24 @@ class Blackout:
 
     @classmethod
     def parse(cls, text: str) -> Blackout:
-        """``T:DUR[:up|down|both]`` [s]."""
+        """``T:DUR[:up|down|both]`` [s].
+
+        Parameters
+        ----------
+        text : str
+            The ``--blackout`` option: start and duration [s] on the proxy's clock, and the
+            directions (default both).
+
+        Returns
+        -------
+        Blackout
+            The blackout.
+
+        Raises
+        ------
+        ProxyError
+            A malformed option, with one line naming it.
+        """
         parts = text.split(":")
         if len(parts) not in (2, 3):
             raise ProxyError(f"--blackout {text!r}: expected T:DUR[:up|down|both]")
@@ -79,6 +96,20 @@ class Blackout:
         return cls(t, d, dirs)
 
     def active(self, now_s: float, direction: Direction) -> bool:
+        """Whether the blackout drops a datagram of ``direction`` at ``now_s``.
+
+        Parameters
+        ----------
+        now_s : float
+            The proxy's clock [s] (plant or wall time since the first datagram).
+        direction : {"up", "down"}
+            ``up``: vehicle -> companion; ``down``: companion -> vehicle.
+
+        Returns
+        -------
+        bool
+            True inside the window for that direction.
+        """
         return direction in self.directions and self.start_s <= now_s < self.start_s + \
             self.duration_s
 
@@ -116,6 +147,8 @@ class FaultConfig:
 
 @dataclass
 class DirectionStats:
+    """Datagram counts of one direction: received, forwarded, and each fault applied."""
+
     received: int = 0
     forwarded: int = 0
     lost: int = 0
@@ -128,6 +161,8 @@ class DirectionStats:
 
 @dataclass
 class ProxyStats:
+    """The proxy's counters per direction (up: vehicle -> companion), plant time, blackouts."""
+
     up: DirectionStats = field(default_factory=DirectionStats)
     down: DirectionStats = field(default_factory=DirectionStats)
     #: newest plant time seen in a TIMESYNC from the vehicle [s]
@@ -136,6 +171,7 @@ class ProxyStats:
     blackout_windows: list[list[float]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
+        """The counters as plain values (the summary JSON)."""
         return {"up": dict(self.up.__dict__), "down": dict(self.down.__dict__),
                 "plant_time_s": self.plant_time_s, "blackout_windows": self.blackout_windows}
 
@@ -145,7 +181,18 @@ def plant_time_of(datagram: bytes) -> float | None:
     vehicle (a plant may batch a period's messages into one), else None: a lockstep marker
     (``tc1 = 0``, the time in ``ts1``) or the vehicle's answer to a client's request (its time
     in ``tc1``; in real time the companion asks 20 times a second). Reads headers and payloads
-    only (no CRC check: the proxy never alters bytes)."""
+    only (no CRC check: the proxy never alters bytes).
+
+    Parameters
+    ----------
+    datagram : bytes
+        One UDP datagram from the vehicle.
+
+    Returns
+    -------
+    float or None
+        Plant time [s], or None without a TIMESYNC.
+    """
     found: float | None = None
     i = 0
     while i + 12 <= len(datagram):
@@ -167,7 +214,17 @@ def plant_time_of(datagram: bytes) -> float | None:
 
 
 class FaultProxy:
-    """The proxy; :meth:`start` binds, :meth:`close` stops. Runs in the caller's event loop."""
+    """The proxy; :meth:`start` binds, :meth:`close` stops. Runs in the caller's event loop.
+
+    Parameters
+    ----------
+    listen : tuple of (str, int)
+        Where the vehicle sends (its ``udpout`` target), host and port.
+    forward : tuple of (str, int)
+        The companion's ``udpin`` address.
+    faults : FaultConfig
+        The faults to apply (probabilities per datagram, times [s], directions, seed).
+    """
 
     def __init__(self, listen: tuple[str, int], forward: tuple[str, int],
                  faults: FaultConfig) -> None:
@@ -188,6 +245,7 @@ class FaultProxy:
         self._black_seen: dict[int, list[float]] = {}
 
     async def start(self) -> None:
+        """Bind both sockets (vehicle side and companion side) in the running loop."""
         loop = asyncio.get_running_loop()
         self._loop = loop
         vt, _ = await loop.create_datagram_endpoint(lambda: _Side(self, "up"),
@@ -197,6 +255,7 @@ class FaultProxy:
         self._down_tr, self._up_tr = vt, ct
 
     async def close(self) -> None:
+        """Close both sockets; datagrams still held back are dropped."""
         self._closed = True  # datagrams still delayed are dropped
         for tr in (self._down_tr, self._up_tr):
             if tr is not None:
@@ -216,6 +275,17 @@ class FaultProxy:
     # --- datagrams ------------------------------------------------------------------
 
     def received(self, data: bytes, addr: tuple[str, int], direction: Direction) -> None:
+        """Apply the faults to one datagram and forward it (now, later, twice or never).
+
+        Parameters
+        ----------
+        data : bytes
+            The datagram, forwarded unchanged.
+        addr : tuple of (str, int)
+            Its sender (the vehicle's address is kept for the way back).
+        direction : {"up", "down"}
+            ``up``: from the vehicle to the companion; ``down``: the way back.
+        """
         assert self._loop is not None
         if self._t0_wall is None:
             self._t0_wall = self._loop.time()
@@ -306,6 +376,13 @@ def _hostport(text: str, what: str) -> tuple[str, int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``tpf-faultproxy``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser.
+    """
     ap = argparse.ArgumentParser(prog="tpf-faultproxy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--listen", required=True, metavar="HOST:PORT",
@@ -337,6 +414,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> FaultConfig:
+    """The :class:`FaultConfig` of the command line (milliseconds -> seconds).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options of :func:`build_parser`.
+
+    Returns
+    -------
+    FaultConfig
+        The faults.
+
+    Raises
+    ------
+    ProxyError
+        A bad value (a probability outside [0, 1], a malformed blackout), named.
+    """
     return FaultConfig(
         loss=args.loss, latency_s=args.latency_ms / 1e3, jitter_s=args.jitter_ms / 1e3,
         reorder=args.reorder, reorder_delay_s=args.reorder_ms / 1e3, duplicate=args.duplicate,
@@ -367,6 +461,7 @@ async def _serve(listen: tuple[str, int], forward: tuple[str, int], cfg: FaultCo
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``tpf-faultproxy``: run the proxy until interrupted; returns the exit status."""
     args = build_parser().parse_args(argv)
     try:
         listen = _hostport(args.listen, "--listen")
