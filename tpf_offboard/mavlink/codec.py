@@ -174,7 +174,18 @@ _decoders: dict[int, Any] = {}
 
 def rx_decoder(msg_id: int) -> Any:
     """The decoder of a message id (None: not in the dialect; not cached, so that garbage
-    with random ids cannot grow the cache)."""
+    with random ids cannot grow the cache).
+
+    Parameters
+    ----------
+    msg_id : int
+        The MAVLink message id.
+
+    Returns
+    -------
+    callable or None
+        The payload decoder of that message, or None.
+    """
     dec = _decoders.get(msg_id)
     if dec is None:
         cls = mavlink2.mavlink_map.get(msg_id)
@@ -191,7 +202,18 @@ ENABLED: Final = not mavlink2.MAVLINK_IGNORE_CRC
 def parse_datagram(data: bytes) -> list[Any] | None:
     """The messages of a datagram of good unsigned MAVLink 2 / MAVLink 1 frames of known ids,
     exactly as pymavlink's ``parse_buffer`` returns them; None when the datagram holds
-    anything else (the caller then parses it with pymavlink)."""
+    anything else (the caller then parses it with pymavlink).
+
+    Parameters
+    ----------
+    data : bytes
+        One UDP datagram.
+
+    Returns
+    -------
+    list of pymavlink message, or None
+        The decoded messages in order, or None.
+    """
     n = len(data)
     i = 0
     out: list[Any] = []
@@ -340,7 +362,18 @@ _packers: dict[type, Any] = {}
 
 
 def tx_packer(cls: type) -> Any:
-    """The packer of a message class (None: leave it to pymavlink)."""
+    """The packer of a message class (None: leave it to pymavlink).
+
+    Parameters
+    ----------
+    cls : type
+        A pymavlink message class.
+
+    Returns
+    -------
+    callable or None
+        The payload packer (cached per class), or None.
+    """
     try:
         return _packers[cls]
     except KeyError:
@@ -354,7 +387,20 @@ def tx_packer(cls: type) -> Any:
 def pack_frame(msg: Any, mav: Any) -> bytes | None:
     """The unsigned MAVLink 2 frame pymavlink's ``msg.pack(mav)`` makes, leaving the same
     ``_payload``, ``_header``, ``_msgbuf`` and ``_crc`` on ``msg``; None if the message class
-    has no packer (the caller then uses pymavlink)."""
+    has no packer (the caller then uses pymavlink).
+
+    Parameters
+    ----------
+    msg : pymavlink message
+        The message to send.
+    mav : pymavlink MAVLink
+        The encoder: its source system and component, and the sequence number it advances.
+
+    Returns
+    -------
+    bytes or None
+        The frame, or None.
+    """
     cls = type(msg)
     packer = _packers.get(cls)
     if packer is None:
@@ -370,6 +416,15 @@ class FastEncoder(mavlink2.MAVLink):
     :func:`pack_frame` (signed, forced MAVLink 1 and send-callback sends: pymavlink's)."""
 
     def send(self, mavmsg: mavlink2.MAVLink_message, force_mavlink1: bool = False) -> None:
+        """Pack and write one message as pymavlink's ``MAVLink.send`` does.
+
+        Parameters
+        ----------
+        mavmsg : pymavlink message
+            The message.
+        force_mavlink1 : bool
+            Send it as MAVLink 1 (pymavlink's path).
+        """
         if force_mavlink1 or self.signing.sign_outgoing or self.send_callback is not None:
             super().send(mavmsg, force_mavlink1=force_mavlink1)
             return

@@ -80,7 +80,18 @@ def ned_to_enu(v_ned: ArrayLike) -> Vec:
 
 
 def ned_to_enu_floats(v_ned: Sequence[float]) -> tuple[float, float, float]:
-    """:func:`ned_to_enu` of three floats, as floats (the telemetry path; no array)."""
+    """:func:`ned_to_enu` of three floats, as floats (the telemetry path; no array).
+
+    Parameters
+    ----------
+    v_ned : sequence of float, length 3
+        A world vector in NED (any unit).
+
+    Returns
+    -------
+    tuple of 3 float
+        The vector in ENU, same unit.
+    """
     return (float(v_ned[1]), float(v_ned[0]), -float(v_ned[2]))
 
 
@@ -122,7 +133,18 @@ def frd_to_flu(v_frd: ArrayLike) -> Vec:
 
 
 def frd_to_flu_floats(v_frd: Sequence[float]) -> tuple[float, float, float]:
-    """:func:`frd_to_flu` of three floats, as floats (the telemetry path; no array)."""
+    """:func:`frd_to_flu` of three floats, as floats (the telemetry path; no array).
+
+    Parameters
+    ----------
+    v_frd : sequence of float, length 3
+        A body vector in FRD (any unit: rad/s, N m, m/s^2).
+
+    Returns
+    -------
+    tuple of 3 float
+        The vector in FLU, same unit.
+    """
     return (float(v_frd[0]), -float(v_frd[1]), -float(v_frd[2]))
 
 
@@ -238,7 +260,18 @@ def quat_ned_frd_to_enu_flu(q_ned_frd: ArrayLike) -> Vec:
 
 def quat_ned_frd_to_enu_flu_floats(w: float, x: float, y: float, z: float) -> Quat:
     """:func:`quat_ned_frd_to_enu_flu` on floats (the companion's telemetry path): the same
-    operations, the same results."""
+    operations, the same results.
+
+    Parameters
+    ----------
+    w, x, y, z : float
+        The MAVLink quaternion (w first), body FRD -> world NED.
+
+    Returns
+    -------
+    Quat
+        The unit quaternion (w, x, y, z), body FLU -> world ENU.
+    """
     return quat_normalized(*quat_product(quat_product(_Q_ENU_NED, (w, x, y, z)), _Q_FLU_FRD))
 
 
@@ -261,13 +294,35 @@ def quat_enu_flu_to_ned_frd(q_enu_flu: ArrayLike) -> Vec:
 def euler_ned_frd_of_enu_flu(roll_rad: float, pitch_rad: float,
                              yaw_rad: float) -> tuple[float, float, float]:
     """ZYX Euler (roll, pitch, yaw) of FLU->ENU -> of FRD->NED [rad], as floats (the plant's
-    ATTITUDE)."""
+    ATTITUDE).
+
+    Parameters
+    ----------
+    roll_rad, pitch_rad, yaw_rad : float
+        ZYX Euler angles [rad] of body FLU -> world ENU.
+
+    Returns
+    -------
+    tuple of 3 float
+        Roll, pitch, yaw [rad] of body FRD -> world NED (yaw wrapped to (-pi, pi]).
+    """
     return euler_of_rows(_ned_frd_rows(rotation_zyx_rows(roll_rad, pitch_rad, yaw_rad)))
 
 
 def quat_ned_frd_of_euler_enu_flu(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
     """MAVLink w-first quaternion (FRD->NED) of the internal ZYX Euler angles (FLU->ENU) [rad],
-    as floats (the plant's ATTITUDE_QUATERNION and mocap ODOMETRY)."""
+    as floats (the plant's ATTITUDE_QUATERNION and mocap ODOMETRY).
+
+    Parameters
+    ----------
+    roll_rad, pitch_rad, yaw_rad : float
+        ZYX Euler angles [rad] of body FLU -> world ENU.
+
+    Returns
+    -------
+    Quat
+        The unit quaternion (w, x, y, z), body FRD -> world NED.
+    """
     return quat_of_rows(_ned_frd_rows(rotation_zyx_rows(roll_rad, pitch_rad, yaw_rad)))
 
 

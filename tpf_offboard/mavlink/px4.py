@@ -30,11 +30,24 @@ class FlightMode(Enum):
 
     @property
     def custom_mode(self) -> int:
+        """HEARTBEAT ``custom_mode`` of this mode (``main << 16 | sub << 24``)."""
         main, sub = self.value
         return main << 16 | sub << 24
 
     @classmethod
     def from_main_sub(cls, main: int, sub: int) -> FlightMode | None:
+        """The mode of a PX4 (main, sub) pair; a non-AUTO main mode matches whatever its sub mode.
+
+        Parameters
+        ----------
+        main, sub : int
+            PX4's main and sub mode.
+
+        Returns
+        -------
+        FlightMode or None
+            The mode, or None for one this project does not fly.
+        """
         for m in cls:
             if m.value == (main, sub) or (m.value[0] == main and m.value[0] != MAIN_AUTO
                                            and sub == 0):
@@ -43,11 +56,36 @@ class FlightMode(Enum):
 
     @classmethod
     def from_custom_mode(cls, custom_mode: int) -> FlightMode | None:
+        """The mode of a HEARTBEAT ``custom_mode``.
+
+        Parameters
+        ----------
+        custom_mode : int
+            The HEARTBEAT field.
+
+        Returns
+        -------
+        FlightMode or None
+            The mode, or None for one this project does not fly.
+        """
         return cls.from_main_sub((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
 
 
 def base_mode(mode: FlightMode, armed: bool) -> int:
-    """HEARTBEAT base_mode as PX4 sets it (commander's get_mavlink_mode_state)."""
+    """HEARTBEAT base_mode as PX4 sets it (commander's get_mavlink_mode_state).
+
+    Parameters
+    ----------
+    mode : FlightMode
+        The vehicle's mode.
+    armed : bool
+        Whether it is armed.
+
+    Returns
+    -------
+    int
+        The MAV_MODE_FLAG bits.
+    """
     flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if armed:
         flags |= M.MAV_MODE_FLAG_SAFETY_ARMED

@@ -103,7 +103,25 @@ def parse_url(url: str, baud: int = 57600) -> Endpoint:
     device path (``/dev/ttyUSB0``, ``/dev/serial/by-id/...``) or ``serial:PATH`` is a serial
     port at ``baud``, or at the rate a trailing ``:BAUD`` gives (``/dev/ttyACM0:921600``,
     ``serial:/dev/ttyACM0:921600``; a last ``:`` segment that is not all digits belongs to the
-    path, as in ``/dev/serial/by-path/...-usb-0:1.4:1.0``)."""
+    path, as in ``/dev/serial/by-path/...-usb-0:1.4:1.0``).
+
+    Parameters
+    ----------
+    url : str
+        The connection string.
+    baud : int
+        The serial baud rate when the string gives none.
+
+    Returns
+    -------
+    Endpoint
+        The parsed endpoint.
+
+    Raises
+    ------
+    LinkError
+        A malformed string, with one line naming it.
+    """
     text = url.strip()
     if text.startswith("/") or text.lower().startswith("serial:"):
         path = text.split(":", 1)[1] if text.lower().startswith("serial:") else text
@@ -161,6 +179,7 @@ class LinkCounters:
     conflicting_source: int = 0
 
     def as_dict(self) -> dict[str, int]:
+        """The counters as a dict (the flight summary)."""
         return dict(self.__dict__)
 
 
@@ -207,7 +226,24 @@ class SourcePins:
 
     def check(self, system: int, address: Address, signed: bool = False) -> PinVerdict:
         """The verdict for a message of ``system`` from ``address``; ``signed``: it carries a
-        verified MAVLink 2 signature (it may then move the pin). Updates the pins."""
+        verified MAVLink 2 signature (it may then move the pin). Updates the pins.
+
+        Parameters
+        ----------
+        system : int
+            The message's source system id.
+        address : Address
+            Where it came from (host and port, or the serial device).
+        signed : bool
+            Whether it carries a verified signature.
+
+        Returns
+        -------
+        {"free", "pinned", "same", "moved", "conflict"}
+            ``free``: not a pinned system; ``pinned``: first heard, pinned now; ``same``: from
+            its pin; ``moved``: signed, from a new address (the pin moves); ``conflict``: unsigned
+            from another address (to be dropped).
+        """
         if system not in self.systems:
             return "free"
         pinned = self.pins.get(system)
@@ -223,7 +259,18 @@ class SourcePins:
 
 
 def format_address(addr: Address | None) -> str:
-    """``127.0.0.1:14540`` for an IP address, the device path for a serial port."""
+    """``127.0.0.1:14540`` for an IP address, the device path for a serial port.
+
+    Parameters
+    ----------
+    addr : Address or None
+        A transport address.
+
+    Returns
+    -------
+    str
+        The text (``nowhere`` for None).
+    """
     if addr is None:
         return "nowhere"
     if len(addr) >= 2 and addr[0] == "serial":
@@ -239,7 +286,23 @@ class SigningKeyError(ValueError):
 
 def load_signing_key(path: str | os.PathLike[str]) -> bytes:
     """A 32-byte MAVLink 2 signing key from a file: 32 raw bytes, or 64 hex digits (surrounding
-    whitespace ignored)."""
+    whitespace ignored).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The key file.
+
+    Returns
+    -------
+    bytes
+        The 32-byte key.
+
+    Raises
+    ------
+    SigningKeyError
+        An unreadable file or a wrong length or format, with one line naming it.
+    """
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
@@ -257,7 +320,13 @@ def load_signing_key(path: str | os.PathLike[str]) -> bytes:
 
 
 def signing_timestamp_now() -> int:
-    """The current MAVLink 2 signing timestamp (10 us units since 2015-01-01)."""
+    """The current MAVLink 2 signing timestamp (10 us units since 2015-01-01).
+
+    Returns
+    -------
+    int
+        The timestamp, from the wall clock.
+    """
     return int((time.time() - _SIGNING_EPOCH_S) * 1e5)
 
 
@@ -292,7 +361,26 @@ class _Writer:
 
 
 class MavLink:
-    """One MAVLink 2 link (no I/O until :meth:`start`; use :func:`open_link`)."""
+    """One MAVLink 2 link (no I/O until :meth:`start`; use :func:`open_link`).
+
+    Parameters
+    ----------
+    endpoint : Endpoint
+        Where the link goes (:func:`parse_url`).
+    source_system, source_component : int
+        Our MAVLink system and component ids.
+    rx_queue_size : int
+        Messages held for :meth:`recv`; beyond it the oldest is dropped (counted).
+    signing_key : bytes, optional
+        A 32-byte MAVLink 2 signing key: sign what is sent, require signatures on what comes.
+    signing_link_id : int
+        The link id in our signatures.
+
+    Raises
+    ------
+    SigningKeyError
+        A signing key that is not 32 bytes.
+    """
 
     def __init__(
         self,
@@ -351,7 +439,18 @@ class MavLink:
 
     def pin_sources(self, systems: set[int] | frozenset[int]) -> SourcePins:
         """Pin each system id of ``systems`` to the address it is first heard from (see
-        :class:`SourcePins`); returns the pins (``pins.pins``: system -> address)."""
+        :class:`SourcePins`); returns the pins (``pins.pins``: system -> address).
+
+        Parameters
+        ----------
+        systems : set of int
+            The system ids to pin (the vehicle's and the payload's).
+
+        Returns
+        -------
+        SourcePins
+            The pins.
+        """
         self.pins = SourcePins(frozenset(systems))
         return self.pins
 
@@ -378,6 +477,7 @@ class MavLink:
     # --- lifecycle ---------------------------------------------------------------------
 
     async def start(self) -> None:
+        """Open the endpoint (bind, connect or open the serial port) in the running loop."""
         loop = asyncio.get_running_loop()
         ep = self.endpoint
         if ep.kind == "udpin":
@@ -418,6 +518,7 @@ class MavLink:
             self.local_address = self._tcp_writers[0].get_extra_info("sockname")
 
     async def close(self) -> None:
+        """Close the endpoint and its tasks; later sends are dropped."""
         self._closed = True
         if self._udp is not None:
             self._udp.close()
@@ -442,7 +543,18 @@ class MavLink:
     # --- sending -----------------------------------------------------------------------
 
     def encoder(self, source_system: int, source_component: int) -> Any:
-        """The pymavlink ``MAVLink`` encoder for another (system, component) on this link."""
+        """The pymavlink ``MAVLink`` encoder for another (system, component) on this link.
+
+        Parameters
+        ----------
+        source_system, source_component : int
+            The sender's ids (cached per pair; each has its own sequence number).
+
+        Returns
+        -------
+        pymavlink MAVLink
+            The encoder, writing to this link.
+        """
         key = (source_system, source_component)
         enc = self._encoders.get(key)
         if enc is None:
@@ -459,7 +571,15 @@ class MavLink:
         source_system: int | None = None,
         source_component: int | None = None,
     ) -> None:
-        """Encode and send one message (``seq`` of that source advances)."""
+        """Encode and send one message (``seq`` of that source advances).
+
+        Parameters
+        ----------
+        msg : pymavlink message
+            The message.
+        source_system, source_component : int, optional
+            Send it as another system or component (default: ours).
+        """
         if source_system is None and source_component is None:
             enc = self.mav
         else:
@@ -470,14 +590,26 @@ class MavLink:
         enc.send(msg)
 
     def send_bytes(self, frame: bytes) -> None:
-        """Send raw bytes as one datagram / stream write (forwarding, fault injection)."""
+        """Send raw bytes as one datagram / stream write (forwarding, fault injection).
+
+        Parameters
+        ----------
+        frame : bytes
+            One or more complete MAVLink frames.
+        """
         self._write(frame)
 
     @contextlib.contextmanager
     def batch(self) -> Iterator[None]:
         """Over UDP, the frames sent inside go out together: as few datagrams of at most
         :data:`MAX_DATAGRAM_BYTES` as they fit in (several frames per datagram, as PX4 packs
-        them), which saves a system call and a wake-up of the peer per message."""
+        them), which saves a system call and a wake-up of the peer per message.
+
+        Yields
+        ------
+        None
+            Inside the block, UDP frames are held and sent together on exit.
+        """
         if self._batch is not None or self._udp is None:
             yield
             return
@@ -534,11 +666,28 @@ class MavLink:
     # --- receiving ---------------------------------------------------------------------
 
     def add_callback(self, callback: Callable[[Any], None]) -> None:
-        """Call ``callback(msg)`` for every good message, in the event loop, as it arrives."""
+        """Call ``callback(msg)`` for every good message, in the event loop, as it arrives.
+
+        Parameters
+        ----------
+        callback : callable
+            Takes one pymavlink message; must not block.
+        """
         self._callbacks.append(callback)
 
     async def recv(self, timeout_s: float | None = None) -> Any:
-        """The next good message; raises ``TimeoutError`` after ``timeout_s``."""
+        """The next good message; raises ``TimeoutError`` after ``timeout_s``.
+
+        Parameters
+        ----------
+        timeout_s : float, optional
+            Wall-clock wait [s]; None: no limit.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         if timeout_s is None:
             return await self._queue.get()
         return await asyncio.wait_for(self._queue.get(), timeout_s)
@@ -551,6 +700,7 @@ class MavLink:
             return None
 
     def pending(self) -> int:
+        """The number of received messages waiting in the queue."""
         return self._queue.qsize()
 
     def __aiter__(self) -> AsyncIterator[Any]:
@@ -732,7 +882,26 @@ async def open_link(
     """Open a :class:`MavLink` for a connection string (``baud`` for serial devices); closed on
     exit. With ``signing_key`` (32 bytes) every message sent is MAVLink 2 signed and every
     message received must carry a good signature with a fresh timestamp, except HEARTBEAT and
-    RADIO_STATUS (:data:`UNSIGNED_OK`); rejections are counted in ``counters.signing_rejected``."""
+    RADIO_STATUS (:data:`UNSIGNED_OK`); rejections are counted in ``counters.signing_rejected``.
+
+    Parameters
+    ----------
+    url : str
+        The connection string (:func:`parse_url`).
+    source_system, source_component : int
+        Our MAVLink system and component ids.
+    rx_queue_size : int
+        Messages held for :meth:`MavLink.recv`.
+    baud : int
+        The serial baud rate when the string gives none.
+    signing_key : bytes, optional
+        A 32-byte MAVLink 2 signing key.
+
+    Yields
+    ------
+    MavLink
+        The started link.
+    """
     link = MavLink(parse_url(url, baud), source_system, source_component, rx_queue_size,
                    signing_key=signing_key)
     await link.start()
