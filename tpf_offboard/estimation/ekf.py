@@ -243,7 +243,18 @@ class PayloadEKF:
         The filter ends where adding them one by one would (its result never depends on the
         order of arrival), but replays the history once, from the oldest of them, instead of once
         per late sample: a mocap fix that is 5 ms late then costs one replay per datagram, not
-        one per fix and per attitude sample that came before it."""
+        one per fix and per attitude sample that came before it.
+
+        Parameters
+        ----------
+        samples : sequence of Measurement
+            The samples (internal frames, vehicle clock [s]), in any order.
+
+        Returns
+        -------
+        int
+            The number used (the others were too old, duplicates, non-finite or gated).
+        """
         if not self._window or len(samples) < 2:
             return sum(self.add(s) for s in samples)
         first: int | None = None
@@ -413,7 +424,22 @@ class PayloadEKF:
 
     def process(self, prev: Node, s: Measurement, first: bool) -> tuple[Node, bool]:
         """The node after the measurement ``s`` from ``prev`` (the window's
-        :class:`~tpf_offboard.estimation.history.NodeProcessor`), and whether ``s`` was used."""
+        :class:`~tpf_offboard.estimation.history.NodeProcessor`), and whether ``s`` was used.
+
+        Parameters
+        ----------
+        prev : Node
+            The node before ``s``.
+        s : Measurement
+            The sample.
+        first : bool
+            Whether it is offered for the first time (not replayed).
+
+        Returns
+        -------
+        tuple of (Node, bool)
+            The new node and whether ``s`` was used.
+        """
         node = self._predict(prev, float(s.t_s))
         ok = True
         if isinstance(s, QuadPoseSample):

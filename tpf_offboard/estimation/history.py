@@ -47,7 +47,22 @@ class NodeProcessor(Protocol):
 
     def process(self, prev: Node, sample: Measurement, first: bool) -> tuple[Node, bool]:
         """The node after ``sample`` starting from ``prev``, and whether the sample was used;
-        ``first``: it is offered for the first time (not replayed)."""
+        ``first``: it is offered for the first time (not replayed).
+
+        Parameters
+        ----------
+        prev : Node
+            The node before ``sample``.
+        sample : Measurement
+            The sample (internal frames, vehicle clock [s]).
+        first : bool
+            Whether it is offered for the first time.
+
+        Returns
+        -------
+        tuple of (Node, bool)
+            The new node and whether the sample was used.
+        """
         ...
 
 
@@ -74,7 +89,13 @@ class EventWindow:
         return bool(self.nodes)
 
     def reset(self, node: Node) -> None:
-        """Start over from ``node`` as the base."""
+        """Start over from ``node`` as the base.
+
+        Parameters
+        ----------
+        node : Node
+            The new base (index 0).
+        """
         self.times = [node.t_s]
         self._keys = [(node.t_s, -1)]
         self._samples = [None]
@@ -82,7 +103,18 @@ class EventWindow:
 
     def insert(self, sample: Measurement) -> int | Literal["too_old", "duplicate"]:
         """Put ``sample`` into the window (with a placeholder node, for :meth:`replay`); its
-        index, or why not."""
+        index, or why not.
+
+        Parameters
+        ----------
+        sample : Measurement
+            The sample; events at the same time go in the order of :data:`ORDER`.
+
+        Returns
+        -------
+        int or {"too_old", "duplicate"}
+            Its index, or ``too_old`` (before the base) or ``duplicate`` (the same time and kind).
+        """
         t = float(sample.t_s)
         if t < self.times[0]:
             return "too_old"
@@ -99,7 +131,22 @@ class EventWindow:
 
     def replay(self, i: int, processor: NodeProcessor,
                new: frozenset[int] | set[int] = frozenset()) -> Replay:
-        """Recompute nodes ``i..`` from node ``i-1``; ``new``: ids of the samples offered now."""
+        """Recompute nodes ``i..`` from node ``i-1``; ``new``: ids of the samples offered now.
+
+        Parameters
+        ----------
+        i : int
+            The first index to recompute (>= 1).
+        processor : NodeProcessor
+            The filter.
+        new : set of int
+            ``id()`` of the samples offered now (first time), the others are replays.
+
+        Returns
+        -------
+        Replay
+            How many new samples were used and how many older ones were processed again.
+        """
         rewound = i < len(self.times) - len(new)
         used = replayed = 0
         for k in range(i, len(self.times)):
@@ -117,7 +164,18 @@ class EventWindow:
     def trim(self, history_s: float) -> float | None:
         """Forget what is older than ``history_s`` [s] before the newest event, keeping the
         newest node at or before that horizon as the base; the new base time [s], or None if
-        nothing was dropped."""
+        nothing was dropped.
+
+        Parameters
+        ----------
+        history_s : float
+            How much history to keep [s].
+
+        Returns
+        -------
+        float or None
+            The new base's time [s], or None.
+        """
         horizon = self.times[-1] - history_s
         k = bisect.bisect_right(self.times, horizon) - 1
         if k <= 0:
@@ -130,16 +188,44 @@ class EventWindow:
         return self.times[0]
 
     def index_at(self, t_s: float) -> int:
-        """Index of the newest node at or before ``t_s`` (0 before the window)."""
+        """Index of the newest node at or before ``t_s`` (0 before the window).
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s].
+
+        Returns
+        -------
+        int
+            The index.
+        """
         return max(bisect.bisect_right(self.times, t_s) - 1, 0)
 
     def first_after(self, t_s: float) -> int:
-        """Index of the first node after ``t_s``."""
+        """Index of the first node after ``t_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s].
+
+        Returns
+        -------
+        int
+            The index (``len(times)`` when none is after).
+        """
         return bisect.bisect_right(self.times, t_s)
 
 
 class InputTimeline:
-    """Commanded inputs u (4,) by their time [s]; ``base`` holds before the first."""
+    """Commanded inputs u (4,) by their time [s]; ``base`` holds before the first.
+
+    Parameters
+    ----------
+    base : numpy.ndarray, shape (4,)
+        The input before the first recorded one (:mod:`tpf_offboard.core.state` layout).
+    """
 
     def __init__(self, base: np.ndarray) -> None:
         self.base = base
@@ -147,7 +233,20 @@ class InputTimeline:
         self._values: list[np.ndarray] = []
 
     def add(self, t_s: float, u: np.ndarray) -> bool:
-        """Insert ``u`` from ``t_s`` on; False (nothing changed) for a duplicate time."""
+        """Insert ``u`` from ``t_s`` on; False (nothing changed) for a duplicate time.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s] from which it holds.
+        u : numpy.ndarray, shape (4,)
+            Body FLU torque [N m] and thrust [N] (:mod:`tpf_offboard.core.state` layout).
+
+        Returns
+        -------
+        bool
+            True if it was inserted.
+        """
         i = bisect.bisect_left(self.times, t_s)
         if i < len(self.times) and self.times[i] == t_s:
             return False
@@ -156,12 +255,29 @@ class InputTimeline:
         return True
 
     def at(self, t_s: float) -> np.ndarray:
-        """The input in effect at ``t_s``."""
+        """The input in effect at ``t_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s].
+
+        Returns
+        -------
+        numpy.ndarray, shape (4,)
+            The input (``base`` before the first).
+        """
         k = bisect.bisect_right(self.times, t_s) - 1
         return self._values[k] if k >= 0 else self.base
 
     def trim(self, t_s: float) -> None:
-        """Drop inputs before ``t_s`` except the one in effect at ``t_s``."""
+        """Drop inputs before ``t_s`` except the one in effect at ``t_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s].
+        """
         k = bisect.bisect_right(self.times, t_s) - 1
         if k > 0:
             del self.times[:k]
@@ -169,7 +285,18 @@ class InputTimeline:
 
     def segments(self, t0_s: float, t1_s: float) -> Iterator[tuple[float, np.ndarray]]:
         """(duration [s], input) of each piece of [t0_s, t1_s] over which one input holds, in
-        order; pieces of zero length are skipped."""
+        order; pieces of zero length are skipped.
+
+        Parameters
+        ----------
+        t0_s, t1_s : float
+            The interval [s, vehicle time].
+
+        Yields
+        ------
+        tuple of (float, numpy.ndarray)
+            Duration [s] and the input (4,) that holds over it.
+        """
         t = t0_s
         k = bisect.bisect_right(self.times, t)
         times, values = self.times, self._values

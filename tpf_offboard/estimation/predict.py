@@ -56,6 +56,7 @@ class ClockSample:
 
     @property
     def rtt_s(self) -> float:
+        """The round trip [s]."""
         return self.received_s - self.sent_s
 
     @property
@@ -65,7 +66,13 @@ class ClockSample:
 
 
 class LinkClock:
-    """The vehicle clock from TIMESYNC round trips (pure: no sockets, times passed in)."""
+    """The vehicle clock from TIMESYNC round trips (pure: no sockets, times passed in).
+
+    Parameters
+    ----------
+    window : int
+        Round trips kept for the offset and delay estimates.
+    """
 
     def __init__(self, window: int = CLOCK_WINDOW) -> None:
         self._samples: deque[ClockSample] = deque(maxlen=window)
@@ -75,14 +82,27 @@ class LinkClock:
 
     @property
     def synced(self) -> bool:
+        """Whether an exchange has set the offset."""
         return self._offset_s is not None
 
     @property
     def samples(self) -> int:
+        """The number of round trips in the window."""
         return len(self._samples)
 
     def add(self, sample: ClockSample) -> bool:
-        """One exchange; False (ignored) for a non-positive round trip."""
+        """One exchange; False (ignored) for a non-positive round trip.
+
+        Parameters
+        ----------
+        sample : ClockSample
+            The exchange's times [s].
+
+        Returns
+        -------
+        bool
+            True if it was kept (the offset is then that of the shortest round trip in the window).
+        """
         if not (sample.rtt_s >= 0 and math.isfinite(sample.vehicle_s)):
             return False
         self._samples.append(sample)
@@ -93,7 +113,13 @@ class LinkClock:
     def one_way_delay_s(self) -> float:
         """Half the round trip's lower quartile over the window [s] (0 before any exchange):
         the link's delay without the spikes that a busy process adds when it reads an answer
-        late (which the median of a loaded machine's round trips is full of)."""
+        late (which the median of a loaded machine's round trips is full of).
+
+        Returns
+        -------
+        float
+            The delay [s], at most :data:`MAX_PREDICTION_S`.
+        """
         if not self._samples:
             return 0.0
         q = statistics.quantiles((s.rtt_s for s in self._samples), n=4)[0] \
@@ -109,7 +135,18 @@ class LinkClock:
 
     def now_s(self, local_s: float) -> float | None:
         """Vehicle time [s] at local monotonic time ``local_s``; None before any exchange.
-        Non-decreasing in ``local_s``: an offset that dropped is slewed in at SLEW_RATE."""
+        Non-decreasing in ``local_s``: an offset that dropped is slewed in at SLEW_RATE.
+
+        Parameters
+        ----------
+        local_s : float
+            Local monotonic time [s].
+
+        Returns
+        -------
+        float or None
+            Vehicle time [s].
+        """
         if self._offset_s is None:
             return None
         t = local_s + self._offset_s
@@ -146,6 +183,13 @@ class StatePredictor:
     :meth:`sent` records each command at the vehicle time it acts (zero-order hold from then);
     :meth:`predict` integrates from an estimate's time to the target with those inputs and the
     estimate's force biases (world [N], payload then vehicle) held.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The nominal vehicle (the rigid model's parameters).
+    horizon_s : float
+        Inputs older than this before the newest [s] are forgotten.
     """
 
     def __init__(self, params: VehicleParams, horizon_s: float = 1.0) -> None:
@@ -160,7 +204,17 @@ class StatePredictor:
 
     def sent(self, act_s: float, thrust_n: float, torque_flu_nm: np.ndarray) -> None:
         """A command that acts from vehicle time ``act_s`` [s] (thrust [N], torque body FLU
-        [N m]); later ones replace any recorded at or after ``act_s``."""
+        [N m]); later ones replace any recorded at or after ``act_s``.
+
+        Parameters
+        ----------
+        act_s : float
+            Vehicle time [s] from which the command acts.
+        thrust_n : float
+            Collective thrust [N].
+        torque_flu_nm : numpy.ndarray, shape (3,)
+            Body torque, FLU [N m].
+        """
         k = bisect.bisect_left(self._times, act_s)
         del self._times[k:], self._inputs[k:]
         u = np.empty(S.N_INPUT)
@@ -178,7 +232,28 @@ class StatePredictor:
         """The state (18) at ``target_s`` from ``x18`` at ``t_s`` [s, vehicle time];
         ``x18`` itself (a copy) when ``target_s <= t_s`` or no input was recorded. With
         ``ground_z_m`` (world z [m]) neither body falls through the floor (as the estimator's
-        prediction)."""
+        prediction).
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The state (:mod:`tpf_offboard.core.state` layout: world ENU z-up, body FLU).
+        t_s : float
+            Its vehicle time [s].
+        target_s : float
+            The vehicle time [s] to predict to.
+        taut : bool
+            The cable mode held over the prediction (taut: the rigid tension; slack: none).
+        force_bias_n : numpy.ndarray, shape (6,), optional
+            The estimated force biases [N, world ENU], payload then vehicle (default 0).
+        ground_z_m : float, optional
+            The floor's height [m, world z]; None: no floor.
+
+        Returns
+        -------
+        numpy.ndarray, shape (18,)
+            The predicted state (a new array).
+        """
         x = np.array(x18, dtype=float)
         if target_s <= t_s or not self._times:
             return x

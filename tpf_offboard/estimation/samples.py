@@ -94,7 +94,18 @@ ORDER: Final[dict[type, int]] = {
 
 def quat_wxyz_to_euler_zyx(q_wxyz: Quat | np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) [rad] of R = Rz(yaw) Ry(pitch) Rx(roll) from a w-first quaternion
-    (normalised here); pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi]."""
+    (normalised here); pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi].
+
+    Parameters
+    ----------
+    q_wxyz : Quat or numpy.ndarray, shape (4,)
+        Quaternion (w, x, y, z), body FLU -> world ENU; any non-zero norm.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        Roll, pitch, yaw [rad].
+    """
     w, x, y, z = (float(c) for c in q_wxyz)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
@@ -105,6 +116,18 @@ def quat_wxyz_to_euler_zyx(q_wxyz: Quat | np.ndarray) -> np.ndarray:
 
 
 def finite(*values: object) -> bool:
+    """Whether every number in ``values`` is finite (None entries are skipped).
+
+    Parameters
+    ----------
+    *values : object
+        Floats, tuples of floats, arrays or None.
+
+    Returns
+    -------
+    bool
+        True if all are finite.
+    """
     for v in values:
         if v is None:
             continue
@@ -123,7 +146,18 @@ def finite(*values: object) -> bool:
 
 
 def is_finite(s: Sample) -> bool:
-    """Whether every number of ``s`` is finite (and its quaternion, if any, not zero)."""
+    """Whether every number of ``s`` is finite (and its quaternion, if any, not zero).
+
+    Parameters
+    ----------
+    s : Sample
+        A measurement or an input sample.
+
+    Returns
+    -------
+    bool
+        True if it may reach the filter.
+    """
     if not math.isfinite(float(s.t_s)):
         return False
     if isinstance(s, QuadPoseSample):
@@ -143,7 +177,18 @@ def is_finite(s: Sample) -> bool:
 
 def input_vector(s: InputSample) -> np.ndarray:
     """The model input u (4,): body FLU torque [N m] and thrust [N], laid out as in
-    :mod:`tpf_offboard.core.state`."""
+    :mod:`tpf_offboard.core.state`.
+
+    Parameters
+    ----------
+    s : InputSample
+        A commanded input.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        The model input u.
+    """
     u = np.empty(S.N_INPUT)
     u[S.TORQUE] = s.torque_nm
     u[S.U_THRUST] = s.thrust_n
