@@ -27,11 +27,18 @@ class Decision:
 
     @property
     def accepted(self) -> bool:
+        """Whether the command was accepted (MAV_RESULT_ACCEPTED)."""
         return self.result == M.MAV_RESULT_ACCEPTED
 
 
 @dataclass
 class Autopilot:
+    """The commander: armed state, flight mode, the last setpoint, the offboard-loss failsafe.
+
+    Mode changes and arming are answered with a :class:`Decision`; :meth:`check` runs the
+    failsafes once per physics step. Times are plant time [us].
+    """
+
     params: ParameterSet
     armed: bool = False
     mode: FlightMode = FlightMode.POSITION
@@ -50,10 +57,31 @@ class Autopilot:
     # --- inputs -------------------------------------------------------------------------
 
     def on_setpoint(self, sp: Setpoint, now_us: int) -> None:
+        """Record a valid setpoint (the offboard signal).
+
+        Parameters
+        ----------
+        sp : Setpoint
+            The setpoint (body FLU, SI).
+        now_us : int
+            Plant time [us].
+        """
         self.last_setpoint = sp
         self.last_setpoint_us = now_us
 
     def streaming(self, now_us: int) -> bool:
+        """Whether setpoints are streaming (the last one younger than :data:`STREAMING_MAX_AGE_US`).
+
+        Parameters
+        ----------
+        now_us : int
+            Plant time [us].
+
+        Returns
+        -------
+        bool
+            True if OFFBOARD may be entered (or armed in).
+        """
         return (self.last_setpoint_us is not None
                 and now_us - self.last_setpoint_us <= STREAMING_MAX_AGE_US)
 
@@ -68,6 +96,22 @@ class Autopilot:
             self.on_status(severity, text)
 
     def request_mode(self, mode: FlightMode | None, now_us: int, in_air: bool) -> Decision:
+        """A mode change, accepted or refused as PX4 does.
+
+        Parameters
+        ----------
+        mode : FlightMode or None
+            The requested mode (None: one this vehicle does not know).
+        now_us : int
+            Plant time [us].
+        in_air : bool
+            Whether the vehicle is airborne.
+
+        Returns
+        -------
+        Decision
+            The MAV_RESULT and the reason.
+        """
         if mode is None or mode is FlightMode.MANUAL:
             return Decision(M.MAV_RESULT_UNSUPPORTED, "mode not supported by this vehicle")
         if mode is FlightMode.OFFBOARD and not self.streaming(now_us):
@@ -82,6 +126,24 @@ class Autopilot:
         return Decision(M.MAV_RESULT_ACCEPTED)
 
     def request_arm(self, arm: bool, force: bool, now_us: int, in_air: bool) -> Decision:
+        """Arming or disarming, accepted or refused as PX4 does.
+
+        Parameters
+        ----------
+        arm : bool
+            True to arm, False to disarm.
+        force : bool
+            The magic 21196: disarm in the air, arm in LAND.
+        now_us : int
+            Plant time [us].
+        in_air : bool
+            Whether the vehicle is airborne.
+
+        Returns
+        -------
+        Decision
+            The MAV_RESULT and the reason.
+        """
         if arm:
             if self.armed:
                 return Decision(M.MAV_RESULT_ACCEPTED, "already armed")
@@ -101,6 +163,13 @@ class Autopilot:
         return Decision(M.MAV_RESULT_ACCEPTED)
 
     def disarm(self, why: str) -> None:
+        """Disarm now (auto-disarm, failsafe), with a STATUSTEXT.
+
+        Parameters
+        ----------
+        why : str
+            The status line.
+        """
         self.armed = False
         self._status(M.MAV_SEVERITY_INFO, why)
 
@@ -108,7 +177,15 @@ class Autopilot:
 
     def check(self, now_us: int, in_air: bool) -> None:
         """Offboard loss (COM_OF_LOSS_T, action COM_OBL_RC_ACT) and auto-disarm after landing
-        (COM_DISARM_LAND); call once per physics step."""
+        (COM_DISARM_LAND); call once per physics step.
+
+        Parameters
+        ----------
+        now_us : int
+            Plant time [us].
+        in_air : bool
+            Whether the vehicle is airborne.
+        """
         if self.mode is FlightMode.OFFBOARD and self.armed:
             loss_us = int(self.params["COM_OF_LOSS_T"] * 1e6)
             last = self.last_setpoint_us

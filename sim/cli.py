@@ -60,6 +60,13 @@ def _stream_ids() -> dict[str, int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``tpf-sim``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser.
+    """
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     g = ap.add_argument_group("vehicle and mission")
@@ -153,7 +160,42 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 
 
 def load_vehicle_file(path: Path, base: VehicleParams) -> VehicleParams:
-    """A YAML mapping of VehicleParams keys over ``base``; errors name the file and key."""
+    """A YAML mapping of VehicleParams keys over ``base``; errors name the file and key.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The YAML file.
+    base : VehicleParams
+        The parameters it overrides.
+
+    Returns
+    -------
+    VehicleParams
+        The merged parameters.
+
+    Raises
+    ------
+    CliError
+        A missing or malformed file, an unknown key or a bad value, in one line.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The YAML file.
+    base : VehicleParams
+        The parameters it overrides.
+
+    Returns
+    -------
+    VehicleParams
+        The merged parameters.
+
+    Raises
+    ------
+    CliError
+        A missing or malformed file, an unknown key or a bad value, in one line.
+    """
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -201,7 +243,28 @@ def _key_values(items: Sequence[str], what: str) -> dict[str, float]:
 
 def zenoh_config_error(path: Path) -> str | None:
     """Why the Zenoh configuration file ``path`` cannot be used, in one line (None: it can):
-    the file and, for a syntax error, its line and column."""
+    the file and, for a syntax error, its line and column.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The JSON5 file.
+
+    Returns
+    -------
+    str or None
+        The reason, or None.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The JSON5 file.
+
+    Returns
+    -------
+    str or None
+        The reason, or None.
+    """
     import zenoh
 
     try:
@@ -220,7 +283,28 @@ def zenoh_config_error(path: Path) -> str | None:
 
 
 class Setup:
-    """Everything the CLI assembled from its arguments (no I/O yet beyond reading files)."""
+    """Everything the CLI assembled from its arguments (no I/O yet beyond reading files).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options of :func:`build_parser`.
+
+    Raises
+    ------
+    CliError
+        A bad option or file, in one line naming it.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options of :func:`build_parser`.
+
+    Raises
+    ------
+    CliError
+        A bad option or file, in one line naming it.
+    """
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
@@ -324,6 +408,14 @@ class Setup:
                                  exit_after_disarm_s=args.exit_after_disarm)
 
     def initial_state(self) -> np.ndarray:
+        """The plant's initial state: the mission's start (or a hover at 1 m); ``--start ground``
+        puts it on the floor.
+
+        Returns
+        -------
+        numpy.ndarray, shape (18,)
+            The state (:mod:`tpf_offboard.core.state` layout: world ENU z-up, body FLU).
+        """
         p = self.params
         if self.mission is not None:
             x = np.asarray(self.mission.initial_state(p), dtype=float)
@@ -335,6 +427,13 @@ class Setup:
         return x
 
     def metrics(self) -> Any:
+        """The flight metrics of the truth against the mission's path, or None without a mission.
+
+        Returns
+        -------
+        FlightMetrics or None
+            The metrics (the pushes' window marked as the disturbance).
+        """
         if self.mission is None:
             return None
         from tpf_offboard.control.metrics import FlightMetrics
@@ -346,7 +445,32 @@ class Setup:
 
 
 def truth_summary(setup: Setup, vehicle: SimVehicle) -> dict[str, object]:
-    """The offline ``simulate`` summary keys (from the truth while in OFFBOARD) + plant keys."""
+    """The offline ``simulate`` summary keys (from the truth while in OFFBOARD) + plant keys.
+
+    Parameters
+    ----------
+    setup : Setup
+        The run's setup.
+    vehicle : SimVehicle
+        The vehicle after the run.
+
+    Returns
+    -------
+    dict
+        Path-following metrics of the truth ([m], [m/s]) and the plant's counters and clock.
+
+    Parameters
+    ----------
+    setup : Setup
+        The run's setup.
+    vehicle : SimVehicle
+        The vehicle after the run.
+
+    Returns
+    -------
+    dict
+        Path-following metrics of the truth ([m], [m/s]) and the plant's counters and clock.
+    """
     m = vehicle.metrics
     summary: dict[str, object]
     if m is not None and m.t:
@@ -465,6 +589,7 @@ async def _serve_foxglove(setup: Setup, vehicle: SimVehicle,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``tpf-sim``: run the plant; returns the exit status (2: a bad option or file)."""
     args = build_parser().parse_args(argv)
     try:
         setup = Setup(args)

@@ -190,7 +190,18 @@ DATA_STREAM_GROUPS: Final[Mapping[int, tuple[int, ...]]] = {
 
 
 def data_stream_messages(stream_id: int) -> tuple[int, ...] | None:
-    """Message ids of a MAV_DATA_STREAM group (None: not a group id)."""
+    """Message ids of a MAV_DATA_STREAM group (None: not a group id).
+
+    Parameters
+    ----------
+    stream_id : int
+        A MAV_DATA_STREAM id of REQUEST_DATA_STREAM.
+
+    Returns
+    -------
+    tuple of int or None
+        The plant's message ids in that group (every group's for MAV_DATA_STREAM_ALL).
+    """
     if stream_id == M.MAV_DATA_STREAM_ALL:
         return tuple(mid for group in DATA_STREAM_GROUPS.values() for mid in group)
     return DATA_STREAM_GROUPS.get(stream_id)

@@ -20,6 +20,8 @@ INT32: Final = M.MAV_PARAM_TYPE_INT32
 
 @dataclass(frozen=True)
 class ParamSpec:
+    """One PX4 parameter: name, default, MAV_PARAM_TYPE and bounds."""
+
     name: str
     default: float
     type: int = REAL32
@@ -55,25 +57,64 @@ SPECS: Final = (
 
 
 def encode_value(value: float, ptype: int) -> float:
-    """The float that carries ``value`` in PARAM_VALUE (bytewise for integers)."""
+    """The float that carries ``value`` in PARAM_VALUE (bytewise for integers).
+
+    Parameters
+    ----------
+    value : float
+        The parameter's value.
+    ptype : int
+        Its MAV_PARAM_TYPE (REAL32 or INT32).
+
+    Returns
+    -------
+    float
+        The ``param_value`` field.
+    """
     if ptype == INT32:
         return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
     return float(value)
 
 
 def decode_value(wire: float, ptype: int) -> float:
-    """Inverse of :func:`encode_value`."""
+    """Inverse of :func:`encode_value`.
+
+    Parameters
+    ----------
+    wire : float
+        The ``param_value`` field.
+    ptype : int
+        Its MAV_PARAM_TYPE (REAL32 or INT32).
+
+    Returns
+    -------
+    float
+        The parameter's value.
+    """
     if ptype == INT32:
         return float(struct.unpack("<i", struct.pack("<f", wire))[0])
     return float(wire)
 
 
 class ParamError(ValueError):
+    """A parameter that cannot be set (unknown name, out of range); the message says which."""
+
     pass
 
 
 class ParameterSet:
-    """Name -> value, in the order of :data:`SPECS` (that order gives param_index)."""
+    """Name -> value, in the order of :data:`SPECS` (that order gives param_index).
+
+    Parameters
+    ----------
+    overrides : dict of str to float, optional
+        Values over the defaults (``--param``).
+
+    Raises
+    ------
+    ParamError
+        An unknown name or a bad value.
+    """
 
     def __init__(self, overrides: dict[str, float] | None = None) -> None:
         self._specs = {s.name: s for s in SPECS}
@@ -89,19 +130,69 @@ class ParameterSet:
         return self._values[name]
 
     def names(self) -> list[str]:
+        """The parameter names, in index order."""
         return list(self._names)
 
     def spec(self, name: str) -> ParamSpec:
+        """The specification of a parameter.
+
+        Parameters
+        ----------
+        name : str
+            The parameter's name.
+
+        Returns
+        -------
+        ParamSpec
+            Its default, type and bounds.
+        """
         return self._specs[name]
 
     def index(self, name: str) -> int:
+        """The ``param_index`` of a parameter.
+
+        Parameters
+        ----------
+        name : str
+            The parameter's name.
+
+        Returns
+        -------
+        int
+            The index.
+        """
         return self._names.index(name)
 
     def name_at(self, index: int) -> str | None:
+        """The parameter at ``param_index`` ``index``.
+
+        Parameters
+        ----------
+        index : int
+            The index.
+
+        Returns
+        -------
+        str or None
+            The name, or None out of range.
+        """
         return self._names[index] if 0 <= index < len(self._names) else None
 
     def set(self, name: str, value: float) -> float:
-        """Set a value (integers rounded); raise :class:`ParamError` naming what is wrong."""
+        """Set a value (integers rounded); raise :class:`ParamError` naming what is wrong.
+
+        Parameters
+        ----------
+        name : str
+            The parameter's name.
+        value : float
+            The new value.
+
+        Returns
+        -------
+        float
+            The value stored.
+        """
         spec = self._specs.get(name)
         if spec is None:
             raise ParamError(f"unknown parameter {name!r}")

@@ -85,7 +85,13 @@ def rate_pid_expression(
 def rate_pid_function() -> ca.Function:
     """:func:`rate_pid_expression` as one Function (built once per process, cse=True):
     ``(rate_sp[3], rate[3], freeze[1], params[17], state[7]) -> (torque[3], integral[3])``;
-    the gains are inputs, so one compiled library serves every tuning."""
+    the gains are inputs, so one compiled library serves every tuning.
+
+    Returns
+    -------
+    casadi.Function
+        The rate PID step.
+    """
     args = [ca.SX.sym("rate_sp", 3), ca.SX.sym("rate", 3), ca.SX.sym("freeze"),
             ca.SX.sym("params", N_PARAMETERS), ca.SX.sym("state", N_STATE)]
     torque, integral = rate_pid_expression(*args)
@@ -103,7 +109,17 @@ class RatePid:
     """Discrete PID at the physics rate; :meth:`update` gives torque [N m], body FLU.
 
     The arithmetic is :func:`rate_pid_expression`'s (compiled C where a compiler exists, else
-    casadi's virtual machine); this class holds the gains and the loop's memory."""
+    casadi's virtual machine); this class holds the gains and the loop's memory.
+
+    Parameters
+    ----------
+    gains : RateGains
+        PX4's MC_*RATE_* gains (P, I, D, feed-forward, integral limit) per axis.
+    max_torque_nm : float
+        The torque limit [N m] per axis.
+    dt_s : float
+        The physics step [s].
+    """
 
     #: length of :meth:`parameters` and :meth:`state`
     N_PARAMETERS = N_PARAMETERS
@@ -118,7 +134,13 @@ class RatePid:
         self._call = _rate_pid_call()
 
     def set_gains(self, gains: RateGains) -> None:
-        """New gains from the next update on (the integral is kept)."""
+        """New gains from the next update on (the integral is kept).
+
+        Parameters
+        ----------
+        gains : RateGains
+            The new gains.
+        """
         self.gains = gains
         self._parameters = [*_floats(gains.p), *_floats(gains.i), *_floats(gains.d),
                             *_floats(gains.ff), *_floats(gains.int_limit), float(self.dt_s),
@@ -156,7 +178,13 @@ class RatePid:
 
     def parameters(self) -> list[float]:
         """The gains, dt and torque limit as the ``params`` of :func:`rate_pid_expression`
-        (not to be modified)."""
+        (not to be modified).
+
+        Returns
+        -------
+        list of float
+            The parameters, length :data:`N_PARAMETERS`.
+        """
         return self._parameters
 
     def state(self) -> list[float]:
@@ -165,7 +193,15 @@ class RatePid:
         return [*self._integral, *(last or (0.0, 0.0, 0.0)), 0.0 if last is None else 1.0]
 
     def set_state(self, integral: Vec3, last_rate: Vec3) -> None:
-        """Memory after an update evaluated elsewhere (in the vehicle's fused step)."""
+        """Memory after an update evaluated elsewhere (in the vehicle's fused step).
+
+        Parameters
+        ----------
+        integral : tuple of 3 float
+            The integral term per axis [N m].
+        last_rate : tuple of 3 float
+            The body rate of the last update [rad/s], FLU (for the derivative).
+        """
         self._integral = integral
         self._last_rate = last_rate
 

@@ -26,17 +26,47 @@ class Link(Protocol):
     """What the runner needs of :class:`tpf_offboard.mavlink.transport.MavLink`."""
 
     def send(self, msg: object, *, source_system: int | None = None,
-             source_component: int | None = None) -> None: ...
+             source_component: int | None = None) -> None:
+        """Encode and send one message (:meth:`MavLink.send`).
 
-    def recv_nowait(self) -> object | None: ...
+        Parameters
+        ----------
+        msg : pymavlink message
+            The message.
+        source_system, source_component : int, optional
+            Send it as another system or component.
+        """
+        ...
 
-    def batch(self) -> contextlib.AbstractContextManager[None]: ...
+    def recv_nowait(self) -> object | None:
+        """The next received message, or None."""
+        ...
 
-    async def recv(self, timeout_s: float | None = None) -> object: ...
+    def batch(self) -> contextlib.AbstractContextManager[None]:
+        """A block whose sends go out together."""
+        ...
+
+    async def recv(self, timeout_s: float | None = None) -> object:
+        """The next received message.
+
+        Parameters
+        ----------
+        timeout_s : float, optional
+            Wall-clock wait [s]; None: no limit.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
+        ...
 
 
 @dataclass(frozen=True)
 class ClockConfig:
+    """How the plant's clock runs: speed (x real time), lockstep and its timeout [s], stop times
+    [s]."""
+
     speed: float = 1.0
     lockstep: bool = False
     lockstep_timeout_s: float = 0.5
@@ -50,6 +80,8 @@ class ClockConfig:
 
 @dataclass
 class RunStats:
+    """The clock's figures of a run: wall time [s], overruns, lockstep periods and timeouts."""
+
     wall_s: float = 0.0
     overruns: int = 0
     lockstep_periods: int = 0
@@ -57,10 +89,30 @@ class RunStats:
     keepalives: int = 0
 
     def as_dict(self) -> dict[str, float]:
+        """The figures as a dict (the plant's summary)."""
         return dict(self.__dict__)
 
 
 class Runner:
+    """Runs a vehicle's clock (real time, K times faster, or lockstep) and moves its messages.
+
+    Parameters
+    ----------
+    vehicle : SimVehicle
+        The vehicle to step.
+    link : Link
+        The MAVLink link to the companion.
+    clock : ClockConfig
+        How the clock runs.
+    stop : asyncio.Event
+        Set to end the run.
+
+    Raises
+    ------
+    ValueError
+        A speed that is not positive.
+    """
+
     def __init__(self, vehicle: SimVehicle, link: Link, clock: ClockConfig,
                  stop: asyncio.Event) -> None:
         if clock.speed <= 0:
@@ -108,6 +160,13 @@ class Runner:
         return got
 
     async def run(self) -> RunStats:
+        """Run until ``stop`` is set, the duration is reached, or the vehicle has disarmed.
+
+        Returns
+        -------
+        RunStats
+            The clock's figures.
+        """
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         try:

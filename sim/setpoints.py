@@ -40,7 +40,15 @@ class Setpoint:
 
 
 class SetpointRejected(ValueError):
-    """``reason`` is a short counter key; ``str()`` the one-line explanation."""
+    """``reason`` is a short counter key; ``str()`` the one-line explanation.
+
+    Parameters
+    ----------
+    reason : str
+        The counter key (``type_mask``, ``group``, ``non_finite``, ``out_of_range``).
+    message : str
+        One line saying what was wrong.
+    """
 
     def __init__(self, reason: str, message: str) -> None:
         super().__init__(message)
@@ -53,7 +61,20 @@ def _finite(values: list[float], what: str) -> None:
 
 
 def decode_attitude_target(msg: Any, p: VehicleParams) -> Setpoint:
-    """SET_ATTITUDE_TARGET -> rate Setpoint (raises :class:`SetpointRejected`)."""
+    """SET_ATTITUDE_TARGET -> rate Setpoint (raises :class:`SetpointRejected`).
+
+    Parameters
+    ----------
+    msg : pymavlink message
+        SET_ATTITUDE_TARGET (body rates FRD [rad/s], thrust 0..1).
+    p : VehicleParams
+        The vehicle (its maximum thrust [N]).
+
+    Returns
+    -------
+    Setpoint
+        Kind ``rates``: body rates FLU [rad/s] and thrust [N].
+    """
     if msg.type_mask != RATE_TYPE_MASK:
         raise SetpointRejected(
             "type_mask", f"SET_ATTITUDE_TARGET: type_mask {msg.type_mask} unsupported, only 128 "
@@ -71,7 +92,20 @@ def decode_attitude_target(msg: Any, p: VehicleParams) -> Setpoint:
 
 
 def decode_actuator_target(msg: Any, p: VehicleParams) -> Setpoint:
-    """SET_ACTUATOR_CONTROL_TARGET -> torque Setpoint (raises :class:`SetpointRejected`)."""
+    """SET_ACTUATOR_CONTROL_TARGET -> torque Setpoint (raises :class:`SetpointRejected`).
+
+    Parameters
+    ----------
+    msg : pymavlink message
+        SET_ACTUATOR_CONTROL_TARGET (torques FRD -1..1, thrust 0..1).
+    p : VehicleParams
+        The vehicle (its maximum thrust [N] and torque [N m]).
+
+    Returns
+    -------
+    Setpoint
+        Kind ``torque``: body torque FLU [N m] and thrust [N].
+    """
     if msg.group_mlx != 0:
         raise SetpointRejected("group", f"SET_ACTUATOR_CONTROL_TARGET: group {msg.group_mlx} "
                                "unsupported, only 0 (torque + thrust)")

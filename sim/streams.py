@@ -44,7 +44,13 @@ def _interval_us(rate_hz: float) -> int:
 
 
 class StreamScheduler:
-    """Which streams are due at a plant time. An interval of 0 means off."""
+    """Which streams are due at a plant time. An interval of 0 means off.
+
+    Parameters
+    ----------
+    rates_hz : dict of int to float
+        Message id -> default rate [Hz] (0: off until asked for).
+    """
 
     def __init__(self, rates_hz: dict[int, float]) -> None:
         self._streams = {
@@ -62,10 +68,32 @@ class StreamScheduler:
         return msg_id in self._streams
 
     def interval_us(self, msg_id: int) -> int:
+        """The current interval of a stream.
+
+        Parameters
+        ----------
+        msg_id : int
+            The message id.
+
+        Returns
+        -------
+        int
+            The interval [us] (0: off).
+        """
         return self._streams[msg_id].interval_us
 
     def set_interval_us(self, msg_id: int, interval_us: int, now_us: int) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else the interval."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else the interval.
+
+        Parameters
+        ----------
+        msg_id : int
+            The message id.
+        interval_us : int
+            -1 off, 0 the default, else the interval [us].
+        now_us : int
+            Plant time [us]: the stream is next due now.
+        """
         s = self._streams[msg_id]
         s.interval_us = 0 if interval_us < 0 else (s.default_us if interval_us == 0
                                                     else interval_us)
@@ -76,7 +104,22 @@ class StreamScheduler:
         """Run stream ``msg_id`` at least every ``interval_us`` [us] (> 0): a stream that is
         off or slower takes this interval, a faster one is left alone (REQUEST_DATA_STREAM:
         a ground station's 4 Hz never slows the 250 Hz a companion flies on). True if the
-        interval changed."""
+        interval changed.
+
+        Parameters
+        ----------
+        msg_id : int
+            The message id.
+        interval_us : int
+            The longest interval wanted [us].
+        now_us : int
+            Plant time [us].
+
+        Returns
+        -------
+        bool
+            True if the interval changed.
+        """
         s = self._streams[msg_id]
         if 0 < s.interval_us <= interval_us:
             return False
@@ -86,7 +129,15 @@ class StreamScheduler:
         return True
 
     def restore_default(self, msg_id: int, now_us: int) -> None:
-        """Back to the stream's default interval (SET_MESSAGE_INTERVAL with 0)."""
+        """Back to the stream's default interval (SET_MESSAGE_INTERVAL with 0).
+
+        Parameters
+        ----------
+        msg_id : int
+            The message id.
+        now_us : int
+            Plant time [us].
+        """
         self.set_interval_us(msg_id, 0, now_us)
 
     def enabled(self) -> list[int]:
@@ -95,7 +146,18 @@ class StreamScheduler:
 
     def due(self, now_us: int) -> list[int]:
         """Message ids due at ``now_us`` (in the order of the rates given), each then scheduled
-        one interval later."""
+        one interval later.
+
+        Parameters
+        ----------
+        now_us : int
+            Plant time [us].
+
+        Returns
+        -------
+        list of int
+            The message ids to send now.
+        """
         if self._next_us is None or now_us < self._next_us:
             return []
         out = []
@@ -123,6 +185,8 @@ class LinkQuality:
 
 @dataclass
 class Outgoing:
+    """A message to send and the source (system, component) it is sent as."""
+
     msg: Any
     source_system: int
     source_component: int
@@ -141,6 +205,17 @@ class Outbox:
         self._order = itertools.count()
 
     def put(self, out: Outgoing, now_us: int, quality: LinkQuality) -> None:
+        """Queue a message for release after the link's latency, or drop it (dropout).
+
+        Parameters
+        ----------
+        out : Outgoing
+            The message.
+        now_us : int
+            Plant time [us].
+        quality : LinkQuality
+            The link's latency [s] and dropout probability.
+        """
         if quality.dropout > 0.0 and self._rng.random() < quality.dropout:
             self.dropped += 1
             return
@@ -148,6 +223,18 @@ class Outbox:
         heapq.heappush(self._heap, (release, next(self._order), out))
 
     def pop_due(self, now_us: int) -> list[Outgoing]:
+        """The messages whose release time has come, in order.
+
+        Parameters
+        ----------
+        now_us : int
+            Plant time [us].
+
+        Returns
+        -------
+        list of Outgoing
+            The messages.
+        """
         out = []
         while self._heap and self._heap[0][0] <= now_us:
             out.append(heapq.heappop(self._heap)[2])

@@ -87,6 +87,15 @@ class TelemetryBuilder:
 
     The attitude streams run at 250 Hz, so the messages are built from python floats (cheaper
     than numpy for 3-vectors) with the same operations in the same order as the vector forms.
+
+    Parameters
+    ----------
+    mav : pymavlink MAVLink
+        The encoder whose ``*_encode`` methods build the messages.
+    noise : SensorNoise
+        The sensors' noise std (mocap [m], [m/s], attitude [rad], gyro [rad/s], accel [m/s^2]).
+    seed : int
+        The noise generator's seed.
     """
 
     def __init__(self, mav: Any, noise: SensorNoise, seed: int) -> None:
@@ -147,28 +156,84 @@ class TelemetryBuilder:
     # --- autopilot ----------------------------------------------------------------------
 
     def heartbeat(self, st: VehicleStatus) -> Any:
+        """HEARTBEAT of the vehicle (a PX4 quadrotor).
+
+        Parameters
+        ----------
+        st : VehicleStatus
+            Base mode, custom mode and system status.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         return self._mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
                                           st.base_mode, st.custom_mode, st.system_status)
 
     def sys_status(self) -> Any:
         """Sensors present and enabled: those of a mocap quadrotor; health: every subsystem
         healthy, present or not (:data:`tpf_sim.gcs.SENSOR_HEALTH_ALL`: a clear bit reads as a
-        failure, e.g. MAVProxy's "fence breach"). Battery constant (12.15 V, 100 %)."""
+        failure, e.g. MAVProxy's "fence breach"). Battery constant (12.15 V, 100 %).
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         return self._mav.sys_status_encode(_SENSORS, _SENSORS, SENSOR_HEALTH_ALL, _LOAD_PERMILLE,
                                            _BATTERY_MV, _CURRENT_UNKNOWN, _BATTERY_PERCENT,
                                            0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, st: VehicleStatus) -> Any:
+        """EXTENDED_SYS_STATE: the landed state.
+
+        Parameters
+        ----------
+        st : VehicleStatus
+            The vehicle's status.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         return self._mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, st.landed_state)
 
     def attitude(self, t_us: int, x: np.ndarray) -> Any:
-        """ATTITUDE: Euler angles of FRD->NED [rad], body rates FRD [rad/s]."""
+        """ATTITUDE: Euler angles of FRD->NED [rad], body rates FRD [rad/s].
+
+        Parameters
+        ----------
+        t_us : int
+            Plant time [us].
+        x : numpy.ndarray, shape (18,)
+            The true state (world ENU, body FLU); noise is added here.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         e = F.euler_ned_frd_of_enu_flu(*self._noisy_euler_enu(x))
         w = self._gyro_frd(x)
         return self._mav.attitude_encode(t_us // 1000, e[0], e[1], e[2], w[0], w[1], w[2])
 
     def attitude_quaternion(self, t_us: int, x: np.ndarray) -> Any:
-        """ATTITUDE_QUATERNION: w-first quaternion FRD->NED, body rates FRD [rad/s]."""
+        """ATTITUDE_QUATERNION: w-first quaternion FRD->NED, body rates FRD [rad/s].
+
+        Parameters
+        ----------
+        t_us : int
+            Plant time [us].
+        x : numpy.ndarray, shape (18,)
+            The true state (world ENU, body FLU); noise is added here.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         q = F.quat_ned_frd_of_euler_enu_flu(*self._noisy_euler_enu(x))
         w = self._gyro_frd(x)
         return self._mav.attitude_quaternion_encode(t_us // 1000, q[0], q[1], q[2], q[3],
@@ -177,7 +242,24 @@ class TelemetryBuilder:
     def highres_imu(self, t_us: int, x: np.ndarray, accel_enu_m_s2: np.ndarray,
                     gravity_m_s2: float) -> Any:
         """Accelerometer: specific force (a + g e3) in body FRD [m/s^2]; gyro: body rates FRD
-        [rad/s]."""
+        [rad/s].
+
+        Parameters
+        ----------
+        t_us : int
+            Plant time [us].
+        x : numpy.ndarray, shape (18,)
+            The true state (world ENU, body FLU).
+        accel_enu_m_s2 : numpy.ndarray, shape (3,)
+            The vehicle's true acceleration [m/s^2], world ENU.
+        gravity_m_s2 : float
+            Gravity [m/s^2].
+
+        Returns
+        -------
+        pymavlink message
+            The message (noise added).
+        """
         R = rot.rotation_zyx_rows(*x[S.EULER].tolist())
         acc = accel_enu_m_s2.tolist()
         f0, f1, f2 = acc[0] + 0.0, acc[1] + 0.0, acc[2] + gravity_m_s2
@@ -192,18 +274,60 @@ class TelemetryBuilder:
                                             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0x3F)
 
     def local_position_ned(self, t_us: int, x: np.ndarray) -> Any:
+        """LOCAL_POSITION_NED: the vehicle's position [m] and velocity [m/s], NED, with mocap noise.
+
+        Parameters
+        ----------
+        t_us : int
+            Plant time [us].
+        x : numpy.ndarray, shape (18,)
+            The true state (world ENU).
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         p = self._noisy_ned(x[S.QUAD_POS], self.noise.mocap_position_m)
         v = self._noisy_ned(x[S.QUAD_VEL], self.noise.mocap_velocity_m_s)
         return self._mav.local_position_ned_encode(t_us // 1000, p[0], p[1], p[2],
                                                    v[0], v[1], v[2])
 
     def home_position(self, t_us: int, home_enu_m: np.ndarray) -> Any:
+        """HOME_POSITION: a fixed geodetic home and the local one, NED [m].
+
+        Parameters
+        ----------
+        t_us : int
+            Plant time [us].
+        home_enu_m : numpy.ndarray, shape (3,)
+            The home position [m], world ENU.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         h = F.enu_to_ned(home_enu_m)
         return self._mav.home_position_encode(
             int(HOME_LAT_DEG * 1e7), int(HOME_LON_DEG * 1e7), int(HOME_ALT_M * 1000),
             h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
 
     def autopilot_version(self, capabilities: int, flight_sw_version: int) -> Any:
+        """AUTOPILOT_VERSION, as PX4 answers MAV_CMD_REQUEST_MESSAGE.
+
+        Parameters
+        ----------
+        capabilities : int
+            MAV_PROTOCOL_CAPABILITY bits.
+        flight_sw_version : int
+            The version word (PX4's encoding).
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         z8 = [0] * 8
         return self._mav.autopilot_version_encode(capabilities, flight_sw_version, 0, 0, 0,
                                                   z8, z8, z8, 0, 0, 1)
@@ -211,7 +335,20 @@ class TelemetryBuilder:
     # --- motion capture -----------------------------------------------------------------
 
     def mocap_vehicle(self, t_us: int, x: np.ndarray) -> Any:
-        """ODOMETRY of the vehicle: pose NED, velocity NED (child frame LOCAL_NED), rates FRD."""
+        """ODOMETRY of the vehicle: pose NED, velocity NED (child frame LOCAL_NED), rates FRD.
+
+        Parameters
+        ----------
+        t_us : int
+            Plant time [us].
+        x : numpy.ndarray, shape (18,)
+            The true state (world ENU, body FLU); mocap noise is added here.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         nz = self.noise
         p = self._noisy_ned(x[S.QUAD_POS], nz.mocap_position_m)
         v = self._noisy_ned(x[S.QUAD_VEL], nz.mocap_velocity_m_s)
@@ -224,7 +361,20 @@ class TelemetryBuilder:
 
     def mocap_payload(self, t_us: int, x: np.ndarray) -> Any:
         """ODOMETRY of the payload (its own system): position and velocity NED; a point mass has
-        no attitude, so q is identity and the pose covariance is marked unknown (NaN first)."""
+        no attitude, so q is identity and the pose covariance is marked unknown (NaN first).
+
+        Parameters
+        ----------
+        t_us : int
+            Plant time [us].
+        x : numpy.ndarray, shape (18,)
+            The true state (world ENU); mocap noise is added here.
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         nz = self.noise
         p = self._noisy_ned(x[S.LOAD_POS], nz.mocap_position_m)
         v = self._noisy_ned(x[S.LOAD_VEL], nz.mocap_velocity_m_s)
@@ -235,5 +385,12 @@ class TelemetryBuilder:
             0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)
 
     def payload_heartbeat(self) -> Any:
+        """HEARTBEAT of the payload's system (a generic, active component).
+
+        Returns
+        -------
+        pymavlink message
+            The message.
+        """
         return self._mav.heartbeat_encode(M.MAV_TYPE_GENERIC, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                           M.MAV_STATE_ACTIVE)

@@ -36,14 +36,37 @@ class TruthSample:
 
 
 class TruthSink(Protocol):
-    def write(self, sample: TruthSample) -> None: ...
+    """Where the truth of each control period goes (a CSV record, a Zenoh publisher)."""
 
-    def close(self) -> None: ...
+    def write(self, sample: TruthSample) -> None:
+        """Take one control period's truth.
+
+        Parameters
+        ----------
+        sample : TruthSample
+            The truth (world ENU z-up, body FLU).
+        """
+        ...
+
+    def close(self) -> None:
+        """Flush and release (at the end of the run)."""
+        ...
 
 
 class CsvTruthRecord:
     """Truth record as CSV (header :data:`COLUMNS`, floats with 17 significant digits so that two
-    runs can be compared byte for byte)."""
+    runs can be compared byte for byte).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The CSV file, created or truncated.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The CSV file, created or truncated.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self._file: IO[str] = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
@@ -51,19 +74,42 @@ class CsvTruthRecord:
         self._csv.writerow(COLUMNS)
 
     def write(self, s: TruthSample) -> None:
+        """Append one row.
+
+        Parameters
+        ----------
+        s : TruthSample
+            The control period's truth.
+        """
         nums = [s.t_s, *s.x18.tolist(), *s.applied_input.tolist(), s.tension_n]
         self._csv.writerow([f"{v:.17g}" for v in nums]
                            + [int(s.taut), int(s.load_grounded), int(s.quad_grounded),
                               int(s.armed), s.mode])
 
     def close(self) -> None:
+        """Close the file."""
         self._file.close()
 
 
 class TruthPublisherSink:
     """Truth over the telemetry fan-out: ``tpf/<vehicle>/truth/state`` (schema ``tpf.Truth``),
     decimated to ``rate_hz``; ``publish`` is the never-blocking
-    :meth:`tpf_offboard.telemetry.zenoh_io.TelemetryPublisher.publish`."""
+    :meth:`tpf_offboard.telemetry.zenoh_io.TelemetryPublisher.publish`.
+
+    Parameters
+    ----------
+    publish : callable
+        ``publish(key_suffix, msg)``, never blocking.
+    rate_hz : float
+        The published rate [Hz, plant time].
+
+    Parameters
+    ----------
+    publish : callable
+        ``publish(key_suffix, msg)``, never blocking.
+    rate_hz : float
+        The published rate [Hz, plant time].
+    """
 
     def __init__(self, publish: Callable[[str, Any], None], rate_hz: float = 50.0) -> None:
         from tpf_offboard.telemetry import keys
@@ -76,10 +122,18 @@ class TruthPublisherSink:
         self._next_s = -1.0
 
     def write(self, s: TruthSample) -> None:
+        """Publish ``s`` if a period has passed since the last one published.
+
+        Parameters
+        ----------
+        s : TruthSample
+            The control period's truth.
+        """
         if s.t_s + 1e-9 < self._next_s:
             return
         self._next_s = s.t_s + self._period_s
         self._publish(self._key, self._msg.from_state_vector(s.t_s, s.x18, s.tension_n, s.taut))
 
     def close(self) -> None:
+        """Nothing to do (the publisher is closed by its owner)."""
         pass

@@ -127,6 +127,7 @@ class VehicleCounters:
     last_rejection: str = ""
 
     def as_dict(self) -> dict[str, object]:
+        """The counters as plain values (the plant's summary)."""
         return {
             "received": dict(self.received),
             "setpoints_accepted": self.setpoints_accepted,
@@ -184,6 +185,15 @@ class FusedStep:
     The plant's hybrid logic (slack, floor, counters) runs on the result in
     :meth:`CablePlant.step_evaluated`. Each kernel is compiled at its first use; without a C
     compiler every step takes the step by step path.
+
+    Parameters
+    ----------
+    plant : CablePlant
+        The plant (its Functions and state).
+    pid : RatePid
+        The rate loop (its gains and memory).
+    disturbances : Disturbances
+        Wind, gusts and pushes (their drag Function and state).
     """
 
     def __init__(self, plant: CablePlant, pid: RatePid, disturbances: Disturbances) -> None:
@@ -240,7 +250,22 @@ class FusedStep:
     @classmethod
     def build(cls, plant: CablePlant, pid: RatePid,
               disturbances: Disturbances) -> FusedStep | None:
-        """The fused step of a plant integrated in compiled C, else None."""
+        """The fused step of a plant integrated in compiled C, else None.
+
+        Parameters
+        ----------
+        plant : CablePlant
+            The plant.
+        pid : RatePid
+            The rate loop.
+        disturbances : Disturbances
+            The disturbance forces.
+
+        Returns
+        -------
+        FusedStep or None
+            The fused step.
+        """
         if not plant.compiled:
             return None
         return cls(plant, pid, disturbances)
@@ -248,7 +273,20 @@ class FusedStep:
     def step(self, rate_sp_flu_rad_s: Any, thrust_n: float) -> bool:
         """One plant step under the rate loop's demand (rate setpoint FLU [rad/s], thrust
         [N]); False, with nothing changed, where no compiled kernel is available (then the
-        caller takes the step by step path)."""
+        caller takes the step by step path).
+
+        Parameters
+        ----------
+        rate_sp_flu_rad_s : array_like, shape (3,)
+            The rate setpoint [rad/s], body FLU.
+        thrust_n : float
+            The thrust demand [N].
+
+        Returns
+        -------
+        bool
+            True if the step was taken.
+        """
         plant = self._plant
         kind: FusedKind = ("paper" if plant.model == "paper"
                            else "taut" if plant.taut_free() else "pieces")
@@ -304,7 +342,26 @@ _SETPOINT_DECODERS: Final[dict[int, tuple[Callable[[Any], int], Callable[..., Se
 
 
 class SimVehicle:
-    """One vehicle + payload, stepped on the plant clock (``t_us``, integer microseconds)."""
+    """One vehicle + payload, stepped on the plant clock (``t_us``, integer microseconds).
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+        Plant model, rates [Hz], noise, link quality, disturbances, MAVLink ids.
+    params : VehicleParams
+        The true vehicle.
+    x0 : numpy.ndarray, shape (18,)
+        The initial state (world ENU z-up, body FLU).
+    truth_sinks : tuple of TruthSink
+        Where each control period's truth goes.
+    metrics : FlightMetrics, optional
+        The truth's path-following metrics (in OFFBOARD).
+
+    Raises
+    ------
+    ValueError
+        A control rate that does not divide the physics rate.
+    """
 
     def __init__(
         self,
@@ -384,17 +441,27 @@ class SimVehicle:
 
     @property
     def t_us(self) -> int:
+        """Plant time [us]."""
         return self.steps * self.dt_us
 
     @property
     def t_s(self) -> float:
+        """Plant time [s]."""
         return self.t_us / US_PER_S
 
     @property
     def in_air(self) -> bool:
+        """Whether the vehicle is off the floor."""
         return not self.plant.quad_grounded
 
     def status(self) -> VehicleStatus:
+        """What the HEARTBEAT and EXTENDED_SYS_STATE report now.
+
+        Returns
+        -------
+        VehicleStatus
+            Base and custom mode, system status, landed state.
+        """
         ap = self.autopilot
         if not ap.armed:
             sys_state = M.MAV_STATE_STANDBY
@@ -444,10 +511,23 @@ class SimVehicle:
             self._reply(self._enc.statustext_encode(severity, c.text, c.text_id, c.chunk_seq))
 
     def pop_due(self) -> list[Outgoing]:
+        """The telemetry whose release time (after the link's latency) has come.
+
+        Returns
+        -------
+        list of Outgoing
+            The messages, in order.
+        """
         return self.outbox.pop_due(self.t_us)
 
     def lockstep_marker(self) -> Outgoing:
-        """TIMESYNC (tc1 = 0, ts1 = plant time [ns]) closing a control period's telemetry."""
+        """TIMESYNC (tc1 = 0, ts1 = plant time [ns]) closing a control period's telemetry.
+
+        Returns
+        -------
+        Outgoing
+            The marker, from the vehicle's system.
+        """
         return Outgoing(self._enc.timesync_encode(0, self.t_us * NS_PER_US), self.cfg.system_id,
                         self.cfg.component_id)
 
@@ -577,7 +657,13 @@ class SimVehicle:
         return self._pos_cmd.rate_sp_flu_rad_s, self._pos_cmd.thrust_n
 
     def advance(self, n_steps: int) -> None:
-        """Run ``n_steps`` physics steps: control, disturbances, physics, telemetry, truth."""
+        """Run ``n_steps`` physics steps: control, disturbances, physics, telemetry, truth.
+
+        Parameters
+        ----------
+        n_steps : int
+            Physics steps (of ``dt_s``).
+        """
         plant = self.plant
         forces = self.disturbances.forces
         check = self.autopilot.check
@@ -638,7 +724,18 @@ class SimVehicle:
         Dispatched on the message id through :attr:`_handlers`; each handler returns whether
         the message was a setpoint. Messages for another target are counted and dropped (a
         setpoint among them still ends a lockstep period's wait); ids without a handler are
-        counted as unhandled."""
+        counted as unhandled.
+
+        Parameters
+        ----------
+        msg : pymavlink message
+            A message from the link.
+
+        Returns
+        -------
+        bool
+            True if it was a setpoint (this ends a lockstep period's wait).
+        """
         self.counters.received[msg.get_type()] += 1
         mid = msg.get_msgId()
         if mid == ID.MAVLINK_MSG_ID_HEARTBEAT:
@@ -877,6 +974,14 @@ class SimVehicle:
     # --- summary ------------------------------------------------------------------------
 
     def plant_summary(self) -> dict[str, object]:
+        """The plant's side of the summary: tension, cable events, modes, failsafes, counters.
+
+        Returns
+        -------
+        dict
+            Least tension [N], slack, re-taut and lift-off events, mode changes and
+            failsafes (plant time [s]), the last setpoint's time [s], steps and counters.
+        """
         ap = self.autopilot
         return {
             "tension_min_n": self.tension_min_n,
