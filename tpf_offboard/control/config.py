@@ -169,7 +169,18 @@ class Compensation:
     accelerometer: bool = False
 
     def low_pass_gain(self, dt_s: float) -> float:
-        """The first-order low-pass's gain per control period ``dt_s`` [s] (1: no filter)."""
+        """The first-order low-pass's gain per control period ``dt_s`` [s] (1: no filter).
+
+        Parameters
+        ----------
+        dt_s : float
+            The control period [s].
+
+        Returns
+        -------
+        float
+            ``1 - exp(-dt_s / tau)``, in (0, 1].
+        """
         tau = self.filter_time_constant_s
         return 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt_s / tau)
 

@@ -36,13 +36,19 @@ class ControlCommand(Protocol):
     """One step's saturated output: thrust along body +b3 [N], body FLU torques [N m]."""
 
     @property
-    def thrust_n(self) -> float: ...
+    def thrust_n(self) -> float:
+        """Collective thrust along body +z [N], saturated."""
+        ...
 
     @property
-    def torque_nm(self) -> np.ndarray: ...
+    def torque_nm(self) -> np.ndarray:
+        """Body torques [N m], FLU, shape (3,), saturated."""
+        ...
 
     @property
-    def saturated(self) -> bool: ...
+    def saturated(self) -> bool:
+        """Whether a limit (thrust, torque or envelope) acted this step."""
+        ...
 
     @property
     def coords(self) -> Coordinates | None:
@@ -63,6 +69,16 @@ class PathFollowingController(Protocol):
         ----------
         x18 : numpy.ndarray, shape (18,)
             The plant state (paper order, world z-up, body FLU, SI units).
+
+        Returns
+        -------
+        ControlCommand
+            Thrust [N] and body FLU torques [N m], saturated to the vehicle's limits.
+
+        Raises
+        ------
+        ControllerRefusal
+            Where the law cannot act (a non-finite state, a tilt past its guard, ...).
         """
 
     def compensate(
@@ -90,7 +106,13 @@ class PathFollowingController(Protocol):
 
     def reset(self, thrust_n: float | None = None) -> None:
         """Start over: the next step plans the approach from the state then. ``thrust_n`` is
-        the thrust being applied at the hand-over [N] (default: hover)."""
+        the thrust being applied at the hand-over [N] (default: hover).
+
+        Parameters
+        ----------
+        thrust_n : float, optional
+            The thrust applied at the hand-over [N]; None: the hover thrust.
+        """
 
     def planned_offset(self) -> float:
         """How far from the path the shaped approach wants the payload now [m]."""
@@ -100,43 +122,69 @@ class ControllerSpec(Protocol):
     """What :func:`make_controller` reads (a mission has all of it)."""
 
     @property
-    def controller(self) -> ControllerKind: ...
+    def controller(self) -> ControllerKind:
+        """Which law: ``transverse`` or ``geometric``."""
+        ...
 
     @property
-    def path(self) -> Path: ...
+    def path(self) -> Path:
+        """The path (its casadi maps s, along and sigma)."""
+        ...
 
     @property
-    def vehicle(self) -> VehicleParams: ...
+    def vehicle(self) -> VehicleParams:
+        """The nominal vehicle (the design parameters)."""
+        ...
 
     @property
-    def reference(self) -> Reference: ...
+    def reference(self) -> Reference:
+        """The along-path reference (speed, stop point or acceleration) and heading."""
+        ...
 
     @property
-    def poles(self) -> Poles: ...
+    def poles(self) -> Poles:
+        """The transverse law's poles [1/s] (xi, zeta, eta, mu chains)."""
+        ...
 
     @property
-    def guards(self) -> Guards: ...
+    def guards(self) -> Guards:
+        """The refusal thresholds (cond(D), tilt [rad], least thrust [N])."""
+        ...
 
     @property
-    def shaping(self) -> Shaping: ...
+    def shaping(self) -> Shaping:
+        """The reference transitions' limits (acceleration [m/s^2], duration [s])."""
+        ...
 
     @property
-    def integral(self) -> bool: ...
+    def integral(self) -> bool:
+        """Whether the xi1 and zeta1 chains have integral action."""
+        ...
 
     @property
-    def integral_poles(self) -> tuple[float, float]: ...
+    def integral_poles(self) -> tuple[float, float]:
+        """The extra pole [1/s] of each integrating chain (xi, zeta)."""
+        ...
 
     @property
-    def compensation(self) -> Compensation: ...
+    def compensation(self) -> Compensation:
+        """Which estimates the law takes in place of the design constants."""
+        ...
 
     @property
-    def envelope(self) -> Envelope: ...
+    def envelope(self) -> Envelope:
+        """The roll/pitch barrier inside the law (on/off, limit [rad])."""
+        ...
 
     @property
-    def geometric(self) -> GeometricGains: ...
+    def geometric(self) -> GeometricGains:
+        """The geometric law's gains."""
+        ...
 
     @property
-    def control_rate_hz(self) -> float: ...
+    def control_rate_hz(self) -> float:
+        """The control rate [Hz]."""
+        ...
 
 
 def make_controller(

@@ -9,7 +9,23 @@ import numpy as np
 
 def chain_gains(poles: Sequence[complex | float]) -> np.ndarray:
     """Feedback ``k`` (shape (n,)) for ``x_n^(n) = v``, ``v = -k . (x1, ..., xn)``, that places the
-    closed-loop poles of the n-chain at ``poles`` (complex ones in conjugate pairs)."""
+    closed-loop poles of the n-chain at ``poles`` (complex ones in conjugate pairs).
+
+    Parameters
+    ----------
+    poles : sequence of complex or float
+        The n closed-loop poles [1/s] (real parts < 0 for stability).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,)
+        The gains ``k``.
+
+    Raises
+    ------
+    ValueError
+        Complex poles without their conjugates.
+    """
     coeffs = np.poly(np.asarray(poles, dtype=complex))
     if np.max(np.abs(coeffs.imag)) > 1e-9 * max(1.0, float(np.max(np.abs(coeffs)))):
         raise ValueError("complex poles must come in conjugate pairs")

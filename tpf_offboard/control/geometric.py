@@ -137,13 +137,35 @@ N_OUT: Final = 55
 
 
 def hat(v: Any) -> Any:
-    """Skew matrix of a 3-vector (casadi)."""
+    """Skew matrix of a 3-vector (casadi).
+
+    Parameters
+    ----------
+    v : casadi.SX, shape (3,)
+        The vector.
+
+    Returns
+    -------
+    casadi.SX, shape (3, 3)
+        ``hat(v)`` with ``hat(v) w = v x w``.
+    """
     return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]),
                       ca.horzcat(-v[1], v[0], 0))
 
 
 def vee(m: Any) -> Any:
-    """Inverse of :func:`hat` (the skew part of ``m``)."""
+    """Inverse of :func:`hat` (the skew part of ``m``).
+
+    Parameters
+    ----------
+    m : casadi.SX, shape (3, 3)
+        A skew (or any) matrix.
+
+    Returns
+    -------
+    casadi.SX, shape (3,)
+        The vector ``v`` with ``hat(v)`` the skew part's.
+    """
     return ca.vertcat(m[2, 1], m[0, 2], m[1, 0])
 
 
@@ -154,7 +176,20 @@ def _normalize(v: Any) -> Any:
 def attitude_from(b3: Any, heading_rad: Any) -> Any:
     """R_c with third column ``b3`` whose ZYX yaw is ``heading_rad``: ``b1`` is in the vertical
     plane of the heading direction (n x b3 with n the horizontal normal of that plane), so the
-    heading means what the mission's ``heading_deg`` means for the transverse controller."""
+    heading means what the mission's ``heading_deg`` means for the transverse controller.
+
+    Parameters
+    ----------
+    b3 : casadi.SX, shape (3,)
+        The unit thrust direction, world z-up.
+    heading_rad : casadi.SX
+        The heading [rad] (from x towards y).
+
+    Returns
+    -------
+    casadi.SX, shape (3, 3)
+        R_c, body FLU -> world.
+    """
     n = ca.vertcat(-ca.sin(heading_rad), ca.cos(heading_rad), 0)
     b1 = _normalize(ca.cross(n, b3))
     b2 = ca.cross(b3, b1)
@@ -190,7 +225,26 @@ def flat_reference(xj: Any, psij: Any, p: VehicleParams, cable_length_m: Any = N
     ``cable_length_m`` (default: the design one) and constant external forces on the payload
     and on the vehicle (world z-up [N], default none) make it the flat map of the forced model:
     the cable pulls the payload with ``m_l (a_l + g e3) - F_l``, so ``q`` is along minus that,
-    and ``f R e3 = m_q (a_q + g e3) + m_l (a_l + g e3) - F_l - F_q``."""
+    and ``f R e3 = m_q (a_q + g e3) + m_l (a_l + g e3) - F_l - F_q``.
+
+    Parameters
+    ----------
+    xj : casadi.SX, shape (3, 7)
+        The payload trajectory's jet [m, m/s, ...], world z-up.
+    psij : casadi.SX, shape (3,)
+        The heading jet [rad, rad/s, rad/s^2].
+    p : VehicleParams
+        The vehicle (masses [kg], gravity [m/s^2], cable [m]).
+    cable_length_m : casadi.SX, optional
+        The cable length [m]; None: ``p.cable_length_m``.
+    force_load_n, force_quad_n : casadi.SX, shape (3,), optional
+        Constant external forces [N, world z-up] on the payload and on the vehicle.
+
+    Returns
+    -------
+    FlatReference
+        q, its rates, the force [N], R (body FLU -> world), omega [rad/s] and its rate.
+    """
     jet = ca.vertcat(ca.vec(xj[:, :-1]), psij[:2])
     shift = ca.vertcat(ca.vec(xj[:, 1:]), psij[1:])
     mq, ml, g = p.quad_mass_kg, p.payload_mass_kg, p.gravity_m_s2
@@ -216,7 +270,28 @@ def command_rates(xj: Any, err: Any, gains: GeometricGains, p: VehicleParams,
     the error ``err = (e_x, e_v)`` (3 x 2). On the trajectory they are the flat ones; off it they
     carry the rate of the feedback's own correction, which the cable loop must follow too.
     ``cable_length_m`` and a constant force on the payload ``force_load_n`` (world z-up [N]) as
-    in :func:`flat_reference` (defaults: the design cable, no force)."""
+    in :func:`flat_reference` (defaults: the design cable, no force).
+
+    Parameters
+    ----------
+    xj : casadi.SX, shape (3, 7)
+        The payload trajectory's jet, world z-up.
+    err : casadi.SX, shape (3, 2)
+        Position and velocity errors of the payload [m, m/s].
+    gains : GeometricGains
+        The payload loop's gains kx, kv.
+    p : VehicleParams
+        The vehicle.
+    cable_length_m : casadi.SX, optional
+        The cable length [m]; None: the design one.
+    force_load_n : casadi.SX, shape (3,), optional
+        A constant force on the payload [N, world z-up].
+
+    Returns
+    -------
+    tuple of (casadi.SX, casadi.SX)
+        q_c_dot [1/s] and q_c_ddot [1/s^2], shape (3,) each.
+    """
     mq, ml, g = p.quad_mass_kg, p.payload_mass_kg, p.gravity_m_s2
     L = p.cable_length_m if cable_length_m is None else cable_length_m
     fl = ca.DM.zeros(3) if force_load_n is None else force_load_n
@@ -246,7 +321,18 @@ def _jet_of_sigma(path: Path, lamj: list[Any]) -> list[Any]:
 
 
 def build_geometric_law(ctrl: GeometricController) -> ca.Function:
-    """``law(p[N_IN]) -> y[N_OUT]`` for one configuration (layouts: the ``P_*``, ``Y_*``)."""
+    """``law(p[N_IN]) -> y[N_OUT]`` for one configuration (layouts: the ``P_*``, ``Y_*``).
+
+    Parameters
+    ----------
+    ctrl : GeometricController
+        The controller whose vehicle, gains and reference mode the law is built for.
+
+    Returns
+    -------
+    casadi.Function
+        The law (cse=True).
+    """
     par, gains, mode = ctrl.params, ctrl.gains, ctrl.reference.mode
     p = ca.SX.sym("p", N_IN)
     x, t, lam, integ = p[P_X], p[P_T], p[P_LAM], p[P_INTEGRAL]
@@ -410,7 +496,13 @@ class GeometricController:
 
     def reset(self, thrust_n: float | None = None) -> None:
         """Forget the trajectory and the time (the next step plans anew from the state then);
-        ``thrust_n`` is accepted for the common interface (this law has no thrust state)."""
+        ``thrust_n`` is accepted for the common interface (this law has no thrust state).
+
+        Parameters
+        ----------
+        thrust_n : float, optional
+            Ignored.
+        """
         del thrust_n
         self.t_s = 0.0
         #: the estimates in effect: forces on the payload then the vehicle (6, world z-up
@@ -473,7 +565,19 @@ class GeometricController:
         As for the transverse law, the payload force's component along the cable (which the
         estimator cannot tell from a change of tension) is moved to the vehicle: on a taut
         cable both act the same on the pair, and the payload loop would amplify it by
-        ``(m_q + m_l)/m_l`` (at the estimated state ``x18``)."""
+        ``(m_q + m_l)/m_l`` (at the estimated state ``x18``).
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The estimated state (world z-up, body FLU).
+        tension_n : float
+            The estimated tension [N] (ignored).
+        force_bias_n : numpy.ndarray, shape (6,)
+            The estimated external forces [N, world z-up], payload then vehicle.
+        cable_length_m : float
+            The estimated cable length [m].
+        """
         del tension_n
         c = self.compensation
         a = c.low_pass_gain(self.dt_s)
@@ -485,13 +589,35 @@ class GeometricController:
 
     def planned_offset(self) -> float:
         """How far the shaped approach still wants the payload from the path now [m] (0 once
-        the approach is over or before the first step)."""
+        the approach is over or before the first step).
+
+        Returns
+        -------
+        float
+            The distance [m].
+        """
         if self._transitions is None:
             return 0.0
         return math.sqrt(sum(float(tr.at(self.t_s)[0]) ** 2 for tr in self._transitions[1:4]))
 
     def step(self, x18: np.ndarray) -> GeometricCommand:
-        """One control step; raises :class:`ControllerRefusal` where the law cannot act."""
+        """One control step; raises :class:`ControllerRefusal` where the law cannot act.
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The plant state (estimate): world z-up, body FLU, :mod:`tpf_offboard.core.state` layout.
+
+        Returns
+        -------
+        GeometricCommand
+            Thrust [N] and body FLU torques [N m], saturated, with the loop errors.
+
+        Raises
+        ------
+        ControllerRefusal
+            A non-finite state or input, or a tilt past ``guards.max_tilt_rad``.
+        """
         if not np.all(np.isfinite(x18)):
             raise ControllerRefusal("state estimate is not finite")
         g = self.guards

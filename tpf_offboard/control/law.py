@@ -101,7 +101,19 @@ def _transition_at(q: ca.SX, t: ca.SX) -> list[ca.SX]:
 
 
 def transition_params(tr: Transition) -> np.ndarray:
-    """The ``N_TRANSITION`` parameters of ``tr`` for :func:`build_control_law`."""
+    """The ``N_TRANSITION`` parameters of ``tr`` for :func:`build_control_law`.
+
+    Parameters
+    ----------
+    tr : Transition
+        A smooth reference transition (or a constant).
+
+    Returns
+    -------
+    numpy.ndarray, shape (N_TRANSITION,)
+        The polynomial's coefficients, start time [s], duration [s], start and end values, and
+        a flag (1: a constant, no polynomial).
+    """
     q = np.zeros(N_TRANSITION)
     coeffs = tr.coeffs
     if coeffs is None:
@@ -251,6 +263,22 @@ def envelope_torque(x: ca.SX, tau: ca.SX, params: VehicleParams,
     the envelope the law is the paper's to the bit.
 
     Returns the torque and a flag (1 where the envelope acted).
+
+    Parameters
+    ----------
+    x : casadi.SX, shape (20,)
+        The extended state (:mod:`tpf_offboard.core.state` layout).
+    tau : casadi.SX, shape (3,)
+        The law's torque [N m], body FLU.
+    params : VehicleParams
+        The vehicle (its inertia [kg m^2]).
+    env : Envelope
+        The barrier's limit [rad] and gains.
+
+    Returns
+    -------
+    tuple of (casadi.SX, casadi.SX)
+        The torque [N m] and the flag.
     """
     euler, w = x[S.EULER], x[S.RATE]
     J = ca.diag(ca.vertcat(*params.inertia_kg_m2))
@@ -274,7 +302,13 @@ def envelope_torque(x: ca.SX, tau: ca.SX, params: VehicleParams,
 class VMFunction:
     """The interface of :class:`~tpf_offboard.core.compiled.CompiledFunction` (``inputs``,
     ``outputs``, ``call()``) on casadi's virtual machine: the fallback and the benchmark's
-    reference."""
+    reference.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function to evaluate.
+    """
 
     def __init__(self, f: ca.Function) -> None:
         self._f = f
@@ -282,6 +316,7 @@ class VMFunction:
         self.outputs = [np.zeros(f.size1_out(i) * f.size2_out(i)) for i in range(f.n_out())]
 
     def call(self) -> None:
+        """Evaluate the Function on ``inputs`` into ``outputs`` (column-major buffers)."""
         res = self._f.call(self.inputs)
         for buf, r in zip(self.outputs, res, strict=True):
             buf[:] = np.asarray(ca.densify(r)).ravel(order="F")

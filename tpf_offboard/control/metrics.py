@@ -91,6 +91,21 @@ class FlightMetrics:
 
     def add(self, t_s: float, x18: np.ndarray, thrust_n: float, torque_nm: np.ndarray,
             saturated: bool) -> None:
+        """Record one control instant.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        x18 : numpy.ndarray, shape (18,)
+            The (true or estimated) state, world z-up.
+        thrust_n : float
+            The commanded thrust [N].
+        torque_nm : numpy.ndarray, shape (3,)
+            The commanded torque [N m], body FLU.
+        saturated : bool
+            Whether a limit acted.
+        """
         self.t.append(t_s)
         dist, speed = self._evaluate(x18, self.distance.nearest_lam(x18[S.LOAD_POS]))
         self.cross.append(dist)
@@ -110,7 +125,18 @@ class FlightMetrics:
 
     def recovered_after_s(self, end_s: float) -> float | None:
         """Time [s] from ``end_s`` until the payload is within ``tol_m`` of the path for good
-        (0 when it never left after ``end_s``); None when it is not back by the last sample."""
+        (0 when it never left after ``end_s``); None when it is not back by the last sample.
+
+        Parameters
+        ----------
+        end_s : float
+            When the disturbance ended [s].
+
+        Returns
+        -------
+        float or None
+            The time [s].
+        """
         t = np.asarray(self.t)
         cross = np.asarray(self.cross)
         after = t >= end_s
@@ -123,6 +149,13 @@ class FlightMetrics:
         return float(t[i] - end_s) if i < len(t) else None
 
     def converged_index(self) -> int | None:
+        """The first sample from which the payload stays within ``tol_m`` of the path.
+
+        Returns
+        -------
+        int or None
+            The index, or None when it is not within the tolerance at the end.
+        """
         cross = np.asarray(self.cross)
         outside = np.nonzero(cross > self.tol_m)[0]
         if len(outside) == 0:
@@ -131,6 +164,15 @@ class FlightMetrics:
         return i if i < len(cross) else None
 
     def summary(self) -> dict[str, object]:
+        """The flight's figures (the summary of ``simulate``, ``fly`` and the SITL truth).
+
+        Returns
+        -------
+        dict
+            Convergence and its time [s], cross-track RMS, max, final and settled [m], speed
+            and heading error RMS ([m/s], [rad]), largest thrust [N], torque [N m] and tilt
+            [deg], saturated steps, duration [s].
+        """
         i = self.converged_index()
         cross = np.asarray(self.cross)
         after = cross[i:] if i is not None else cross[-1:]

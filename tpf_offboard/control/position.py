@@ -21,6 +21,8 @@ from tpf_offboard.core.rotations import Mat3, rotation_zyx_rows
 
 @dataclass(frozen=True)
 class PositionGains:
+    """The position loop's gains (horizontal PD [1/s^2, 1/s], vertical P-PI [1/s, 1/s^2])."""
+
     kp_xy: float = 1.0  # 1/s^2
     kd_xy: float = 1.8  # 1/s
     kp_z: float = 1.0  # 1/s, position error -> vertical speed setpoint
@@ -36,12 +38,22 @@ class PositionGains:
 
 @dataclass(frozen=True)
 class PositionCommand:
+    """Thrust [N] and body-rate setpoint [rad/s, body FLU] for the rate loop."""
+
     thrust_n: float
     rate_sp_flu_rad_s: np.ndarray
 
 
 class PositionController:
-    """Holds ``target_m`` (world ENU) or, with ``descend_m_s``, descends at that speed."""
+    """Holds ``target_m`` (world ENU) or, with ``descend_m_s``, descends at that speed.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle (total mass [kg] for the hover thrust, limits).
+    gains : PositionGains, optional
+        The loop's gains (default: soft ones that leave the pendulum alone).
+    """
 
     def __init__(self, params: VehicleParams, gains: PositionGains | None = None) -> None:
         self.params = params
@@ -52,14 +64,35 @@ class PositionController:
         self._int_z = 0.0
 
     def reset(self) -> None:
+        """Forget the vertical integral."""
         self._int_z = 0.0
 
     def hold(self, target_m: np.ndarray, yaw_rad: float) -> None:
+        """Hold a position.
+
+        Parameters
+        ----------
+        target_m : numpy.ndarray, shape (3,)
+            The vehicle's position target [m], world ENU.
+        yaw_rad : float
+            The heading [rad].
+        """
         self.target_m = np.asarray(target_m, dtype=float).copy()
         self.yaw_rad = yaw_rad
         self.descend_m_s = None
 
     def land(self, target_m: np.ndarray, yaw_rad: float, speed_m_s: float) -> None:
+        """Descend at ``speed_m_s`` above ``target_m`` (its height is ignored).
+
+        Parameters
+        ----------
+        target_m : numpy.ndarray, shape (3,)
+            The horizontal position target [m], world ENU.
+        yaw_rad : float
+            The heading [rad].
+        speed_m_s : float
+            The descent speed [m/s].
+        """
         self.hold(target_m, yaw_rad)
         self.descend_m_s = speed_m_s
 

@@ -19,7 +19,20 @@ from tpf_offboard.core.params import VehicleParams
 def gyroscopic_torque_nm(rate_flu_rad_s: np.ndarray,
                          inertia_kg_m2: np.ndarray) -> np.ndarray:
     """``Omega x (J Omega)`` [N m] for a diagonal inertia, body FLU, on floats (np.cross of two
-    3-vectors costs more than the rest of the conversion together)."""
+    3-vectors costs more than the rest of the conversion together).
+
+    Parameters
+    ----------
+    rate_flu_rad_s : numpy.ndarray, shape (3,)
+        Body rate [rad/s], FLU.
+    inertia_kg_m2 : numpy.ndarray, shape (3,)
+        The inertia's diagonal [kg m^2].
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        The torque [N m], body FLU.
+    """
     wx, wy, wz = (float(v) for v in rate_flu_rad_s)
     jx, jy, jz = (float(v) for v in inertia_kg_m2)
     return np.array(((jz - jy) * wy * wz, (jx - jz) * wz * wx, (jy - jx) * wx * wy))
@@ -27,7 +40,17 @@ def gyroscopic_torque_nm(rate_flu_rad_s: np.ndarray,
 
 class TorqueToRate:
     """``rate_sp = Omega + lead * J^-1 (tau - Omega x J Omega)`` (body FLU, rad/s), clipped; and
-    the other way, the torque the rate loop applies for a setpoint (:meth:`torque_for`)."""
+    the other way, the torque the rate loop applies for a setpoint (:meth:`torque_for`).
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle (inertia [kg m^2], torque limit [N m]).
+    rate_p : sequence of float, length 3
+        The vehicle's rate-loop P gains (roll, pitch, yaw), per unit of the torque limit.
+    max_rate_rad_s : float
+        The rate setpoint's clip [rad/s].
+    """
 
     def __init__(
         self,
@@ -51,6 +74,19 @@ class TorqueToRate:
 
     def torque_for(self, rate_flu_rad_s: np.ndarray, rate_sp_flu_rad_s: np.ndarray) -> np.ndarray:
         """Torque [N m] the vehicle's rate loop applies for the setpoint at the current rate
-        (what the plant applies in torque mode; the estimator's input model in rate mode)."""
+        (what the plant applies in torque mode; the estimator's input model in rate mode).
+
+        Parameters
+        ----------
+        rate_flu_rad_s : numpy.ndarray, shape (3,)
+            Body rate [rad/s], FLU.
+        rate_sp_flu_rad_s : numpy.ndarray, shape (3,)
+            Rate setpoint [rad/s], FLU.
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,)
+            The torque [N m], body FLU.
+        """
         return np.asarray(self.gain_nm_s * (rate_sp_flu_rad_s - rate_flu_rad_s)
                           + gyroscopic_torque_nm(rate_flu_rad_s, self.J))

@@ -40,6 +40,8 @@ from tpf_offboard.core.rotations import rotation_zyx_rows
 
 
 class Mode(StrEnum):
+    """The law in charge: the paper's (FOLLOW) or the recovery cascade (RECOVER)."""
+
     FOLLOW = "follow"  # the paper's law
     RECOVER = "recover"  # the recovery law
 
@@ -65,7 +67,13 @@ class ChainErrors:
 
 class Supervisor:
     """The switching logic, pure: :meth:`follow_step` in FOLLOW, :meth:`recover_step` in
-    RECOVER, each returning the :class:`Switch` to take or None."""
+    RECOVER, each returning the :class:`Switch` to take or None.
+
+    Parameters
+    ----------
+    cfg : Recovery
+        The triggers, arming error [m] and re-entry thresholds.
+    """
 
     def __init__(self, cfg: Recovery) -> None:
         self.cfg = cfg
@@ -77,6 +85,7 @@ class Supervisor:
         self.switches: list[Switch] = []
 
     def reset(self) -> None:
+        """Back to FOLLOW, disarmed (a new hand-over)."""
         self.mode = Mode.FOLLOW
         self._ok_since_s = None
         self.armed = False
@@ -88,7 +97,24 @@ class Supervisor:
         the path is under way: the chains start from rest wherever the payload hangs, and
         their error may be large) nothing counts: both triggers arm once the chains have been
         within ``arm_error_m`` (a tilt trigger in the approach handed over 0.42 m off the path,
-        where the 0.5 m cross-track failsafe then took the flight)."""
+        where the 0.5 m cross-track failsafe then took the flight).
+
+        Parameters
+        ----------
+        t_s : float
+            Controller time [s].
+        tilt_rad : float
+            The larger of |roll| and |pitch| [rad] now and a little ahead.
+        chain : ChainErrors
+            The chains' errors against their references.
+        approaching : bool
+            Whether the shaped approach is under way.
+
+        Returns
+        -------
+        Switch or None
+            The switch to RECOVER, or None.
+        """
         c = self.cfg
         if not c.enabled:
             return None
@@ -106,7 +132,20 @@ class Supervisor:
         return self._switch(t_s, Mode.RECOVER, why)
 
     def refused(self, t_s: float, why: str) -> Switch | None:
-        """The law refused at a finite state: recover instead (None if recovery is off)."""
+        """The law refused at a finite state: recover instead (None if recovery is off).
+
+        Parameters
+        ----------
+        t_s : float
+            Controller time [s].
+        why : str
+            The law's refusal.
+
+        Returns
+        -------
+        Switch or None
+            The switch to RECOVER.
+        """
         if not self.cfg.enabled:
             return None
         return self._switch(t_s, Mode.RECOVER, f"law refused: {why}")
@@ -117,7 +156,26 @@ class Supervisor:
 
         ``error_m`` is the payload's distance to the recovery target [m], ``speed_m_s`` its
         speed [m/s], ``chain`` the law's chain errors at this state (against a reference that
-        starts here: rate and acceleration as the law's model sees them)."""
+        starts here: rate and acceleration as the law's model sees them).
+
+        Parameters
+        ----------
+        t_s : float
+            Controller time [s].
+        error_m : float
+            Distance of the payload to the recovery target [m].
+        speed_m_s : float
+            The payload's speed [m/s].
+        tilt_rad : float
+            The larger of |roll| and |pitch| [rad].
+        chain : ChainErrors
+            The law's chain errors at this state.
+
+        Returns
+        -------
+        Switch or None
+            The switch back to FOLLOW, or None.
+        """
         c = self.cfg
         ok = (error_m < c.reentry_error_m and speed_m_s < c.reentry_speed_m_s
               and tilt_rad < c.reentry_tilt_rad and chain.rate < c.reentry_chain_rate_m_s
@@ -144,6 +202,8 @@ class Supervisor:
 
 @dataclass(frozen=True)
 class RecoveryCommand:
+    """The recovery law's output: thrust [N], body FLU torque [N m], whether a limit acted."""
+
     thrust_n: float
     torque_nm: np.ndarray  # (3,) body FLU
     saturated: bool  # tilt clamp or torque limit acted
@@ -151,7 +211,17 @@ class RecoveryCommand:
 
 class RecoveryLaw:
     """The saturated cascade of the module doc; :meth:`start` at the hand-over, then
-    :meth:`step` once per period."""
+    :meth:`step` once per period.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The nominal vehicle.
+    cfg : Recovery
+        The cascade's poles, limits and observer bandwidth.
+    dt_s : float
+        The control period [s].
+    """
 
     def __init__(self, params: VehicleParams, cfg: Recovery, dt_s: float) -> None:
         self.params = params
@@ -182,7 +252,15 @@ class RecoveryLaw:
         self._started = False
 
     def start(self, target_m: np.ndarray, yaw_rad: float) -> None:
-        """Hold the payload at ``target_m`` (world z-up [m]) with heading ``yaw_rad``."""
+        """Hold the payload at ``target_m`` (world z-up [m]) with heading ``yaw_rad``.
+
+        Parameters
+        ----------
+        target_m : numpy.ndarray, shape (3,)
+            The payload's hold position [m], world z-up.
+        yaw_rad : float
+            The heading [rad].
+        """
         self.target_m = np.asarray(target_m, dtype=float).copy()
         self.yaw_rad = yaw_rad
         self._int[:] = 0.0

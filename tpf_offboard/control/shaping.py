@@ -38,7 +38,18 @@ def _smoothstep_coeffs() -> tuple[np.ndarray, ...]:
 
 
 def smoothstep(tau: float) -> np.ndarray:
-    """S and its derivatives 0..7 with respect to tau at tau (clamped to [0, 1]), shape (8,)."""
+    """S and its derivatives 0..7 with respect to tau at tau (clamped to [0, 1]), shape (8,).
+
+    Parameters
+    ----------
+    tau : float
+        Normalised time, t / T.
+
+    Returns
+    -------
+    numpy.ndarray, shape (8,)
+        S(tau), S'(tau), ..., S^(7)(tau).
+    """
     cs = _smoothstep_coeffs()
     if tau <= 0.0:
         return np.zeros(len(cs))
@@ -110,7 +121,18 @@ class Transition:
         return c
 
     def at(self, t_s: float) -> np.ndarray:
-        """(r, r', ..., r^(6)), shape (7,)."""
+        """The reference and its derivatives at ``t_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Controller time [s].
+
+        Returns
+        -------
+        numpy.ndarray, shape (7,)
+            (r, r', ..., r^(6)), in the reference's unit per s^k.
+        """
         out = np.zeros(ORDER + 1)
         derivs: tuple[tuple[float, ...], ...] = self._derivs  # type: ignore[attr-defined]
         if not derivs or t_s >= self.t0_s + self.duration_s:
@@ -129,7 +151,22 @@ class Transition:
 
 
 def duration_for(distance: float, max_accel: float, min_duration_s: float) -> float:
-    """Shortest T >= min_duration_s whose smooth step over ``distance`` keeps |r''| <= max_accel."""
+    """Shortest T >= min_duration_s whose smooth step over ``distance`` keeps |r''| <= max_accel.
+
+    Parameters
+    ----------
+    distance : float
+        The step's size (reference units, about m).
+    max_accel : float
+        The largest |r''| (units/s^2).
+    min_duration_s : float
+        The shortest duration [s].
+
+    Returns
+    -------
+    float
+        The duration [s].
+    """
     if distance == 0.0:
         return min_duration_s
     return max(min_duration_s, math.sqrt(_peak(2) * abs(distance) / max_accel))
@@ -137,7 +174,22 @@ def duration_for(distance: float, max_accel: float, min_duration_s: float) -> fl
 
 def ramp_duration_for(change: float, max_accel: float, min_duration_s: float) -> float:
     """Shortest T >= min_duration_s whose smooth step of a rate by ``change`` keeps
-    |r'| <= max_accel (for a speed ramp, r' is the acceleration)."""
+    |r'| <= max_accel (for a speed ramp, r' is the acceleration).
+
+    Parameters
+    ----------
+    change : float
+        The rate's change (units/s, about m/s).
+    max_accel : float
+        The largest |r'| of the rate (units/s^2).
+    min_duration_s : float
+        The shortest duration [s].
+
+    Returns
+    -------
+    float
+        The duration [s].
+    """
     if change == 0.0:
         return min_duration_s
     return max(min_duration_s, _peak(1) * abs(change) / max_accel)

@@ -51,6 +51,7 @@ class Coordinates:
 
     @property
     def condition(self) -> float:
+        """The 2-norm condition number of the decoupling matrix D."""
         return float(np.linalg.cond(self.decoupling))
 
 
@@ -96,7 +97,18 @@ DIST_CABLE_LENGTH = 7
 
 def nominal_disturbance(params: VehicleParams) -> np.ndarray:
     """The paper's design point: tension ``m_l g``, no external force, the nominal cable length
-    (shape (N_DISTURBANCE,))."""
+    (shape (N_DISTURBANCE,)).
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The nominal vehicle.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N_DISTURBANCE,)
+        Tension [N], forces [N, world z-up] (zero), cable length [m].
+    """
     d = np.zeros(N_DISTURBANCE)
     d[DIST_TENSION] = params.hover_tension_n
     d[DIST_CABLE_LENGTH] = params.cable_length_m
@@ -108,7 +120,22 @@ def lie_chains(path: Path, params: VehicleParams, disturbance: ca.SX | None = No
 
     ``disturbance`` (an SX of :data:`N_DISTURBANCE`, optional) makes the tension and the
     external forces symbols of the model, constant along the flow (they are not states): at
-    their nominal values (:func:`nominal_disturbance`) the model is the paper's eq. (9)."""
+    their nominal values (:func:`nominal_disturbance`) the model is the paper's eq. (9).
+
+    Parameters
+    ----------
+    path : Path
+        The path (its s and along maps).
+    params : VehicleParams
+        The nominal vehicle.
+    disturbance : casadi.SX, optional
+        Tension [N], forces on payload and vehicle [N, world z-up], cable length [m].
+
+    Returns
+    -------
+    LieChains
+        The symbolic state, drift, input fields and the outputs' Lie derivatives.
+    """
     x = ca.SX.sym("x", S.N_EXTENDED)
     v = ca.SX.sym("v", S.N_INPUT)
     if disturbance is None:
@@ -135,7 +162,22 @@ def build_transverse_function(
     """casadi Function ``x[20] -> (xi[6], zeta[6], eta[6], mu[2], lf_r[4], D[4x4])`` of the
     paper's design model; with ``disturbance_input``, ``(x[20], d[N_DISTURBANCE]) -> ...`` with
     ``d`` the model's tension, external forces and cable length (see :func:`lie_chains`;
-    :func:`nominal_disturbance` gives the paper's law)."""
+    :func:`nominal_disturbance` gives the paper's law).
+
+    Parameters
+    ----------
+    path : Path
+        The path.
+    params : VehicleParams
+        The nominal vehicle.
+    disturbance_input : bool
+        Make the model's constants an input.
+
+    Returns
+    -------
+    casadi.Function
+        The map (cse=True).
+    """
     d = ca.SX.sym("d", N_DISTURBANCE)
     lc = lie_chains(path, params, d if disturbance_input else None)
     h, m, x = lc.h, lc.m, lc.x
@@ -162,6 +204,8 @@ def _wrap(a: float, period: float) -> float:
 
 @dataclass
 class SaturationCounters:
+    """Steps, and steps where the thrust or torque limit or the envelope acted."""
+
     thrust: int = 0
     torque: int = 0
     steps: int = 0
@@ -219,7 +263,13 @@ class TransverseController:
         self.reset()
 
     def reset(self, thrust_n: float | None = None) -> None:
-        """Start the dynamic extension at ``thrust_n`` (default: hover) with zero rate."""
+        """Start the dynamic extension at ``thrust_n`` (default: hover) with zero rate.
+
+        Parameters
+        ----------
+        thrust_n : float, optional
+            The thrust [N] at the hand-over; None: the hover thrust.
+        """
         self.z = np.array([self.params.hover_thrust_n if thrust_n is None else thrust_n, 0.0])
         self.integrators = np.zeros(2)
         self.disturbance[:] = nominal_disturbance(self.params)
@@ -240,7 +290,17 @@ class TransverseController:
         """Estimates the next :meth:`step` cancels: the cable tension [N] where the design
         model has ``m_l g``, the external forces on the payload and on the vehicle (world z-up
         [N]), the cable length [m]. ``None`` leaves an entry as it is; :meth:`reset` restores
-        the nominal values."""
+        the nominal values.
+
+        Parameters
+        ----------
+        tension_n : float, optional
+            The cable tension [N].
+        force_load_n, force_quad_n : numpy.ndarray, shape (3,), optional
+            External forces [N, world z-up] on the payload and on the vehicle.
+        cable_length_m : float, optional
+            The cable length [m].
+        """
         d = self.disturbance
         if cable_length_m is not None:
             d[DIST_CABLE_LENGTH] = cable_length_m
@@ -268,7 +328,19 @@ class TransverseController:
         equal and opposite pull along the cable is unobservable), and the estimator leaves it
         wherever its prior put it. The law needs the payload's pull along the cable as the
         tension: the payload force's component along the cable goes into the tension, and the
-        vehicle's force takes it back, so that both bodies see the same total force."""
+        vehicle's force takes it back, so that both bodies see the same total force.
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The estimated state (world z-up, body FLU).
+        tension_n : float
+            The estimated tension [N].
+        force_bias_n : numpy.ndarray, shape (6,)
+            The estimated external forces [N, world z-up], payload then vehicle.
+        cable_length_m : float
+            The estimated cable length [m].
+        """
         c = self.compensation
         # (also with forces and tension off: the recovery law takes the payload force)
         along, force_bias_n = split_along_cable(x18, force_bias_n)
@@ -325,7 +397,13 @@ class TransverseController:
 
     def planned_offset(self) -> float:
         """Where the shaped approach wants the payload now: hypot of the xi and zeta references
-        (about metres from the path; 0 once the approach is over or before the first step)."""
+        (about metres from the path; 0 once the approach is over or before the first step).
+
+        Returns
+        -------
+        float
+            The offset [about m].
+        """
         if self._transitions is None:
             return 0.0
         tx, tz, _ = self._transitions
@@ -333,7 +411,18 @@ class TransverseController:
 
     def coordinates(self, x20: np.ndarray) -> Coordinates:
         """Transverse coordinates (17) and the feedback terms at the extended state ``x20``
-        (world z-up, :mod:`tpf_offboard.core.state` layout plus z1 [N], z2 [N/s])."""
+        (world z-up, :mod:`tpf_offboard.core.state` layout plus z1 [N], z2 [N/s]).
+
+        Parameters
+        ----------
+        x20 : numpy.ndarray, shape (20,)
+            The extended state.
+
+        Returns
+        -------
+        Coordinates
+            xi, zeta, eta (6 each), mu (2), L_f^r terms (4) and the decoupling matrix (4, 4).
+        """
         out = self.transverse(x20, self.disturbance)
         return Coordinates(
             xi=np.asarray(out[0]).ravel(),
