@@ -16,10 +16,10 @@ function, and not nested in a function. Rules, for each public function and meth
 * a class whose own ``__init__`` takes parameters documents them in a ``Parameters`` section of
   the class docstring or of ``__init__``'s.
 
-Exempt, as one-line summaries suffice there: dunder methods, properties (``@property``,
-``@cached_property``, setters) and methods like them (no parameters, a one-line docstring: the
-summary says what they return), ``@overload`` stubs, and the modules' ``main(argv) -> int``
-entry points.
+Exempt, as one-line summaries suffice there: dunder methods (not ``__call__``), properties
+(``@property``, ``@cached_property``, setters) and methods like them (no parameters, a
+one-line docstring: the summary says what they return), ``@overload`` stubs, and the modules'
+``main(argv) -> int`` entry points.
 
 Usage: ``python scripts/check_docstrings.py [PATH ...]`` (default: ``tpf_offboard sim``). Prints
 one ``path:line: name: what is missing`` line per finding and exits 1 if there is any.
@@ -49,7 +49,8 @@ def _is_private(name: str) -> bool:
 
 
 def _is_dunder(name: str) -> bool:
-    return name.startswith("__") and name.endswith("__")
+    # __call__ is the API of a callable object: documented as a method (ruff's D102 agrees)
+    return name.startswith("__") and name.endswith("__") and name != "__call__"
 
 
 def _decorator_names(fn: Function) -> set[str]:
@@ -92,11 +93,12 @@ def _check_function(fn: Function, method: bool, where: str) -> Iterator[str]:
     params = _parameters(fn, method)
     missing = []
     if params and not _PARAMS.search(doc):
-        missing.append(f"a Parameters section ({', '.join(params)})")
+        missing.append(f"Parameters section ({', '.join(params)})")
     # a method without parameters and a one-line docstring is an accessor (like a property)
     accessor = method and not params and "\n" not in doc.strip()
-    if _returns_value(fn) and not accessor and not _RETURNS.search(doc):
-        missing.append(f"a Returns section (-> {ast.unparse(fn.returns)})")  # type: ignore[arg-type]
+    if fn.returns is not None and _returns_value(fn) and not accessor \
+            and not _RETURNS.search(doc):
+        missing.append(f"Returns section (-> {ast.unparse(fn.returns)})")
     if missing:
         yield f"{where}:{fn.lineno}: {fn.name}: no {' and no '.join(missing)}"
 

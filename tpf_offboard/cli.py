@@ -203,6 +203,18 @@ def _write_json(path: str, data: dict[str, Any]) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    """``tpf-offboard simulate``: one offline closed loop; print (and write) its summary.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        0 when the payload converged, 1 when it did not or the law refused.
+    """
     from tpf_offboard.analysis.simulate import SimOptions, simulate
 
     mission = _load(args.mission)
@@ -248,6 +260,18 @@ def _print_summary(s: dict[str, Any]) -> None:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    """``tpf-offboard inspect``: the transverse coordinates and D at a state read from JSON.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     from tpf_offboard.control.transverse import TransverseController
 
     mission = _load(args.mission)
@@ -286,6 +310,18 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    """``tpf-offboard plot``: write the figures of a flight log.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     from tpf_offboard.analysis.plots import plot_log
 
     log = FsPath(args.log)
@@ -302,6 +338,18 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
+    """``tpf-offboard montecarlo``: N offline closed loops; print the distribution table.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0 unless runs failed).
+    """
     from tpf_offboard.analysis.montecarlo import MonteCarloOptions, format_table, run_montecarlo
 
     _load(args.mission)
@@ -320,6 +368,18 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
+    """``tpf-offboard scenarios``: fly the robustness suite in SITL; print its table.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0 unless a scenario failed).
+    """
     from tpf_offboard.analysis import scenarios as sc
 
     try:
@@ -354,6 +414,18 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    """``tpf-offboard check``: validate a mission and check its path's assumptions.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        0 when the path passes, 1 otherwise.
+    """
     try:
         mission = load_mission(args.mission, check_path=False)
     except MissionError as exc:
@@ -398,6 +470,8 @@ def _fly_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``tpf-offboard``: dispatch to a subcommand (no subcommand: ``fly``); returns the exit
+    status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help"):
         from tpf_offboard.companion.app import fly_main

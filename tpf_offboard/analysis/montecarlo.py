@@ -66,6 +66,13 @@ class MonteCarloOptions:
     compensate: bool = False
 
     def disturbances(self) -> dict[str, Any]:
+        """The disturbance fields as :class:`~tpf_offboard.analysis.simulate.SimOptions` keywords.
+
+        Returns
+        -------
+        dict
+            Pushes, wind [m/s, world ENU], gust std [m/s], delay [ms], compensation.
+        """
         return {"pushes": self.pushes, "wind_enu_m_s": self.wind_enu_m_s,
                 "gust_std_m_s": self.gust_std_m_s, "delay_ms": self.delay_ms,
                 "compensate": self.compensate}
@@ -95,6 +102,8 @@ class FigureStats:
 
 @dataclass(frozen=True)
 class MonteCarloResult:
+    """A Monte Carlo sweep: its runs, the distribution of each summary figure, the wall time [s]."""
+
     mission: str
     options: MonteCarloOptions
     runs: tuple[RunOutcome, ...]
@@ -104,9 +113,18 @@ class MonteCarloResult:
 
     @property
     def simulated_s(self) -> float:
+        """Flight time simulated over all runs [s]."""
         return float(sum(float(r.summary.get("simulated_s") or 0.0) for r in self.runs))
 
     def to_dict(self) -> dict[str, Any]:
+        """The sweep as plain values (the ``--json`` output).
+
+        Returns
+        -------
+        dict
+            Mission, options, counts, failures (seed and reason), wall and simulated time [s],
+            figure statistics, and each run's seed, outcome and summary.
+        """
         return {
             "mission": self.mission,
             "options": asdict(self.options),
@@ -152,7 +170,28 @@ def run_one(mission_text: str, seed: int, plant: PlantModel = "paper",
             disturbances: dict[str, Any] | None = None) -> RunOutcome:
     """One closed loop with ``seed`` (perturbation and noise), the mission's law or
     ``controller``, under ``disturbances`` (SimOptions fields); never raises: an exception in
-    the run is a failed outcome whose reason names it."""
+    the run is a failed outcome whose reason names it.
+
+    Parameters
+    ----------
+    mission_text : str
+        The mission YAML.
+    seed : int
+        The run's seed.
+    plant : {"paper", "rigid"}
+        The plant model.
+    duration_s : float, optional
+        Flight time [s]; None: the mission's.
+    controller : {"transverse", "geometric"}, optional
+        The law; None: the mission's.
+    disturbances : dict, optional
+        :class:`SimOptions` fields (pushes, wind, gusts, delay).
+
+    Returns
+    -------
+    RunOutcome
+        The run's summary and wall time [s], or its failure.
+    """
     from tpf_offboard.analysis.simulate import SimOptions, simulate
 
     t0 = time.perf_counter()
@@ -174,6 +213,20 @@ def run_one(mission_text: str, seed: int, plant: PlantModel = "paper",
 
 
 def figure_stats(runs: Iterable[RunOutcome], name: str) -> FigureStats:
+    """The distribution of one summary figure over the runs with a finite value of it.
+
+    Parameters
+    ----------
+    runs : iterable of RunOutcome
+        The runs.
+    name : str
+        The summary key (e.g. ``cross_track_rms_m``).
+
+    Returns
+    -------
+    FigureStats
+        Count, median, 95th percentile, worst (largest) and the first seed at the worst.
+    """
     vals = [(float(r.summary[name]), r.seed) for r in runs
             if isinstance(r.summary.get(name), int | float) and r.summary.get(name) is not None
             and math.isfinite(float(r.summary[name]))]
@@ -278,7 +331,18 @@ def run_montecarlo(mission_text: str, opts: MonteCarloOptions, name: str = "miss
 
 
 def format_table(res: MonteCarloResult) -> str:
-    """The distribution as a Markdown table, then the failures (each with its re-run seed)."""
+    """The distribution as a Markdown table, then the failures (each with its re-run seed).
+
+    Parameters
+    ----------
+    res : MonteCarloResult
+        The sweep.
+
+    Returns
+    -------
+    str
+        The Markdown text.
+    """
     lines = [f"Monte Carlo: {res.mission}, {len(res.runs)} runs (seeds {res.options.seed0}.."
              f"{res.options.seed0 + res.options.n - 1}), plant {res.options.plant}; "
              f"{res.wall_s:.1f} s wall, {res.simulated_s / max(res.wall_s, 1e-9):.0f}x real time",

@@ -95,7 +95,18 @@ _PHASE_RE: Final = re.compile(r"^(\w+) -> (\w+)")
 def follow_window(log: Log) -> tuple[float, float] | None:
     """``(start, end)`` of path following [s, log time from :func:`_t0`], from the phase events
     (``... -> follow``, ``follow -> ...``); the end is the last sample's time if following never
-    ended; ``None`` when the log has no such event."""
+    ended; ``None`` when the log has no such event.
+
+    Parameters
+    ----------
+    log : Log
+        A flight log as :func:`~tpf_offboard.telemetry.flightlog.read_log` returns it.
+
+    Returns
+    -------
+    tuple of (float, float) or None
+        Start and end [s].
+    """
     t0 = _t0(log)
     start = end = None
     for ev in log.get(keys.EVENT, []):
@@ -128,7 +139,18 @@ def _mission(log: Log) -> Any:
 
 def dense_path(log: Log) -> np.ndarray:
     """The path sampled every ~5 mm (from the log's mission YAML), or the mission message's
-    samples when the YAML cannot be rebuilt; shape (M, 3), world ENU [m]."""
+    samples when the YAML cannot be rebuilt; shape (M, 3), world ENU [m].
+
+    Parameters
+    ----------
+    log : Log
+        A flight log.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, 3)
+        The path's points.
+    """
     coarse = np.array(log[keys.MISSION][-1]["path_points_m"], dtype=float).reshape(-1, 3)
     mission = _mission(log)
     if mission is None or len(coarse) < 2:
@@ -146,6 +168,18 @@ def path_error(load_pos_m: np.ndarray, path_points_m: np.ndarray) -> tuple[np.nd
     [m] to the closest point of the polyline (closest in 3D). The closest segment is searched
     near the closest of ~400 evenly spread vertices, which is exact for points nearer the path
     than the spread of those vertices (what matters here: the centimetre level).
+
+    Parameters
+    ----------
+    load_pos_m : numpy.ndarray, shape (N, 3)
+        Payload positions [m], world ENU.
+    path_points_m : numpy.ndarray, shape (M, 3)
+        The path's polyline [m], world ENU.
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, numpy.ndarray)
+        ``e_xy`` and ``e_z`` [m], shape (N,) each.
     """
     p = np.asarray(load_pos_m, dtype=float).reshape(-1, 3)
     q = np.asarray(path_points_m, dtype=float).reshape(-1, 3)
@@ -211,7 +245,18 @@ def _equal_3d(ax: Any, pts: np.ndarray) -> None:
 
 
 def fig_path3d(log: Log) -> Figure:
-    """The 3D view (equal scales) above the top view (x-y) and the side view (x-z)."""
+    """The 3D view (equal scales) above the top view (x-y) and the side view (x-z).
+
+    Parameters
+    ----------
+    log : Log
+        A flight log.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (payload estimate and truth where logged, and the path).
+    """
     fig = Figure(figsize=(10.0, 12.0), dpi=_DPI, layout="constrained")
     gs = fig.add_gridspec(3, 1, height_ratios=(2.2, 1.0, 1.0))
     ax: Any = fig.add_subplot(gs[0], projection="3d")
@@ -267,7 +312,20 @@ _ETA_UNITS: Final = ("m", "m/s", "m/s²", "m/s³", "m/s⁴", "m/s⁵")
 
 def unwrapped_eta1(eta1: np.ndarray, period: float | None) -> np.ndarray:
     """eta_1 without the jumps of a closed path's along coordinate (``period`` [m], ``None`` for
-    open paths: returned as is)."""
+    open paths: returned as is).
+
+    Parameters
+    ----------
+    eta1 : numpy.ndarray, shape (N,)
+        The along coordinate's error [m] over time.
+    period : float or None
+        The along coordinate's period [m].
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+        The unwrapped series.
+    """
     if period is None or len(eta1) == 0:
         return eta1
     ok = np.isfinite(eta1)
@@ -277,6 +335,18 @@ def unwrapped_eta1(eta1: np.ndarray, period: float | None) -> np.ndarray:
 
 
 def fig_eta_mu(log: Log) -> Figure:
+    """The transverse coordinates eta (6) and mu (2) over time (the paper's Fig. 4 panels).
+
+    Parameters
+    ----------
+    log : Log
+        A flight log.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
     fig = Figure(figsize=(10.0, 10.0), dpi=_DPI, layout="constrained")
     axes = fig.subplots(4, 2, sharex=True)
     msgs = log.get(keys.TRANSVERSE, [])
@@ -307,7 +377,24 @@ def fig_eta_mu(log: Log) -> Figure:
 def converged_after(t: np.ndarray, dist_m: np.ndarray, window: tuple[float, float],
                     tol_m: float = CONVERGED_TOL_M) -> float | None:
     """Time [s, same axis as ``t``] after which ``dist_m`` stays within ``tol_m`` until the end
-    of ``window``; ``None`` if it never does."""
+    of ``window``; ``None`` if it never does.
+
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (N,)
+        Times [s].
+    dist_m : numpy.ndarray, shape (N,)
+        Distances from the path [m].
+    window : tuple of (float, float)
+        Start and end [s] of the stretch considered.
+    tol_m : float
+        The tolerance [m].
+
+    Returns
+    -------
+    float or None
+        The time [s].
+    """
     inside = (t >= window[0]) & (t <= window[1])
     tw, dw = t[inside], dist_m[inside]
     if len(tw) == 0:
@@ -321,7 +408,18 @@ def converged_after(t: np.ndarray, dist_m: np.ndarray, window: tuple[float, floa
 
 def fig_path_error(log: Log) -> Figure:
     """Distance from the path (log scale, whole flight), then e_xy and e_z in cm during
-    following, zoomed to twice the 2 cm band; estimate and truth where the log has both."""
+    following, zoomed to twice the 2 cm band; estimate and truth where the log has both.
+
+    Parameters
+    ----------
+    log : Log
+        A flight log.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
     fig = Figure(figsize=(10.0, 9.0), dpi=_DPI, layout="constrained")
     ax_log, ax_xy, ax_z = fig.subplots(3, 1)
     window = follow_window(log)
@@ -386,6 +484,18 @@ def fig_path_error(log: Log) -> Figure:
 
 
 def fig_inputs(log: Log) -> Figure:
+    """The commanded thrust [N] and torques [N m] over time, with their limits.
+
+    Parameters
+    ----------
+    log : Log
+        A flight log.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
     fig = Figure(figsize=(9.0, 8.0), dpi=_DPI, layout="constrained")
     axes = fig.subplots(4, 1, sharex=True)
     msgs = log.get(keys.SETPOINT, [])
@@ -419,7 +529,18 @@ def fig_inputs(log: Log) -> Figure:
 
 
 def build_figures(log: Log) -> dict[str, Figure]:
-    """The four figures of a log read with :func:`tpf_offboard.telemetry.flightlog.read_log`."""
+    """The four figures of a log read with :func:`tpf_offboard.telemetry.flightlog.read_log`.
+
+    Parameters
+    ----------
+    log : Log
+        A flight log.
+
+    Returns
+    -------
+    dict of str to matplotlib.figure.Figure
+        ``path3d``, ``eta_mu``, ``path_error``, ``inputs``.
+    """
     return {
         "path3d": fig_path3d(log),
         "eta_mu": fig_eta_mu(log),
@@ -430,7 +551,20 @@ def build_figures(log: Log) -> dict[str, Figure]:
 
 def plot_log(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     """Writes ``path3d.png``, ``eta_mu.png``, ``path_error.png`` and ``inputs.png`` of the log
-    at ``log_path`` into ``out_dir`` (created); returns their paths in that order."""
+    at ``log_path`` into ``out_dir`` (created); returns their paths in that order.
+
+    Parameters
+    ----------
+    log_path : str or pathlib.Path
+        The MCAP flight log.
+    out_dir : str or pathlib.Path
+        The output folder.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG files written.
+    """
     log = read_log(log_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -97,6 +97,7 @@ class Scenario:
 
     @property
     def tier(self) -> str:
+        """``realtime`` or ``lockstep``: how the scenario's plant runs."""
         return "realtime" if self.realtime else "lockstep"
 
 
@@ -120,7 +121,13 @@ def _latency(ms: float, jitter_ms: float) -> Scenario:
 
 
 def default_scenarios() -> tuple[Scenario, ...]:
-    """The suite: circle mission unless the name says sine."""
+    """The suite: circle mission unless the name says sine.
+
+    Returns
+    -------
+    tuple of Scenario
+        The named scenarios, lockstep and real-time.
+    """
     out: list[Scenario] = [
         Scenario("nominal-circle", "no disturbance (default noise, nominal parameters)"),
         Scenario("nominal-sine", "no disturbance, sine mission", mission="sine"),
@@ -179,6 +186,13 @@ class ScenarioResult:
     proxy: dict[str, Any] | None = None
 
     def ok(self) -> bool:
+        """Whether the flight ended normally (no error, exit status 0).
+
+        Returns
+        -------
+        bool
+            True if it did.
+        """
         return self.error is None and self.exit_status == 0
 
 
@@ -194,7 +208,30 @@ def result_from_summaries(sc: Scenario, exit_status: int | None, truth: Mapping[
                           estimate: Mapping[str, Any], proxy: Mapping[str, Any] | None,
                           wall_s: float, error: str | None = None) -> ScenarioResult:
     """The figures of a flight from its structured summaries (the plant's truth summary, the
-    companion's flight summary, the proxy's counters)."""
+    companion's flight summary, the proxy's counters).
+
+    Parameters
+    ----------
+    sc : Scenario
+        The scenario.
+    exit_status : int or None
+        The companion's exit status (None: it did not end).
+    truth : mapping
+        The plant's truth summary.
+    estimate : mapping
+        The companion's flight summary.
+    proxy : mapping or None
+        The fault proxy's counters, if it ran.
+    wall_s : float
+        The flight's wall time [s].
+    error : str, optional
+        What went wrong outside the flight (a process that did not start, ...).
+
+    Returns
+    -------
+    ScenarioResult
+        The row of the table: converged, RMS and settled error [cm], tilt [deg], failsafe, ...
+    """
     failsafe = estimate.get("failsafe") or truth.get("failsafe")
     if failsafe is None and exit_status not in (0, None):
         failsafe = f"exit status {exit_status}"
@@ -237,7 +274,18 @@ def _exe(name: str) -> list[str]:
 
 
 def mission_file(name: str) -> Path:
-    """A bundled mission by name (``circle`` -> missions/circle.yaml), or a path."""
+    """A bundled mission by name (``circle`` -> missions/circle.yaml), or a path.
+
+    Parameters
+    ----------
+    name : str
+        A bundled mission's name or a YAML path.
+
+    Returns
+    -------
+    pathlib.Path
+        The file.
+    """
     p = Path(name)
     if p.suffix in (".yaml", ".yml"):
         return p
@@ -246,6 +294,8 @@ def mission_file(name: str) -> Path:
 
 @dataclass(frozen=True)
 class SuiteOptions:
+    """How the suite flies: law, setpoint mode, parallel lockstep jobs, kept folder, plant seed."""
+
     controller: ControllerName | None = None
     mode: str = "rates"
     jobs: int = 1
@@ -327,7 +377,22 @@ def _mavproxy_argv(master_port: int, out_port: int, workdir: Path) -> list[str]:
 
 
 def fly_scenario(sc: Scenario, opts: SuiteOptions, workdir: Path) -> ScenarioResult:
-    """Fly one scenario in ``workdir`` (its mission copy, logs and summaries go there)."""
+    """Fly one scenario in ``workdir`` (its mission copy, logs and summaries go there).
+
+    Parameters
+    ----------
+    sc : Scenario
+        The scenario.
+    opts : SuiteOptions
+        Law, setpoint mode, seed.
+    workdir : pathlib.Path
+        The scenario's folder (created).
+
+    Returns
+    -------
+    ScenarioResult
+        The flight's figures.
+    """
     t0 = time.monotonic()
     workdir.mkdir(parents=True, exist_ok=True)
     src = mission_file(sc.mission)
@@ -408,7 +473,20 @@ def fly_scenario(sc: Scenario, opts: SuiteOptions, workdir: Path) -> ScenarioRes
 
 def select(names: Iterable[str] | None,
            scenarios: Sequence[Scenario] | None = None) -> list[Scenario]:
-    """The scenarios named (all without names); a ValueError names an unknown one."""
+    """The scenarios named (all without names); a ValueError names an unknown one.
+
+    Parameters
+    ----------
+    names : iterable of str or None
+        Scenario names (``--only``).
+    scenarios : sequence of Scenario, optional
+        Where to look (default: :func:`default_scenarios`).
+
+    Returns
+    -------
+    list of Scenario
+        The scenarios.
+    """
     known = list(scenarios if scenarios is not None else default_scenarios())
     if not names:
         return known
@@ -424,7 +502,22 @@ def select(names: Iterable[str] | None,
 def run_suite(scenarios: Sequence[Scenario], opts: SuiteOptions,
               on_result: Callable[[ScenarioResult], None] | None = None) -> list[ScenarioResult]:
     """Fly the lockstep scenarios ``opts.jobs`` at a time, then the real-time ones one by one
-    (load is their enemy); results in the order given."""
+    (load is their enemy); results in the order given.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The scenarios to fly.
+    opts : SuiteOptions
+        How.
+    on_result : callable, optional
+        Called with each result as it comes (progress).
+
+    Returns
+    -------
+    list of ScenarioResult
+        The results.
+    """
     root_ctx: contextlib.AbstractContextManager[str]
     if opts.keep_dir is not None:
         opts.keep_dir.mkdir(parents=True, exist_ok=True)
@@ -472,7 +565,18 @@ TABLE_HEADER = ("| scenario | exit | failsafe | peak (cm) | back within 2 cm aft
 
 
 def format_table(results: Sequence[ScenarioResult]) -> str:
-    """One Markdown table: a row per scenario."""
+    """One Markdown table: a row per scenario.
+
+    Parameters
+    ----------
+    results : sequence of ScenarioResult
+        The results.
+
+    Returns
+    -------
+    str
+        The Markdown table.
+    """
     lines = [TABLE_HEADER, "|" + "---|" * 10]
     for r in results:
         fs = r.error or r.failsafe or "-"
@@ -491,6 +595,20 @@ def format_table(results: Sequence[ScenarioResult]) -> str:
 
 
 def to_json(results: Sequence[ScenarioResult], opts: SuiteOptions) -> dict[str, Any]:
+    """The suite's results as plain values (``--json``).
+
+    Parameters
+    ----------
+    results : sequence of ScenarioResult
+        The results.
+    opts : SuiteOptions
+        The options they were flown with.
+
+    Returns
+    -------
+    dict
+        The options and every scenario's result.
+    """
     return {
         "options": {"controller": opts.controller, "mode": opts.mode, "jobs": opts.jobs,
                     "seed": opts.seed},

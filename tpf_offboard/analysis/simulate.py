@@ -26,6 +26,8 @@ from tpf_offboard.mission.schema import Mission
 
 @dataclass(frozen=True)
 class SimOptions:
+    """How :func:`simulate` flies: plant, seed, perturbation, disturbances, link delay, law."""
+
     plant: PlantModel = "paper"
     duration_s: float | None = None  # default: the mission's
     seed: int = 0
@@ -47,11 +49,25 @@ class SimOptions:
 
     @property
     def disturbed(self) -> bool:
+        """Whether any push, wind or gust is set."""
         return bool(self.pushes) or any(self.wind_enu_m_s) or self.gust_std_m_s > 0
 
 
 def delay_periods(delay_ms: float, dt_s: float) -> int:
-    """``delay_ms`` [ms] in whole control periods of ``dt_s`` [s] (nearest)."""
+    """``delay_ms`` [ms] in whole control periods of ``dt_s`` [s] (nearest).
+
+    Parameters
+    ----------
+    delay_ms : float
+        The link delay [ms].
+    dt_s : float
+        The control period [s].
+
+    Returns
+    -------
+    int
+        Periods, >= 0.
+    """
     return max(0, round(delay_ms * 1e-3 / dt_s))
 
 

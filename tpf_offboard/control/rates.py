@@ -67,7 +67,20 @@ class TorqueToRate:
     def __call__(self, rate_flu_rad_s: np.ndarray, torque_flu_nm: np.ndarray) -> np.ndarray:
         """Body-rate setpoint [rad/s, FLU] (3,) that makes the vehicle's rate loop apply about
         ``torque_flu_nm`` [N m] (3,): the rate the torque would reach after the loop's lead time,
-        from the current rate ``rate_flu_rad_s`` [rad/s] (3,), clipped to the rate range."""
+        from the current rate ``rate_flu_rad_s`` [rad/s] (3,), clipped to the rate range.
+
+        Parameters
+        ----------
+        rate_flu_rad_s : numpy.ndarray, shape (3,)
+            Body rate [rad/s], FLU.
+        torque_flu_nm : numpy.ndarray, shape (3,)
+            The wanted torque [N m], body FLU.
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,)
+            The rate setpoint [rad/s], body FLU.
+        """
         w = rate_flu_rad_s
         acc = (torque_flu_nm - gyroscopic_torque_nm(w, self.J)) / self.J
         return np.clip(w + self.lead_s * acc, -self.max_rate_rad_s, self.max_rate_rad_s)

@@ -213,6 +213,13 @@ class CompiledFunction:
     buffers, overwritten by the next call: copy what you keep.
 
     For the lowest overhead write into :attr:`inputs` yourself and call :meth:`call`.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function (densified here).
+    cc : str, optional
+        The C compiler command (default: the first found).
     """
 
     def __init__(self, f: ca.Function, cc: str | None = None) -> None:
@@ -251,6 +258,18 @@ class CompiledFunction:
             raise RuntimeError(f"{self.signature.name}: evaluation failed")
 
     def __call__(self, *args: ArrayLike) -> list[np.ndarray]:
+        """Evaluate on ``args``.
+
+        Parameters
+        ----------
+        *args : array_like
+            One value per input, of the input's shape.
+
+        Returns
+        -------
+        list of numpy.ndarray
+            The output buffers (overwritten by the next call).
+        """
         for buf, a in zip(self.inputs, args, strict=True):
             buf[...] = a  # vectors (1-D) and scalars (0-d) as they come; matrices (n, m)
         self.call()
@@ -268,7 +287,15 @@ class FastCall:
     """A drop-in for calling a casadi Function numerically: ``f(*args)`` returns fresh arrays
     (one output: the array; several: a list) computed by the compiled C of ``f``, compiled at
     the first call (so that unused Functions cost nothing); ``f`` itself, on casadi's virtual
-    machine, where it cannot be compiled (warned once)."""
+    machine, where it cannot be compiled (warned once).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function.
+    what : str
+        What it is, for the warning when it cannot be compiled.
+    """
 
     def __init__(self, f: ca.Function, what: str) -> None:
         self._f = f
@@ -277,6 +304,18 @@ class FastCall:
         self._fallback = False
 
     def __call__(self, *args: ArrayLike) -> Any:
+        """Evaluate on ``args``.
+
+        Parameters
+        ----------
+        *args : array_like
+            One value per input.
+
+        Returns
+        -------
+        numpy.ndarray or list of numpy.ndarray
+            The output (one) or outputs (several), fresh arrays.
+        """
         cf = self._cf
         if cf is None:
             if self._fallback:

@@ -25,6 +25,7 @@ class VehicleParams:
 
     @property
     def total_mass_kg(self) -> float:
+        """Vehicle plus payload mass [kg]."""
         return self.quad_mass_kg + self.payload_mass_kg
 
     @property

@@ -138,6 +138,16 @@ class Push:
 
     def active(self, t_s: float) -> bool:
         """The push acts at ``t_s`` [s] (start included, end excluded).
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+
+        Returns
+        -------
+        bool
+            True while it acts.
         """
         return self.start_s <= t_s < self.start_s + self.duration_s
 

@@ -19,6 +19,14 @@ class Noise:
     rate_rad_s: float = 0.01
 
     def sigma_vector(self) -> np.ndarray:
+        """The noise std of each plant state entry.
+
+        Returns
+        -------
+        numpy.ndarray, shape (18,)
+            Positions [m], velocities [m/s], Euler angles [rad], body rates [rad/s], in the
+            :mod:`tpf_offboard.core.state` layout.
+        """
         sig = np.empty(S.N_PLANT)
         sig[S.LOAD_POS] = sig[S.QUAD_POS] = self.position_m
         sig[S.LOAD_VEL] = sig[S.QUAD_VEL] = self.velocity_m_s

@@ -274,6 +274,9 @@ def _actuation_call(saturate: bool, lagged: bool, compiled: bool) -> PackedCall:
 
 @dataclass
 class CounterSet:
+    """The plant's event counts: cable slack and re-taut, lift-off, touchdown, steps, saturated
+    steps."""
+
     slack_events: int = 0
     retaut_events: int = 0
     steps: int = 0
@@ -383,8 +386,7 @@ class CablePlant:
         return (xn[S.QUAD_VEL] - x[S.QUAD_VEL]) / self.dt_s
 
     def cable_distance_m(self) -> float:
-        """Distance [m] between the payload and the vehicle (L when the rigid cable is taut).
-        """
+        """Distance [m] between the payload and the vehicle (L when the rigid cable is taut)."""
         return float(np.linalg.norm(self.state[S.LOAD_POS] - self.state[S.QUAD_POS]))
 
     def reset_actuators(self, u: np.ndarray) -> None:
@@ -512,8 +514,7 @@ class CablePlant:
         self._advance(applied_input, force_load_n, force_quad_n, evaluated)
 
     def taut_free(self) -> bool:
-        """The rigid cable is taut and the payload airborne: a step starts with the taut RK4.
-        """
+        """The rigid cable is taut and the payload airborne: a step starts with the taut RK4."""
         return self.model == "rigid" and self.taut and not self.load_grounded
 
     @property

@@ -39,6 +39,7 @@ class Path:
 
     @property
     def closed(self) -> bool:
+        """Whether the path is closed (its along coordinate has a period)."""
         return self.along_period is not None
 
     def sample(self, n: int = 400) -> np.ndarray:
@@ -395,6 +396,9 @@ BUILTIN_PATHS: dict[str, Any] = {
 
 @dataclass(frozen=True)
 class PathCheck:
+    """The result of :func:`check_path`: passed, samples, the smallest margins, the worst
+    residual [m], why not."""
+
     ok: bool
     samples: int
     min_rank_sv: float
@@ -486,6 +490,15 @@ class PathDistance:
     window (triangle inequality, with a margin for rounding). Otherwise (the first call, a
     jump, the end of the window) the global search runs and the window moves there. Both score
     the samples with the same elementwise operations, so the window finds the global answer.
+
+    Parameters
+    ----------
+    path : Path
+        The curve.
+    samples : int
+        Samples of the domain for the search.
+    window : int
+        Samples either side of the anchor searched first.
     """
 
     def __init__(self, path: Path, samples: int = 4000, window: int = 50) -> None:
@@ -579,6 +592,18 @@ class PathDistance:
         self._fast_refine.prepare()
 
     def __call__(self, point: np.ndarray) -> float:
+        """The distance from ``point`` to the curve.
+
+        Parameters
+        ----------
+        point : numpy.ndarray, shape (3,)
+            A point [m], world z-up.
+
+        Returns
+        -------
+        float
+            The distance [m].
+        """
         p = np.asarray(point, dtype=float)
         return float(self._fast_refine(p, self.nearest_lam(p)))
 

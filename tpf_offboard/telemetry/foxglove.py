@@ -294,7 +294,6 @@ def path_scene(path_m: np.ndarray, t_s: float) -> Any:
     foxglove.SceneUpdate
         The update with the one entity ``path``.
     """
-
     pts = [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in path_m]
     line = LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=_PATH_WIDTH_PX,
                          scale_invariant=True, points=pts, color=_color(_PATH_RGBA))
@@ -326,7 +325,6 @@ def pose_messages(style: SceneStyle, t_s: float, load_pos_m: Sequence[float],
         ``(topic, message, log_time_ns)``: the SceneUpdate, the FrameTransform and the vehicle's
         and payload's PoseInFrame.
     """
-
     ts, ns = _ts(t_s), time_ns(t_s)
     q_body = quat_xyzw_of_euler(euler_rad)
     vehicle_pose = Pose(position=_vec(quad_pos_m), orientation=_quat(q_body))
