@@ -160,7 +160,8 @@ class Runner:
         return got
 
     async def run(self) -> RunStats:
-        """Run until ``stop`` is set, the duration is reached, or the vehicle has disarmed.
+        """Run until ``stop`` is set, the duration is reached or (``exit_after_disarm_s``) the
+        vehicle has disarmed after a flight.
 
         Returns
         -------

@@ -65,7 +65,7 @@ class VehicleSpec(_Strict):
 
 class LinePath(_Strict):
     """``path`` of type ``line``: from ``start_m`` [m, world ENU] along ``direction``
-    (normalised) for ``length_m``."""
+    (non-zero) for ``length_m``."""
 
     type: Literal["line"]
     start_m: Vec3 = (0.0, 0.0, 1.0)

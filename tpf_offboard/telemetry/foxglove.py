@@ -413,7 +413,7 @@ class FoxgloveServer:
     name : str
         The server name shown in Foxglove.
     queue_size : int
-        Messages held for the server thread; the oldest is dropped beyond it.
+        Messages held for the worker thread; the oldest is dropped beyond it.
     builder : SceneBuilder, optional
         The telemetry -> Foxglove conversion (default: a new :class:`SceneBuilder`).
     """

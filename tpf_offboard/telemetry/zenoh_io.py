@@ -303,7 +303,8 @@ class TelemetryPublisher:
     role : str, optional
         The publisher's role in its liveliness token (``plant``).
     open_timeout_s : float
-        Wall-clock wait [s] for the session to open before ``async with`` fails.
+        Wall-clock wait [s] for the session at ``async with``; beyond it a warning, and the
+        samples go out once the session is connected.
     """
 
     def __init__(

@@ -101,7 +101,8 @@ class Blackout:
         Parameters
         ----------
         now_s : float
-            The proxy's clock [s] (plant or wall time since the first datagram).
+            The proxy's clock [s]: plant time (the vehicle's TIMESYNC) or, with
+            ``--clock wall``, wall time since the first datagram.
         direction : {"up", "down"}
             ``up``: vehicle -> companion; ``down``: companion -> vehicle.
 
