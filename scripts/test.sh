@@ -21,6 +21,7 @@ if [ "$fast" = 0 ] && ! command -v chromium >/dev/null; then
     fi
 fi
 echo "== ruff"; ruff check tpf_offboard sim tests scripts
+echo "== docstrings"; python scripts/check_docstrings.py
 echo "== mypy"; mypy
 echo "== import contracts"; lint-imports --no-cache | grep -E "KEPT|BROKEN|^Contracts|->"
 # The unit and sitl tiers run on two workers, each taking the next test when it is free
