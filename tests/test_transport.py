@@ -14,7 +14,13 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 
-from tpf_offboard.mavlink.transport import LinkError, mavlink2, open_link, parse_url
+from tpf_offboard.mavlink.transport import (
+    STREAM_TX_BACKLOG_BYTES,
+    LinkError,
+    mavlink2,
+    open_link,
+    parse_url,
+)
 
 HOST = "127.0.0.1"
 
@@ -189,3 +195,50 @@ async def test_serial_device_over_a_pseudo_terminal() -> None:
         os.close(slave)
     with pytest.raises(LinkError, match="baud"):
         parse_url("/dev/ttyUSB0", 0)
+
+
+@run_async
+async def test_serial_line_that_stalls_then_drains_loses_and_reorders_nothing() -> None:
+    """The far end of a pty stops reading while the link sends 40 kB (more than the pty's
+    buffer, so writes go partial and wait), then reads: every frame arrives, in order, and
+    the event loop saw no error (pyserial-asyncio-fast 0.16 raised an AssertionError on every
+    loop iteration after a partial write); beyond the write backlog, frames are dropped and
+    counted, never queued without bound."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tty.setraw(master)
+    loop = asyncio.get_running_loop()
+    errors: list[dict[str, object]] = []
+    loop.set_exception_handler(lambda _loop, ctx: errors.append(ctx))
+    try:
+        async with open_link(os.ttyname(slave), source_system=1, source_component=1,
+                             baud=921600) as link:
+            n = 1000  # PING frames of 22 bytes
+            for i in range(n):
+                link.send(link.mav.ping_encode(i, i, 0, 0))
+                if i % 100 == 0:
+                    await asyncio.sleep(0)  # the loop runs with the backlog pending
+            assert link.counters.tx_backlog_drops == 0
+            # the pty took only part: the rest waits in the transport (the partial-write path)
+            assert link._tcp_writers[0].transport.get_write_buffer_size() > 0
+            parser = mavlink2.MAVLink(None)
+            seqs: list[int] = []
+            deadline = loop.time() + 30.0
+            while len(seqs) < n and loop.time() < deadline:
+                data = await loop.run_in_executor(None, os.read, master, 65536)
+                seqs += [m.seq for m in parser.parse_buffer(data) or []]  # type: ignore[attr-defined]
+            assert seqs == list(range(n)), (len(seqs), seqs[-3:])
+            # a far end that never reads: the backlog stops at its bound
+            for i in range(20000):
+                link.send(link.mav.ping_encode(i, i, 0, 0))
+            assert link.counters.tx_backlog_drops > 0
+            backlog = link._tcp_writers[0].transport.get_write_buffer_size()
+            assert backlog <= STREAM_TX_BACKLOG_BYTES + 64, backlog
+            await asyncio.sleep(0.05)
+        assert not errors, errors
+    finally:
+        loop.set_exception_handler(None)
+        os.close(master)
+        os.close(slave)

@@ -72,6 +72,9 @@ _KINDS: dict[str, LinkKind] = {
 
 #: largest UDP datagram a batch builds [bytes]: fits an Ethernet MTU with IP and UDP headers
 MAX_DATAGRAM_BYTES: Final = 1472
+#: a stream's (TCP, serial) write backlog [bytes] beyond which frames are dropped: 64 KiB is
+#: 0.7 s of a 921600 baud line, and a setpoint or sample that late is of no use
+STREAM_TX_BACKLOG_BYTES: Final = 64 * 1024
 #: UDP receive buffer asked for [bytes] (the kernel caps it at net.core.rmem_max): the default
 #: (~200 kB, a few hundred small datagrams) overflows when a flood on the port meets a loop
 #: stalled for a fraction of a second on a loaded machine, and the kernel then drops the
@@ -177,6 +180,8 @@ class LinkCounters:
     signing_rejected: int = 0
     #: messages of a pinned system from another address than its pin (dropped)
     conflicting_source: int = 0
+    #: frames not sent on a stream (TCP, serial) because its write backlog was full
+    tx_backlog_drops: int = 0
 
     def as_dict(self) -> dict[str, int]:
         """The counters as a dict (the flight summary)."""
@@ -495,14 +500,7 @@ class MavLink:
             reader, writer = await asyncio.open_connection(ep.host, ep.port)
             self._add_stream(reader, writer)
         elif ep.kind == "serial":
-            import serial
-            import serial_asyncio_fast
-
-            try:
-                reader, writer = await serial_asyncio_fast.open_serial_connection(
-                    url=ep.host, baudrate=ep.baud)
-            except serial.SerialException as exc:
-                raise OSError(str(exc)) from None
+            reader, writer = await _open_serial(ep.host, ep.baud)
             self._add_stream(reader, writer, ("serial", ep.host))
         else:
             self._server = await asyncio.start_server(self._add_stream, ep.host, ep.port)
@@ -640,6 +638,11 @@ class MavLink:
             return
         if self._tcp_writers:
             for w in self._tcp_writers:
+                if w.transport.get_write_buffer_size() > STREAM_TX_BACKLOG_BYTES:
+                    # the peer (or the line) takes less than we send: a frame that would wait
+                    # behind that much is stale when it arrives, so it is dropped, not queued
+                    self.counters.tx_backlog_drops += 1
+                    continue
                 w.write(frame)
         else:
             self.counters.tx_no_peer += 1
@@ -850,12 +853,81 @@ class MavLink:
                     self._feed(data, parser, datagram=False)
                 finally:
                     self._rx_addr = None
-        except ConnectionError:
-            pass
+        except OSError:
+            pass  # the peer went (a reset TCP connection; EIO once a pty's far end closes)
         finally:
             if writer in self._tcp_writers:
                 self._tcp_writers.remove(writer)
             writer.close()
+
+
+async def _open_serial(
+    device: str, baud: int,
+) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+    """A serial device as an asyncio stream pair.
+
+    pyserial sets the line up (raw mode, the baud rate, custom rates included); the bytes then
+    go through the standard library's pipe transports on the device's file descriptor (they
+    take character devices), which buffer partial writes correctly. pyserial-asyncio-fast 0.16,
+    used before, kept its writer registered after a partial write and then raised an
+    AssertionError on every loop iteration (its issue: pull request #36), which stopped a
+    loaded plant's telemetry.
+
+    Parameters
+    ----------
+    device : str
+        The device path (``/dev/ttyACM0``, a pseudo-terminal).
+    baud : int
+        The baud rate [bit/s].
+
+    Returns
+    -------
+    tuple of asyncio.StreamReader, asyncio.StreamWriter
+        The two ends; closing the writer closes the device.
+
+    Raises
+    ------
+    OSError
+        The device cannot be opened or configured (the message names it).
+    """
+    import serial
+
+    try:
+        port = serial.Serial(device, baudrate=baud, timeout=0)
+    except (serial.SerialException, ValueError) as exc:
+        raise OSError(f"serial device {device}: {exc}") from None
+    loop = asyncio.get_running_loop()
+    reader = asyncio.StreamReader(limit=2**20)
+    # each transport owns (and closes) its own descriptor; the line settings belong to the
+    # device, so they hold for both
+    rx_file = os.fdopen(os.dup(port.fileno()), "rb", buffering=0)
+    tx_file = os.fdopen(os.dup(port.fileno()), "wb", buffering=0)
+    port.close()
+    try:
+        rx_transport, _ = await loop.connect_read_pipe(
+            lambda: asyncio.StreamReaderProtocol(reader), rx_file)
+        tx_transport, tx_protocol = await loop.connect_write_pipe(
+            lambda: asyncio.StreamReaderProtocol(asyncio.StreamReader()), tx_file)
+    except (OSError, ValueError) as exc:
+        rx_file.close()
+        tx_file.close()
+        raise OSError(f"serial device {device}: {exc}") from None
+    return reader, _SerialWriter(tx_transport, tx_protocol, None, loop, rx_transport)
+
+
+class _SerialWriter(asyncio.StreamWriter):
+    """The serial device's writer: closing it closes the read side too."""
+
+    def __init__(self, transport: asyncio.WriteTransport, protocol: asyncio.BaseProtocol,
+                 reader: asyncio.StreamReader | None, loop: asyncio.AbstractEventLoop,
+                 rx_transport: asyncio.ReadTransport) -> None:
+        super().__init__(transport, protocol, reader, loop)
+        self._rx_transport = rx_transport
+
+    def close(self) -> None:
+        """Close both directions (the two descriptors of the device)."""
+        self._rx_transport.close()
+        super().close()
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
