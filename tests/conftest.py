@@ -16,7 +16,9 @@ otherwise unit. Mark a test explicitly where that guess would be wrong.
 from __future__ import annotations
 
 import ast
+import contextlib
 import inspect
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -95,6 +97,31 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     from tests import sitl_helpers
 
     sitl_helpers.FLIGHTS.clear()
+
+
+#: niceness of a real-time test and the processes it starts (inherited): on a real companion
+#: the flight processes run above the rest of the machine (nice, chrt), and a real-time flight
+#: starved of the CPU by a neighbour for a few hundred milliseconds fails as a real one would
+REALTIME_NICE = -15
+
+
+@pytest.fixture(autouse=True)
+def _realtime_priority(request: pytest.FixtureRequest) -> Any:
+    """Real-time tests run at :data:`REALTIME_NICE` where the OS allows it (root or
+    CAP_SYS_NICE), at the normal priority elsewhere; either way the test asserts the same."""
+    if request.node.get_closest_marker("realtime") is None:
+        yield
+        return
+    before = os.nice(0)
+    raised = False
+    with contextlib.suppress(PermissionError):
+        os.nice(REALTIME_NICE - before)
+        raised = True
+    try:
+        yield
+    finally:
+        if raised:
+            os.nice(before - os.nice(0))  # back down: always allowed
 
 
 @pytest.hookimpl(hookwrapper=True)
