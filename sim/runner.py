@@ -122,6 +122,8 @@ class Runner:
         self.clock = clock
         self.stop = stop
         self.stats = RunStats()
+        #: lockstep, before the first setpoint: the clock stands still (see SimVehicle.pop_due)
+        self._standing = False
         self._tick_steps = max(1, round(clock.tick_s / vehicle.dt_s))
         self._flew = False
         self._disarmed_at_s: float | None = None
@@ -135,7 +137,7 @@ class Runner:
                                source_component=o.source_component)
 
     def _flush(self) -> None:
-        self._send(self.v.pop_due())
+        self._send(self.v.pop_due(standing=self._standing))
 
     def _done(self) -> bool:
         d = self.clock.duration_s
@@ -231,17 +233,19 @@ class Runner:
         # the marker goes out in the period's last telemetry datagram: one send and one wake-up
         # of the companion per period (it follows the telemetry in the datagram, so the
         # companion has the whole period's samples when it sees the marker)
-        self._send([*self.v.pop_due(), self.v.lockstep_marker()])
+        self._send([*self.v.pop_due(standing=self._standing), self.v.lockstep_marker()])
 
     async def _run_lockstep(self) -> None:
         v = self.v
         period = v.control_steps
         engaged_ever = False
+        self._standing = True
         v.snapshot()
         self._end_period()
         while not self._done():
             if await self._await_setpoint(self.clock.lockstep_timeout_s):
                 engaged_ever = True
+                self._standing = False
             elif self.stop.is_set():
                 break
             elif not engaged_ever:

@@ -5,6 +5,7 @@ additive white noise."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -94,11 +95,11 @@ class TelemetryBuilder:
         The encoder whose ``*_encode`` methods build the messages.
     noise : SensorNoise
         The sensors' noise std (mocap [m], [m/s], attitude [rad], gyro [rad/s], accel [m/s^2]).
-    seed : int
-        The noise generator's seed.
+    seed : int or sequence of int
+        The noise generator's seed (numpy's ``default_rng`` entropy).
     """
 
-    def __init__(self, mav: Any, noise: SensorNoise, seed: int) -> None:
+    def __init__(self, mav: Any, noise: SensorNoise, seed: int | Sequence[int]) -> None:
         self._mav = mav
         self.noise = noise  # also sets the vehicle's ODOMETRY covariances
         self._rng = np.random.default_rng(seed)

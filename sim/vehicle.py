@@ -75,6 +75,10 @@ SEED_DISTURBANCES: Final = 1
 SEED_TELEMETRY: Final = 2
 SEED_OUTBOX: Final = 3
 SEED_KEEPALIVE: Final = 4
+#: the snapshot's generator key of the payload's messages (message ids are below 2**24)
+SNAPSHOT_PAYLOAD_KEY: Final = 1 << 24
+#: release time [us] that frees every queued message (a clock standing still)
+STANDING_RELEASE_US: Final = 1 << 62
 #: NAMED_VALUE_INT with this name marks the evaluation window of the truth summary: value 1
 #: opens it, 0 closes it (a client's path-following segment); without it, all of OFFBOARD counts
 EVAL_MARKER = "tpf_eval"
@@ -401,8 +405,6 @@ class SimVehicle:
         self._statustext_id = 0
         self._enc: Any = M.MAVLink(None, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
         self.telemetry = TelemetryBuilder(self._enc, cfg.noise, cfg.seed + SEED_TELEMETRY)
-        self._keepalive_telemetry = TelemetryBuilder(self._enc, cfg.noise,
-                                                     cfg.seed + SEED_KEEPALIVE)
         rates = dict(DEFAULT_RATES_HZ)
         rates.update(cfg.rates_hz)
         payload_rates = dict(PAYLOAD_RATES_HZ)
@@ -510,15 +512,22 @@ class SimVehicle:
         for c in chunks:
             self._reply(self._enc.statustext_encode(severity, c.text, c.text_id, c.chunk_seq))
 
-    def pop_due(self) -> list[Outgoing]:
+    def pop_due(self, *, standing: bool = False) -> list[Outgoing]:
         """The telemetry whose release time (after the link's latency) has come.
+
+        Parameters
+        ----------
+        standing : bool
+            The clock stands still (lockstep, before the first setpoint): everything queued
+            goes now, since no latency could ever pass (a ``--latency-ms`` plant's HEARTBEAT
+            and command answers never reached the companion, which waited for them).
 
         Returns
         -------
         list of Outgoing
             The messages, in order.
         """
-        return self.outbox.pop_due(self.t_us)
+        return self.outbox.pop_due(STANDING_RELEASE_US if standing else self.t_us)
 
     def lockstep_marker(self) -> Outgoing:
         """TIMESYNC (tc1 = 0, ts1 = plant time [ns]) closing a control period's telemetry.
@@ -561,19 +570,28 @@ class SimVehicle:
         build = self._streamed.get(mid)
         return None if build is None else build()
 
+    def _snapshot_builder(self, key: int) -> TelemetryBuilder:
+        """A telemetry builder whose noise depends only on the seed and ``key`` (a stream)."""
+        return TelemetryBuilder(self._enc, self.cfg.noise, [self.cfg.seed + SEED_KEEPALIVE, key])
+
     def snapshot(self) -> None:
-        """Emit one message of every enabled stream now (lockstep keepalive). Built with its
-        own noise generator and outside the schedule, so that however many keepalives a run
-        needs, the rest of its telemetry is the same."""
+        """Emit one message of every enabled stream now (lockstep keepalive), outside the
+        schedule, so that however many keepalives a run needs, the rest of its telemetry is the
+        same. Each stream's noise comes from a generator seeded for that stream alone, so every
+        snapshot of a standing clock is the same samples whichever of them the companion hears
+        first and whichever streams were enabled in between: the flight does not depend on how
+        long the companion took to start (a second snapshot with fresh noise did)."""
         t, x = self.t_us, self.plant.state
-        main, self.telemetry = self.telemetry, self._keepalive_telemetry
+        main = self.telemetry
         try:
             for mid in self.streams.enabled():
+                self.telemetry = self._snapshot_builder(mid)
                 msg = self._stream_message(mid)
                 if msg is not None:
                     mocap = mid == ID.MAVLINK_MSG_ID_ODOMETRY
                     self._emit(msg, mocap=mocap, component=MOCAP_COMPONENT if mocap else None)
             pay = self.cfg.payload_system_id
+            self.telemetry = self._snapshot_builder(SNAPSHOT_PAYLOAD_KEY)
             self._emit(self.telemetry.payload_heartbeat(), True, pay, MOCAP_COMPONENT)
             fix = self._payload_fix(t, x)
             if fix is not None:

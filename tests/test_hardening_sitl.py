@@ -53,11 +53,12 @@ SPRAY_RMS_M = 0.03
 #: slack for a loaded machine)
 MAX_SENT_AFTER_EXIT = 30
 #: a lost lockstep marker or setpoint (line noise, a flood meeting a full socket buffer) costs
-#: the plant this long a wait [s, wall]: shorter than the companion's link timeout, longer
-#: than any scheduling stall of a loaded machine (a late reply taken for a lost one lets the
-#: plant run a period on the old setpoint; at 50 ms and load 14 that tipped the approach over
-#: the 45 deg tilt limit)
-LOSS_LOCKSTEP_TIMEOUT = ["--lockstep-timeout-s", "1.0"]
+#: the plant this long a wait [s, wall]: shorter than the companion's link timeout in lockstep
+#: (LOCKSTEP_LINK_TIMEOUT_S, 15 s), longer than any scheduling stall of a loaded machine (a
+#: late reply taken for a lost one lets the plant run free on the old setpoint; at 50 ms and
+#: load 14 that tipped the approach over the 45 deg tilt limit, and so did a stall of more
+#: than 1 s in the serial flight, with a hog and five flights on two cores)
+LOSS_LOCKSTEP_TIMEOUT = ["--lockstep-timeout-s", "5.0"]
 
 
 _EVENT_LINE = re.compile(r"^\[\s*-?[0-9.]+ s\] ", re.M)

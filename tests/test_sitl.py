@@ -10,6 +10,7 @@ payload down, LAND, disarm.
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 
 import pytest
@@ -169,3 +170,39 @@ def test_real_time_flight_without_lockstep(tmp_path: Path) -> None:
     assert_flown(r)
     loop = r.estimate["loop"]
     assert 4.5 < loop["period_p50_ms"] < 5.5  # the 200 Hz timer held
+
+
+@pytest.mark.sitl
+def test_lockstep_flight_is_the_same_whoever_starts_first(tmp_path: Path) -> None:
+    """The same lockstep flight three times: the companion first; the plant first with the
+    companion 3 s later (the plant repeats its standing telemetry every 1 s meanwhile, the
+    keepalives); the plant first with a 10 ms telemetry latency. The first two give the same
+    truth summary to the last bit (the same code on the same machine: the run depends on
+    nothing but its inputs), and the plant's clock waited for the companion in the second. The
+    streams are set up at plant time 0, before the first setpoint; a keepalive repeats the
+    first snapshot's samples. Before both, flights differed with the load and the start order.
+    The third flies (a latency plant's HEARTBEAT used never to leave the standing clock)."""
+    sim = ["--seed", "1", "--lockstep-timeout-s", "1"]
+    runs = []
+    for name, delay_s, extra in (("companion-first", None, []), ("plant-first", 3.0, []),
+                                 ("latency", 3.0, ["--latency-ms", "10"])):
+        d = tmp_path / name
+        d.mkdir()
+        with Flight(d, "short_circle", sim_args=[*sim, *extra]) as f:
+            if delay_s is None:
+                f.start()
+            else:
+                f._t0 = time.monotonic()
+                f.start_sim()
+                time.sleep(delay_s)
+                f.start_companion()
+            runs.append(f.finish(timeout=300))
+    a, b, c = runs
+    for r in runs:
+        assert r.companion_rc == 0, r.companion_log[-2000:]
+    keepalives = [int(m) for m in re.findall(r'"keepalives": (\d+)', b.sim_log)]
+    assert keepalives and keepalives[-1] >= 1, b.sim_log[-1500:]
+    for k in ("cross_track_rms_m", "cross_track_settled_m", "max_tilt_deg", "max_thrust_n",
+              "setpoints_accepted", "plant_steps", "tension_min_n"):
+        assert a.truth[k] == b.truth[k], (k, a.truth[k], b.truth[k])
+    assert c.truth["cross_track_rms_m"] < 0.03, c.truth

@@ -275,6 +275,8 @@ class Companion:
         self._vehicle_heard_wall_s = 0.0
         self._last_sample_t_s = -math.inf
         self._heard_payload = False
+        #: the start-up's stream requests are answered (or gave up)
+        self._streams_requested = False
         #: real time: the vehicle clock and link delay (TIMESYNC), the state predicted to the
         #: moment a setpoint acts
         self.link_clock = LinkClock()
@@ -622,6 +624,11 @@ class Companion:
         streaming only from then on). In lockstep the plant's clock advances on each period's
         setpoint, so they go out from ESTIMATE on (a SITL contract; the plant ignores them while
         disarmed)."""
+        if self.opts.lockstep and not self._streams_requested:
+            # the plant's clock stands still until the first setpoint and answers commands
+            # meanwhile: with the streams set up at plant time 0, the run does not depend on
+            # which lockstep period a request reaches the plant in (that depended on the load)
+            return False
         if self.phase is Phase.CONNECT:
             vs = self.vehicle.status
             return self.opts.lockstep and vs.heard and not _flown_by_another(vs.armed, vs.mode)
@@ -760,6 +767,7 @@ class Companion:
                 await v.request_interval(mid, hz)
             except CommandFailed as exc:
                 self.event("warning", f"stream {mid} at {hz:g} Hz: {exc}")
+        self._streams_requested = True
         try:
             async with asyncio.timeout(self.opts.estimate_timeout_s):
                 await self._wait_until(ready)
