@@ -5,10 +5,12 @@ moved to the vehicle)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from tests.estimator_helpers import ProbeRun, run_probe
+from tests.estimator_helpers import LiftoffRun, ProbeRun, run_liftoff, run_probe
 from tpf_offboard.dynamics.disturbance import Push
 from tpf_offboard.estimation.ekf import EstimatorConfig
 
@@ -77,3 +79,40 @@ def test_without_accelerometer_the_vehicle_push_is_slow() -> None:
                   (Push("quad", 1.0, PUSH_LEN_S, (PUSH_N, 0.0, 0.0)),), seed=3)
     after = (r.t_s >= 1.0) & (r.t_s < 1.0 + QUAD_T90_S)
     assert np.all(r.force_n[after, 3] < 0.9 * PUSH_N)
+
+
+#: the lift-off bench (tests/estimator_helpers.run_liftoff): the IMU samples every 4th plant
+#: step, so one phase of four reads the cable's jerk; measured 988 m/s^2 against 5 m/s^2 at
+#: most for the others (noise and the thrust's own climb)
+IMU_PHASES_MS = range(4)
+JERK_SEEN_M_S2 = 100.0
+#: the force estimates through the lift-off: measured at most 1.63 N for every phase (the
+#: ground's support of the payload, which the filter takes as a force on it), and 625 N on
+#: the jerk's phase when the accelerometer's re-lock fused the jerk
+LIFTOFF_MAX_FORCE_N = 2.5
+#: the tension estimate above the true tension's largest value: measured 0.5 N at most
+#: (531 N when the jerk was fused)
+LIFTOFF_TENSION_MARGIN_N = 1.0
+
+
+@pytest.fixture(scope="module")
+def liftoffs() -> list[LiftoffRun]:
+    return [run_liftoff(EstimatorConfig(ground_z_m=0.0), 0.8, imu_phase_ms=ph, seed=0)
+            for ph in IMU_PHASES_MS]
+
+
+def test_liftoff_jerk_is_not_fused_as_a_force(liftoffs: list[LiftoffRun]) -> None:
+    """The rigid cable's inelastic jerk at a lift-off reaches the accelerometer as one sample of
+    hundreds of m/s^2 when the IMU samples the plant step it falls on (in SITL, about one flight
+    in four: which step it falls on depends on the interleaving of the streams). It came right
+    after the lift-off's own run of gated samples, so the accelerometer's quick re-lock fused
+    it and threw the force biases to hundreds of newtons ("estimator diverged"). With every IMU
+    phase, the force and tension estimates stay what they are without the jerk."""
+    jumps = [r.max_accel_jump_m_s2 for r in liftoffs]
+    assert sum(j >= JERK_SEEN_M_S2 for j in jumps) == 1, jumps  # the bench does sample it
+    for ph, r in zip(IMU_PHASES_MS, liftoffs, strict=True):
+        assert math.isfinite(r.liftoff_s), ph  # the payload did lift off
+        assert np.all(np.isfinite(r.force_n)) and np.all(np.isfinite(r.tension_n)), ph
+        assert float(np.abs(r.force_n).max()) <= LIFTOFF_MAX_FORCE_N, (ph, r.force_n.max())
+        assert float(r.tension_n.max()) <= float(r.true_tension_n.max()) + \
+            LIFTOFF_TENSION_MARGIN_N, (ph, r.tension_n.max())

@@ -476,9 +476,25 @@ class PayloadEKF:
                 self._count["rejected_outlier"] += 1
             return False
         mode = "taut" if node.taut or self.model != "rigid" else "slack"
-        out = self._fns.accel_updates[mode](node.x, node.P, s.specific_force_flu_m_s2,
-                                             self._inputs.at(node.t_s))
-        return self._gated(node, "accel", out, first)
+        x_new, P_new, d2, nu, s_inv = self._fns.accel_updates[mode](
+            node.x, node.P, s.specific_force_flu_m_s2, self._inputs.at(node.t_s))
+        nu = np.asarray(nu, dtype=float).ravel()
+        # A force that starts is a run of alike innovations, which re-locks the accelerometer
+        # after a few samples; a shock is one sample the model cannot have (the rigid cable's
+        # inelastic jerk at a lift-off, a touchdown: the plant's velocity jumps within one
+        # physics step, and the sample that falls on it reads hundreds of m/s^2). Counted in
+        # that run, it was fused by the re-lock, full gain, and threw the force biases to
+        # hundreds of newtons. So a gated sample unlike the run's last one (their difference,
+        # of covariance about 2 S, beyond the gate) starts a run of its own.
+        prev = node.accel_run_innovation
+        alike = True
+        if prev is not None:
+            diff = nu - prev
+            alike = 0.5 * float(diff @ np.asarray(s_inv, dtype=float) @ diff) <= \
+                self.config.gate_chi2
+        used = self._gated(node, "accel", (x_new, P_new, d2), first, run_alike=alike)
+        node.accel_run_innovation = None if used else nu
+        return used
 
     def _update(self, node: Node, stream: str, z: Vec3 | np.ndarray, first: bool) -> bool:
         """Linear update of the stream's three states with ``z`` (3), gated; replaces
@@ -513,8 +529,11 @@ class PayloadEKF:
         P[k, k] += std_n**2
         node.P = P
 
-    def _gated(self, node: Node, stream: str, out: Sequence[np.ndarray], first: bool) -> bool:
-        """Apply an update's ``(x_new, P_new, d2)`` to ``node`` unless the gate refuses it."""
+    def _gated(self, node: Node, stream: str, out: Sequence[np.ndarray], first: bool,
+               run_alike: bool = True) -> bool:
+        """Apply an update's ``(x_new, P_new, d2)`` to ``node`` unless the gate refuses it;
+        ``run_alike``: a gated sample continues the stream's run of gated samples (else it
+        starts a new one)."""
         x_new, P_new, d2 = out
         si = STREAMS.index(stream)
         cfg = self.config
@@ -528,7 +547,7 @@ class PayloadEKF:
         agile = (stream == "payload" and node.t_s < node.agile_load_until_s) or \
             (stream == "accel" and node.t_s < node.agile_quad_until_s)
         if float(d2) > (cfg.agile_gate_chi2 if agile else cfg.gate_chi2):
-            run[si] += 1
+            run[si] = run[si] + 1 if run_alike else 1
             limit = (self.config.accel_gate_max_consecutive if stream == "accel"
                      else self.config.gate_max_consecutive)
             if run[si] <= limit and not relock:
@@ -559,7 +578,8 @@ class PayloadEKF:
                     reject_run=prev.reject_run, cable_m=prev.cable_m,
                     innovation_load=prev.innovation_load, innovation_quad=prev.innovation_quad,
                     agile_load_until_s=prev.agile_load_until_s,
-                    agile_quad_until_s=prev.agile_quad_until_s)
+                    agile_quad_until_s=prev.agile_quad_until_s,
+                    accel_run_innovation=prev.accel_run_innovation)
 
     def _step(
         self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float, cable_m: float,

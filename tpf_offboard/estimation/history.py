@@ -40,6 +40,10 @@ class Node:
     innovation_quad: float = 3.0
     agile_load_until_s: float = -math.inf
     agile_quad_until_s: float = -math.inf
+    #: the innovation (3,) [m/s^2] of the accelerometer's newest gated sample while its run of
+    #: gated samples lasts (None when the last one was fused): the next gated one continues the
+    #: run only if it is alike (see :meth:`~tpf_offboard.estimation.ekf.PayloadEKF._update_accel`)
+    accel_run_innovation: np.ndarray | None = None
 
 
 class NodeProcessor(Protocol):

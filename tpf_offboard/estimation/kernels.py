@@ -56,10 +56,12 @@ class FilterKernels:
     * ``updates[stream](x[n], P[n, n], z[3]) -> (x_new, P_new, d2)``: the linear update of the
       stream's three states with its noise (angles wrapped to [-pi, pi)), and the squared
       Mahalanobis distance ``d2`` of the innovation for the gate;
-    * ``accel_updates[mode](x[n], P[n, n], z[3], u[4]) -> (x_new, P_new, d2)``: the update
-      with the accelerometer's specific force ``z`` (body FLU [m/s^2]) against the model's
-      ``R^T (a_q + g e3)`` of the mode ("taut" or "slack"; "taut" for the paper model), whose
-      vehicle acceleration carries the tension and both force biases;
+    * ``accel_updates[mode](x[n], P[n, n], z[3], u[4]) -> (x_new, P_new, d2, nu[3],
+      S_inv[3, 3])``: the update with the accelerometer's specific force ``z`` (body FLU
+      [m/s^2]) against the model's ``R^T (a_q + g e3)`` of the mode ("taut" or "slack"; "taut"
+      for the paper model), whose vehicle acceleration carries the tension and both force
+      biases; also the innovation ``nu`` [m/s^2] and the inverse of its covariance, for the
+      gate's test that a run of gated samples is alike (:meth:`PayloadEKF._update_accel`);
     * ``constrain(x[n], L) -> (x_out, taut, L_new)`` (rigid model): after a position update,
       whether the cable is taut, the learnt length, and the state projected when taut;
     * ``tension(x[n], u[4]) -> T [N]``.
@@ -208,7 +210,7 @@ def build_kernels(
         Pn = P - weight * A
         return ca.Function(f"ekf_update_accel_{name}", [xa, P, z, u],
                            [xa + mask * ca.mtimes(K, nu), 0.5 * (Pn + Pn.T),
-                            ca.dot(nu, ca.mtimes(Sinv, nu))], opts)
+                            ca.dot(nu, ca.mtimes(Sinv, nu)), nu, Sinv], opts)
 
     if model == "rigid":
         accel_updates = {"taut": accel_update("taut", rhs_rigid),
