@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
+from tpf_offboard.companion.runner import estimator_config
+from tpf_offboard.estimation.config import WITHOUT_ACCELEROMETER, EstimatorConfig
 from tpf_offboard.mission.schema import MissionError, parse_mission
 
 MINIMAL = "path:\n  type: line\nreference:\n  mode: stop\n  stop_at: 5.0\n"
@@ -17,7 +21,7 @@ def test_minimal_mission_gets_integral_action_and_the_bundled_poles() -> None:
     assert m.poles.zeta == m.poles.xi
     assert m.poles.eta == (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)  # stop mode: six
     c = m.compensation
-    assert c.cable_length and not c.tension and not c.forces
+    assert c.cable_length and not c.tension and not c.forces and c.accelerometer
     assert not m.envelope.enabled
 
 
@@ -29,3 +33,21 @@ def test_envelope_must_sit_below_the_tilt_failsafe() -> None:
     m = parse_mission(MINIMAL + "envelope:\n  enabled: true\n  max_tilt_deg: 30\n")
     assert m.envelope.enabled
     assert m.envelope.max_tilt_rad == pytest.approx(0.5235987755982988)
+
+
+@pytest.mark.unit
+def test_companion_filter_fuses_the_accelerometer_by_default() -> None:
+    """The default mission's filter fuses the accelerometer with the faster force walks and no
+    agility (the law does not take the forces); with ``forces: true`` the payload force turns
+    agile; with ``accelerometer: false`` it is the earlier filter."""
+    full = EstimatorConfig()
+    c = estimator_config(parse_mission(MINIMAL).compensation, max_payload_age_s=0.3)
+    assert c.use_accel and c.ground_z_m == 0.0 and c.max_payload_age_s == 0.3
+    assert c.load_force_bias_noise_n_rt_hz == full.load_force_bias_noise_n_rt_hz
+    assert c.agile_load_trigger_chi2 == math.inf
+    forces = parse_mission(MINIMAL + "compensation:\n  forces: true\n").compensation
+    assert estimator_config(forces, 0.3).agile_load_trigger_chi2 == full.agile_load_trigger_chi2
+    off = parse_mission(MINIMAL + "compensation:\n  accelerometer: false\n").compensation
+    c_off = estimator_config(off, 0.3)
+    for key, value in WITHOUT_ACCELEROMETER.items():
+        assert getattr(c_off, key) == value, key

@@ -48,6 +48,7 @@ from tpf_offboard.companion.phases import (
     Phase,
 )
 from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
+from tpf_offboard.control.config import Compensation
 from tpf_offboard.control.factory import ControllerKind, PathFollowingController, make_controller
 from tpf_offboard.control.metrics import FlightMetrics
 from tpf_offboard.control.position import PositionController
@@ -55,7 +56,7 @@ from tpf_offboard.control.rates import TorqueToRate
 from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
-from tpf_offboard.estimation.config import WITHOUT_ACCELEROMETER
+from tpf_offboard.estimation.config import WITHOUT_ACCELEROMETER, WITHOUT_AGILITY
 from tpf_offboard.estimation.ekf import (
     EstimatorConfig,
     InputSample,
@@ -193,6 +194,33 @@ class LoopTiming:
         }
 
 
+def estimator_config(comp: Compensation, max_payload_age_s: float) -> EstimatorConfig:
+    """The companion's filter for the mission's ``compensation:``.
+
+    Parameters
+    ----------
+    comp : Compensation
+        ``accelerometer`` fuses HIGHRES_IMU's specific force (off: the earlier filter,
+        ``WITHOUT_ACCELEROMETER``); ``forces`` (the law takes the force estimates) keeps the
+        payload force's agility (off: ``WITHOUT_AGILITY``).
+    max_payload_age_s : float
+        The flight's payload-track age limit [s].
+
+    Returns
+    -------
+    EstimatorConfig
+        With the ground at ``GROUND_Z_M`` (world z-up [m]).
+    """
+    overrides: dict[str, float | bool] = {}
+    if not comp.accelerometer:
+        overrides |= WITHOUT_ACCELEROMETER
+    if not comp.forces:
+        overrides |= WITHOUT_AGILITY
+    return dataclasses.replace(
+        EstimatorConfig(ground_z_m=GROUND_Z_M, max_payload_age_s=max_payload_age_s),
+        **overrides)  # type: ignore[arg-type]
+
+
 class Companion:
     """Flies one mission on one vehicle; :meth:`run` returns the exit status.
 
@@ -226,9 +254,8 @@ class Companion:
         self.params = p
         self.dt_s = 1.0 / mission.control_rate_hz
         self.adapter = TelemetryAdapter(options.target_system, options.payload_system)
-        self.estimator = PayloadEKF(p, EstimatorConfig(
-            ground_z_m=GROUND_Z_M, max_payload_age_s=self.flight.max_payload_age_s,
-            **({} if mission.compensation.accelerometer else WITHOUT_ACCELEROMETER)))  # type: ignore[arg-type]
+        self.estimator = PayloadEKF(p, estimator_config(
+            mission.compensation, max_payload_age_s=self.flight.max_payload_age_s))
         self.controller_kind: ControllerKind = options.controller or mission.controller
         self.controller: PathFollowingController = make_controller(mission, self.controller_kind)
         self.position = PositionController(p)

@@ -164,9 +164,13 @@ class Compensation:
     #: time constant of the low-pass on the estimates [s] (0: none)
     filter_time_constant_s: float = 0.1
     #: the estimator fuses the vehicle's accelerometer (HIGHRES_IMU) into the force estimates:
-    #: faster and quieter (docs/estimation.md), but off by default: at the lift-off a run of
-    #: its innovations has made the filter diverge on a loaded machine (not yet understood)
-    accelerometer: bool = False
+    #: faster and quieter (docs/estimation.md); SITL, hover start, nominal: circle settled
+    #: 0.126 cm (0.160 cm without), sine RMS 0.67 cm (0.84 cm). Its divergence at the
+    #: lift-off (the cable's jerk, one sample of hundreds of m/s^2, fused by the quick re-lock)
+    #: is fixed. Off, the companion's filter is the earlier one
+    #: (``estimation.config.WITHOUT_ACCELEROMETER``: slower force walks, no agility). The
+    #: payload force's agility comes only with ``forces`` (``WITHOUT_AGILITY``)
+    accelerometer: bool = True
 
     def low_pass_gain(self, dt_s: float) -> float:
         """The first-order low-pass's gain per control period ``dt_s`` [s] (1: no filter).

@@ -90,7 +90,9 @@ class EstimatorConfig:
     #: after this many consecutive gated samples of one stream, accept anyway (re-lock)
     gate_max_consecutive: int = 30
     #: ... and of the accelerometer: a force that starts is a run of large innovations (a
-    #: 0.5 N push on the vehicle is 12 sigma at once), so it re-locks after a few samples
+    #: 0.5 N push on the vehicle is 12 sigma at once), so it re-locks after a few samples; a
+    #: run is of alike innovations (within ``gate_chi2`` of each other), so that a shock (the
+    #: cable's jerk at a lift-off, one sample of hundreds of m/s^2) is never fused by it
     accel_gate_max_consecutive: int = 2
     converged_pos_std_m: float = 0.005
     converged_vel_std_m_s: float = 0.05
@@ -103,13 +105,23 @@ class EstimatorConfig:
 
 
 #: what a filter without the accelerometer changes from the defaults above (the companion's
-#: default, ``compensation.accelerometer: false``): the slower force walks and no agility of
-#: the earlier filter. The agile gate and the faster walks were tuned with the accelerometer;
+#: with ``compensation.accelerometer: false``): the slower force walks and no agility of the
+#: earlier filter. The agile gate and the faster walks were tuned with the accelerometer;
 #: without it they cost the paper-plant flights their convergence (tilt failsafe 1.6 s into
 #: path following on the spring cable)
 WITHOUT_ACCELEROMETER: dict[str, float | bool] = {
     "use_accel": False,
     "load_force_bias_noise_n_rt_hz": 0.02,
     "quad_force_bias_noise_n_rt_hz": 0.005,
+    "agile_load_trigger_chi2": math.inf,
+}
+
+#: a filter whose payload force never turns agile (the companion's when the law does not take
+#: the force estimates, ``compensation.forces: false``): the agility makes the force estimate
+#: fast after a push, which only the law's force compensation uses; without it the agile walk
+#: only lets model errors into the predicted motion. On the paper (spring) plant, with the
+#: accelerometer on, the agility cost 2 of 8 SITL flights their convergence (one converged
+#: after 23.7 s, one not at all); without it they converged after 8.0-8.2 s
+WITHOUT_AGILITY: dict[str, float | bool] = {
     "agile_load_trigger_chi2": math.inf,
 }
