@@ -165,7 +165,7 @@ class Compensation:
     filter_time_constant_s: float = 0.1
     #: the estimator fuses the vehicle's accelerometer (HIGHRES_IMU) into the force estimates:
     #: faster and quieter (docs/estimation.md); SITL, hover start, nominal: circle settled
-    #: 0.126 cm (0.160 cm without), sine RMS 0.67 cm (0.84 cm). Its divergence at the
+    #: 0.123 cm (0.160 cm without), sine RMS 0.70 cm (0.84 cm). Its divergence at the
     #: lift-off (the cable's jerk, one sample of hundreds of m/s^2, fused by the quick re-lock)
     #: is fixed. Off, the companion's filter is the earlier one
     #: (``estimation.config.WITHOUT_ACCELEROMETER``: slower force walks, no agility). The

@@ -120,8 +120,8 @@ WITHOUT_ACCELEROMETER: dict[str, float | bool] = {
 #: the force estimates, ``compensation.forces: false``): the agility makes the force estimate
 #: fast after a push, which only the law's force compensation uses; without it the agile walk
 #: only lets model errors into the predicted motion. On the paper (spring) plant, with the
-#: accelerometer on, the agility cost 2 of 8 SITL flights their convergence (one converged
-#: after 23.7 s, one not at all); without it they converged after 8.0-8.2 s
+#: accelerometer on, the agility cost 3 of 13 SITL flights their convergence (after 23.7 s,
+#: 24.1 s, never); without it the paper circles converged after 7.2-8.2 s (8 of 8)
 WITHOUT_AGILITY: dict[str, float | bool] = {
     "agile_load_trigger_chi2": math.inf,
 }
