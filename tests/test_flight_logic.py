@@ -185,3 +185,23 @@ def test_state_machine_laps_and_the_hard_time_limit(mission: Mission) -> None:
     stuck.follow_started(0.0, 0.0)
     d = stuck.advance(Phase.FOLLOW, 0.0, MAX_DURATIONS * laps.duration_s, estimate(), along=0.0)
     assert d.next_phase is Phase.LOWER and "4x duration" in d.why
+
+
+def test_state_machine_takeoff_and_lift_time_out_into_the_failsafe(mission: Mission) -> None:
+    """A payload never lifted (a cable far shorter than the mission's kept the estimate slack:
+    the flight hovered in TAKEOFF for 1170 s), or a hand-over point never reached: the
+    failsafe, naming what did not happen, after the mission's timeouts."""
+    f = mission.flight
+    sm = FlightStateMachine(mission)
+    x = np.zeros(S.N_PLANT)
+    slack = estimate(x, taut=False)
+    assert sm.advance(Phase.TAKEOFF, 1.0, 1.0 + f.takeoff_timeout_s - 0.01, slack).next_phase \
+        is None
+    d = sm.advance(Phase.TAKEOFF, 1.0, 1.0 + f.takeoff_timeout_s, slack)
+    assert d.next_phase is Phase.FAILSAFE and d.why.startswith("payload not lifted"), d.why
+    assert d.hold_m is not None  # the vehicle is held until the failsafe action takes it
+    x[S.QUAD_POS] = (5.0, 0.0, 1.0)  # far from the hand-over point
+    assert sm.advance(Phase.LIFT, 2.0, 2.0 + f.lift_timeout_s - 0.01, estimate(x)).next_phase \
+        is None
+    d = sm.advance(Phase.LIFT, 2.0, 2.0 + f.lift_timeout_s, estimate(x))
+    assert d.next_phase is Phase.FAILSAFE and "hand-over point" in d.why, d.why

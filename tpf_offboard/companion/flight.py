@@ -45,7 +45,8 @@ class Decision:
 
     ``hold_m`` / ``hold_yaw_rad``: the position target of the vehicle (world ENU [m], yaw
     [rad]) for the position controller this period, or None to leave it as it is.
-    ``next_phase``: the phase to enter (None: stay), ``why`` the reason for the log.
+    ``next_phase``: the phase to enter (None: stay; FAILSAFE: take the failsafe), ``why``
+    the reason for the log.
     """
 
     hold_m: np.ndarray | None = None
@@ -127,11 +128,22 @@ class FlightStateMachine:
             if load[2] > GROUND_Z_M + LIFTED_ABOVE_GROUND_M and est.taut:
                 return Decision(target, yaw, Phase.LIFT,
                                 f"payload lifted (tension {est.tension_n:.2f} N)")
+            if t_s - phase_since_s >= f.takeoff_timeout_s:
+                return Decision(target, yaw, Phase.FAILSAFE,
+                                f"payload not lifted {f.takeoff_timeout_s:g} s after take-off "
+                                f"(payload {load[2]:.2f} m up, cable "
+                                f"{'taut' if est.taut else 'slack'}: is the cable "
+                                f"{self.cable_length_m:g} m long?)")
             return Decision(target, yaw)
         if phase is Phase.LIFT:
-            if np.linalg.norm(x[S.QUAD_POS] - self.handover_m) < AT_HANDOVER_M:
+            off = float(np.linalg.norm(x[S.QUAD_POS] - self.handover_m))
+            if off < AT_HANDOVER_M:
                 self._damp_ok_since_s = None
                 return Decision(self.handover_m, yaw, Phase.DAMP, "at the hand-over point")
+            if t_s - phase_since_s >= f.lift_timeout_s:
+                return Decision(self.handover_m, yaw, Phase.FAILSAFE,
+                                f"not at the hand-over point {f.lift_timeout_s:g} s after the "
+                                f"lift ({off:.2f} m from it)")
             return Decision(self.handover_m, yaw)
         if phase is Phase.DAMP:
             calm = (np.linalg.norm(x[S.LOAD_VEL]) < f.damp_max_swing_m_s

@@ -744,6 +744,8 @@ class Companion:
         elif d.next_phase is Phase.LAND:
             self._enter(Phase.LAND, d.why)
             self._spawn(self._land())
+        elif d.next_phase is Phase.FAILSAFE:
+            self.fail(d.why)
         else:
             self._enter(d.next_phase, d.why)
 

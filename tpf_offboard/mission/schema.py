@@ -371,6 +371,11 @@ class FlightSpec(_Strict):
     damp_time_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
     damp_max_swing_m_s: PosFloat = 0.15
     damp_timeout_s: PosFloat = 6.0
+    #: the payload not lifted (taut, off the ground) this long [s] after TAKEOFF began, or the
+    #: vehicle not at the hand-over point this long after LIFT began: failsafe (a cable much
+    #: shorter or longer than the mission's, a payload caught on the ground)
+    takeoff_timeout_s: PosFloat = 15.0
+    lift_timeout_s: PosFloat = 15.0
     end: Literal["time", "laps", "stop"] = "time"
     laps: PosFloat = 1.0
     land_descent_m_s: PosFloat = 0.4
