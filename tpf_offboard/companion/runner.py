@@ -651,7 +651,8 @@ class Companion:
         streaming only from then on). In lockstep the plant's clock advances on each period's
         setpoint, so they go out from ESTIMATE on (a SITL contract; the plant ignores them while
         disarmed)."""
-        if self.opts.lockstep and not self._streams_requested:
+        if self.opts.lockstep and not self._streams_requested and self.phase in (
+                Phase.CONNECT, Phase.ESTIMATE):
             # the plant's clock stands still until the first setpoint and answers commands
             # meanwhile: with the streams set up at plant time 0, the run does not depend on
             # which lockstep period a request reaches the plant in (that depended on the load)
