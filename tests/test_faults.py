@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly
+from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly, mission_path
+from tpf_offboard.mission.schema import load_mission
 from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, iter_log, read_log
 
@@ -102,18 +103,22 @@ def test_random_loss_20_percent(tmp_path: Path) -> None:
 
 @pytest.mark.realtime  # the plant free-runs after a 5 ms wall-clock wait
 def test_latency_50ms_with_jitter(tmp_path: Path) -> None:
-    """50 ms +- 10 ms added each way (about 100 ms round trip): the transverse controller has no
-    delay compensation and its poles are too fast for that; the loop goes unstable and the
-    companion takes its failsafe (tilt, cross-track or estimator) and LANDs within 5 s of the
-    start of path following; the vehicle ends on the ground, disarmed, without the plant's
-    offboard-loss failsafe (the companion kept streaming)."""
+    """50 ms +- 10 ms added each way (about 100 ms round trip) to a companion started with
+    ``--lockstep``, which has no delay compensation (the predictor runs in real-time mode only:
+    a lockstep plant's clock has no link delay) and poles too fast for that delay: the loop
+    goes unstable and the companion takes its failsafe (tilt, cross-track or estimator) and
+    LANDs during path following, before the mission's following time would have ended it; the
+    vehicle ends on the ground, disarmed, without the plant's offboard-loss failsafe (the
+    companion kept streaming). (How soon it diverges depends on the law: 1.0-3.3 s before the
+    accelerometer was fused by default, 5.1 s after.)"""
     r = fly(tmp_path, MISSION, proxy=["--latency-ms", "50", "--jitter-ms", "10", "--seed", "3"],
             sim_args=[*FAST_TIMEOUT, *LINGER], timeout=120)
     assert r.proxy_stats is not None and r.proxy_stats["up"]["delayed"] > 1000
     assert_landed_safely(r)
     t_follow = event_time_s(r.companion_log, r"-> follow")
     t_fail = event_time_s(r.companion_log, r"-> failsafe")
-    assert 0 < t_fail - t_follow < 5.0, (t_follow, t_fail)
+    following_s = load_mission(mission_path(MISSION)).duration_s
+    assert 0 < t_fail - t_follow < following_s, (t_follow, t_fail, following_s)
     assert r.truth["offboard_losses"] == 0
     assert re.search(r"roll/pitch|from the path|estimator", r.estimate["failsafe"]), r.estimate
     assert_log_complete(r)

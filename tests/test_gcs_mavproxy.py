@@ -155,8 +155,13 @@ def test_mavproxy_params_fence_and_long_statustext(
     got = out.wait_for(lambda s: re.search(r"Received \d+ parameters", s) is not None,
                        "'Received N parameters'")
     assert got.endswith(f"Received {n} parameters"), got  # by PARAM_REQUEST_LIST, not FTP
-    # the FTP download was refused by the plant (NAK), not abandoned after retries
-    assert any(s.strip() == "ftp open failed" for s in out.seen), out.seen
+    # the FTP download was refused by the plant (NAK), not abandoned after retries: MAVProxy
+    # says "ftp open failed" on the NAK of its first open; an open it had to retry (its first
+    # request sent before the plant knew its address, as once on a loaded machine) takes
+    # MAVProxy's retried-open path instead, which prints other lines: checked below by the
+    # plant's counters (FTP refused at least once, nothing unhandled) and by no "request timed
+    # out"
+    open_failed = any(s.strip() == "ftp open failed" for s in out.seen)
     # the offboard refusal (72 characters: two STATUSTEXT chunks), reassembled whole
     type_in(out, "long DO_SET_MODE 1 6")
     line = out.wait_for(lambda s: "AP: Switching" in s, "the refusal's STATUSTEXT")
@@ -189,5 +194,6 @@ def test_mavproxy_params_fence_and_long_statustext(
     assert isinstance(counters["ftp_naks"], int) and counters["ftp_naks"] >= 1
     assert counters["unhandled"] == {}, counters
     retries = sum("retry request" in s for s in out.seen)
+    assert open_failed or retries >= 1, (counters, text)
     print(f"MAVProxy: {count} SYS_STATUS, {received['FILE_TRANSFER_PROTOCOL']} FTP requests "
           f"({counters['ftp_naks']} refused), {retries} FTP retries; plant counters {counters}")
