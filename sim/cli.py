@@ -130,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--lockstep", action="store_true",
                    help="advance one control period per setpoint (deterministic)")
     g.add_argument("--lockstep-timeout-s", type=float, default=0.5)
+    g.add_argument("--keepalive-s", type=float, default=None,
+                   help="lockstep, before the first setpoint: repeat the standing telemetry "
+                        "this often [s, wall] (default: the lockstep timeout)")
     g.add_argument("--duration", type=float, default=None, help="stop after this plant time [s]")
     g.add_argument("--summary-json", type=Path, help="write the truth summary here at exit")
     g.add_argument("--truth-record", type=Path, help="write the truth CSV here")
@@ -404,6 +407,7 @@ class Setup:
         )
         self.clock = ClockConfig(speed=args.speed, lockstep=args.lockstep,
                                  lockstep_timeout_s=args.lockstep_timeout_s,
+                                 keepalive_s=args.keepalive_s,
                                  duration_s=args.duration,
                                  exit_after_disarm_s=args.exit_after_disarm)
 

@@ -70,6 +70,9 @@ class ClockConfig:
     speed: float = 1.0
     lockstep: bool = False
     lockstep_timeout_s: float = 0.5
+    #: lockstep, before the first setpoint: repeat the standing telemetry this often [s, wall]
+    #: (None: every ``lockstep_timeout_s``)
+    keepalive_s: float | None = None
     #: real-time mode: physics run in batches of this length between I/O [s]
     tick_s: float = 0.002
     #: stop after this much plant time [s] (None: until stopped)
@@ -242,8 +245,10 @@ class Runner:
         self._standing = True
         v.snapshot()
         self._end_period()
+        keepalive_s = self.clock.keepalive_s or self.clock.lockstep_timeout_s
         while not self._done():
-            if await self._await_setpoint(self.clock.lockstep_timeout_s):
+            wait_s = self.clock.lockstep_timeout_s if engaged_ever else keepalive_s
+            if await self._await_setpoint(wait_s):
                 engaged_ever = True
                 self._standing = False
             elif self.stop.is_set():

@@ -176,13 +176,15 @@ def test_real_time_flight_without_lockstep(tmp_path: Path) -> None:
 def test_lockstep_flight_is_the_same_whoever_starts_first(tmp_path: Path) -> None:
     """The same lockstep flight three times: the companion first; the plant first with the
     companion 3 s later (the plant repeats its standing telemetry every 1 s meanwhile, the
-    keepalives); the plant first with a 10 ms telemetry latency. The first two give the same
+    keepalives); the plant first with a 10 ms telemetry latency. Once engaged, the plant waits
+    up to 60 s for a setpoint (with 1 s, a loaded machine's stall let it run free: a different
+    flight by design). The first two give the same
     truth summary to the last bit (the same code on the same machine: the run depends on
     nothing but its inputs), and the plant's clock waited for the companion in the second. The
     streams are set up at plant time 0, before the first setpoint; a keepalive repeats the
     first snapshot's samples. Before both, flights differed with the load and the start order.
     The third flies (a latency plant's HEARTBEAT used never to leave the standing clock)."""
-    sim = ["--seed", "1", "--lockstep-timeout-s", "1"]
+    sim = ["--seed", "1", "--lockstep-timeout-s", "60", "--keepalive-s", "1"]
     runs = []
     for name, delay_s, extra in (("companion-first", None, []), ("plant-first", 3.0, []),
                                  ("latency", 3.0, ["--latency-ms", "10"])):
@@ -202,6 +204,9 @@ def test_lockstep_flight_is_the_same_whoever_starts_first(tmp_path: Path) -> Non
         assert r.companion_rc == 0, r.companion_log[-2000:]
     keepalives = [int(m) for m in re.findall(r'"keepalives": (\d+)', b.sim_log)]
     assert keepalives and keepalives[-1] >= 1, b.sim_log[-1500:]
+    for r in (a, b):
+        timeouts = [int(m) for m in re.findall(r'"lockstep_timeouts": (\d+)', r.sim_log)]
+        assert timeouts == [0], r.sim_log[-1500:]  # never ran free
     for k in ("cross_track_rms_m", "cross_track_settled_m", "max_tilt_deg", "max_thrust_n",
               "setpoints_accepted", "plant_steps", "tension_min_n"):
         assert a.truth[k] == b.truth[k], (k, a.truth[k], b.truth[k])
