@@ -28,7 +28,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -487,6 +487,36 @@ class Companion:
         self._telemetry_wall_s = time.monotonic()
         self._changed.set()
 
+    async def _command_or_seen(self, command: Coroutine[Any, Any, None],
+                               seen: Callable[[], bool]) -> None:
+        """Await ``command`` until it is acknowledged or ``seen()`` holds, whichever is first.
+
+        Parameters
+        ----------
+        command : coroutine
+            The command (raises :class:`CommandFailed` when refused or never acknowledged).
+        seen : callable
+            True once the vehicle's telemetry shows the command took effect.
+
+        Raises
+        ------
+        CommandFailed
+            The command failed before its effect was seen.
+        """
+        sent = asyncio.ensure_future(command)
+        effect = asyncio.ensure_future(self._wait_until(seen))
+        try:
+            done, _ = await asyncio.wait({sent, effect}, return_when=asyncio.FIRST_COMPLETED)
+            if sent in done and effect not in done:
+                sent.result()
+        finally:
+            for t in (sent, effect):
+                if not t.done():
+                    t.cancel()
+            for t in (sent, effect):
+                with contextlib.suppress(asyncio.CancelledError, CommandFailed):
+                    await t
+
     async def _wait_until(self, predicate: Callable[[], bool]) -> None:
         """Until ``predicate()`` holds, checked after each step or telemetry message."""
         while not predicate():
@@ -853,7 +883,12 @@ class Companion:
     async def _land(self) -> None:
         v = self.vehicle
         try:
-            await v.set_mode(FlightMode.LAND)
+            # on a lossy link the ACK can be lost while the vehicle lands and disarms (a SITL
+            # plant then exits before the retry: "link lost" after a good landing), so a
+            # HEARTBEAT in LAND, or disarmed, answers the command as well
+            await self._command_or_seen(
+                v.set_mode(FlightMode.LAND),
+                lambda: v.status.mode is FlightMode.LAND or not v.status.armed)
         except CommandFailed as exc:
             self.fail(f"LAND refused: {exc}")
             return
