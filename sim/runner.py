@@ -241,19 +241,17 @@ class Runner:
     async def _run_lockstep(self) -> None:
         v = self.v
         period = v.control_steps
-        engaged_ever = False
-        self._standing = True
+        self._standing = True  # until the first setpoint
         v.snapshot()
         self._end_period()
         keepalive_s = self.clock.keepalive_s or self.clock.lockstep_timeout_s
         while not self._done():
-            wait_s = self.clock.lockstep_timeout_s if engaged_ever else keepalive_s
+            wait_s = keepalive_s if self._standing else self.clock.lockstep_timeout_s
             if await self._await_setpoint(wait_s):
-                engaged_ever = True
                 self._standing = False
             elif self.stop.is_set():
                 break
-            elif not engaged_ever:
+            elif self._standing:
                 self.stats.keepalives += 1
                 v.snapshot()
                 self._end_period()
