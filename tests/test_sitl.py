@@ -178,10 +178,10 @@ def test_lockstep_flight_is_the_same_whoever_starts_first(tmp_path: Path) -> Non
     companion 3 s later (the plant repeats its standing telemetry every 1 s meanwhile, the
     keepalives); the plant first with a 10 ms telemetry latency. Once engaged, the plant waits
     up to 60 s for a setpoint (with 1 s, a loaded machine's stall let it run free: a different
-    flight by design). The first two give the same
-    truth summary to the last bit (the same code on the same machine: the run depends on
-    nothing but its inputs), and the plant's clock waited for the companion in the second. The
-    streams are set up at plant time 0, before the first setpoint; a keepalive repeats the
+    flight by design). The first two give the same truth summary to the last bit and the same
+    phase changes at the same plant times (the same code on the same machine: the run depends
+    on nothing but its inputs), and the plant's clock waited for the companion in the second.
+    The streams are set up at plant time 0, before the first setpoint; a keepalive repeats the
     first snapshot's samples. Before both, flights differed with the load and the start order.
     The third flies (a latency plant's HEARTBEAT used never to leave the standing clock)."""
     sim = ["--seed", "1", "--lockstep-timeout-s", "60", "--keepalive-s", "1"]
@@ -208,6 +208,13 @@ def test_lockstep_flight_is_the_same_whoever_starts_first(tmp_path: Path) -> Non
         timeouts = [int(m) for m in re.findall(r'"lockstep_timeouts": (\d+)', r.sim_log)]
         assert timeouts == [0], r.sim_log[-1500:]  # never ran free
     for k in ("cross_track_rms_m", "cross_track_settled_m", "max_tilt_deg", "max_thrust_n",
-              "setpoints_accepted", "plant_steps", "tension_min_n"):
+              "tension_min_n"):
         assert a.truth[k] == b.truth[k], (k, a.truth[k], b.truth[k])
+    # every phase change at the same plant time, to the printed millisecond. Not compared: the
+    # counts of setpoints and plant steps, which include the tail after 'landed and disarmed'
+    # (the companion steps on while it shuts down, for as long as that takes in wall time: CI
+    # once saw 4829 against 4834)
+    phases = [re.findall(r"^\[ *([\d.]+) s\] phase: (.*)$", r.companion_log, re.M)
+              for r in (a, b)]
+    assert len(phases[0]) >= 9 and phases[0] == phases[1], phases
     assert c.truth["cross_track_rms_m"] < 0.03, c.truth
