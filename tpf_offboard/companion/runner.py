@@ -105,6 +105,12 @@ COMPENSATE_OFF_S = 0.003
 CLOCK_SLACK_S = 0.005
 #: setpoint stamps are whole milliseconds (time_boot_ms): consecutive ones at least this apart
 STAMP_RESOLUTION_S = 0.001
+#: after OFFBOARD is acknowledged, the HEARTBEATs heard for this long [s, vehicle time] must
+#: show it, or the switch did not happen (PX4 sends HEARTBEAT at 1 Hz)
+OFFBOARD_CONFIRM_S = 3.0
+#: ... and when none is heard at all (a lossy link: 20 % loss loses three in a row about once
+#: in 125 switches), the switch is given up this long [s, vehicle time] after the ACK
+OFFBOARD_CONFIRM_NO_HEARTBEAT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -852,11 +858,22 @@ class Companion:
             q = self.last_estimate.x if self.last_estimate is not None else x
             self.position.hold(q[S.QUAD_POS], q[S.YAW])
             await v.set_mode(FlightMode.OFFBOARD)
-            t1 = self.t_s
-            await self._wait_until(lambda: v.status.mode is FlightMode.OFFBOARD
-                                   or self.t_s - t1 > 3.0)
+            t1, beats = self.t_s, v.status.heartbeats
+
+            def answered() -> bool:
+                waited_s = self.t_s - t1
+                heard = v.status.heartbeats > beats
+                return (v.status.mode is FlightMode.OFFBOARD
+                        or (heard and waited_s > OFFBOARD_CONFIRM_S)
+                        or waited_s > OFFBOARD_CONFIRM_NO_HEARTBEAT_S)
+
+            await self._wait_until(answered)
             if v.status.mode is not FlightMode.OFFBOARD:
-                raise CommandFailed("OFFBOARD acknowledged but not in HEARTBEAT after 3 s")
+                if v.status.heartbeats > beats:
+                    raise CommandFailed("OFFBOARD acknowledged but not in HEARTBEAT after "
+                                        f"{OFFBOARD_CONFIRM_S:g} s")
+                raise CommandFailed("OFFBOARD acknowledged but no HEARTBEAT heard in the "
+                                    f"{OFFBOARD_CONFIRM_NO_HEARTBEAT_S:g} s after")
         except CommandFailed as exc:
             self.event("error", str(exc))
             with contextlib.suppress(CommandFailed):
