@@ -205,7 +205,12 @@ class Runner:
             await self._pace(wall0, plant0)
 
     async def _await_setpoint(self, timeout_s: float) -> bool:
-        """Consume messages in order up to one setpoint; False on timeout (or stop)."""
+        """Consume messages in order up to one setpoint; False on timeout (or stop).
+
+        Once the clock runs, the answers to what was consumed (COMMAND_ACKs, ...) go out with
+        the period's telemetry, ahead of its marker: sent at once, an ACK raced the next
+        period's datagram to the companion, which then acted on it one period earlier or later
+        depending on the machine's load (a lockstep flight that was not reproducible)."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         while not self.stop.is_set():
@@ -217,7 +222,9 @@ class Runner:
             except TimeoutError:
                 continue
             is_setpoint = self.v.handle(m)
-            self._flush()
+            if self._standing:
+                # no period to ride with: answers (stream requests' ACKs) go at once
+                self._flush()
             if is_setpoint:
                 return True
         return False

@@ -28,7 +28,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -493,36 +493,6 @@ class Companion:
         self._telemetry_wall_s = time.monotonic()
         self._changed.set()
 
-    async def _command_or_seen(self, command: Coroutine[Any, Any, None],
-                               seen: Callable[[], bool]) -> None:
-        """Await ``command`` until it is acknowledged or ``seen()`` holds, whichever is first.
-
-        Parameters
-        ----------
-        command : coroutine
-            The command (raises :class:`CommandFailed` when refused or never acknowledged).
-        seen : callable
-            True once the vehicle's telemetry shows the command took effect.
-
-        Raises
-        ------
-        CommandFailed
-            The command failed before its effect was seen.
-        """
-        sent = asyncio.ensure_future(command)
-        effect = asyncio.ensure_future(self._wait_until(seen))
-        try:
-            done, _ = await asyncio.wait({sent, effect}, return_when=asyncio.FIRST_COMPLETED)
-            if sent in done and effect not in done:
-                sent.result()
-        finally:
-            for t in (sent, effect):
-                if not t.done():
-                    t.cancel()
-            for t in (sent, effect):
-                with contextlib.suppress(asyncio.CancelledError, CommandFailed):
-                    await t
-
     async def _wait_until(self, predicate: Callable[[], bool]) -> None:
         """Until ``predicate()`` holds, checked after each step or telemetry message."""
         while not predicate():
@@ -852,12 +822,16 @@ class Companion:
         t0 = self.t_s
         await self._wait_until(lambda: self.t_s - t0 >= 0.5)  # PX4 wants setpoints streaming
         try:
-            await v.arm(True)
+            # on a lossy link the ACK can be lost although the command took effect (a retry
+            # then costs the command timeout, and five lost round trips fail the flight): a
+            # HEARTBEAT showing the effect answers the command as well (as for LAND)
+            await v.arm(True, seen=lambda: v.status.armed)
             self._enter(Phase.OFFBOARD, "armed; requesting OFFBOARD")
             self.position.reset()
             q = self.last_estimate.x if self.last_estimate is not None else x
             self.position.hold(q[S.QUAD_POS], q[S.YAW])
-            await v.set_mode(FlightMode.OFFBOARD)
+            await v.set_mode(FlightMode.OFFBOARD,
+                             seen=lambda: v.status.mode is FlightMode.OFFBOARD)
             t1, beats = self.t_s, v.status.heartbeats
 
             def answered() -> bool:
@@ -903,9 +877,8 @@ class Companion:
             # on a lossy link the ACK can be lost while the vehicle lands and disarms (a SITL
             # plant then exits before the retry: "link lost" after a good landing), so a
             # HEARTBEAT in LAND, or disarmed, answers the command as well
-            await self._command_or_seen(
-                v.set_mode(FlightMode.LAND),
-                lambda: v.status.mode is FlightMode.LAND or not v.status.armed)
+            await v.set_mode(FlightMode.LAND,
+                             seen=lambda: v.status.mode is FlightMode.LAND or not v.status.armed)
         except CommandFailed as exc:
             self.fail(f"LAND refused: {exc}")
             return

@@ -102,6 +102,8 @@ class VehicleLink:
         self.status = VehicleStatus()
         self.stats = LinkStats()
         self._acks: dict[int, asyncio.Future[int]] = {}
+        #: per pending command: the effect whose HEARTBEAT answers it as well as its ACK does
+        self._effects: dict[int, Callable[[], bool]] = {}
         self._heartbeat_event = asyncio.Event()
         self.on_telemetry: list[Any] = []
         #: ``(kind, text)`` of notable link events (source pins, conflicting sources); the
@@ -161,6 +163,7 @@ class VehicleLink:
             s.heartbeats += 1
             s.last_heartbeat_wall_s = time.monotonic()
             self._heartbeat_event.set()
+            self._answer_by_effect()
             for hb_cb in self.on_heartbeat:
                 hb_cb()
             return
@@ -187,11 +190,23 @@ class VehicleLink:
         self.link.send(self.link.mav.heartbeat_encode(
             M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
 
+    def _answer_by_effect(self) -> None:
+        """A HEARTBEAT that shows a pending command's effect answers it (as accepted), in the
+        same callback that updated :attr:`status`: the awaiting task wakes as on an ACK."""
+        for command, effect in self._effects.items():
+            fut = self._acks.get(command)
+            if fut is not None and not fut.done() and effect():
+                fut.set_result(M.MAV_RESULT_ACCEPTED)
+
     async def command(
-        self, command: int, *params: float, timeout_s: float | None = None, retries: int = 4
+        self, command: int, *params: float, timeout_s: float | None = None, retries: int = 4,
+        seen: Callable[[], bool] | None = None,
     ) -> None:
         """COMMAND_LONG, retried until a COMMAND_ACK; raises :class:`CommandFailed` unless it is
-        MAV_RESULT_ACCEPTED. Timeouts are wall-clock: an ACK is an immediate reply.
+        MAV_RESULT_ACCEPTED. Timeouts are wall-clock: an ACK is an immediate reply. With
+        ``seen``, a HEARTBEAT after which ``seen()`` holds answers it too: on a lossy link the
+        ACK can be lost although the command took effect (each retry costs the timeout, and
+        ``retries + 1`` lost round trips would fail a command the vehicle carried out).
 
         Parameters
         ----------
@@ -203,6 +218,8 @@ class VehicleLink:
             Wall-clock wait [s] for each ACK (default: ``command_timeout_s``).
         retries : int
             Resends after the first attempt.
+        seen : callable, optional
+            True once :attr:`status` (from HEARTBEAT) shows the command's effect.
 
         Raises
         ------
@@ -212,24 +229,34 @@ class VehicleLink:
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
         loop = asyncio.get_running_loop()
-        for attempt in range(retries + 1):
-            fut: asyncio.Future[int] = loop.create_future()
-            self._acks[command] = fut
-            self.link.send(self.link.mav.command_long_encode(
-                self.target_system, self.target_component, command, attempt, *p))
-            try:
-                result = await asyncio.wait_for(fut, timeout_s)
-            except TimeoutError:
-                continue
-            finally:
-                self._acks.pop(command, None)
-            if result != M.MAV_RESULT_ACCEPTED:
-                raise CommandFailed(f"command {command} refused by the vehicle (MAV_RESULT "
-                                    f"{result})")
-            return
+        if seen is not None:
+            self._effects[command] = seen
+        try:
+            for attempt in range(retries + 1):
+                fut: asyncio.Future[int] = loop.create_future()
+                self._acks[command] = fut
+                self.link.send(self.link.mav.command_long_encode(
+                    self.target_system, self.target_component, command, attempt, *p))
+                try:
+                    # awaited directly (not through wait_for's extra callbacks): the task wakes
+                    # in the loop iteration after the ACK's datagram, before the next one is
+                    # read, so in lockstep it acts on the ACK at the same plant period every run
+                    async with asyncio.timeout(timeout_s):
+                        result = await fut
+                except TimeoutError:
+                    continue
+                finally:
+                    self._acks.pop(command, None)
+                if result != M.MAV_RESULT_ACCEPTED:
+                    raise CommandFailed(f"command {command} refused by the vehicle "
+                                        f"(MAV_RESULT {result})")
+                return
+        finally:
+            self._effects.pop(command, None)
         raise CommandFailed(f"command {command}: no COMMAND_ACK after {retries + 1} tries")
 
-    async def arm(self, arm: bool = True, force: bool = False) -> None:
+    async def arm(self, arm: bool = True, force: bool = False,
+                  seen: Callable[[], bool] | None = None) -> None:
         """Arm (or disarm) the vehicle (MAV_CMD_COMPONENT_ARM_DISARM).
 
         Parameters
@@ -238,20 +265,25 @@ class VehicleLink:
             True to arm, False to disarm.
         force : bool
             Force it (PX4's magic 21196: disarms in the air too).
+        seen : callable, optional
+            The effect whose HEARTBEAT answers the command as its ACK does (:meth:`command`).
         """
         await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
-                           21196.0 if force else 0.0)
+                           21196.0 if force else 0.0, seen=seen)
 
-    async def set_mode(self, mode: FlightMode) -> None:
+    async def set_mode(self, mode: FlightMode, seen: Callable[[], bool] | None = None) -> None:
         """Switch the vehicle to a PX4 mode (MAV_CMD_DO_SET_MODE, custom mode).
 
         Parameters
         ----------
         mode : FlightMode
             The PX4 main and sub mode.
+        seen : callable, optional
+            The effect whose HEARTBEAT answers the command as its ACK does (:meth:`command`).
         """
         main, sub = mode.value
-        await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+        await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+                           seen=seen)
 
     async def request_interval(self, msg_id: int, rate_hz: float) -> None:
         """Ask for a message stream at a rate (MAV_CMD_SET_MESSAGE_INTERVAL).
