@@ -154,16 +154,10 @@ def test_mavproxy_params_fence_and_long_statustext(
     out.wait_for(lambda s: "online system 1" in s, "'online system 1'")
     got = out.wait_for(lambda s: re.search(r"Received \d+ parameters", s) is not None,
                        "'Received N parameters'")
-    # by PARAM_REQUEST_LIST, not FTP; a prompt (below) may share the line, so searched in it
+    # MAVProxy's input thread prints its prompt ("POSCTL> ") without a newline, so a prompt can
+    # share any line with what MAVProxy prints: lines are searched, never matched whole (CI once
+    # read "ftp open failed" as absent that way). By PARAM_REQUEST_LIST, not FTP:
     assert re.search(rf"Received {n} parameters(?!\d| \(ftp\))", got), got
-    # the FTP download was refused by the plant (NAK), not abandoned after retries: MAVProxy
-    # says "ftp open failed" on the NAK of its first open; an open it had to retry (its first
-    # request sent before the plant knew its address, as once on a loaded machine) takes
-    # MAVProxy's retried-open path instead, which prints other lines: checked below by the
-    # plant's counters (FTP refused at least once, nothing unhandled) and by no "request timed
-    # out". MAVProxy's input thread prints its prompt ("POSCTL> ") without a newline whenever
-    # the mode changes, so on a loaded machine a prompt can share the line that says so (the
-    # check once required the line to be exactly "ftp open failed"); checked after the end
     # the offboard refusal (72 characters: two STATUSTEXT chunks), reassembled whole
     type_in(out, "long DO_SET_MODE 1 6")
     line = out.wait_for(lambda s: "AP: Switching" in s, "the refusal's STATUSTEXT")
@@ -195,6 +189,11 @@ def test_mavproxy_params_fence_and_long_statustext(
     assert received.get("REQUEST_DATA_STREAM", 0) >= 1
     assert isinstance(counters["ftp_naks"], int) and counters["ftp_naks"] >= 1
     assert counters["unhandled"] == {}, counters
+    # the FTP download was refused by the plant (NAK), not abandoned after retries: MAVProxy
+    # says "ftp open failed" on the NAK of its first open; an open it had to retry (its first
+    # request sent before the plant knew its address, as once on a loaded machine) takes its
+    # retried-open path, which prints "retry request" instead; either way the plant's counters
+    # (above: refused at least once, nothing unhandled) and no "request timed out"
     open_failed = any("ftp open failed" in s for s in out.seen)
     retries = sum("retry request" in s for s in out.seen)
     assert open_failed or retries >= 1, f"plant counters {counters}; MAVProxy printed:\n{text}"
