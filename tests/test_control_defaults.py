@@ -21,7 +21,9 @@ def test_minimal_mission_gets_integral_action_and_the_bundled_poles() -> None:
     assert m.poles.zeta == m.poles.xi
     assert m.poles.eta == (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)  # stop mode: six
     c = m.compensation
-    assert c.cable_length and not c.tension and not c.forces and c.accelerometer
+    assert c.cable_length and not c.tension and c.accelerometer
+    assert c.payload_force and not c.vehicle_force
+    assert m.integral_poles == (-3.0, -3.0)
     assert not m.envelope.enabled
 
 
@@ -37,17 +39,32 @@ def test_envelope_must_sit_below_the_tilt_failsafe() -> None:
 
 @pytest.mark.unit
 def test_companion_filter_fuses_the_accelerometer_by_default() -> None:
-    """The default mission's filter fuses the accelerometer with the faster force walks and no
-    agility (the law does not take the forces); with ``forces: true`` the payload force turns
-    agile; with ``accelerometer: false`` it is the earlier filter."""
+    """The default mission's filter fuses the accelerometer with the faster force walks and an
+    agile payload force (the law takes the payload's force); with ``payload_force: false`` the
+    payload force does not turn agile; with ``accelerometer: false`` it is the earlier filter."""
     full = EstimatorConfig()
     c = estimator_config(parse_mission(MINIMAL).compensation, max_payload_age_s=0.3)
     assert c.use_accel and c.ground_z_m == 0.0 and c.max_payload_age_s == 0.3
     assert c.load_force_bias_noise_n_rt_hz == full.load_force_bias_noise_n_rt_hz
-    assert c.agile_load_trigger_chi2 == math.inf
-    forces = parse_mission(MINIMAL + "compensation:\n  forces: true\n").compensation
-    assert estimator_config(forces, 0.3).agile_load_trigger_chi2 == full.agile_load_trigger_chi2
+    assert c.agile_load_trigger_chi2 == full.agile_load_trigger_chi2
+    calm = parse_mission(MINIMAL + "compensation:\n  payload_force: false\n").compensation
+    assert estimator_config(calm, 0.3).agile_load_trigger_chi2 == math.inf
     off = parse_mission(MINIMAL + "compensation:\n  accelerometer: false\n").compensation
     c_off = estimator_config(off, 0.3)
     for key, value in WITHOUT_ACCELEROMETER.items():
         assert getattr(c_off, key) == value, key
+
+
+@pytest.mark.unit
+def test_forces_is_shorthand_for_both_forces() -> None:
+    """``compensation.forces`` sets the payload's and the vehicle's force at once; given with
+    either of them it is one error line naming the key."""
+    both = parse_mission(MINIMAL + "compensation:\n  forces: true\n").compensation
+    assert both.payload_force and both.vehicle_force and both.forces
+    none = parse_mission(MINIMAL + "compensation:\n  forces: false\n").compensation
+    assert not none.payload_force and not none.vehicle_force and not none.forces
+    vehicle = parse_mission(MINIMAL + "compensation:\n  vehicle_force: true\n").compensation
+    assert vehicle.payload_force and vehicle.vehicle_force
+    with pytest.raises(MissionError, match=r"^<mission>:7: compensation\.forces: give either "
+                       r"forces \(both at once\) or vehicle_force, not both$"):
+        parse_mission(MINIMAL + "compensation:\n  forces: true\n  vehicle_force: false\n")

@@ -30,7 +30,8 @@ def held() -> Mission:
     m = load_mission(MISSIONS / "circle.yaml")
     return dataclasses.replace(m, start_load_position_m=(1.0, 0.0, 0.3),
                                reference=Reference(mode=RefMode.SPEED, speed=0.0),
-                               integral=False, compensation=Compensation(forces=True))
+                               integral=False,
+                               compensation=Compensation(payload_force=True, vehicle_force=True))
 
 
 def _settled_offset_m(m: Mission, feed: bool) -> float:
@@ -68,14 +69,14 @@ def test_force_feedforward_removes_the_steady_offset(held: Mission) -> None:
 
 @pytest.mark.unit
 def test_compensation_off_or_reset_is_the_paper_law(held: Mission) -> None:
-    """With ``compensation.forces`` off the forces are ignored; ``reset`` restores the nominal
+    """With both forces off the forces are ignored; ``reset`` restores the nominal
     constants (no force, the design cable): the command is then the uncompensated one."""
     ref = make_controller(held, "geometric")
     x = held.initial_state()
     x[0] += 0.02
     want = ref.step(x)
     off = make_controller(dataclasses.replace(held, compensation=Compensation(
-        forces=False, cable_length=False)), "geometric")
+        payload_force=False, vehicle_force=False, cable_length=False)), "geometric")
     off.compensate(x, 2.0, np.r_[FORCE_LOAD_N, FORCE_QUAD_N], 0.5)
     got = off.step(x)
     assert got.thrust_n == pytest.approx(want.thrust_n, rel=1e-12)
@@ -87,3 +88,23 @@ def test_compensation_off_or_reset_is_the_paper_law(held: Mission) -> None:
     got = on.step(x)
     assert got.thrust_n == pytest.approx(want.thrust_n, rel=1e-12)
     np.testing.assert_allclose(got.torque_nm, want.torque_nm, rtol=1e-10, atol=1e-13)
+
+
+@pytest.mark.unit
+def test_vehicle_force_off_ignores_the_vehicle_estimate(held: Mission) -> None:
+    """The default (payload force on, vehicle force off): the vehicle's force estimate does not
+    change the command, the payload's does."""
+    x = held.initial_state()
+    x[0] += 0.02
+    payload_only = dataclasses.replace(held, compensation=Compensation(
+        payload_force=True, vehicle_force=False, cable_length=False))
+    a = make_controller(payload_only, "geometric")
+    a.compensate(x, 2.0, np.r_[FORCE_LOAD_N, FORCE_QUAD_N], 0.5)
+    b = make_controller(payload_only, "geometric")
+    b.compensate(x, 2.0, np.r_[FORCE_LOAD_N, 0.0, 0.0, 0.0], 0.5)
+    ua, ub = a.step(x), b.step(x)
+    assert ua.thrust_n == pytest.approx(ub.thrust_n, rel=1e-12)
+    np.testing.assert_allclose(ua.torque_nm, ub.torque_nm, rtol=1e-10, atol=1e-13)
+    c = make_controller(payload_only, "geometric")
+    c.compensate(x, 2.0, np.zeros(6), 0.5)
+    assert abs(c.step(x).thrust_n - ua.thrust_n) > 1e-3  # the payload's force acts

@@ -30,7 +30,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import numpy as np
 
@@ -51,7 +51,7 @@ from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
 from tpf_offboard.control.config import Compensation
 from tpf_offboard.control.factory import ControllerKind, PathFollowingController, make_controller
 from tpf_offboard.control.metrics import FlightMetrics
-from tpf_offboard.control.position import PositionController
+from tpf_offboard.control.position import PositionController, PositionGains
 from tpf_offboard.control.rates import TorqueToRate
 from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import state as S
@@ -200,6 +200,11 @@ class LoopTiming:
         }
 
 
+#: the companion's take-off, lift and landing loop: the soft defaults with a horizontal integral
+#: (wind: SITL lockstep, circle, 3 m/s, the lift ended 0.21 m from the hand-over point without it)
+COMPANION_POSITION_GAINS: Final = PositionGains(ki_xy=0.3)
+
+
 def estimator_config(comp: Compensation, max_payload_age_s: float) -> EstimatorConfig:
     """The companion's filter for the mission's ``compensation:``.
 
@@ -207,8 +212,8 @@ def estimator_config(comp: Compensation, max_payload_age_s: float) -> EstimatorC
     ----------
     comp : Compensation
         ``accelerometer`` fuses HIGHRES_IMU's specific force (off: the earlier filter,
-        ``WITHOUT_ACCELEROMETER``); ``forces`` (the law takes the force estimates) keeps the
-        payload force's agility (off: ``WITHOUT_AGILITY``).
+        ``WITHOUT_ACCELEROMETER``); ``payload_force`` (the law takes the payload's force
+        estimate) keeps the payload force's agility (off: ``WITHOUT_AGILITY``).
     max_payload_age_s : float
         The flight's payload-track age limit [s].
 
@@ -220,7 +225,7 @@ def estimator_config(comp: Compensation, max_payload_age_s: float) -> EstimatorC
     overrides: dict[str, float | bool] = {}
     if not comp.accelerometer:
         overrides |= WITHOUT_ACCELEROMETER
-    if not comp.forces:
+    if not comp.payload_force:
         overrides |= WITHOUT_AGILITY
     return dataclasses.replace(
         EstimatorConfig(ground_z_m=GROUND_Z_M, max_payload_age_s=max_payload_age_s),
@@ -264,7 +269,7 @@ class Companion:
             mission.compensation, max_payload_age_s=self.flight.max_payload_age_s))
         self.controller_kind: ControllerKind = options.controller or mission.controller
         self.controller: PathFollowingController = make_controller(mission, self.controller_kind)
-        self.position = PositionController(p)
+        self.position = PositionController(p, COMPANION_POSITION_GAINS)
         self.monitor = FailsafeMonitor(self.flight)
         self.flight_sm = FlightStateMachine(mission)
         self.torque_to_rate = TorqueToRate(p, self.flight.rate_p)

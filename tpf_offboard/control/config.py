@@ -156,7 +156,16 @@ class Compensation:
     the paper), the cable length. All off: the paper's law."""
 
     tension: bool = False
-    forces: bool = False
+    #: the external force on the payload (from its motion-capture fixes): on by default. SITL,
+    #: lockstep, from the ground (docs/control-in-the-large.md section 8): circle settled
+    #: 0.067 cm, sine RMS 0.32 cm, wind 2 m/s + 0.5 m/s gusts settled 0.86 cm (with the
+    #: integral poles at -3)
+    payload_force: bool = True
+    #: the external force on the vehicle (from its accelerometer): off by default. Its
+    #: estimate takes in the motors' lag, which the model leaves out; fed back, the law then
+    #: chases its own thrust (SITL nominal circle settled 0.30 cm against 0.07 cm without it;
+    #: with a 0.5 s low-pass on it the nominal sine ended in the recovery's abort)
+    vehicle_force: bool = False
     cable_length: bool = True
     #: the tension estimate is floored at this fraction of ``m_l g``: a slack or nearly slack
     #: cable has no tension to cancel, and D carries T^3 (it would go singular)
@@ -169,8 +178,13 @@ class Compensation:
     #: lift-off (the cable's jerk, one sample of hundreds of m/s^2, fused by the quick re-lock)
     #: is fixed. Off, the companion's filter is the earlier one
     #: (``estimation.config.WITHOUT_ACCELEROMETER``: slower force walks, no agility). The
-    #: payload force's agility comes only with ``forces`` (``WITHOUT_AGILITY``)
+    #: payload force's agility comes only with ``payload_force`` (``WITHOUT_AGILITY``)
     accelerometer: bool = True
+
+    @property
+    def forces(self) -> bool:
+        """Whether the law takes any external-force estimate (payload or vehicle)."""
+        return self.payload_force or self.vehicle_force
 
     def low_pass_gain(self, dt_s: float) -> float:
         """The first-order low-pass's gain per control period ``dt_s`` [s] (1: no filter).

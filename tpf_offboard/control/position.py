@@ -28,6 +28,15 @@ class PositionGains:
     kp_z: float = 1.0  # 1/s, position error -> vertical speed setpoint
     kv_z: float = 3.0  # 1/s, vertical speed error -> acceleration
     ki_z: float = 1.5  # 1/s^2, integral of the vertical speed error (hover-thrust adaptation)
+    #: 1/s^3, integral of the horizontal position error: a steady wind on the vehicle and the
+    #: payload leaves the PD an offset of F / (m kp) (0.21 m in 3 m/s, the lift's timeout). 0:
+    #: none (the plant's position mode); s^3 + kd s^2 + kp s + ki is stable for ki < kd kp
+    ki_xy: float = 0.0
+    #: the horizontal integral runs only within this distance of the target [m] (it would wind
+    #: up over a take-off's or a lift's long move) ...
+    integrate_within_m: float = 0.3
+    #: ... and is held within this acceleration [m/s^2]
+    max_int_xy_m_s2: float = 1.5
     max_climb_m_s: float = 1.0
     k_att: float = 6.0  # rad/s per rad of attitude error (PX4 MC_ROLL_P 6.5)
     k_yaw: float = 2.0
@@ -62,10 +71,14 @@ class PositionController:
         self.yaw_rad = 0.0
         self.descend_m_s: float | None = None
         self._int_z = 0.0
+        self._int_x = 0.0
+        self._int_y = 0.0
 
     def reset(self) -> None:
-        """Forget the vertical integral."""
+        """Forget the integrals."""
         self._int_z = 0.0
+        self._int_x = 0.0
+        self._int_y = 0.0
 
     def hold(self, target_m: np.ndarray, yaw_rad: float) -> None:
         """Hold a position.
@@ -118,8 +131,13 @@ class PositionController:
         px, py, pz, vx, vy, vz, roll, pitch, yaw = (
             float(v) for v in x18[_POS_VEL_EULER])
         tx, ty, tz = (float(v) for v in self.target_m)
-        ax = g.kp_xy * (tx - px) - g.kd_xy * vx
-        ay = g.kp_xy * (ty - py) - g.kd_xy * vy
+        ex, ey = tx - px, ty - py
+        if g.ki_xy > 0.0 and math.hypot(ex, ey) < g.integrate_within_m:
+            mi = g.max_int_xy_m_s2
+            self._int_x = min(max(self._int_x + g.ki_xy * ex * dt_s, -mi), mi)
+            self._int_y = min(max(self._int_y + g.ki_xy * ey * dt_s, -mi), mi)
+        ax = g.kp_xy * ex - g.kd_xy * vx + self._int_x
+        ay = g.kp_xy * ey - g.kd_xy * vy + self._int_y
         if self.descend_m_s is None:
             vz_sp = min(max(g.kp_z * (tz - pz), -g.max_climb_m_s), g.max_climb_m_s)
         else:

@@ -232,7 +232,7 @@ class TransverseController:
     guards: Guards = field(default_factory=Guards)
     shaping: Shaping = field(default_factory=Shaping)
     integral: bool = False
-    integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
+    integral_poles: tuple[float, float] = (-3.0, -3.0)  # extra pole of the xi and zeta chains
     dt_s: float = 0.005
     #: which estimates :meth:`compensate` lets into the law
     compensation: Compensation = field(default_factory=Compensation)
@@ -354,8 +354,9 @@ class TransverseController:
             floor = c.min_tension_fraction * self.params.hover_tension_n
             t = max(float(tension_n), floor)
             d[DIST_TENSION] += a * (t - d[DIST_TENSION])
-        if c.forces:
+        if c.payload_force:
             d[DIST_FORCE_LOAD] += a * (force_bias_n[:3] - d[DIST_FORCE_LOAD])
+        if c.vehicle_force:
             d[DIST_FORCE_QUAD] += a * (force_bias_n[3:6] - d[DIST_FORCE_QUAD])
         if c.cable_length:
             d[DIST_CABLE_LENGTH] += a * (float(cable_length_m) - d[DIST_CABLE_LENGTH])

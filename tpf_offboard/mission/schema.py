@@ -197,7 +197,7 @@ class IntegralSpec(_Strict):
     """``integral``: integral action on xi1 and zeta1, and the extra pole [1/s] of each chain."""
 
     enabled: bool = True
-    poles: tuple[Pole, Pole] = (-1.0, -1.0)
+    poles: tuple[Pole, Pole] = (-3.0, -3.0)
 
 
 class CompensationSpec(_Strict):
@@ -205,7 +205,11 @@ class CompensationSpec(_Strict):
     the offline loop has no estimator and flies the paper's law)."""
 
     tension: bool = Compensation.tension
-    forces: bool = Compensation.forces
+    payload_force: bool = Compensation.payload_force
+    vehicle_force: bool = Compensation.vehicle_force
+    #: shorthand for both forces at once (``payload_force`` and ``vehicle_force``); it may not
+    #: be given with either of them
+    forces: bool | None = None
     cable_length: bool = Compensation.cable_length
     #: the law's low-pass on the estimates [s] (0: none)
     filter_time_constant_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = \
@@ -711,6 +715,14 @@ def parse_mission(text: str, source: str = "<mission>", check_path: bool = True)
     return _build(spec, source, located, check_path)
 
 
+def _compensation(spec: CompensationSpec) -> Compensation:
+    """The control layer's :class:`Compensation`; ``forces`` (if given) sets both forces."""
+    values = spec.model_dump(exclude={"forces"})
+    if spec.forces is not None:
+        values["payload_force"] = values["vehicle_force"] = spec.forces
+    return Compensation(**values)
+
+
 def _vehicle(spec: VehicleSpec) -> VehicleParams:
     base = default_vehicle_dict()
     base.update({k: v for k, v in spec.model_dump().items() if v is not None})
@@ -776,6 +788,12 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         raise fail(("envelope", "max_tilt_deg"),
                    f"{spec.envelope.max_tilt_deg} deg must be below flight.max_tilt_deg "
                    f"({spec.flight.max_tilt_deg} deg), whose failsafe it is meant to avoid")
+    comp = spec.compensation
+    if comp.forces is not None:
+        for key in ("payload_force", "vehicle_force"):
+            if key in comp.model_fields_set:
+                raise fail(("compensation", "forces"),
+                           f"give either forces (both at once) or {key}, not both")
     rec = spec.recovery
     if rec.enabled and rec.max_tilt_deg >= spec.flight.max_tilt_deg:
         raise fail(("recovery", "max_tilt_deg"),
@@ -820,7 +838,7 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         shaping=Shaping(**spec.shaping.model_dump()),
         integral=spec.integral.enabled,
         integral_poles=spec.integral.poles,
-        compensation=Compensation(**spec.compensation.model_dump()),
+        compensation=_compensation(spec.compensation),
         envelope=Envelope(enabled=spec.envelope.enabled,
                           max_tilt_rad=math.radians(spec.envelope.max_tilt_deg),
                           recovery=spec.recovery.to_config(spec.flight.rate_p)),
