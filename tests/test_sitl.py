@@ -82,8 +82,8 @@ def test_other_modes_and_plants(tmp_path: Path, mission: str, mode: str, plant: 
     # the approach and does not bring the payload back (circle, torque: cross-track failsafe;
     # rates: converged after 19.7 s), so a paper-plant mission turns it off too.
     # The payload's force estimate too: the rigid-cable filter reads the spring's stretch as a
-    # force on the payload, and fed to the law it keeps the paper circle off the path (rates:
-    # not converged, 2.2 cm settled; with the agility off as well: failsafe).
+    # force on the payload, and fed to the law it keeps the paper flights off the path (circle,
+    # torque: 2.4 cm off at the end; docs/control-in-the-large.md section 8).
     over = ({"compensation": {"cable_length": False, "payload_force": False},
              "recovery": {"enabled": False}} if plant == "paper" else None)
     r = fly(tmp_path, mission, mode=mode, plant=plant, sim_args=["--seed", "2"],
