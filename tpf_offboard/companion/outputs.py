@@ -140,13 +140,14 @@ class FlightOutputs:
                 along_speed=float(co.eta[1]), condition=co.condition))
         if t_s - self._last_status_s >= 1.0 / STATUS_RATE_HZ:
             self._last_status_s = t_s
-            tm = c.timing.summary()
+            # the period figures only (the summary's other percentiles cost a pass each)
+            p50_ms, p99_ms, max_ms = c.timing.period_figures()
             drops = sum(int(getattr(d, "drops", 0)) for d in self._drop_sources)
             self.emit(keys.STATUS, StatusMsg(
                 t_s=t_s, vehicle=self.vehicle, phase=c.phase.value,
                 failsafe=c.failsafe_reason, counters=c.counters(),
-                loop={"period_p50_ms": tm["period_p50_ms"], "period_p99_ms": tm["period_p99_ms"],
-                      "period_max_ms": tm["period_max_ms"], "overruns": float(c.timing.overruns)},
+                loop={"period_p50_ms": p50_ms, "period_p99_ms": p99_ms,
+                      "period_max_ms": max_ms, "overruns": float(c.timing.overruns)},
                 drops=drops))
 
 

@@ -174,6 +174,21 @@ class LoopTiming:
             del self.periods[:10000]
             del self.compute[:10000]
 
+    def period_figures(self) -> tuple[float, float, float]:
+        """The periods' p50, p99 and maximum [ms] (the status message's loop figures; the same
+        numbers as :meth:`summary`'s ``period_*_ms``, without the other percentiles).
+
+        Returns
+        -------
+        tuple of float
+            ``(period_p50_ms, period_p99_ms, period_max_ms)``; NaN before the second step.
+        """
+        if not self.periods:
+            return (math.nan, math.nan, math.nan)
+        a = np.asarray(self.periods)
+        p50, p99 = _percentiles_ms(a, 50, 99)
+        return (p50, p99, float(a.max() * 1000))
+
     def summary(self) -> dict[str, float]:
         """The timing figures of the flight for its summary.
 
@@ -183,26 +198,35 @@ class LoopTiming:
             Period and compute-time percentiles [ms], and the lockstep marker -> setpoint
             latencies (``e2e_*`` [ms]; all, and path following only) with their count.
         """
-        def pct(a: list[float], q: float) -> float:
-            return float(np.percentile(a, q) * 1000) if a else float("nan")
-
+        period_p50, period_p99, period_max = self.period_figures()
+        compute_p50, compute_p99 = _percentiles_ms(self.compute, 50, 99)
+        e2e_p50, e2e_p99 = _percentiles_ms(self.latency, 50, 99)
+        (e2e_follow_p99,) = _percentiles_ms(self.latency_follow, 99)
         return {
-            "period_p50_ms": pct(self.periods, 50),
-            "period_p99_ms": pct(self.periods, 99),
-            "period_max_ms": float(max(self.periods) * 1000) if self.periods else float("nan"),
-            "compute_p50_ms": pct(self.compute, 50),
-            "compute_p99_ms": pct(self.compute, 99),
+            "period_p50_ms": period_p50,
+            "period_p99_ms": period_p99,
+            "period_max_ms": period_max,
+            "compute_p50_ms": compute_p50,
+            "compute_p99_ms": compute_p99,
             "e2e_n": float(len(self.latency)),
-            "e2e_p50_ms": pct(self.latency, 50),
-            "e2e_p99_ms": pct(self.latency, 99),
+            "e2e_p50_ms": e2e_p50,
+            "e2e_p99_ms": e2e_p99,
             "e2e_max_ms": float(max(self.latency) * 1000) if self.latency else float("nan"),
-            "e2e_follow_p99_ms": pct(self.latency_follow, 99),
+            "e2e_follow_p99_ms": e2e_follow_p99,
         }
 
 
 #: the companion's take-off, lift and landing loop: the soft defaults with a horizontal integral
 #: (wind: SITL lockstep, circle, 3 m/s, the lift ended 0.21 m from the hand-over point without it)
 COMPANION_POSITION_GAINS: Final = PositionGains(ki_xy=0.3)
+
+
+def _percentiles_ms(a: list[float] | np.ndarray, *q: float) -> list[float]:
+    """Percentiles ``q`` of ``a`` [s] in ms, from one pass over the samples (the same numbers as
+    one ``np.percentile`` call for each); NaN for no samples."""
+    if len(a) == 0:
+        return [math.nan] * len(q)
+    return [float(v) for v in np.percentile(a, q) * 1000]
 
 
 def estimator_config(comp: Compensation, max_payload_age_s: float) -> EstimatorConfig:
@@ -978,10 +1002,10 @@ class Companion:
             if est is None:
                 continue
             d = self.distance(est.x[S.LOAD_POS])
-            tm = self.timing.summary()
+            (compute_p50_ms,) = _percentiles_ms(self.timing.compute, 50)
             print(f"[{self.t_s:8.2f} s] {self.phase.value:8s} cross-track {d * 100:6.2f} cm  "
                   f"payload speed {np.linalg.norm(est.x[S.LOAD_VEL]):5.2f} m/s  "
-                  f"step p50 {tm['compute_p50_ms']:.2f} ms"
+                  f"step p50 {compute_p50_ms:.2f} ms"
                   + ("" if est.converged else "  (estimate not converged)"),
                   file=sys.stderr, flush=True)
 
