@@ -26,7 +26,7 @@ poles:                       # closed-loop poles [1/s] of each chain (pole place
   mu:   [-2.0, -3.0]
 integral:
   enabled: true
-  poles: [-3.0, -3.0]
+  poles: [-1.0, -1.0]
 shaping:
   max_accel_mps2: 1.0
   min_duration_s: 2.0

@@ -24,6 +24,6 @@ poles:
   mu:   [-2.0, -3.0]
 integral:
   enabled: true
-  poles: [-3.0, -3.0]
+  poles: [-1.0, -1.0]
 control_rate_hz: 200
 duration_s: 40

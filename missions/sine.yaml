@@ -24,7 +24,7 @@ poles:                       # closed-loop poles [1/s] of each chain (pole place
   mu:   [-2.0, -3.0]
 integral:                    # integral action on xi1, zeta1 against model mismatch
   enabled: true
-  poles: [-3.0, -3.0]
+  poles: [-1.0, -1.0]
 shaping:                     # smooth approach to the path and speed ramp
   max_accel_mps2: 1.0
   min_duration_s: 2.0

@@ -23,7 +23,7 @@ def test_minimal_mission_gets_integral_action_and_the_bundled_poles() -> None:
     c = m.compensation
     assert c.cable_length and not c.tension and c.accelerometer
     assert c.payload_force and not c.vehicle_force
-    assert m.integral_poles == (-3.0, -3.0)
+    assert m.integral_poles == (-1.0, -1.0)
     assert not m.envelope.enabled
 
 

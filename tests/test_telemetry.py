@@ -246,7 +246,11 @@ def test_publish_never_blocks_and_drops_oldest(endpoint: str) -> None:
 
     worst_s, pub = asyncio.run(main())
     print(f"drop-oldest: slowest publish() {worst_s * 1e6:.0f} us with the put blocked")
-    assert worst_s < 0.005, f"publish() took {worst_s * 1e3:.2f} ms"
+    # publish() never waits for the stalled put: the put is released only after the loop, so a
+    # blocking publish() would never have returned. The bound only catches a publish() that
+    # waits on something else (a lock, a timeout); 0.5 s is headroom for a loaded machine's
+    # scheduler (a 5 ms bound failed at 6.35 ms with two test suites on two cores)
+    assert worst_s < 0.5, f"publish() took {worst_s * 1e3:.2f} ms"
     st = pub.stats()
     assert st.published == q + 1 and st.put_errors == 0 and st.queue_depth == 0
     # the stuck one, then the newest q: the oldest were dropped

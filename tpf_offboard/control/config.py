@@ -158,8 +158,8 @@ class Compensation:
     tension: bool = False
     #: the external force on the payload (from its motion-capture fixes): on by default. SITL,
     #: lockstep, from the ground (docs/control-in-the-large.md section 8): circle settled
-    #: 0.067 cm, sine RMS 0.32 cm, wind 2 m/s + 0.5 m/s gusts settled 0.86 cm (with the
-    #: integral poles at -3)
+    #: 0.077 cm (0.103 without), sine RMS 0.44 cm (0.88), wind 2 m/s + 0.5 m/s gusts settled
+    #: 1.65 cm (4.86)
     payload_force: bool = True
     #: the external force on the vehicle (from its accelerometer): off by default. Its
     #: estimate takes in the motors' lag, which the model leaves out; fed back, the law then

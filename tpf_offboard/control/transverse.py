@@ -232,7 +232,7 @@ class TransverseController:
     guards: Guards = field(default_factory=Guards)
     shaping: Shaping = field(default_factory=Shaping)
     integral: bool = False
-    integral_poles: tuple[float, float] = (-3.0, -3.0)  # extra pole of the xi and zeta chains
+    integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
     dt_s: float = 0.005
     #: which estimates :meth:`compensate` lets into the law
     compensation: Compensation = field(default_factory=Compensation)

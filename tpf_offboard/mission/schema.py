@@ -197,7 +197,7 @@ class IntegralSpec(_Strict):
     """``integral``: integral action on xi1 and zeta1, and the extra pole [1/s] of each chain."""
 
     enabled: bool = True
-    poles: tuple[Pole, Pole] = (-3.0, -3.0)
+    poles: tuple[Pole, Pole] = (-1.0, -1.0)
 
 
 class CompensationSpec(_Strict):
