@@ -17,7 +17,7 @@ Three parts, each optional:
 * ``forces``: the push, wind and gust scenarios of the suite again with the mission's
   ``compensation.forces`` on (the estimator's external forces into the law), for the
   controllers of ``--forces-controllers`` (default geometric): against the suite's rows, which
-  fly the default (forces off).
+  fly the mission's default (since af0153b the payload's force only; before, no force).
 
 Writes one JSON (``--json``), prints a Markdown table (``--table``: also to a file), and the
 figure of the cross-track error under the push (``--figure``).

@@ -436,7 +436,6 @@ async def _lockstep_run(truth: Path) -> None:
                      "--truth-record", str(truth), "--quiet", "--mocap-latency-ms", "10") as p:
         await p.marker(timeout_s=20.0)
         k = 0
-        waited = 0.0
         while p.proc.returncode is None:
             if k == 5:
                 p.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
@@ -451,18 +450,14 @@ async def _lockstep_run(truth: Path) -> None:
             # the next marker, or the plant's exit at --duration: a loaded machine may take
             # seconds for a period, so a timeout alone does not mean the run is over (with
             # a 2 s timeout taken as the end, a run under load stopped after 214 periods)
-            while True:
+            waited_s = 0.0
+            while p.proc.returncode is None:
                 try:
                     await p.marker(timeout_s=2.0)
                     break
                 except AssertionError:
-                    if p.proc.returncode is not None:
-                        break
-                    waited += 2.0
-                    assert waited < 120.0, "no lockstep marker for 120 s, the plant still runs"
-            if p.proc.returncode is not None:
-                break
-            waited = 0.0
+                    waited_s += 2.0
+                    assert waited_s < 120.0, "no lockstep marker for 120 s, the plant still runs"
         assert await p.finish() == 0
 
 

@@ -163,7 +163,8 @@ class Compensation:
     payload_force: bool = True
     #: the external force on the vehicle (from its accelerometer): off by default. Its
     #: estimate takes in the motors' lag, which the model leaves out; fed back, the law then
-    #: chases its own thrust (SITL nominal circle settled 0.30 cm against 0.07 cm without it;
+    #: chases its own thrust (SITL nominal circle settled 0.27 cm with both forces against
+    #: 0.08 cm with the payload's alone;
     #: with a 0.5 s low-pass on it the nominal sine ended in the recovery's abort)
     vehicle_force: bool = False
     cable_length: bool = True

@@ -582,8 +582,11 @@ class GeometricController:
         c = self.compensation
         a = c.low_pass_gain(self.dt_s)
         if c.forces:
-            _, f = split_along_cable(x18, force_bias_n)
-            f = np.where(np.repeat([c.payload_force, c.vehicle_force], 3), f, 0.0)
+            _, f = split_along_cable(x18, force_bias_n)  # a new array
+            if not c.payload_force:
+                f[:3] = 0.0
+            if not c.vehicle_force:
+                f[3:] = 0.0
             self.force_n += a * (f - self.force_n)  # the same low-pass as the transverse law's
         if c.cable_length:
             self.cable_length_m += a * (float(cable_length_m) - self.cable_length_m)
