@@ -59,6 +59,8 @@ FLIGHTS: list[Flight] = []
 BIN = Path(sys.executable).parent
 #: a wait that keeps seeing progress gives up after this many times its timeout
 MAX_SLOWDOWN = 10.0
+#: the lockstep plant's keepalive before the first setpoint [s, wall] (see Flight.sim_argv)
+KEEPALIVE_S = 0.25
 
 
 def _cpu_s(pid: int) -> float:
@@ -327,9 +329,13 @@ class Flight:
 
     def sim_argv(self, extra: Sequence[str] = ()) -> list[str]:
         # a generous lockstep timeout: a loaded CI machine must not turn a slow step into
-        # setpoint loss (tests of setpoint loss pass a shorter one in sim_args; the last wins)
+        # setpoint loss (tests of setpoint loss pass a shorter one in sim_args; the last wins);
+        # a short keepalive: until the first setpoint the standing telemetry is repeated this
+        # often, and the companion's first setpoint answers the repeat after its stream
+        # requests (with the keepalive at the 5 s timeout every flight stood idle about 4 s)
         return [*_exe("tpf-sim"), "--mission", str(self.mission),
-                *(["--lockstep", "--lockstep-timeout-s", "5"] if self.lockstep else []),
+                *(["--lockstep", "--lockstep-timeout-s", "5", "--keepalive-s",
+                   f"{KEEPALIVE_S:g}"] if self.lockstep else []),
                 "--exit-after-disarm", "1", "--plant", self.plant,
                 "--mavlink", f"{'udpin' if self.sim_listens else 'udpout'}:{HOST}:{self.sim_port}",
                 "--summary-json", str(self.truth_json), *self.sim_args, *extra]

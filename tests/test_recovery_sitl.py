@@ -29,10 +29,10 @@ def test_half_newton_push_ends_without_failsafe(tmp_path: Path) -> None:
     assert t["disturbance_s"] == [26.0, 28.0], info
     # measured 30.4 deg: the recovery law's clamp is 30 deg, the target 35 deg
     assert t["max_tilt_deg"] <= 35.0, info
-    # measured with the accelerometer on (main 3d2b14d): 35.0 cm peak, back within 2 cm 4.34 s
-    # after the push, settled 0.62 cm; with the defaults (accelerometer off, main 42116bd):
-    # back after 20.6 s. The 15 cm and 2 s are missed either way; asserted: it comes
-    # back within 2 cm for good before the flight ends
+    # measured with the recovery law starting from the payload's force estimate (the default
+    # since docs/control-in-the-large.md section 9): 39.7 cm peak, back within 2 cm 3.3 s after
+    # the push, settled 0.66 cm (af0153b, observer from zero: 43.6 cm, 10.4 s). The issue's
+    # 15 cm and 2 s are missed; asserted: it comes back within 2 cm for good before the end
     assert t["cross_track_peak_m"] <= 0.45, info
     assert t["recovered_after_s"] is not None, info
     assert t["cross_track_settled_m"] <= 0.02, info

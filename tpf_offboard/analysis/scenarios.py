@@ -61,11 +61,13 @@ BAND_M = 0.02
 #: wall-clock budget of one flight beyond its plant duration [s] (a loaded machine runs a
 #: lockstep flight slower; the budget only ends a hung flight)
 WALL_MARGIN_S = 240.0
-#: the plant's lockstep timeout [s]: generous, so that load is never setpoint loss, and below
-#: the companion's 3 s link timeout: before the first setpoint the plant repeats its telemetry
-#: only this often, and a companion that spent longer compiling its kernels (a loaded machine)
-#: would declare the link lost
+#: the plant's lockstep timeout [s]: generous, so that load is never setpoint loss
 LOCKSTEP_TIMEOUT_S = 2.0
+#: before the first setpoint the plant repeats its standing telemetry this often [s, wall],
+#: well below the companion's 3 s link timeout (a companion that spent long compiling its
+#: kernels on a loaded machine must still hear it); the companion's first setpoint answers a
+#: repeat after its stream requests, so a longer keepalive is idle time in every flight
+KEEPALIVE_S = 0.25
 #: plant seconds the plant runs on after disarming at the end of a flight
 EXIT_AFTER_DISARM_S = 1.0
 
@@ -413,7 +415,8 @@ def fly_scenario(sc: Scenario, opts: SuiteOptions, workdir: Path) -> ScenarioRes
     if opts.seed is not None:
         sim_argv += ["--seed", str(opts.seed)]
     if not sc.realtime:
-        sim_argv += ["--lockstep", "--lockstep-timeout-s", f"{LOCKSTEP_TIMEOUT_S:g}"]
+        sim_argv += ["--lockstep", "--lockstep-timeout-s", f"{LOCKSTEP_TIMEOUT_S:g}",
+                     "--keepalive-s", f"{KEEPALIVE_S:g}"]
     if sc.true_scale:
         nominal = mission.vehicle
         true = {k: float(getattr(nominal, k)) * v for k, v in sc.true_scale.items()}

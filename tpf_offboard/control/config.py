@@ -123,9 +123,10 @@ class Recovery:
     reentry_chain_rate_m_s: float = 0.1
     reentry_chain_accel_m_s2: float = 0.5
     reentry_hold_s: float = 0.5
-    #: feed the estimator's payload force into the recovery law (else its integrators
-    #: take the push)
-    use_force_estimate: bool = False
+    #: start the recovery law's disturbance observer from the estimator's payload force (else
+    #: from zero: it learns the push only after the hand-over); on since it turned the 0.5 N y
+    #: push's cross-track failsafe into a recovery (docs/control-in-the-large.md, section 9)
+    use_force_estimate: bool = True
 
 
 @dataclass(frozen=True)
