@@ -15,8 +15,9 @@ from tpf_offboard.analysis import scenarios as sc
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def run_cli(*args: str, timeout: float = 900) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tpf_offboard.cli", *args], cwd=ROOT,
+def run_cli(*args: str, timeout: float = 900,
+            cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tpf_offboard.cli", *args], cwd=cwd,
                           capture_output=True, text=True, timeout=timeout, check=False)
 
 
@@ -83,10 +84,12 @@ def test_cli_usage_errors_are_one_line() -> None:
 @pytest.mark.sitl
 def test_small_lockstep_suite(tmp_path: Path) -> None:
     """Two lockstep flights at once: the nominal circle and a small push; the figures the
-    suite reports are the plant's truth summary."""
+    suite reports are the plant's truth summary. ``--keep`` takes a path relative to where
+    it is run (each flight's processes run in their own folder)."""
     out = tmp_path / "suite.json"
     p = run_cli("scenarios", "--only", "nominal-circle", "push-load-y-0.1N", "--jobs", "2",
-                "--json", str(out), "--keep", str(tmp_path / "flights"))
+                "--json", str(out), "--keep", "flights", cwd=tmp_path)
+    assert (tmp_path / "flights" / "nominal-circle" / "truth.json").is_file(), p.stderr
     data = json.loads(out.read_text())
     rows = {r["name"]: r for r in data["scenarios"]}
     nom = rows["nominal-circle"]

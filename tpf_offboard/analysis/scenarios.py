@@ -524,7 +524,9 @@ def run_suite(scenarios: Sequence[Scenario], opts: SuiteOptions,
     root_ctx: contextlib.AbstractContextManager[str]
     if opts.keep_dir is not None:
         opts.keep_dir.mkdir(parents=True, exist_ok=True)
-        root_ctx = contextlib.nullcontext(str(opts.keep_dir))
+        # absolute: the processes run in their scenario's folder, where a relative path to
+        # the mission copy would not resolve
+        root_ctx = contextlib.nullcontext(str(opts.keep_dir.resolve()))
     else:
         root_ctx = tempfile.TemporaryDirectory(prefix="tpf-scenarios-")
     results: dict[str, ScenarioResult] = {}
