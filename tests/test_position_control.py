@@ -65,3 +65,25 @@ def test_landing_descends_at_the_set_speed() -> None:
     # descending at the set speed needs hover thrust; at rest it starts the descent
     assert sinking.thrust_n == pytest.approx(p.total_mass_kg * p.gravity_m_s2, rel=1e-9)
     assert still.thrust_n < sinking.thrust_n
+
+
+def test_swing_damping_follows_the_payload_only_when_asked() -> None:
+    """With ``damp_swing`` the vehicle accelerates with the payload's velocity relative to it
+    (r'' = -(g/L) r - k r' for the relative offset r: the pendulum's swing decays); without it,
+    or with k = 0 (the plant's position mode), the payload's velocity does not enter."""
+    p = default_vehicle()
+    x = _state((0.0, 0.0, 1.0))
+    x[S.LOAD_POS] = (0.0, 0.0, 0.6)
+    x[S.LOAD_VEL] = (0.2, -0.1, 0.0)
+    damped = PositionController(p, PositionGains(k_swing_xy=1.5))
+    plain = PositionController(p)
+    for c in (damped, plain):
+        c.hold(np.array([0.0, 0.0, 1.0]), 0.0)
+    off = damped.update(x, 0.005).rate_sp_flu_rad_s
+    np.testing.assert_allclose(off, plain.update(x, 0.005, damp_swing=True).rate_sp_flu_rad_s,
+                               atol=1e-15)
+    assert np.abs(off).max() < 1e-12  # at the target, at rest: nothing to do
+    on = damped.update(x, 0.005, damp_swing=True).rate_sp_flu_rad_s
+    # towards +x (nose down: positive FLU pitch rate) and -y (right: positive roll rate); the
+    # heading hardly moves (the attitude error of a diagonal tilt has a small yaw part)
+    assert on[1] > 0.05 and on[0] > 0.02 and abs(on[2]) < 0.01 * on[1]

@@ -48,7 +48,7 @@ MISSIONS_DIR = Path(__file__).resolve().parents[2] / "missions"
 #: where the plant starts: on the ground, disarmed (the companion takes off, lifts the payload
 #: and damps it; it refuses a vehicle that is already armed, so ``--start hover`` is out)
 START = "ground"
-#: the plant time [s] at which the pushes start (path following starts near 11 s from the
+#: the plant time [s] at which the pushes start (path following starts near 8 s from the
 #: ground and has converged well before)
 PUSH_START_S = 26.0
 PUSH_DURATION_S = 2.0

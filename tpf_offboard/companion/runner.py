@@ -218,7 +218,9 @@ class LoopTiming:
 
 #: the companion's take-off, lift and landing loop: the soft defaults with a horizontal integral
 #: (wind: SITL lockstep, circle, 3 m/s, the lift ended 0.21 m from the hand-over point without it)
-COMPANION_POSITION_GAINS: Final = PositionGains(ki_xy=0.3)
+#: and, in the damping phase, swing damping (without it the circle's swing stayed near
+#: 0.12 m/s and every flight handed over at the 6 s damp timeout; with it, after about 3 s)
+COMPANION_POSITION_GAINS: Final = PositionGains(ki_xy=0.3, k_swing_xy=1.5)
 
 
 def _percentiles_ms(a: list[float] | np.ndarray, *q: float) -> list[float]:
@@ -714,7 +716,7 @@ class Companion:
         return self.torque_to_rate.torque_for(est.x[S.RATE], rate_sp)
 
     def _position_step(self, est: StateEstimate) -> tuple[float, np.ndarray]:
-        cmd = self.position.update(est.x, self.dt_s)
+        cmd = self.position.update(est.x, self.dt_s, damp_swing=self.phase is Phase.DAMP)
         return cmd.thrust_n, cmd.rate_sp_flu_rad_s
 
     def _follow_step(

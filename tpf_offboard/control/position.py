@@ -37,6 +37,11 @@ class PositionGains:
     integrate_within_m: float = 0.3
     #: ... and is held within this acceleration [m/s^2]
     max_int_xy_m_s2: float = 1.5
+    #: 1/s, swing damping where the caller asks for it (:meth:`PositionController.update`'s
+    #: ``damp_swing``): the vehicle accelerates with the payload's horizontal velocity
+    #: relative to it, which damps the pendulum (relative offset r: r'' = -(g/L) r - k r').
+    #: 0: none (the plant's position mode)
+    k_swing_xy: float = 0.0
     max_climb_m_s: float = 1.0
     k_att: float = 6.0  # rad/s per rad of attitude error (PX4 MC_ROLL_P 6.5)
     k_yaw: float = 2.0
@@ -109,7 +114,7 @@ class PositionController:
         self.hold(target_m, yaw_rad)
         self.descend_m_s = speed_m_s
 
-    def update(self, x18: np.ndarray, dt_s: float) -> PositionCommand:
+    def update(self, x18: np.ndarray, dt_s: float, damp_swing: bool = False) -> PositionCommand:
         """One period of position hold (or of the descent of :meth:`land`).
 
         Parameters
@@ -118,6 +123,9 @@ class PositionController:
             The state (:mod:`tpf_offboard.core.state`, world ENU z-up, body FLU).
         dt_s : float
             Time since the last call [s] (for the vertical integral).
+        damp_swing : bool, optional
+            Add the swing damping of ``gains.k_swing_xy`` (the cable taut, the payload
+            hanging: the companion's damping phase).
 
         Returns
         -------
@@ -138,6 +146,9 @@ class PositionController:
             self._int_y = min(max(self._int_y + g.ki_xy * ey * dt_s, -mi), mi)
         ax = g.kp_xy * ex - g.kd_xy * vx + self._int_x
         ay = g.kp_xy * ey - g.kd_xy * vy + self._int_y
+        if damp_swing and g.k_swing_xy > 0.0:
+            ax += g.k_swing_xy * (float(x18[S.LOAD_VEL.start]) - vx)
+            ay += g.k_swing_xy * (float(x18[S.LOAD_VEL.start + 1]) - vy)
         if self.descend_m_s is None:
             vz_sp = min(max(g.kp_z * (tz - pz), -g.max_climb_m_s), g.max_climb_m_s)
         else:
