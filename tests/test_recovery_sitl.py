@@ -29,10 +29,11 @@ def test_half_newton_push_ends_without_failsafe(tmp_path: Path) -> None:
     assert t["disturbance_s"] == [26.0, 28.0], info
     # measured 30.4 deg: the recovery law's clamp is 30 deg, the target 35 deg
     assert t["max_tilt_deg"] <= 35.0, info
-    # measured with the recovery law starting from the payload's force estimate (the default
-    # since docs/control-in-the-large.md section 9): 39.7 cm peak, back within 2 cm 3.3 s after
-    # the push, settled 0.66 cm (af0153b, observer from zero: 43.6 cm, 10.4 s). The issue's
-    # 15 cm and 2 s are missed; asserted: it comes back within 2 cm for good before the end
+    # measured with the current defaults (docs/control-in-the-large.md sections 9 and 10: the
+    # recovery law from the payload's force estimate, swing damping before the hand-over):
+    # 24.7 cm peak, back within 2 cm 2.27 s after the push, settled 0.41 cm (af0153b: 43.6 cm,
+    # 10.4 s). The 15 cm and 2 s are missed; asserted: it comes back within 2 cm for
+    # good before the end
     assert t["cross_track_peak_m"] <= 0.45, info
     assert t["recovered_after_s"] is not None, info
     assert t["cross_track_settled_m"] <= 0.02, info

@@ -219,7 +219,7 @@ class LoopTiming:
 #: the companion's take-off, lift and landing loop: the soft defaults with a horizontal integral
 #: (wind: SITL lockstep, circle, 3 m/s, the lift ended 0.21 m from the hand-over point without it)
 #: and, in the damping phase, swing damping (without it the circle's swing stayed near
-#: 0.12 m/s and every flight handed over at the 6 s damp timeout; with it, after about 3 s)
+#: 0.12 m/s and every flight handed over at the 6 s damp timeout; with it, after 2.9 s)
 COMPANION_POSITION_GAINS: Final = PositionGains(ki_xy=0.3, k_swing_xy=1.5)
 
 
