@@ -247,7 +247,6 @@ class Runner:
 
     async def _run_lockstep(self) -> None:
         v = self.v
-        v.strict_stamps = True
         period = v.control_steps
         self._standing = True  # until the first setpoint
         v.snapshot()

@@ -428,11 +428,6 @@ class SimVehicle:
         self._frozen_fix: Any = None
         #: newest setpoint time stamp [us] (time_boot_ms or time_usec; 0 = none)
         self._last_setpoint_stamp_us = 0
-        #: lockstep (set by the runner): a setpoint answers one marker, stamped with its time,
-        #: so a second zero stamp is a duplicate answer to the first marker (a keepalive that
-        #: crossed the first setpoint) and is stale like any other repeated stamp
-        self.strict_stamps = False
-        self._zero_stamp_taken = False
         self._u = np.zeros(S.N_INPUT)
         self._hold_target()
         if cfg.start == "hover":
@@ -800,14 +795,11 @@ class SimVehicle:
         # does not count as this period's setpoint either
         stamp_us, decode = _SETPOINT_DECODERS[msg.get_msgId()]
         stamp = stamp_us(msg)
-        repeated_zero = stamp == 0 and self.strict_stamps and self._zero_stamp_taken
-        if (stamp != 0 and stamp <= self._last_setpoint_stamp_us) or repeated_zero:
+        if stamp != 0 and stamp <= self._last_setpoint_stamp_us:
             self.counters.setpoints_rejected["stale"] += 1
             return False
         if stamp != 0:
             self._last_setpoint_stamp_us = stamp
-        else:
-            self._zero_stamp_taken = True
         self._setpoint(msg, decode)
         return True
 

@@ -59,8 +59,11 @@ FLIGHTS: list[Flight] = []
 BIN = Path(sys.executable).parent
 #: a wait that keeps seeing progress gives up after this many times its timeout
 MAX_SLOWDOWN = 10.0
-#: the lockstep plant's keepalive before the first setpoint [s, wall] (see Flight.sim_argv)
-KEEPALIVE_S = 0.25
+#: the lockstep plant's keepalive before the first setpoint [s, wall] (see Flight.sim_argv):
+#: short, but far above any stall of the companion's answer to a marker on a loaded machine
+#: (an answer later than this crosses the next keepalive's marker, and the companion answers
+#: that one too: the plant then runs one period ahead of the companion for the whole flight)
+KEEPALIVE_S = 1.0
 
 
 def _cpu_s(pid: int) -> float:
@@ -330,7 +333,7 @@ class Flight:
     def sim_argv(self, extra: Sequence[str] = ()) -> list[str]:
         # a generous lockstep timeout: a loaded CI machine must not turn a slow step into
         # setpoint loss (tests of setpoint loss pass a shorter one in sim_args; the last wins);
-        # a short keepalive: until the first setpoint the standing telemetry is repeated this
+        # a shorter keepalive: until the first setpoint the standing telemetry is repeated this
         # often, and the companion's first setpoint answers the repeat after its stream
         # requests (with the keepalive at the 5 s timeout every flight stood idle about 4 s)
         return [*_exe("tpf-sim"), "--mission", str(self.mission),

@@ -285,24 +285,6 @@ def test_dispatch_table_covers_what_the_chain_handled(params: Any) -> None:
     assert v.counters.unhandled == {"GPS_GLOBAL_ORIGIN": 1}
 
 
-@pytest.mark.parametrize("lockstep", [False, True])
-def test_a_second_zero_stamp_is_stale_only_in_lockstep(params: Any, lockstep: bool) -> None:
-    """A zero stamp (MAVSDK's) is never stale in real time; in lockstep a setpoint answers one
-    marker with its time, so a second zero stamp is a duplicate answer to the plant's first
-    marker (a keepalive that crossed the first setpoint): stale, and it does not end the
-    period's wait (it would advance the clock a period the companion has not seen)."""
-    v, g = make_vehicle(params), Gcs()
-    v.strict_stamps = lockstep
-    zero = g.tx.set_attitude_target_encode(0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5)
-    assert v.handle(g.wire(zero)) is True
-    again = g.tx.set_attitude_target_encode(0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5)
-    assert v.handle(g.wire(again)) is (not lockstep)
-    assert v.counters.setpoints_rejected.get("stale", 0) == (1 if lockstep else 0)
-    later = g.tx.set_attitude_target_encode(5, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5)
-    assert v.handle(g.wire(later)) is True
-    assert v.counters.setpoints_accepted == (2 if lockstep else 3)
-
-
 def test_setpoints_dispatch_and_other_targets(params: Any) -> None:
     v, g = make_vehicle(params), Gcs()
     rates = g.tx.set_attitude_target_encode(10, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5)

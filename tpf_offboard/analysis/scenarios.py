@@ -66,8 +66,9 @@ LOCKSTEP_TIMEOUT_S = 2.0
 #: before the first setpoint the plant repeats its standing telemetry this often [s, wall],
 #: well below the companion's 3 s link timeout (a companion that spent long compiling its
 #: kernels on a loaded machine must still hear it); the companion's first setpoint answers a
-#: repeat after its stream requests, so a longer keepalive is idle time in every flight
-KEEPALIVE_S = 0.25
+#: repeat after its stream requests, so a longer keepalive is idle time in every flight, and
+#: a shorter one could be crossed by a late answer (the plant would run a period ahead)
+KEEPALIVE_S = 1.0
 #: plant seconds the plant runs on after disarming at the end of a flight
 EXIT_AFTER_DISARM_S = 1.0
 
