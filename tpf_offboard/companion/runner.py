@@ -961,6 +961,10 @@ class Companion:
                     await asyncio.sleep(delay)
                 else:
                     next_t = time.monotonic()  # overrun: do not try to catch up
+                    # ... and let the other tasks run: steps that keep overrunning (a loaded
+                    # machine; a stale estimate predicted ever further) starved the failsafe's
+                    # LAND retries, and the companion spun on after the vehicle had gone
+                    await asyncio.sleep(0)
                 if math.isfinite(self._last_sample_t_s):
                     self.step(self.vehicle_time_s())
 
