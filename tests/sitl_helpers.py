@@ -49,6 +49,10 @@ from typing import Any
 
 import yaml
 
+# the lockstep plant's keepalive before the first setpoint [s, wall]: the scenario suite's
+# (one value, its reasons there)
+from tpf_offboard.analysis.scenarios import KEEPALIVE_S
+
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "missions"
 DATA = Path(__file__).resolve().parent / "data"
@@ -59,11 +63,6 @@ FLIGHTS: list[Flight] = []
 BIN = Path(sys.executable).parent
 #: a wait that keeps seeing progress gives up after this many times its timeout
 MAX_SLOWDOWN = 10.0
-#: the lockstep plant's keepalive before the first setpoint [s, wall] (see Flight.sim_argv):
-#: short, but far above any stall of the companion's answer to a marker on a loaded machine
-#: (an answer later than this crosses the next keepalive's marker, and the companion answers
-#: that one too: the plant then runs one period ahead of the companion for the whole flight)
-KEEPALIVE_S = 1.0
 
 
 def _cpu_s(pid: int) -> float:

@@ -67,7 +67,8 @@ LOCKSTEP_TIMEOUT_S = 2.0
 #: well below the companion's 3 s link timeout (a companion that spent long compiling its
 #: kernels on a loaded machine must still hear it); the companion's first setpoint answers a
 #: repeat after its stream requests, so a longer keepalive is idle time in every flight, and
-#: a shorter one could be crossed by a late answer (the plant would run a period ahead)
+#: a shorter one could be crossed by a late answer (the companion would answer the next
+#: repeat too, and the plant run a period ahead for the whole flight); the test flights use it
 KEEPALIVE_S = 1.0
 #: plant seconds the plant runs on after disarming at the end of a flight
 EXIT_AFTER_DISARM_S = 1.0
