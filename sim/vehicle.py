@@ -428,6 +428,9 @@ class SimVehicle:
         self._frozen_fix: Any = None
         #: newest setpoint time stamp [us] (time_boot_ms or time_usec; 0 = none)
         self._last_setpoint_stamp_us = 0
+        #: plant time minus the stamp of the last accepted setpoint when it came [us] (0 for a
+        #: zero stamp): in lockstep, how many periods late the answer is (:mod:`sim.runner`)
+        self.last_setpoint_age_us = 0
         self._u = np.zeros(S.N_INPUT)
         self._hold_target()
         if cfg.start == "hover":
@@ -755,6 +758,7 @@ class SimVehicle:
             True if it was a setpoint (this ends a lockstep period's wait).
         """
         self.counters.received[msg.get_type()] += 1
+        self.last_setpoint_age_us = 0
         mid = msg.get_msgId()
         if mid == ID.MAVLINK_MSG_ID_HEARTBEAT:
             return False
@@ -800,6 +804,7 @@ class SimVehicle:
             return False
         if stamp != 0:
             self._last_setpoint_stamp_us = stamp
+        self.last_setpoint_age_us = self.t_us - stamp if stamp != 0 else 0
         self._setpoint(msg, decode)
         return True
 

@@ -93,9 +93,9 @@ class Plant:
         return int(ack.result)
 
     def rates(self, roll: float, pitch: float, yaw: float, thrust: float,
-              type_mask: int = 128, target: int = 1) -> None:
+              type_mask: int = 128, target: int = 1, stamp_ms: int = 0) -> None:
         self.link.send(self.link.mav.set_attitude_target_encode(
-            0, target, 1, type_mask, [1, 0, 0, 0], roll, pitch, yaw, thrust))
+            stamp_ms, target, 1, type_mask, [1, 0, 0, 0], roll, pitch, yaw, thrust))
 
     def torque(self, controls: list[float], group: int = 0) -> None:
         self.link.send(self.link.mav.set_actuator_control_target_encode(
@@ -459,6 +459,72 @@ async def _lockstep_run(truth: Path) -> None:
                     waited_s += 2.0
                     assert waited_s < 120.0, "no lockstep marker for 120 s, the plant still runs"
         assert await p.finish() == 0
+
+
+def _queued_markers(p: Plant) -> list[int]:
+    """The plant times [ns] of the lockstep markers already received and not yet read."""
+    out: list[int] = []
+    while (m := p.link.recv_nowait()) is not None:
+        if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+            out.append(int(m.ts1))
+    return out
+
+
+def _clock_stats(stderr: str) -> dict[str, Any]:
+    for line in stderr.splitlines():
+        if line.startswith("tpf-sim: clock "):
+            data: dict[str, Any] = json.loads(line.removeprefix("tpf-sim: clock "))
+            return data
+    raise AssertionError(f"no clock figures in stderr:\n{stderr}")
+
+
+STALL_S = 1.5  # wall: longer than the plant's lockstep timeout below
+SETTLE_S = 0.02  # wall: what a period's datagram takes to come, with headroom
+CATCH_UP_PERIODS = 400  # answered one by one after the backlog (the backlog is about 200)
+
+
+@run_async
+async def test_lockstep_late_answers_do_not_keep_the_plant_ahead() -> None:
+    """A client that stalls (a loaded machine) and then answers, one by one, the markers that
+    queued up while the plant ran free: those answers are late (stamped with markers older than
+    the plant's clock); the plant applies and counts them but does not take them as its
+    period's answer, so once the client has caught up the plant waits for it again: one marker
+    per answer, not the stall's backlog for the rest of the run (a loop delay of the stall's
+    length, which once grew a payload's swing into the tilt failsafe)."""
+    async with plant("--start", "hover", "--lockstep", "--lockstep-timeout-s", "0.5") as p:
+        t_ns = await p.marker(timeout_s=20.0)
+        for _ in range(20):  # in step, stamped as the companion stamps: the marker's time
+            p.rates(0.0, 0.0, 0.0, HOVER, stamp_ms=t_ns // 1_000_000)
+            t_ns = await p.marker()
+        await asyncio.sleep(STALL_S)  # nothing read, nothing answered: the plant runs free
+        backlog = _queued_markers(p)
+        assert len(backlog) > 20, backlog  # (1.5 - 0.5) s of free running, 5 ms a period
+        # answer every queued marker, oldest first, then each as it comes, as the companion
+        # steps: once an answer is on time again the plant waits for it
+        for m_ns in backlog:
+            p.rates(0.0, 0.0, 0.0, HOVER, stamp_ms=m_ns // 1_000_000)
+        answered = len(backlog)
+        for _ in range(CATCH_UP_PERIODS):
+            t_ns = await p.marker()
+            p.rates(0.0, 0.0, 0.0, HOVER, stamp_ms=t_ns // 1_000_000)
+            answered += 1
+        pending = [await p.marker()]
+        waiting: list[int] = []
+        for _ in range(30):
+            for m_ns in pending:  # every marker answered, in order
+                p.rates(0.0, 0.0, 0.0, HOVER, stamp_ms=m_ns // 1_000_000)
+            await asyncio.sleep(SETTLE_S)
+            pending = _queued_markers(p)
+            waiting.append(len(pending))
+            if not pending:
+                pending = [await p.marker()]
+        assert await p.finish() == 0
+    clock = _clock_stats(p.stderr)
+    print(f"backlog {len(backlog)} markers, {answered} answers to it; markers waiting after "
+          f"each answer later: {waiting}; clock {clock}")
+    # one each (a machine stall of more than the 0.5 s lockstep timeout may add a few)
+    assert sorted(waiting)[len(waiting) // 2] == 1, waiting
+    assert 0 < clock["late_setpoints"] <= answered, clock
 
 
 def test_lockstep_is_deterministic(tmp_path: Path) -> None:
