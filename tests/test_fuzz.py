@@ -134,6 +134,7 @@ async def _fuzz() -> dict[str, Any]:
     link._write = wire.append  # type: ignore[method-assign, assignment]  # capture, not send
     vehicle = VehicleLink(link, 1, 1, 2)
     c = Companion(mission, vehicle, CompanionOptions(lockstep=True, status_line=False))
+    c._streams_requested = True  # as after the start-up's requests: the samples are fused
     f = Feeder()
     parser = link._parser
     expected: dict[str, int] = {"adapter": 0, "other_system": 0, "too_old": 0, "state": 0,

@@ -185,7 +185,9 @@ def test_lockstep_flight_is_the_same_whoever_starts_first(tmp_path: Path) -> Non
     phase changes at the same plant times (the same code on the same machine: the run depends
     on nothing but its inputs), and the plant's clock waited for the companion in the second.
     The streams are set up at plant time 0, before the first setpoint; a keepalive repeats the
-    first snapshot's samples. Before both, flights differed with the load and the start order.
+    first snapshot's samples; the companion's filter starts from the first full set after its
+    stream requests (from a partial set, as the load let through first, 1 run in 3 differed).
+    Before both, flights differed with the load and the start order.
     The third flies (a latency plant's HEARTBEAT used never to leave the standing clock)."""
     sim = ["--seed", "1", "--lockstep-timeout-s", "60", "--keepalive-s", "1"]
     runs = []

@@ -341,6 +341,8 @@ class Companion:
         self._heard_payload = False
         #: the start-up's stream requests are answered (or gave up)
         self._streams_requested = False
+        #: lockstep: telemetry samples not fused, having come before that (:meth:`_flush_samples`)
+        self.samples_before_streams = 0
         #: real time: the vehicle clock and link delay (TIMESYNC), the state predicted to the
         #: moment a setpoint acts
         self.link_clock = LinkClock()
@@ -517,7 +519,14 @@ class Companion:
         if not self._pending:
             return
         batch, self._pending = self._pending, []
-        self.estimator.add_batch(batch)
+        if self.opts.lockstep and not self._streams_requested:
+            # the standing plant's telemetry before our stream requests are answered (and what
+            # came while the kernels were prepared): the filter starts from the first full set
+            # after them. Initialised from whichever partial set the load let through first,
+            # two runs of one lockstep flight differed in the 7th digit of their RMS
+            self.samples_before_streams += len(batch)
+        else:
+            self.estimator.add_batch(batch)
         self._last_sample_t_s = max(self._last_sample_t_s, max(s.t_s for s in batch))
         if (why := self._clock_check.on_sample(self._last_sample_t_s)) is not None:
             self._clock_mismatch(why)
@@ -1141,6 +1150,7 @@ class Companion:
             exit_status=self.exit_status,
             steps=self.steps,
             ticks_ignored=self.ticks_ignored,
+            samples_before_streams=self.samples_before_streams,
             estimator=dataclasses.asdict(self.estimator.counters),
             link=self.vehicle.link.counters.as_dict(),
             adapter_rejected=dict(self.adapter.counters.rejected),
