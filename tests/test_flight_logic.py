@@ -148,6 +148,29 @@ def test_state_machine_damp_times_out_into_follow(mission: Mission) -> None:
     assert d.next_phase is Phase.FOLLOW and "takes it over" in d.why
 
 
+def test_state_machine_damp_never_hands_over_a_large_swing(mission: Mission) -> None:
+    """Past the damping timeout a swing above ``handover_max_swing_m_s`` is not handed to the
+    path-following controller: the damping goes on, and at ``damp_give_up_s`` the failsafe;
+    a swing that falls below the limit meanwhile is handed over then."""
+    f = mission.flight
+    assert f.damp_timeout_s < f.damp_give_up_s
+    sm = FlightStateMachine(mission)
+    x = np.zeros(S.N_PLANT)
+    x[S.LOAD_VEL] = (0.0, f.handover_max_swing_m_s * 1.5, 0.0)
+    for t in (f.damp_timeout_s, 0.5 * (f.damp_timeout_s + f.damp_give_up_s),
+              f.damp_give_up_s - 0.01):
+        d = sm.advance(Phase.DAMP, 0.0, t, estimate(x))
+        assert d.next_phase is None and d.hold_m is not None, (t, d)
+    d = sm.advance(Phase.DAMP, 0.0, f.damp_give_up_s, estimate(x))
+    assert d.next_phase is Phase.FAILSAFE
+    assert d.why == (f"swing still {f.handover_max_swing_m_s * 1.5:.2f} m/s after "
+                     f"{f.damp_give_up_s:.1f} s of damping, above the hand-over limit "
+                     f"{f.handover_max_swing_m_s:g} m/s: path following not started")
+    x[S.LOAD_VEL] = (0.0, f.handover_max_swing_m_s * 0.9, 0.0)  # calmer, not yet calm
+    d = sm.advance(Phase.DAMP, 0.0, f.damp_timeout_s + 1.0, estimate(x))
+    assert d.next_phase is Phase.FOLLOW and "takes it over" in d.why
+
+
 def test_state_machine_follow_ends_and_lowers(mission: Mission) -> None:
     sm = FlightStateMachine(mission)
     sm.follow_started(10.0, 0.0)

@@ -155,11 +155,19 @@ class FlightStateMachine:
                 self._damp_ok_since_s = t_s
             if self._damp_ok_since_s is not None and t_s - self._damp_ok_since_s >= f.damp_time_s:
                 return Decision(self.handover_m, yaw, Phase.FOLLOW, "swing damped")
-            if t_s - phase_since_s >= f.damp_timeout_s:
+            damping_s = t_s - phase_since_s
+            if damping_s >= f.damp_timeout_s:
                 swing = float(np.linalg.norm(x[S.LOAD_VEL]))
-                return Decision(self.handover_m, yaw, Phase.FOLLOW,
-                                f"swing still {swing:.2f} m/s after {f.damp_timeout_s:g} s; "
-                                "the path-following controller takes it over")
+                if swing <= f.handover_max_swing_m_s:
+                    return Decision(self.handover_m, yaw, Phase.FOLLOW,
+                                    f"swing still {swing:.2f} m/s after {damping_s:.1f} s; the "
+                                    "path-following controller takes it over")
+                if damping_s >= max(f.damp_give_up_s, f.damp_timeout_s):
+                    return Decision(self.handover_m, yaw, Phase.FAILSAFE,
+                                    f"swing still {swing:.2f} m/s after {damping_s:.1f} s of "
+                                    f"damping, above the hand-over limit "
+                                    f"{f.handover_max_swing_m_s:g} m/s: path following not "
+                                    "started")
             return Decision(self.handover_m, yaw)
         if phase is Phase.FOLLOW:
             assert along is not None, "FOLLOW needs the along-path coordinate"

@@ -375,6 +375,12 @@ class FlightSpec(_Strict):
     damp_time_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
     damp_max_swing_m_s: PosFloat = 0.15
     damp_timeout_s: PosFloat = 6.0
+    #: past ``damp_timeout_s`` the path-following controller takes a swing over only below this
+    #: [m/s] (the payload's speed): handed a 0.47 m/s swing, it tilted the vehicle past 45 deg in
+    #: 0.4 s. Above it the damping goes on, until ``damp_give_up_s`` after the damping began:
+    #: failsafe, path following never started
+    handover_max_swing_m_s: PosFloat = 0.3
+    damp_give_up_s: PosFloat = 12.0
     #: the payload not lifted (taut, off the ground) this long [s] after TAKEOFF began, or the
     #: vehicle not at the hand-over point this long after LIFT began: failsafe (a cable much
     #: shorter or longer than the mission's, a payload caught on the ground)
