@@ -90,8 +90,6 @@ class RunStats:
     lockstep_periods: int = 0
     lockstep_timeouts: int = 0
     keepalives: int = 0
-    #: lockstep: setpoints applied that answered an earlier period (:meth:`Runner._drain`)
-    late_setpoints: int = 0
 
     def as_dict(self) -> dict[str, float]:
         """The figures as a dict (the plant's summary)."""
@@ -159,30 +157,12 @@ class Runner:
         return self.stop.is_set() or (d is not None and self.v.t_s >= d - 1e-12)
 
     def _drain(self) -> bool:
-        """Handle every queued message; True if one of them was a setpoint answering this
-        period (:meth:`_answers_period`)."""
+        """Handle every queued message; True if one of them was a setpoint."""
         got = False
         while (m := self.link.recv_nowait()) is not None:
-            got = self._answers_period(self.v.handle(m)) or got
+            got = self.v.handle(m) or got
         self._flush()
         return got
-
-    def _answers_period(self, is_setpoint: bool) -> bool:
-        """Whether the setpoint just handled (``is_setpoint``) answers this period's marker.
-
-        A setpoint stamped more than half a control period before the plant's clock answers an
-        earlier marker: a companion that stalled (a loaded machine) answers, after the plant
-        timed out and ran on, the markers queued meanwhile. The plant applies it (it is the
-        newest command, as PX4 applies a late setpoint) and counts it, but waits on for this
-        period's answer: taking it as the answer kept the companion as many periods behind as
-        the stall lasted for the rest of the flight, a loop delay that grew with every stall
-        (0.3 s of it: the swing grew until the tilt failsafe). A zero stamp is never late."""
-        if not is_setpoint or not self.clock.lockstep:
-            return is_setpoint
-        if 2 * self.v.last_setpoint_age_us > self.v.control_steps * self.v.dt_us:
-            self.stats.late_setpoints += 1
-            return False
-        return True
 
     async def run(self) -> RunStats:
         """Run until ``stop`` is set, the duration is reached or (``exit_after_disarm_s``) the
@@ -241,7 +221,7 @@ class Runner:
                 m = await self._recv(min(remaining, 0.1))
             except TimeoutError:
                 continue
-            is_setpoint = self._answers_period(self.v.handle(m))
+            is_setpoint = self.v.handle(m)
             if self._standing:
                 # no period to ride with: answers (stream requests' ACKs) go at once
                 self._flush()
@@ -267,6 +247,7 @@ class Runner:
 
     async def _run_lockstep(self) -> None:
         v = self.v
+        v.lockstep = True
         period = v.control_steps
         self._standing = True  # until the first setpoint
         v.snapshot()

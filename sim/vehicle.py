@@ -122,6 +122,8 @@ class VehicleCounters:
     received: Counter[str] = field(default_factory=Counter)
     setpoints_accepted: int = 0
     setpoints_rejected: Counter[str] = field(default_factory=Counter)
+    #: lockstep: accepted setpoints that answered an earlier period (:meth:`SimVehicle.handle`)
+    setpoints_late: int = 0
     other_target: int = 0
     unhandled: Counter[str] = field(default_factory=Counter)
     commands: Counter[str] = field(default_factory=Counter)
@@ -136,6 +138,7 @@ class VehicleCounters:
             "received": dict(self.received),
             "setpoints_accepted": self.setpoints_accepted,
             "setpoints_rejected": dict(self.setpoints_rejected),
+            "setpoints_late": self.setpoints_late,
             "other_target": self.other_target,
             "unhandled": dict(self.unhandled),
             "commands": dict(self.commands),
@@ -428,9 +431,9 @@ class SimVehicle:
         self._frozen_fix: Any = None
         #: newest setpoint time stamp [us] (time_boot_ms or time_usec; 0 = none)
         self._last_setpoint_stamp_us = 0
-        #: plant time minus the stamp of the last accepted setpoint when it came [us] (0 for a
-        #: zero stamp): in lockstep, how many periods late the answer is (:mod:`sim.runner`)
-        self.last_setpoint_age_us = 0
+        #: the clock runs in lockstep (set by :mod:`sim.runner`): a setpoint then answers the
+        #: period whose marker time it carries
+        self.lockstep = False
         self._u = np.zeros(S.N_INPUT)
         self._hold_target()
         if cfg.start == "hover":
@@ -740,7 +743,8 @@ class SimVehicle:
         return True
 
     def handle(self, msg: Any) -> bool:
-        """Process one received message; True if it was a setpoint (valid or not).
+        """Process one received message; True if it was a setpoint that ends a lockstep
+        period's wait (a stale one does not, nor in lockstep a late one: :meth:`_on_setpoint`).
 
         Dispatched on the message id through :attr:`_handlers`; each handler returns whether
         the message was a setpoint. Messages for another target are counted and dropped (a
@@ -755,10 +759,9 @@ class SimVehicle:
         Returns
         -------
         bool
-            True if it was a setpoint (this ends a lockstep period's wait).
+            True if it was a setpoint that ends a lockstep period's wait.
         """
         self.counters.received[msg.get_type()] += 1
-        self.last_setpoint_age_us = 0
         mid = msg.get_msgId()
         if mid == ID.MAVLINK_MSG_ID_HEARTBEAT:
             return False
@@ -804,8 +807,18 @@ class SimVehicle:
             return False
         if stamp != 0:
             self._last_setpoint_stamp_us = stamp
-        self.last_setpoint_age_us = self.t_us - stamp if stamp != 0 else 0
         self._setpoint(msg, decode)
+        # in lockstep, one stamped more than half a period before the clock answers an earlier
+        # marker: a companion that stalled (a loaded machine) answers, after the plant timed
+        # out and ran on, the markers queued meanwhile. Applied above (the newest command, as
+        # PX4 applies a late setpoint) and counted, but it does not end this period's wait:
+        # taken as the answer, it kept the companion as many periods behind as the stall for
+        # the rest of the flight, a loop delay that grew with every stall (0.3 s of it grew the
+        # swing into the tilt failsafe). A zero stamp is never late
+        if self.lockstep and stamp != 0 and \
+                2 * (self.t_us - stamp) > self.control_steps * self.dt_us:
+            self.counters.setpoints_late += 1
+            return False
         return True
 
     def _on_command(self, msg: Any) -> bool:

@@ -470,14 +470,6 @@ def _queued_markers(p: Plant) -> list[int]:
     return out
 
 
-def _clock_stats(stderr: str) -> dict[str, Any]:
-    for line in stderr.splitlines():
-        if line.startswith("tpf-sim: clock "):
-            data: dict[str, Any] = json.loads(line.removeprefix("tpf-sim: clock "))
-            return data
-    raise AssertionError(f"no clock figures in stderr:\n{stderr}")
-
-
 STALL_S = 1.5  # wall: longer than the plant's lockstep timeout below
 SETTLE_S = 0.02  # wall: what a period's datagram takes to come, with headroom
 CATCH_UP_PERIODS = 400  # answered one by one after the backlog (the backlog is about 200)
@@ -519,12 +511,12 @@ async def test_lockstep_late_answers_do_not_keep_the_plant_ahead() -> None:
             if not pending:
                 pending = [await p.marker()]
         assert await p.finish() == 0
-    clock = _clock_stats(p.stderr)
+    late = p.counters()["setpoints_late"]
     print(f"backlog {len(backlog)} markers, {answered} answers to it; markers waiting after "
-          f"each answer later: {waiting}; clock {clock}")
+          f"each answer later: {waiting}; late setpoints {late}")
     # one each (a machine stall of more than the 0.5 s lockstep timeout may add a few)
     assert sorted(waiting)[len(waiting) // 2] == 1, waiting
-    assert 0 < clock["late_setpoints"] <= answered, clock
+    assert 0 < late <= answered
 
 
 def test_lockstep_is_deterministic(tmp_path: Path) -> None:
