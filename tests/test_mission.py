@@ -77,6 +77,8 @@ def test_good_inline_mission_parses() -> None:
             10,
             "poles.eta: mode stop needs 6",
         ),
+        (GOOD + "flight:\n  damp_give_up_s: 5\n", 12,
+         "flight.damp_give_up_s: 5 s must not be below flight.damp_timeout_s (6 s)"),
     ],
 )
 def test_bad_missions_are_refused_with_file_line_and_key(text: str, line: int, needle: str) -> None:

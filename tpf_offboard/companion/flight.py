@@ -162,7 +162,7 @@ class FlightStateMachine:
                     return Decision(self.handover_m, yaw, Phase.FOLLOW,
                                     f"swing still {swing:.2f} m/s after {damping_s:.1f} s; the "
                                     "path-following controller takes it over")
-                if damping_s >= max(f.damp_give_up_s, f.damp_timeout_s):
+                if damping_s >= f.damp_give_up_s:
                     return Decision(self.handover_m, yaw, Phase.FAILSAFE,
                                     f"swing still {swing:.2f} m/s after {damping_s:.1f} s of "
                                     f"damping, above the hand-over limit "

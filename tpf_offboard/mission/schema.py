@@ -800,6 +800,11 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
             if key in comp.model_fields_set:
                 raise fail(("compensation", "forces"),
                            f"give either forces (both at once) or {key}, not both")
+    fl = spec.flight
+    if fl.damp_give_up_s < fl.damp_timeout_s:
+        raise fail(("flight", "damp_give_up_s"),
+                   f"{fl.damp_give_up_s:g} s must not be below flight.damp_timeout_s "
+                   f"({fl.damp_timeout_s:g} s), after which the damping may hand over")
     rec = spec.recovery
     if rec.enabled and rec.max_tilt_deg >= spec.flight.max_tilt_deg:
         raise fail(("recovery", "max_tilt_deg"),
