@@ -43,6 +43,13 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SINE = ROOT / "missions" / "sine.yaml"
+#: the quick lockstep flight: the circle's take-off, lift and landing are shorter than the
+#: sine's, and the per-period costs are the same
+CIRCLE = ROOT / "missions" / "circle.yaml"
+#: quick mode: Monte Carlo runs, Zenoh seconds per arm, lockstep seconds of following
+QUICK_MC_RUNS = 8
+QUICK_ZENOH_S = 1.5
+QUICK_FOLLOW_S = 3.0
 Row = dict[str, Any]
 
 
@@ -515,10 +522,12 @@ def main() -> int:
         ("estimator", lambda: bench_estimator(3.0 if q else 10.0)),
         ("plant", lambda: bench_plant(3000 if q else 20000)),
         ("simulate", bench_simulate),
-        ("lockstep", lambda: bench_lockstep(5.0 if q else args.follow_s)),
-        ("lockstep_profile", lambda: bench_lockstep(5.0 if q else args.follow_s, profile=True)),
-        ("zenoh", lambda: asyncio.run(_zenoh(3.0 if q else 10.0, 5))),
-        ("montecarlo", lambda: bench_montecarlo(20 if q else 100, 2)),
+        ("lockstep", lambda: bench_lockstep(QUICK_FOLLOW_S, CIRCLE) if q
+         else bench_lockstep(args.follow_s)),
+        ("lockstep_profile", lambda: bench_lockstep(QUICK_FOLLOW_S, CIRCLE, profile=True) if q
+         else bench_lockstep(args.follow_s, profile=True)),
+        ("zenoh", lambda: asyncio.run(_zenoh(QUICK_ZENOH_S if q else 10.0, 5))),
+        ("montecarlo", lambda: bench_montecarlo(QUICK_MC_RUNS if q else 100, 2)),
     ]
     for name, fn in steps:
         if name in args.skip or (name == "lockstep_profile"

@@ -20,24 +20,47 @@ if [ "$fast" = 0 ] && ! command -v chromium >/dev/null; then
         sudo apt-get update -qq >/dev/null && sudo apt-get install -y -qq chromium >/dev/null
     fi
 fi
-echo "== ruff"; ruff check tpf_offboard sim tests scripts
-echo "== docstrings"; python scripts/check_docstrings.py
-echo "== mypy"; mypy
-echo "== import contracts"; lint-imports --no-cache | grep -E "KEPT|BROKEN|^Contracts|->"
+# each step's wall time, so a slow run shows where its minutes went
+step() { echo "== $1 (at $SECONDS s)"; }
+step ruff; ruff check tpf_offboard sim tests scripts
+step docstrings; python scripts/check_docstrings.py
+step mypy; mypy
+step "import contracts"; lint-imports --no-cache | grep -E "KEPT|BROKEN|^Contracts|->"
 # The unit and sitl tiers run on two workers, each taking the next test when it is free
 # (worksteal: slow flights do not queue behind one another on one worker). Lockstep flights do
-# not depend on the wall clock, so a neighbour only slows them; the realtime tier runs alone
-# afterwards, one flight at a time.
+# not depend on the wall clock, so a neighbour only slows them. The realtime tier runs one
+# flight at a time; where the OS lets its flights run above the rest of the machine
+# (tests/conftest.py's REALTIME_NICE: root or CAP_SYS_NICE, as on a companion computer) it runs
+# beside the other tiers, which then only take the CPU it leaves; elsewhere it runs alone
+# afterwards.
 workers=(-n 2 --dist worksteal)
 if [ "$fast" = 1 ]; then
-    echo "== pytest (unit tier)"; python -m pytest -q -m unit "${workers[@]}" ${args[@]+"${args[@]}"}
+    step "pytest (unit tier)"; python -m pytest -q -m unit "${workers[@]}" ${args[@]+"${args[@]}"}
 elif [ ${#args[@]} -gt 0 ]; then
-    echo "== pytest"; python -m pytest -q ${args[@]+"${args[@]}"}
+    step pytest; python -m pytest -q ${args[@]+"${args[@]}"}
 else
     status=0
-    echo "== pytest (unit, sitl and bench tiers, two workers)"
-    python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
-    echo "== pytest (realtime tier, one flight at a time)"
-    python -m pytest -q -m realtime --durations=10 || status=$((status ? status : $?))
+    realtime=(python -m pytest -q -m realtime --durations=10)
+    if python -c "import os; os.nice(-1)" 2>/dev/null; then
+        rt_out="$(mktemp -d)"
+        step "pytest (realtime tier, one flight at a time, above the others; its report below)"
+        "${realtime[@]}" --basetemp "$rt_out/tmp" > "$rt_out/report.txt" 2>&1 &
+        rt_pid=$!
+        step "pytest (unit, sitl and bench tiers, two workers)"
+        python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
+        rt_status=0
+        wait "$rt_pid" || rt_status=$?
+        step "pytest (realtime tier: its report)"
+        cat "$rt_out/report.txt"
+        if [ "$rt_status" = 0 ]; then rm -rf "$rt_out"; else
+            echo "(the realtime tier's test directories: $rt_out/tmp)"; fi
+        status=$((status ? status : rt_status))
+    else
+        step "pytest (unit, sitl and bench tiers, two workers)"
+        python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
+        step "pytest (realtime tier, one flight at a time)"
+        "${realtime[@]}" || status=$((status ? status : $?))
+    fi
+    step "end"
     exit "$status"
 fi

@@ -4,11 +4,13 @@ speed: the figures are measurements of the machine, written down in the README."
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import subprocess
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import pytest
@@ -16,6 +18,15 @@ import pytest
 pytestmark = [pytest.mark.bench, pytest.mark.timeout(1800)]
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def _bench_module() -> ModuleType:
+    """scripts/bench.py as a module (its quick mode's sizes)."""
+    spec = importlib.util.spec_from_file_location("bench", ROOT / "scripts" / "bench.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def _run(*args: str, timeout: float = 1500) -> subprocess.CompletedProcess[str]:
@@ -60,7 +71,7 @@ def test_bench_quick_writes_every_figure(tmp_path: Path) -> None:
     z = r["zenoh"]
     assert z["on_5_subscribers"]["received_min"] > 0 and z["on_5_subscribers"]["drops"] == 0
     mc = r["montecarlo"]
-    assert mc["runs"] == 20 and mc["failed"] == 0
+    assert mc["runs"] == _bench_module().QUICK_MC_RUNS and mc["failed"] == 0
     # the table names each target
     for label in ("control law, compiled C", "plant physics step", "lockstep SITL real-time factor",
                   "ping-pong",
