@@ -469,6 +469,34 @@ def test_initialisation_needs_pose_payload_and_attitude(params: VehicleParams) -
     assert ekf.counters.before_init == 2
 
 
+@pytest.mark.parametrize("scale", [0.9, 1.0, 1.1])
+def test_a_hanging_payload_starts_from_the_measured_cable_length(params: VehicleParams,
+                                                                 scale: float) -> None:
+    """The first fixes show the payload hanging (below the vehicle, off the ground) at a
+    distance within the tolerance of the nominal cable: the filter starts with that distance as
+    the length, the payload where the mocap put it, and the hover tension. (Projected onto the
+    nominal length, a cable 10 % long put the payload 4 cm off its fix.) Off the tolerance, or
+    with the floor unknown, it starts from the nominal length as before (and learns from
+    there)."""
+    nominal = params.cable_length_m
+    quad, load = (0.0, 0.0, 3.0), (0.0, 0.0, 3.0 - scale * nominal)
+    ekf = PayloadEKF(params, EstimatorConfig(ground_z_m=0.0))
+    ekf.add(QuadPoseSample(0.0, quad, quat_wxyz=(1.0, 0.0, 0.0, 0.0)))
+    ekf.add(PayloadPositionSample(0.0, load))
+    est = ekf.estimate(0.0)
+    assert est is not None and est.taut
+    assert ekf.cable_length_m == pytest.approx(scale * nominal, abs=1e-12)
+    assert np.allclose(est.x[S.LOAD_POS], load, atol=1e-12)
+    assert est.tension_n == pytest.approx(params.hover_tension_n, rel=1e-6)
+    for cfg in (EstimatorConfig(), EstimatorConfig(ground_z_m=0.0)):
+        far = PayloadEKF(params, cfg)
+        far.add(QuadPoseSample(0.0, quad, quat_wxyz=(1.0, 0.0, 0.0, 0.0)))
+        far.add(PayloadPositionSample(0.0, (0.0, 0.0, 3.0 - (scale if cfg.ground_z_m is None
+                                                              else 1.5) * nominal)))
+        # the nominal length (one learning step from it at most), not the measured one
+        assert abs(far.cable_length_m - nominal) <= 0.01 * abs(scale - 1.0) * nominal + 1e-12
+
+
 def test_slack_cable_payload_on_the_ground(params: VehicleParams) -> None:
     """Vehicle resting beside its payload on the floor: slack cable, zero tension, and with the
     floor configured nothing falls through it."""

@@ -48,6 +48,9 @@ LINK_CHECK_SLACK_S = 5.0
 RIDE_THROUGH_RMS_M = 0.02
 #: the issue's bound for the sine flight under the spray [m]
 SPRAY_RMS_M = 0.03
+#: path following of the sprayed sine flight [s, plant time]: the approach from 10 m converges
+#: after about 10 s, so the RMS covers about 10 s of the path
+SPRAY_FOLLOW_S = 20.0
 #: frames of one class the sprayer may send after the companion has taken its summary (the
 #: test polls for its exit line every 0.05 s, the sprayer its stop file every 50 frames; with
 #: slack for a loaded machine)
@@ -113,14 +116,16 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     """From the moment the companion has pinned the vehicle and the mocap until it exits, a
     third process sprays its UDP port at 500 frames/s from its own address: random bytes, NaN
     ATTITUDE_QUATERNION, LOCAL_POSITION_NED 1000 km away, HEARTBEATs claiming system 1 disarmed
-    in POSITION; the same claiming system 7. The sine flight (40 s of path following) is
-    nominal: exit 0, no failsafe, truth RMS <= 3 cm; every class of rejected frame is counted
-    in the summary (random bytes as bad frames, system 1/2 claims as conflicting_source by
-    message, system 7 as other_system), with one warning line per pinned system."""
+    in POSITION; the same claiming system 7. The sine flight (20 s of path following, its
+    approach from 10 m included) is nominal: exit 0, no failsafe, truth RMS <= 3 cm; every
+    class of rejected frame is counted in the summary (random bytes as bad frames, system 1/2
+    claims as conflicting_source by message, system 7 as other_system), with one warning line
+    per pinned system."""
     report = tmp_path / "sprayer.json"
     stop = tmp_path / "sprayer.stop"
     kernel_drops = 0
-    with Flight(tmp_path, "sine", sim_args=LOSS_LOCKSTEP_TIMEOUT) as f:
+    with Flight(tmp_path, "sine", sim_args=LOSS_LOCKSTEP_TIMEOUT,
+                companion_args=["--duration", f"{SPRAY_FOLLOW_S:g}"]) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"system 2 \(the payload's mocap\) pinned to", timeout=120)
@@ -147,7 +152,7 @@ def test_spray_with_forged_heartbeats_during_a_sine_flight(tmp_path: Path) -> No
     print(f"\nspray: kernel drops at the companion's socket {kernel_drops}, plant lockstep "
           f"timeouts {_lockstep_timeouts(r.sim_log)}")
     assert sent["total"] / wall > 400, sent  # the rate held (a loaded machine: within 20 %)
-    _nominal(r, rms_m=SPRAY_RMS_M, follow_s=39.9)
+    _nominal(r, rms_m=SPRAY_RMS_M, follow_s=SPRAY_FOLLOW_S - 0.1)
     est = r.estimate
     src = est["sources"]
     conf = src["conflicting_by_message"]

@@ -147,8 +147,13 @@ def test_key_files(tmp_path: Path) -> None:
 # --- SITL: a forging third process -------------------------------------------------------------
 
 
-#: path following [s, plant time] of the forged flights
-FORGED_FOLLOW_S = 40.0
+#: the forger's attack [s, wall] and its pace [Hz] (3 or 4 frames each time)
+FORGER_S = 0.75
+FORGER_RATE_HZ = 400.0
+#: path following [s, plant time] of the forged flights: the forger's start-up and attack fall
+#: inside it however fast the lockstep flight runs (about 2 s of wall time at 12x real time,
+#: faster than any machine here has run it; checked below: the attack must meet a flight)
+FORGED_FOLLOW_S = 24.0
 
 
 def _link_counters(sim_log: str) -> dict[str, int]:
@@ -167,8 +172,6 @@ def _signed_flight(tmp_path: Path, target: str, forger_key: bytes | None) -> tup
         (tmp_path / "forger.key").write_text(forger_key.hex())
         fkey = ["--key", str(tmp_path / "forger.key")]
     report = tmp_path / "forger.json"
-    # 40 s of path following (plant time) so that the forger's 1.5 s of wall time fall inside
-    # it however fast the lockstep flight runs (checked below: the attack must meet a flight)
     with Flight(tmp_path, "short_circle", sim_args=args,
                 companion_args=[*args, "--duration", str(FORGED_FOLLOW_S)],
                 sim_listens=target == "vehicle") as f:
@@ -178,12 +181,13 @@ def _signed_flight(tmp_path: Path, target: str, forger_key: bytes | None) -> tup
         port = f.sim_port if target == "vehicle" else f.companion_port
         forger = subprocess.run(
             [sys.executable, str(DATA / "forger.py"), "--to", f"{HOST}:{port}", "--target",
-             target, "--seconds", "1.5", "--report", str(report), *fkey],
+             target, "--seconds", f"{FORGER_S:g}", "--rate-hz", f"{FORGER_RATE_HZ:g}",
+             "--report", str(report), *fkey],
             capture_output=True, text=True, timeout=30)
         assert forger.returncode == 0, forger.stderr
         assert "follow -> " not in f.companion.text, "the flight left path following before " \
             "the forger was done: raise FORGED_FOLLOW_S"
-        # a hang detector, not a speed bound: under load the 40 s of following take minutes
+        # a hang detector, not a speed bound: under load the following takes minutes
         r = f.finish(timeout=600)
     sent = int(json.loads(report.read_text())["sent"])
     assert sent > 250
@@ -202,9 +206,10 @@ def _assert_nominal(r: FlightResult) -> None:
 
 @pytest.mark.parametrize("forger_key", [None, b"\x55" * 32], ids=["unsigned", "wrong-key"])
 def test_forger_cannot_disarm_the_vehicle(tmp_path: Path, forger_key: bytes | None) -> None:
-    """The forger sends disarm (forced), LAND and zero-thrust setpoints to the plant for 1.5 s
-    (wall) of path following: all refused by the plant's signature check and counted; the flight is
-    nominal (exit 0, truth RMS < 2 cm, no mode change but the companion's final LAND)."""
+    """The forger sends disarm (forced), LAND and zero-thrust setpoints to the plant for
+    :data:`FORGER_S` (wall) of path following: all refused by the plant's signature check and
+    counted; the flight is nominal (exit 0, truth RMS < 2 cm, no mode change but the
+    companion's final LAND)."""
     r, sent = _signed_flight(tmp_path, "vehicle", forger_key)
     lc = _link_counters(r.sim_log)
     assert lc["signing_rejected"] >= sent, (lc, sent)
@@ -217,8 +222,9 @@ def test_forger_cannot_disarm_the_vehicle(tmp_path: Path, forger_key: bytes | No
 @pytest.mark.parametrize("forger_key", [None, b"\x55" * 32], ids=["unsigned", "wrong-key"])
 def test_forger_cannot_inject_telemetry(tmp_path: Path, forger_key: bytes | None) -> None:
     """The forger feeds the companion (as the vehicle and the payload) a payload 5 m off, a
-    60 deg roll, far-future lockstep markers and a COMMAND_ACK for 1.5 s of path following: all
-    refused by the companion's signature check and counted; the flight is nominal."""
+    60 deg roll, far-future lockstep markers and a COMMAND_ACK for :data:`FORGER_S` of path
+    following: all refused by the companion's signature check and counted; the flight is
+    nominal."""
     r, sent = _signed_flight(tmp_path, "companion", forger_key)
     link = r.estimate["link"]
     assert link["signing_rejected"] >= sent, (link, sent)

@@ -110,8 +110,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         description="Fly named scenarios in SITL (tpf-sim + tpf-offboard over "
                         "loopback UDP; lockstep unless latency is the point, then real time "
                         "through tpf-faultproxy or MAVProxy): circle or sine mission, rigid "
-                        "plant, from the ground. Each row: exit status, failsafe, peak "
-                        "cross-track, time back within 2 cm after a push ends, converged "
+                        "plant, from the ground (or --start hover). Each row: exit status, "
+                        "failsafe, peak cross-track, time back within 2 cm after a push ends, "
+                        "converged "
                         "after, max tilt, RMS, settled error, stale setpoints, all from the "
                         "plant's truth summary. Exit status 1 if any flight did not exit 0.")
     sc.add_argument("--only", nargs="+", metavar="NAME", help="fly only these scenarios")
@@ -125,6 +126,10 @@ def _build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--mode", choices=("rates", "torque"), default="rates")
     sc.add_argument("--seed", type=int, help="plant --seed (perturbed true parameters); default "
                     "nominal parameters")
+    sc.add_argument("--start", choices=("ground", "hover"), default="ground",
+                    help="where the plant starts: on the ground, disarmed (default), or "
+                    "hovering armed in POSITION with the payload hanging, taken over into "
+                    "OFFBOARD (the issue's targets' start)")
     sc.add_argument("--keep", metavar="DIR", help="keep each flight's logs and summaries in "
                     "DIR/<scenario>/ (default: a temporary folder, removed)")
 
@@ -393,7 +398,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, not {args.jobs}")
     opts = sc.SuiteOptions(controller=args.controller, mode=args.mode, jobs=args.jobs,
-                           keep_dir=FsPath(args.keep) if args.keep else None, seed=args.seed)
+                           keep_dir=FsPath(args.keep) if args.keep else None, seed=args.seed,
+                           start=args.start)
 
     def progress(r: Any) -> None:
         what = r.error or r.failsafe or "ok"

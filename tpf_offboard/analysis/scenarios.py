@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import yaml
 
@@ -45,9 +45,11 @@ from tpf_offboard.mission.schema import load_mission
 HOST = "127.0.0.1"
 #: where the bundled missions live (the repository's missions/ folder)
 MISSIONS_DIR = Path(__file__).resolve().parents[2] / "missions"
-#: where the plant starts: on the ground, disarmed (the companion takes off, lifts the payload
-#: and damps it; it refuses a vehicle that is already armed, so ``--start hover`` is out)
-START = "ground"
+#: where the plant starts by default: on the ground, disarmed (the companion takes off, lifts
+#: the payload and damps it); ``hover`` (the issue's targets' start): armed in POSITION with the
+#: payload hanging, which the companion takes over into OFFBOARD as a pilot's hand-over
+START: Final = "ground"
+StartName = Literal["ground", "hover"]
 #: the plant time [s] at which the pushes start (path following starts near 8 s from the
 #: ground and has converged well before)
 PUSH_START_S = 26.0
@@ -298,13 +300,15 @@ def mission_file(name: str) -> Path:
 
 @dataclass(frozen=True)
 class SuiteOptions:
-    """How the suite flies: law, setpoint mode, parallel lockstep jobs, kept folder, plant seed."""
+    """How the suite flies: law, setpoint mode, parallel lockstep jobs, kept folder, plant seed,
+    the plant's start (``ground`` or ``hover``)."""
 
     controller: ControllerName | None = None
     mode: str = "rates"
     jobs: int = 1
     keep_dir: Path | None = None
     seed: int | None = None
+    start: StartName = START
 
 
 #: every child process still running (killed when the suite is interrupted)
@@ -411,7 +415,7 @@ def fly_scenario(sc: Scenario, opts: SuiteOptions, workdir: Path) -> ScenarioRes
     companion_port = _free_udp_port()
     sim_port = companion_port if sc.proxy is None and sc.router is None else _free_udp_port()
     sim_argv = [*_exe("tpf-sim"), "--mission", str(mission_path), "--plant", "rigid",
-                "--start", START, "--mavlink", f"udpout:{HOST}:{sim_port}",
+                "--start", opts.start, "--mavlink", f"udpout:{HOST}:{sim_port}",
                 "--summary-json", str(truth_json), "--exit-after-disarm",
                 f"{EXIT_AFTER_DISARM_S:g}", "--quiet", *sc.sim_args]
     if opts.seed is not None:
@@ -618,6 +622,6 @@ def to_json(results: Sequence[ScenarioResult], opts: SuiteOptions) -> dict[str, 
     """
     return {
         "options": {"controller": opts.controller, "mode": opts.mode, "jobs": opts.jobs,
-                    "seed": opts.seed},
+                    "seed": opts.seed, "start": opts.start},
         "scenarios": [asdict(r) for r in results],
     }

@@ -96,6 +96,9 @@ TIMESYNC_HZ = 20.0
 #: TIMESYNC requests still awaiting their answer (older ones are forgotten)
 MAX_PENDING_TIMESYNC = 64
 #: MAV_LANDED_STATE: in the air, landing (EXTENDED_SYS_STATE)
+LANDED_UNDEFINED = 0
+#: the phases before the companion's first OFFBOARD (the vehicle's own controller flies it)
+_BEFORE_OFFBOARD = frozenset({Phase.CONNECT, Phase.ESTIMATE, Phase.ARM, Phase.OFFBOARD})
 LANDED_IN_AIR = 2
 LANDED_LANDING = 4
 #: the one-way delay [s] from which the companion compensates it, and below which it stops
@@ -341,6 +344,9 @@ class Companion:
         self._heard_payload = False
         #: the start-up's stream requests are answered (or gave up)
         self._streams_requested = False
+        #: the vehicle was armed or in the air when the companion took it (a pilot's hover):
+        #: from ARM on it streams a hold where the vehicle is, not the idle zero thrust
+        self._airborne_handover = False
         #: lockstep: telemetry samples not fused, having come before that (:meth:`_flush_samples`)
         self.samples_before_streams = 0
         #: real time: the vehicle clock and link delay (TIMESYNC), the state predicted to the
@@ -636,6 +642,13 @@ class Companion:
             torque = self._rate_to_torque(est, rate)
         elif est is not None and self.phase is Phase.FOLLOW:
             thrust, torque, rate, saturated = self._follow_step(est)
+        elif est is not None and self._airborne_handover and self.phase in (Phase.ARM,
+                                                                             Phase.OFFBOARD):
+            # OFFBOARD takes the setpoints streaming when it engages, before its HEARTBEAT
+            # confirms it (up to a second): in the air the idle zero thrust of a ground start
+            # would be a free fall until then, so hold the vehicle where it was taken over
+            thrust, rate = self._position_step(est)
+            torque = self._rate_to_torque(est, rate)
         elif est is not None and self.phase is Phase.FAILSAFE and self.vehicle.status.mode is \
                 FlightMode.OFFBOARD:
             # until the autopilot has taken over: hold position ourselves
@@ -712,11 +725,18 @@ class Companion:
         """The input the vehicle acts on, for the estimator's and the predictor's model: the
         setpoint once the vehicle is in OFFBOARD; before that (real time) its own controller
         flies it: hover thrust in the air, nothing on the ground. (A setpoint streamed before
-        OFFBOARD taken as acting makes the model fall freely through the link delay; in
-        lockstep that lasts one period and the input stays the setpoint, as before.)"""
-        if not self.compensating or self.vehicle.status.mode is FlightMode.OFFBOARD:
+        OFFBOARD taken as acting makes the model fall freely through the link delay. In
+        lockstep too, until the first OFFBOARD: a vehicle taken over in the air hovers on its
+        own controller, and the idle setpoints of the first periods taken as acting read as a
+        free fall, learnt as forces that took 30 s to unwind; from the ground those setpoints
+        are zero, as the input.)"""
+        vs = self.vehicle.status
+        if vs.mode is FlightMode.OFFBOARD:
             return thrust_n, torque
-        in_air = self.vehicle.status.landed_state in (LANDED_IN_AIR, LANDED_LANDING)
+        in_air = vs.landed_state in (LANDED_IN_AIR, LANDED_LANDING) or (
+            vs.landed_state == LANDED_UNDEFINED and vs.armed)
+        if not self.compensating and not (in_air and self.phase in _BEFORE_OFFBOARD):
+            return thrust_n, torque
         return (self.params.hover_thrust_n if in_air else 0.0), np.zeros(3)
 
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
@@ -857,8 +877,14 @@ class Companion:
             return
         assert self.last_estimate is not None
         x = self.last_estimate.x
+        self._airborne_handover = v.status.armed or v.status.landed_state in (LANDED_IN_AIR,
+                                                                              LANDED_LANDING)
+        if self._airborne_handover:
+            self.position.reset()
+            self.position.hold(x[S.QUAD_POS], x[S.YAW])
         self._enter(Phase.ARM, f"estimate converged: payload at ({x[0]:.2f}, {x[1]:.2f}, "
-                    f"{x[2]:.2f}) m; streaming setpoints")
+                    f"{x[2]:.2f}) m; streaming "
+                    f"{'a hold where the vehicle is' if self._airborne_handover else 'setpoints'}")
         t0 = self.t_s
         await self._wait_until(lambda: self.t_s - t0 >= 0.5)  # PX4 wants setpoints streaming
         try:

@@ -100,6 +100,13 @@ class EstimatorConfig:
     taut_band_m: float = 0.01
     #: optional floor (world z) neither body falls through in the prediction [m]
     ground_z_m: float | None = None
+    #: at the first fixes, a payload below the vehicle and this far above ``ground_z_m`` [m]
+    #: hangs on a taut cable: the filter starts with the measured distance as the cable's
+    #: length (within ``CABLE_LENGTH_TOLERANCE`` of the nominal one) instead of projecting the
+    #: payload onto the nominal length (a hand-over in the air with the cable 10 % off: the
+    #: projection 4 cm off the mocap read as a force, a tension of 9 N against 1.3 N, and the
+    #: length took 6 s to learn)
+    hanging_above_ground_m: float = 0.05
     #: thrust assumed before the first InputSample [N]; None = hover thrust
     initial_thrust_n: float | None = None
 

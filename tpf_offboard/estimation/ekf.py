@@ -391,7 +391,7 @@ class PayloadEKF:
         if self._last_gyro is not None:
             x[S.RATE] = self._last_gyro.rate_flu_rad_s
             sig[S.RATE] = cfg.gyro_std_rad_s
-        x, taut, cable = self._constrain(x, self.params.cable_length_m)
+        x, taut, cable = self._constrain(x, self._initial_cable_m(pose, payload))
         t0 = max(float(pose.t_s), float(payload.t_s))
         node = Node(
             t_s=t0, x=x, P=np.diag(sig**2), taut=taut, last_payload_t_s=float(payload.t_s),
@@ -399,6 +399,19 @@ class PayloadEKF:
         )
         self._window.reset(node)
         self._inputs.trim(t0)
+
+    def _initial_cable_m(self, pose: QuadPoseSample, payload: PayloadPositionSample) -> float:
+        """The cable length [m] the filter starts with: the measured distance when the first
+        fixes show the payload hanging (see ``EstimatorConfig.hanging_above_ground_m``), else
+        the nominal one (a payload on the ground, a slack cable)."""
+        cfg, nominal = self.config, self.params.cable_length_m
+        load, quad = payload.pos_m, pose.pos_m
+        d = math.dist(load, quad)
+        gz = cfg.ground_z_m
+        hanging = (gz is not None and load[2] < quad[2]
+                   and load[2] > gz + cfg.hanging_above_ground_m
+                   and abs(d / nominal - 1.0) < CABLE_LENGTH_TOLERANCE)
+        return d if hanging else nominal
 
     def _constrain(self, x: np.ndarray, cable_m: float) -> tuple[np.ndarray, bool, float]:
         """After a position update: the state (projected onto the cable when taut), whether the
