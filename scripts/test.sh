@@ -31,11 +31,8 @@ step "import contracts"; lint-imports --no-cache | grep -E "KEPT|BROKEN|^Contrac
 # not depend on the wall clock, so a neighbour only slows them. The realtime tier runs one
 # flight at a time; where the OS lets its flights run above the rest of the machine
 # (tests/conftest.py's REALTIME_NICE: root or CAP_SYS_NICE, as on a companion computer) it runs
-# beside the other tiers, which then only take the CPU it leaves, and once it is done that
-# process flies the lockstep tests of BESIDE_FILES (about 4 minutes of the two workers' 13 on
-# the 2-core machine with a CPU hog, so that both end near the same time); elsewhere it runs
-# alone afterwards and the two workers take every other test.
-BESIDE_FILES=(tests/test_geometric_sitl.py tests/test_signing.py tests/test_recovery_sitl.py)
+# beside the other tiers, which then only take the CPU it leaves; elsewhere it runs alone
+# afterwards.
 workers=(-n 2 --dist worksteal)
 if [ "$fast" = 1 ]; then
     step "pytest (unit tier)"; python -m pytest -q -m unit "${workers[@]}" ${args[@]+"${args[@]}"}
@@ -47,26 +44,16 @@ else
     if python -c "import os; os.nice(-1)" 2>/dev/null; then
         rt_out="$(mktemp -d)"
         step "pytest (realtime tier, one flight at a time, above the others; its report below)"
-        {
-            rc=0
-            "${realtime[@]}" --basetemp "$rt_out/tmp" || rc=$?
-            echo "== pytest (then the lockstep tests of ${BESIDE_FILES[*]}, at $SECONDS s)"
-            python -m pytest -q -m "not realtime" "${BESIDE_FILES[@]}" --durations=5 \
-                --basetemp "$rt_out/tmp-beside" || rc=$((rc ? rc : $?))
-            exit "$rc"
-        } > "$rt_out/report.txt" 2>&1 &
+        "${realtime[@]}" --basetemp "$rt_out/tmp" > "$rt_out/report.txt" 2>&1 &
         rt_pid=$!
-        ignore=()
-        for f in "${BESIDE_FILES[@]}"; do ignore+=(--ignore "$f"); done
-        step "pytest (unit, sitl and bench tiers but ${BESIDE_FILES[*]}, two workers)"
-        python -m pytest -q -m "not realtime" "${ignore[@]}" "${workers[@]}" --durations=20 \
-            || status=$?
+        step "pytest (unit, sitl and bench tiers, two workers)"
+        python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
         rt_status=0
         wait "$rt_pid" || rt_status=$?
-        step "pytest (realtime tier and ${BESIDE_FILES[*]}: their report)"
+        step "pytest (realtime tier: its report)"
         cat "$rt_out/report.txt"
         if [ "$rt_status" = 0 ]; then rm -rf "$rt_out"; else
-            echo "(their test directories: $rt_out/tmp, $rt_out/tmp-beside)"; fi
+            echo "(the realtime tier's test directories: $rt_out/tmp)"; fi
         status=$((status ? status : rt_status))
     else
         step "pytest (unit, sitl and bench tiers, two workers)"

@@ -83,16 +83,6 @@ def _guess_tier(item: pytest.Function) -> str:
     return "unit"
 
 
-#: the order tests are handed out in: the long child-process tiers first, the short in-process
-#: tests last, so that at the end of a run on two workers the idle one finds short tests to
-#: take instead of waiting for a minute-long flight of the other's
-_TIER_ORDER = {"bench": 0, "sitl": 1, "realtime": 1, "unit": 2}
-
-
-def _tier(item: pytest.Item) -> str:
-    return next((t for t in TIERS if item.get_closest_marker(t) is not None), "unit")
-
-
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         tiers = [t for t in TIERS if item.get_closest_marker(t) is not None]
@@ -100,7 +90,6 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             raise pytest.UsageError(f"{item.nodeid}: more than one tier marker {tiers}")
         if not tiers and isinstance(item, pytest.Function):
             item.add_marker(getattr(pytest.mark, _guess_tier(item)))
-    items.sort(key=lambda item: _TIER_ORDER[_tier(item)])  # stable: file order within a tier
 
 
 @pytest.hookimpl(tryfirst=True)
