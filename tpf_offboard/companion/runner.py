@@ -344,8 +344,8 @@ class Companion:
         self._heard_payload = False
         #: the start-up's stream requests are answered (or gave up)
         self._streams_requested = False
-        #: the vehicle was armed or in the air when the companion took it (a pilot's hover):
-        #: from ARM on it streams a hold where the vehicle is, not the idle zero thrust
+        #: the vehicle was in the air when the companion took it (a pilot's hover): from ARM on
+        #: it streams a hold where the vehicle is, not the idle zero thrust
         self._airborne_handover = False
         #: lockstep: telemetry samples not fused, having come before that (:meth:`_flush_samples`)
         self.samples_before_streams = 0
@@ -733,11 +733,18 @@ class Companion:
         vs = self.vehicle.status
         if vs.mode is FlightMode.OFFBOARD:
             return thrust_n, torque
-        in_air = vs.landed_state in (LANDED_IN_AIR, LANDED_LANDING) or (
-            vs.landed_state == LANDED_UNDEFINED and vs.armed)
+        in_air = self._in_air()
         if not self.compensating and not (in_air and self.phase in _BEFORE_OFFBOARD):
             return thrust_n, torque
         return (self.params.hover_thrust_n if in_air else 0.0), np.zeros(3)
+
+    def _in_air(self) -> bool:
+        """Whether the vehicle flies: its EXTENDED_SYS_STATE says in the air or landing, or,
+        before the first one, its HEARTBEAT says armed. (Armed on the ground is not in the air:
+        a hover thrust there would lift the vehicle off its resting payload.)"""
+        vs = self.vehicle.status
+        return vs.landed_state in (LANDED_IN_AIR, LANDED_LANDING) or (
+            vs.landed_state == LANDED_UNDEFINED and vs.armed)
 
     def _rate_to_torque(self, est: StateEstimate, rate_sp: np.ndarray) -> np.ndarray:
         """Torque that the vehicle's rate loop would apply (what the plant applies in torque
@@ -877,8 +884,7 @@ class Companion:
             return
         assert self.last_estimate is not None
         x = self.last_estimate.x
-        self._airborne_handover = v.status.armed or v.status.landed_state in (LANDED_IN_AIR,
-                                                                              LANDED_LANDING)
+        self._airborne_handover = self._in_air()
         if self._airborne_handover:
             self.position.reset()
             self.position.hold(x[S.QUAD_POS], x[S.YAW])
