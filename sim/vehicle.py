@@ -82,6 +82,9 @@ STANDING_RELEASE_US: Final = 1 << 62
 #: NAMED_VALUE_INT with this name marks the evaluation window of the truth summary: value 1
 #: opens it, 0 closes it (a client's path-following segment); without it, all of OFFBOARD counts
 EVAL_MARKER = "tpf_eval"
+#: the marker's stamp is whole milliseconds: samples up to this after it belong to the window
+EVAL_STAMP_TOL_S = 0.0005
+MS_PER_S = 1000.0
 ID = M  # message ids read as ID.MAVLINK_MSG_ID_...
 
 
@@ -865,6 +868,10 @@ class SimVehicle:
                     self.metrics.reset()
             if opened and not self.eval_window:
                 self.eval_windows += 1
+            if not opened and self.eval_window and self.metrics is not None:
+                # the close stamped earlier than now came late (its copies lost on the way):
+                # what was counted after the switch (the lowering) is not path following
+                self.metrics.truncate_after(msg.time_boot_ms / MS_PER_S + EVAL_STAMP_TOL_S)
             self.eval_window = opened
         return False
 

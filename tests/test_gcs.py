@@ -27,9 +27,12 @@ from tpf_sim.gcs import (
 from tpf_sim.streams import DEFAULT_RATES_HZ
 from tpf_sim.vehicle import SimVehicle, VehicleConfig
 
+from tests.sitl_helpers import MISSIONS
+from tpf_offboard.control.metrics import FlightMetrics
 from tpf_offboard.core.params import default_vehicle
 from tpf_offboard.dynamics.models import hover_state
 from tpf_offboard.mavlink.transport import mavlink2 as M
+from tpf_offboard.mission.schema import load_mission
 
 pytestmark = pytest.mark.unit
 
@@ -298,3 +301,30 @@ def test_setpoints_dispatch_and_other_targets(params: Any) -> None:
     other = g.tx.set_attitude_target_encode(30, 7, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5)
     assert v.handle(g.wire(other)) is True  # ends a lockstep wait, is not used
     assert v.counters.other_target == 1 and v.counters.setpoints_accepted == 2
+
+
+def test_a_late_close_of_the_evaluation_window_drops_what_came_after_its_stamp(
+        params: Any) -> None:
+    """The companion's close marker carries the time of the switch (its repeats too): a plant
+    that hears it only later (its first copies lost) drops the samples it counted after that
+    time, which were the lowering, not path following. A close heard in time drops nothing."""
+    mission = load_mission(MISSIONS / "circle.yaml")
+    metrics = FlightMetrics(mission.path, mission.reference)
+    v, g = make_vehicle(params), Gcs()
+    v.metrics = metrics
+    v.pop_due()
+    v.handle(g.wire(g.tx.named_value_int_encode(0, b"tpf_eval", 1)))
+    x = np.asarray(mission.initial_state(params), dtype=float)
+    for k in range(2001):  # 0 .. 10 s at 200 Hz, the last 1000 saturated
+        metrics.add(k * 0.005, x, 9.6, np.zeros(3), k > 1000)
+    assert metrics.saturated_steps == 1000
+    v.handle(g.wire(g.tx.named_value_int_encode(10_000, b"tpf_eval", 0)))  # in time
+    assert len(metrics.t) == 2001 and v.eval_window is False
+    v.handle(g.wire(g.tx.named_value_int_encode(0, b"tpf_eval", 1)))
+    v.handle(g.wire(g.tx.named_value_int_encode(7_500, b"tpf_eval", 0)))  # 2.5 s late
+    assert len(metrics.t) == 1501 and metrics.t[-1] == pytest.approx(7.5, abs=1e-9)
+    assert metrics.saturated_steps == 500
+    assert all(len(s) == 1501 for s in (metrics.cross, metrics.speed_err, metrics.thrust,
+                                        metrics.tilt))
+    v.handle(g.wire(g.tx.named_value_int_encode(5_000, b"tpf_eval", 0)))  # a repeat: closed
+    assert len(metrics.t) == 1501

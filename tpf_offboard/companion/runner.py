@@ -95,12 +95,12 @@ MAX_RATE_SETPOINT_RAD_S = 6.0
 TIMESYNC_HZ = 20.0
 #: TIMESYNC requests still awaiting their answer (older ones are forgotten)
 MAX_PENDING_TIMESYNC = 64
-#: MAV_LANDED_STATE: in the air, landing (EXTENDED_SYS_STATE)
+#: MAV_LANDED_STATE (EXTENDED_SYS_STATE): undefined (also: none heard yet), in the air, landing
 LANDED_UNDEFINED = 0
-#: the phases before the companion's first OFFBOARD (the vehicle's own controller flies it)
-_BEFORE_OFFBOARD = frozenset({Phase.CONNECT, Phase.ESTIMATE, Phase.ARM, Phase.OFFBOARD})
 LANDED_IN_AIR = 2
 LANDED_LANDING = 4
+#: the phases before the companion's first OFFBOARD (the vehicle's own controller flies it)
+_BEFORE_OFFBOARD = frozenset({Phase.CONNECT, Phase.ESTIMATE, Phase.ARM, Phase.OFFBOARD})
 #: the one-way delay [s] from which the companion compensates it, and below which it stops
 COMPENSATE_ON_S = 0.005
 COMPENSATE_OFF_S = 0.003
@@ -338,6 +338,8 @@ class Companion:
         self._telemetry_wall_s = 0.0
         #: the evaluation window marker last sent (None: never)
         self._eval_state: bool | None = None
+        #: vehicle time [s] of the last evaluation-window switch
+        self._eval_t_s = 0.0
         #: wall time of the newest message of any kind from the vehicle [s, monotonic]
         self._vehicle_heard_wall_s = 0.0
         self._last_sample_t_s = -math.inf
@@ -440,8 +442,10 @@ class Companion:
 
     def _mark_eval(self, active: bool) -> None:
         """Open/close the SITL plant's evaluation window: sent three times now and repeated
-        with every heartbeat, so that a lossy link does not lose it."""
+        with every heartbeat, so that a lossy link does not lose it; every copy carries the
+        time of the switch (a plant that hears the close late drops what it counted after)."""
         self._eval_state = active
+        self._eval_t_s = self.t_s
         for _ in range(3):
             self.vehicle.send_eval_marker(self.t_s, active)
 
@@ -1024,7 +1028,7 @@ class Companion:
         while True:
             self.vehicle.send_heartbeat()
             if self._eval_state is not None:
-                self.vehicle.send_eval_marker(self.t_s, self._eval_state)
+                self.vehicle.send_eval_marker(self._eval_t_s, self._eval_state)
             if (self.phase not in (Phase.CONNECT, Phase.DONE, Phase.FAILSAFE)
                     and self.vehicle.status.heard
                     and time.monotonic() - max(self.vehicle.status.last_heartbeat_wall_s,

@@ -3,6 +3,7 @@ truth summary and the companion's estimate summary."""
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -37,6 +38,8 @@ class FlightMetrics:
     #: tilt of the vehicle's body z axis from the world's [rad]
     tilt: list[float] = field(default_factory=list)
     saturated_steps: int = 0
+    #: per sample: whether a limit acted (so that :meth:`truncate_after` can take it back)
+    _saturated: list[bool] = field(default_factory=list, repr=False)
     #: (start, end) [s, same clock as ``t``] of a disturbance of limited duration (a push):
     #: the summary then reports the peak error from its start and the recovery after its end
     disturbance_s: tuple[float, float] | None = None
@@ -60,9 +63,32 @@ class FlightMetrics:
     def reset(self) -> None:
         """Forget every sample (a new evaluation window starts)."""
         for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
-                       self.torque, self.tilt):
+                       self.torque, self.tilt, self._saturated):
             series.clear()
         self.saturated_steps = 0
+
+    def truncate_after(self, t_s: float) -> int:
+        """Forget the samples later than ``t_s`` [s] (an evaluation window that closed at
+        ``t_s``, heard only later).
+
+        Parameters
+        ----------
+        t_s : float
+            The window's end [s], on the clock of ``t``.
+
+        Returns
+        -------
+        int
+            How many samples were dropped.
+        """
+        keep = bisect.bisect_right(self.t, t_s)
+        dropped = len(self.t) - keep
+        if dropped:
+            self.saturated_steps -= sum(self._saturated[keep:])
+            for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
+                           self.torque, self.tilt, self._saturated):
+                del series[keep:]
+        return dropped
 
     def prepare(self) -> None:
         """Compile (or load) the figures' function now instead of at the first sample (that is
@@ -120,6 +146,7 @@ class FlightMetrics:
         peak = max(a0, a1, a2)
         self.torque.append(peak if not math.isnan(a0 + a1 + a2) else math.nan)
         self.saturated_steps += int(saturated)
+        self._saturated.append(bool(saturated))
         self.tilt.append(math.acos(max(-1.0, min(1.0, math.cos(float(x18[S.ROLL]))
                                                  * math.cos(float(x18[S.PITCH]))))))
 
