@@ -84,7 +84,6 @@ STANDING_RELEASE_US: Final = 1 << 62
 EVAL_MARKER = "tpf_eval"
 #: the marker's stamp is whole milliseconds: samples up to this after it belong to the window
 EVAL_STAMP_TOL_S = 0.0005
-MS_PER_S = 1000.0
 ID = M  # message ids read as ID.MAVLINK_MSG_ID_...
 
 
@@ -871,7 +870,8 @@ class SimVehicle:
             if not opened and self.eval_window and self.metrics is not None:
                 # the close stamped earlier than now came late (its copies lost on the way):
                 # what was counted after the switch (the lowering) is not path following
-                self.metrics.truncate_after(msg.time_boot_ms / MS_PER_S + EVAL_STAMP_TOL_S)
+                self.metrics.truncate_after(int(msg.time_boot_ms) * US_PER_MS / US_PER_S
+                                            + EVAL_STAMP_TOL_S)
             self.eval_window = opened
         return False
 

@@ -99,6 +99,8 @@ MAX_PENDING_TIMESYNC = 64
 LANDED_UNDEFINED = 0
 LANDED_IN_AIR = 2
 LANDED_LANDING = 4
+#: the phases flown by the position controller (:meth:`Companion._flies_position`)
+_POSITION_PHASES = frozenset({Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.LOWER})
 #: the phases before the companion's first OFFBOARD (the vehicle's own controller flies it)
 _BEFORE_OFFBOARD = frozenset({Phase.CONNECT, Phase.ESTIMATE, Phase.ARM, Phase.OFFBOARD})
 #: the one-way delay [s] from which the companion compensates it, and below which it stops
@@ -640,23 +642,12 @@ class Companion:
         saturated = False
         if self.phase not in (Phase.FAILSAFE, Phase.DONE, Phase.LAND):
             self._checks(est)
-        if est is not None and self.phase in (Phase.TAKEOFF, Phase.LIFT, Phase.DAMP,
-                                              Phase.LOWER):
-            thrust, rate = self._position_step(est)
-            torque = self._rate_to_torque(est, rate)
-        elif est is not None and self.phase is Phase.FOLLOW:
+        if est is not None and self.phase is Phase.FOLLOW:
             thrust, torque, rate, saturated = self._follow_step(est)
-        elif est is not None and self._airborne_handover and self.phase in (Phase.ARM,
-                                                                             Phase.OFFBOARD):
-            # OFFBOARD takes the setpoints streaming when it engages, before its HEARTBEAT
-            # confirms it (up to a second): in the air the idle zero thrust of a ground start
-            # would be a free fall until then, so hold the vehicle where it was taken over
-            thrust, rate = self._position_step(est)
-            torque = self._rate_to_torque(est, rate)
-        elif est is not None and self.phase is Phase.FAILSAFE and self.vehicle.status.mode is \
-                FlightMode.OFFBOARD:
-            # until the autopilot has taken over: hold position ourselves
-            self.position.hold(est.x[S.QUAD_POS], est.x[S.YAW])
+        elif est is not None and self._flies_position():
+            if self.phase is Phase.FAILSAFE:
+                # until the autopilot has taken over: hold position ourselves
+                self.position.hold(est.x[S.QUAD_POS], est.x[S.YAW])
             thrust, rate = self._position_step(est)
             torque = self._rate_to_torque(est, rate)
         self._send(t_s, thrust, rate, torque, saturated)
@@ -734,13 +725,26 @@ class Companion:
         own controller, and the idle setpoints of the first periods taken as acting read as a
         free fall, learnt as forces that took 30 s to unwind; from the ground those setpoints
         are zero, as the input.)"""
-        vs = self.vehicle.status
-        if vs.mode is FlightMode.OFFBOARD:
+        if self.vehicle.status.mode is FlightMode.OFFBOARD:
             return thrust_n, torque
         in_air = self._in_air()
-        if not self.compensating and not (in_air and self.phase in _BEFORE_OFFBOARD):
-            return thrust_n, torque
-        return (self.params.hover_thrust_n if in_air else 0.0), np.zeros(3)
+        if self.compensating or (in_air and self.phase in _BEFORE_OFFBOARD):
+            return (self.params.hover_thrust_n if in_air else 0.0), np.zeros(3)
+        return thrust_n, torque
+
+    def _flies_position(self) -> bool:
+        """Whether this period's setpoint is the position controller's: take-off, lift,
+        damping and lowering; a failsafe until the autopilot has taken over; and, for a
+        vehicle taken over in the air, ARM and OFFBOARD (OFFBOARD takes the setpoints streaming
+        when it engages, before its HEARTBEAT confirms it, up to a second: the idle zero thrust
+        of a ground start would be a free fall until then, so the vehicle is held where it was
+        taken over)."""
+        phase = self.phase
+        if phase in _POSITION_PHASES:
+            return True
+        if phase is Phase.FAILSAFE:
+            return self.vehicle.status.mode is FlightMode.OFFBOARD
+        return self._airborne_handover and phase in (Phase.ARM, Phase.OFFBOARD)
 
     def _in_air(self) -> bool:
         """Whether the vehicle flies: its EXTENDED_SYS_STATE says in the air or landing, or,

@@ -37,9 +37,8 @@ class FlightMetrics:
     torque: list[float] = field(default_factory=list)
     #: tilt of the vehicle's body z axis from the world's [rad]
     tilt: list[float] = field(default_factory=list)
-    saturated_steps: int = 0
-    #: per sample: whether a limit acted (so that :meth:`truncate_after` can take it back)
-    _saturated: list[bool] = field(default_factory=list, repr=False)
+    #: per sample: whether a limit acted
+    saturated: list[bool] = field(default_factory=list, repr=False)
     #: (start, end) [s, same clock as ``t``] of a disturbance of limited duration (a push):
     #: the summary then reports the peak error from its start and the recovery after its end
     disturbance_s: tuple[float, float] | None = None
@@ -63,9 +62,13 @@ class FlightMetrics:
     def reset(self) -> None:
         """Forget every sample (a new evaluation window starts)."""
         for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
-                       self.torque, self.tilt, self._saturated):
+                       self.torque, self.tilt, self.saturated):
             series.clear()
-        self.saturated_steps = 0
+
+    @property
+    def saturated_steps(self) -> int:
+        """Samples in which a limit acted."""
+        return sum(self.saturated)
 
     def truncate_after(self, t_s: float) -> int:
         """Forget the samples later than ``t_s`` [s] (an evaluation window that closed at
@@ -84,9 +87,8 @@ class FlightMetrics:
         keep = bisect.bisect_right(self.t, t_s)
         dropped = len(self.t) - keep
         if dropped:
-            self.saturated_steps -= sum(self._saturated[keep:])
             for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
-                           self.torque, self.tilt, self._saturated):
+                           self.torque, self.tilt, self.saturated):
                 del series[keep:]
         return dropped
 
@@ -145,8 +147,7 @@ class FlightMetrics:
         a0, a1, a2 = abs(t0), abs(t1), abs(t2)
         peak = max(a0, a1, a2)
         self.torque.append(peak if not math.isnan(a0 + a1 + a2) else math.nan)
-        self.saturated_steps += int(saturated)
-        self._saturated.append(bool(saturated))
+        self.saturated.append(bool(saturated))
         self.tilt.append(math.acos(max(-1.0, min(1.0, math.cos(float(x18[S.ROLL]))
                                                  * math.cos(float(x18[S.PITCH]))))))
 
