@@ -59,14 +59,16 @@ def test_rigid_plant_rate_mode_full_mission(tmp_path: Path, mission: str) -> Non
     assert r.log_path is not None and r.log_path.stat().st_size > 100_000
 
 
+# Every pair of (mission, mode, plant) values is flown at least once, here or in the
+# rigid-plant rate-mode flights above: (circle|sine, rates, rigid) there; (circle, torque,
+# rigid), (circle, rates, paper) and (sine, torque, paper) here. The other three of the eight
+# combinations add no pair (the whole product took three more flights, about a minute of the
+# run on two workers).
 @pytest.mark.parametrize(
     "mission, mode, plant",
     [
         ("circle", "torque", "rigid"),
         ("circle", "rates", "paper"),
-        ("sine", "torque", "rigid"),
-        ("sine", "rates", "paper"),
-        ("circle", "torque", "paper"),
         ("sine", "torque", "paper"),
     ],
 )

@@ -8,6 +8,7 @@ Frames: everything leaving or entering here is converted between the internal z-
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import sys
 import time
@@ -55,7 +56,13 @@ class VehicleStatus:
     @property
     def mode(self) -> FlightMode | None:
         """The PX4 flight mode of ``custom_mode``, or None for an unknown one."""
-        return FlightMode.from_custom_mode(self.custom_mode)
+        return _mode_of(self.custom_mode)
+
+
+@functools.lru_cache(maxsize=64)
+def _mode_of(custom_mode: int) -> FlightMode | None:
+    # read several times a control period: the enum scan, once per distinct value
+    return FlightMode.from_custom_mode(custom_mode)
 
 
 @dataclass
