@@ -329,6 +329,8 @@ class Companion:
         self.last_transverse: Any = None
         self.last_transverse_t_s = -1.0
         self.cross_track_m = math.nan
+        #: the law's integral poles as last logged (the schedule's choice, at each (re)start)
+        self._integral_poles_logged: tuple[float, float] | None = None
         self._done = asyncio.Event()
         self._tasks: set[asyncio.Task[Any]] = set()
         #: set after every control step and telemetry message (what the waits below watch)
@@ -770,6 +772,9 @@ class Companion:
         # model's constants, so that the feedback cancels them (each law takes what it models)
         self.controller.compensate(est.x, est.tension_n, est.force_bias_n,
                                    self.estimator.cable_length_m)
+        # in lockstep the plant waits for each setpoint: no delay
+        delay_s = 0.0 if self.opts.lockstep else self.link_clock.one_way_delay_high_s()
+        self.controller.set_link_delay(delay_s)
         try:
             cmd = self.controller.step(est.x)
         except ControllerRefusal as exc:
@@ -779,6 +784,12 @@ class Companion:
             # the supervisor's hand-overs between the paper's law and the recovery law
             for sw in self.controller.take_switches():
                 self.event("recovery", f"{sw.to.value}: {sw.why}")
+            poles = self.controller.integral_poles_in_use
+            if poles != self._integral_poles_logged:
+                self._integral_poles_logged = poles
+                d = "unknown" if delay_s is None else f"{delay_s * 1e3:.1f} ms"
+                self.event("law", f"integral poles {poles[0]:g}, {poles[1]:g} 1/s (link "
+                                  f"delay {d})")
         rate = self.torque_to_rate(est.x[S.RATE], cmd.torque_nm)
         self.metrics.add(self.t_s, est.x, cmd.thrust_n, cmd.torque_nm, cmd.saturated)
         self.cross_track_m = self.metrics.cross[-1]

@@ -233,6 +233,25 @@ def split_along_cable(x18: np.ndarray, force_bias_n: np.ndarray) -> tuple[float,
 
 
 @dataclass(frozen=True)
+class IntegralSchedule:
+    """Faster integral poles where the link to the vehicle is fast.
+
+    The integrators reject what the law's model leaves out (the wind's drag on the vehicle
+    above all): poles -3 settle 2 m/s of wind with 0.5 m/s gusts at 0.7 cm against 1.6 cm at
+    -1, but take phase margin that a slow link does not leave (50 ms each way: tilt failsafe
+    at -2 and -3; docs/control-in-the-large.md sections 8 and 13). So the law starts with
+    ``poles`` [1/s] (xi, zeta) when the link's one-way delay (its high quantile, see
+    :meth:`~tpf_offboard.estimation.predict.LinkClock.one_way_delay_high_s`; zero in
+    lockstep, where the plant waits for each setpoint) is at most ``max_delay_s`` [s], and
+    with the mission's ``integral.poles`` otherwise or while the delay is unknown. The choice
+    is made where the law (re)starts with its integrators at zero: the start of path
+    following and each return from the recovery law."""
+
+    poles: tuple[float, float] = (-3.0, -3.0)
+    max_delay_s: float = 0.010
+
+
+@dataclass(frozen=True)
 class LawGains:
     """Feedback gains of the linear controllers (20)-(22), lowest derivative first.
 

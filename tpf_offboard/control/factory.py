@@ -19,6 +19,7 @@ from tpf_offboard.control.config import (
     Compensation,
     Envelope,
     Guards,
+    IntegralSchedule,
     Poles,
     Reference,
     Shaping,
@@ -117,6 +118,16 @@ class PathFollowingController(Protocol):
     def planned_offset(self) -> float:
         """How far from the path the shaped approach wants the payload now [m]."""
 
+    def set_link_delay(self, delay_s: float | None) -> None:
+        """The link's one-way delay [s] (0 in lockstep; None while unknown), for a law that
+        schedules its gains on it; it takes effect where the law next (re)starts.
+
+        Parameters
+        ----------
+        delay_s : float or None
+            The delay [s].
+        """
+
 
 class ControllerSpec(Protocol):
     """What :func:`make_controller` reads (a mission has all of it)."""
@@ -164,6 +175,11 @@ class ControllerSpec(Protocol):
     @property
     def integral_poles(self) -> tuple[float, float]:
         """The extra pole [1/s] of each integrating chain (xi, zeta)."""
+        ...
+
+    @property
+    def integral_schedule(self) -> IntegralSchedule | None:
+        """Faster integral poles on a fast link (None: ``integral_poles`` always)."""
         ...
 
     @property
@@ -218,7 +234,8 @@ def make_controller(
         return TransverseController(
             path=spec.path, params=p, reference=spec.reference, poles=spec.poles,
             guards=spec.guards, shaping=spec.shaping, integral=spec.integral,
-            integral_poles=spec.integral_poles, dt_s=dt, backend=backend,
+            integral_poles=spec.integral_poles, integral_schedule=spec.integral_schedule,
+            dt_s=dt, backend=backend,
             compensation=spec.compensation, envelope=spec.envelope)
     if kind == "geometric":
         return GeometricController(

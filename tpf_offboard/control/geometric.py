@@ -591,6 +591,15 @@ class GeometricController:
         if c.cable_length:
             self.cable_length_m += a * (float(cable_length_m) - self.cable_length_m)
 
+    def set_link_delay(self, delay_s: float | None) -> None:
+        """The link's one-way delay [s]: this law does not schedule on it (ignored).
+
+        Parameters
+        ----------
+        delay_s : float or None
+            The delay [s].
+        """
+
     def planned_offset(self) -> float:
         """How far the shaped approach still wants the payload from the path now [m] (0 once
         the approach is over or before the first step).

@@ -22,6 +22,8 @@ from tpf_offboard.control.config import (
     Compensation,
     Envelope,
     Guards,
+    IntegralSchedule,
+    LawGains,
     Poles,
     Reference,
     RefMode,
@@ -233,6 +235,8 @@ class TransverseController:
     shaping: Shaping = field(default_factory=Shaping)
     integral: bool = False
     integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
+    #: faster integral poles on a fast link (None: ``integral_poles`` always)
+    integral_schedule: IntegralSchedule | None = None
     dt_s: float = 0.005
     #: which estimates :meth:`compensate` lets into the law
     compensation: Compensation = field(default_factory=Compensation)
@@ -246,13 +250,22 @@ class TransverseController:
     def __post_init__(self) -> None:
         self.transverse = build_transverse_function(self.path, self.params,
                                                     disturbance_input=True)
-        self.gains = law_gains(self.reference.mode, self.poles, self.integral,
-                               self.integral_poles)
+        slow = law_gains(self.reference.mode, self.poles, self.integral, self.integral_poles)
+        #: the law of each integral pole choice: the mission's poles, and the schedule's for a
+        #: fast link (:meth:`set_link_delay`); ``gains`` and the law in use are one of them
+        self._laws = {self.integral_poles: (slow, _make_law(self, slow))}
+        sched = self.integral_schedule
+        if self.integral and sched is not None and sched.poles != self.integral_poles:
+            fast = law_gains(self.reference.mode, self.poles, True, sched.poles)
+            self._laws[sched.poles] = (fast, _make_law(self, fast))
+        #: the integral poles [1/s] of the law in use (the mission's until a fast link is known)
+        self.integral_poles_in_use = self.integral_poles
+        self.gains, self._law = self._laws[self.integral_poles]
+        self._link_delay_s: float | None = None
         self.counters = SaturationCounters()
         #: the design model's tension and external forces (:data:`N_DISTURBANCE`), run-time
         #: inputs of the law (:meth:`set_disturbance`); nominal: the paper's law
         self.disturbance = nominal_disturbance(self.params)
-        self._law = _make_law(self)
         #: the large-signal supervisor and its recovery law (mission ``recovery:``)
         self.supervisor = Supervisor(self.envelope.recovery)
         self.recovery_law = RecoveryLaw(self.params, self.envelope.recovery, self.dt_s)
@@ -279,6 +292,27 @@ class TransverseController:
         self.supervisor.reset()
         self.force_load_est_n[:] = 0.0
         self._e1 = np.zeros(2)
+
+    def set_link_delay(self, delay_s: float | None) -> None:
+        """The link's one-way delay [s] (None: unknown), for the integral poles'
+        :attr:`integral_schedule`; it takes effect where the law next (re)starts.
+
+        Parameters
+        ----------
+        delay_s : float or None
+            The delay [s]: 0 in lockstep, the measured one in real time, None while unknown.
+        """
+        self._link_delay_s = delay_s
+
+    def _choose_integral_poles(self) -> None:
+        """At a (re)start of the law (integrators at zero): the schedule's poles on a fast link,
+        else the mission's."""
+        sched, d = self.integral_schedule, self._link_delay_s
+        fast = sched is not None and sched.poles in self._laws and d is not None \
+            and d <= sched.max_delay_s
+        poles = sched.poles if fast and sched is not None else self.integral_poles
+        self.integral_poles_in_use = poles
+        self.gains, self._law = self._laws[poles]
 
     def set_disturbance(
         self,
@@ -491,6 +525,8 @@ class TransverseController:
 
     def _follow_step(self, x: np.ndarray) -> Command:
         """One period of the paper's law at the extended state ``x`` (see :meth:`step`)."""
+        if self._transitions is None:
+            self._choose_integral_poles()
         law = self._law
         buf = law.inputs[0]
         buf[L.P_X] = x
@@ -620,13 +656,13 @@ def _law_coordinates(y: np.ndarray) -> Coordinates:
                        lf_r=y[L.Y_LF_R], decoupling=y[L.Y_D].reshape(4, 4, order="F"))
 
 
-def _make_law(ctrl: TransverseController) -> CompiledFunction | L.VMFunction:
-    """The law evaluator of ``ctrl.backend``: compiled C, or casadi's virtual machine (the
-    fallback of "auto" where no C compiler is available)."""
+def _make_law(ctrl: TransverseController, gains: LawGains) -> CompiledFunction | L.VMFunction:
+    """The law evaluator of ``ctrl.backend`` with ``gains``: compiled C, or casadi's virtual
+    machine (the fallback of "auto" where no C compiler is available)."""
     if ctrl.backend not in ("auto", "compiled", "casadi"):
         raise ValueError(f"backend {ctrl.backend!r}: expected auto, compiled or casadi")
     fn = L.build_control_law(ctrl.transverse, ctrl.path, ctrl.params, ctrl.reference,
-                             ctrl.gains, ctrl.guards, ctrl.dt_s, ctrl.envelope)
+                             gains, ctrl.guards, ctrl.dt_s, ctrl.envelope)
     if ctrl.backend == "casadi":
         return L.VMFunction(fn)
     if ctrl.backend == "compiled":

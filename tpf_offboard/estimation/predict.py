@@ -126,6 +126,22 @@ class LinkClock:
             if len(self._samples) >= 2 else self._samples[0].rtt_s
         return min(0.5 * max(q, 0.0), MAX_PREDICTION_S)
 
+    def one_way_delay_high_s(self) -> float | None:
+        """Half the round trip's 90th percentile over the window [s], None before any exchange:
+        the delay that a choice of gains must allow for (a router's spikes count here, where
+        :meth:`one_way_delay_s`, the delay to predict over, leaves them out).
+
+        Returns
+        -------
+        float or None
+            The delay [s].
+        """
+        if not self._samples:
+            return None
+        r = [s.rtt_s for s in self._samples]
+        q = statistics.quantiles(r, n=10)[-1] if len(r) >= 2 else r[0]
+        return 0.5 * max(q, 0.0)
+
     def rtt_stats_ms(self) -> dict[str, float]:
         """Round trip p50, max and min over the window [ms] (NaN before any exchange)."""
         if not self._samples:

@@ -23,6 +23,7 @@ from tpf_offboard.control.config import (
     Compensation,
     Envelope,
     Guards,
+    IntegralSchedule,
     Poles,
     Recovery,
     Reference,
@@ -193,11 +194,20 @@ class PolesSpec(_Strict):
     mu: tuple[Pole, Pole] = _DEFAULT_POLES.mu  # type: ignore[assignment]
 
 
+_SCHEDULE = IntegralSchedule()
+
+
 class IntegralSpec(_Strict):
-    """``integral``: integral action on xi1 and zeta1, and the extra pole [1/s] of each chain."""
+    """``integral``: integral action on xi1 and zeta1, and the extra pole [1/s] of each chain
+    (faster on a fast link: :class:`~tpf_offboard.control.config.IntegralSchedule`)."""
 
     enabled: bool = True
     poles: tuple[Pole, Pole] = (-1.0, -1.0)
+    #: the poles where the link's one-way delay is at most ``fast_link_max_delay_ms``
+    #: (lockstep, a wired or local link); null: ``poles`` always
+    fast_link_poles: tuple[Pole, Pole] | None = _SCHEDULE.poles
+    fast_link_max_delay_ms: Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)] = \
+        _SCHEDULE.max_delay_s * 1e3
 
 
 class CompensationSpec(_Strict):
@@ -440,6 +450,7 @@ class Mission:
     shaping: Shaping
     integral: bool
     integral_poles: tuple[float, float]
+    integral_schedule: IntegralSchedule | None
     compensation: Compensation
     envelope: Envelope
     start_load_position_m: tuple[float, float, float]
@@ -849,6 +860,9 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         shaping=Shaping(**spec.shaping.model_dump()),
         integral=spec.integral.enabled,
         integral_poles=spec.integral.poles,
+        integral_schedule=None if spec.integral.fast_link_poles is None else IntegralSchedule(
+            poles=spec.integral.fast_link_poles,
+            max_delay_s=spec.integral.fast_link_max_delay_ms * 1e-3),
         compensation=_compensation(spec.compensation),
         envelope=Envelope(enabled=spec.envelope.enabled,
                           max_tilt_rad=math.radians(spec.envelope.max_tilt_deg),
