@@ -25,5 +25,9 @@ poles:
 integral:
   enabled: true
   poles: [-1.0, -1.0]
+  # on a link whose one-way delay is at most 10 ms (lockstep, a wired or local link) the
+  # law starts with these faster poles; a slower link, or one not yet measured, keeps the above
+  fast_link_poles: [-3.0, -3.0]
+  fast_link_max_delay_ms: 10.0
 control_rate_hz: 200
 duration_s: 40

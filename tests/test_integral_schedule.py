@@ -106,3 +106,4 @@ def test_the_high_delay_counts_a_routers_spikes() -> None:
     assert clock.one_way_delay_s() == pytest.approx(0.001, abs=1e-9)
     high = clock.one_way_delay_high_s()
     assert high is not None and high == pytest.approx(0.050, abs=1e-9)
+

@@ -13,7 +13,9 @@ import pytest
 
 from tpf_offboard.analysis.simulate import SimOptions, simulate
 from tpf_offboard.control.config import Recovery
+from tpf_offboard.control.factory import make_controller
 from tpf_offboard.control.recovery import ChainErrors, Mode, RecoveryLaw, Supervisor
+from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import state as S
 from tpf_offboard.dynamics.disturbance import Push
 from tpf_offboard.mission.schema import MissionError, load_mission
@@ -159,3 +161,31 @@ def test_recovery_section_is_validated_with_file_line_and_key(tmp_path: Path) ->
                   encoding="utf-8")
     rec = load_mission(ok).envelope.recovery
     assert not rec.enabled and rec.trigger_error_m == 0.1
+
+
+def _at(x: np.ndarray, load_pos_m: tuple[float, float, float]) -> np.ndarray:
+    y = x.copy()
+    y[S.LOAD_POS] = load_pos_m
+    return y
+
+
+def test_the_recovery_gives_up_off_the_path_not_along_it() -> None:
+    """The recovery law holds a point of the path; a push along the path carries the payload
+    away from that point but not off the path (the 1 N vehicle push of the hover-start suite:
+    1.0 m from the target, 0.33 m from the path, which used to end the flight). It gives up
+    only when the payload is beyond ``abort_error_m`` from the target and from the path."""
+    m = load_mission(ROOT / "missions" / "circle.yaml")
+    c = make_controller(m)
+    assert isinstance(c, TransverseController)
+    x = m.initial_state()
+    limit = c.envelope.recovery.abort_error_m
+    # the hand-over as after a refusal of the law at a finite state, at the circle's point at
+    # angle 0 (at rest: the target is that point)
+    assert c.supervisor.refused(0.0, "test") is not None
+    c._start_recovery(_at(x, (1.0, 0.0, 0.3)))
+    assert c.recovery_law.target_m is not None
+    # on the path, diametrically across (2 m from the target): no refusal
+    c.step(_at(x, (-1.0, 0.0, 0.3)))
+    # 1.3 m above the path point: refused, naming both distances
+    with pytest.raises(ControllerRefusal, match=r"1\.30 m from the path and .* from its target"):
+        c.step(_at(x, (1.0, 0.0, 0.3 + limit + 0.3)))

@@ -114,6 +114,9 @@ def simulate(mission: Mission, opts: SimOptions) -> SimResult:
     noise = NO_NOISE if opts.ideal else mission.noise
     dt = 1.0 / mission.control_rate_hz
     ctrl = make_controller(mission, opts.controller, params=nominal)
+    # the link's delay as the companion measures it (here exact): the law's integral poles
+    # are scheduled on it (control.config.IntegralSchedule)
+    ctrl.set_link_delay(opts.delay_ms * 1e-3)
     x0 = mission.initial_state(true)
     plant = CablePlant(true, model=opts.plant, dt_s=dt / opts.plant_substeps, state=x0)
     window = ((min(p.start_s for p in opts.pushes),

@@ -97,7 +97,7 @@ class Recovery:
     #: shaped approach (a hand-over right after take-off leaves a transient of centimetres)
     arm_error_m: float = 0.03
     #: the recovery law gives up (the controller refuses: the flight's failsafe) with the
-    #: payload this far from its target [m]
+    #: payload this far from its target and from the path [m]
     abort_error_m: float = 1.0
     trigger_tilt_rad: float = math.radians(20.0)
     #: the tilt trigger looks this far ahead along the current roll and pitch rates [s]
