@@ -11,7 +11,7 @@ import pytest
 
 from tpf_offboard.control.config import law_gains
 from tpf_offboard.control.factory import make_controller
-from tpf_offboard.control.transverse import TransverseController
+from tpf_offboard.control.transverse import SLOW_LINK_RESTART_FACTOR, TransverseController
 from tpf_offboard.estimation.predict import ClockSample, LinkClock
 from tpf_offboard.mission.schema import MissionError, load_mission, parse_mission
 
@@ -61,16 +61,35 @@ def test_the_fast_link_gets_the_fast_poles_at_the_start_of_the_law() -> None:
     want = law_gains(c.reference.mode, c.poles, True, sched.poles)
     np.testing.assert_allclose(c.gains.ki, want.ki, rtol=1e-12)
     np.testing.assert_allclose(c.gains.k_xi, want.k_xi, rtol=1e-12)
-    # a slower link later does not change the law under way (the integrators hold state)...
-    c.set_link_delay(0.050)
+    # a link a little slower than the limit does not change the law under way...
+    c.set_link_delay(1.5 * sched.max_delay_s)
     c.step(x)
     assert c.integral_poles_in_use == sched.poles
-    # ...only its next start
+    # ...nor does the next start (a reset: the mission's poles at a delay past the limit)
     c.reset()
     c.step(x)
     assert c.integral_poles_in_use == c.integral_poles == (-1.0, -1.0)
     slow = law_gains(c.reference.mode, c.poles, True, c.integral_poles)
     np.testing.assert_allclose(c.gains.ki, slow.ki, rtol=1e-12)
+
+
+def test_a_link_that_slows_down_restarts_the_law_on_the_mission_poles() -> None:
+    c, x = _controller()
+    sched = c.integral_schedule
+    assert sched is not None
+    c.set_link_delay(0.0)
+    for _ in range(3):
+        c.step(x)
+    assert c.integral_poles_in_use == sched.poles
+    assert np.any(c.integrators != 0.0)
+    c.set_link_delay(SLOW_LINK_RESTART_FACTOR * sched.max_delay_s + 1e-3)
+    assert np.all(c.integrators == 0.0)  # restarted as at a return from the recovery law
+    c.step(x)
+    assert c.integral_poles_in_use == (-1.0, -1.0)
+    # and a fast link again does not switch the law under way back
+    c.set_link_delay(0.0)
+    c.step(x)
+    assert c.integral_poles_in_use == (-1.0, -1.0)
 
 
 def test_an_unknown_or_slow_link_keeps_the_mission_poles() -> None:

@@ -245,7 +245,9 @@ class IntegralSchedule:
     lockstep, where the plant waits for each setpoint) is at most ``max_delay_s`` [s], and
     with the mission's ``integral.poles`` otherwise or while the delay is unknown. The choice
     is made where the law (re)starts with its integrators at zero: the start of path
-    following and each return from the recovery law."""
+    following and each return from the recovery law; and a law flying these poles restarts on
+    the mission's (re-planned from the state then) once the delay exceeds twice the limit
+    (:data:`~tpf_offboard.control.transverse.SLOW_LINK_RESTART_FACTOR`)."""
 
     poles: tuple[float, float] = (-3.0, -3.0)
     max_delay_s: float = 0.010

@@ -120,7 +120,8 @@ class PathFollowingController(Protocol):
 
     def set_link_delay(self, delay_s: float | None) -> None:
         """The link's one-way delay [s] (0 in lockstep; None while unknown), for a law that
-        schedules its gains on it; it takes effect where the law next (re)starts.
+        schedules its gains on it (the transverse law: at its next (re)start, or at once when
+        the link slows down under its fast poles).
 
         Parameters
         ----------

@@ -295,7 +295,9 @@ class TransverseController:
 
     def set_link_delay(self, delay_s: float | None) -> None:
         """The link's one-way delay [s] (None: unknown), for the integral poles'
-        :attr:`integral_schedule`; it takes effect where the law next (re)starts.
+        :attr:`integral_schedule`: it takes effect where the law next (re)starts, and a delay
+        past :data:`SLOW_LINK_RESTART_FACTOR` times the limit restarts a law flying the fast
+        poles now.
 
         Parameters
         ----------
@@ -303,6 +305,16 @@ class TransverseController:
             The delay [s]: 0 in lockstep, the measured one in real time, None while unknown.
         """
         self._link_delay_s = delay_s
+        sched = self.integral_schedule
+        if (sched is not None and self.integral_poles_in_use != self.integral_poles
+                and self._transitions is not None and self.supervisor.mode is Mode.FOLLOW
+                and delay_s is not None
+                and delay_s > SLOW_LINK_RESTART_FACTOR * sched.max_delay_s):
+            # the link slowed down under the fast poles: restart the law on the mission's, as
+            # at a return from the recovery law (references re-planned from the state then,
+            # integrators at zero), rather than fly on without the margin the delay needs
+            self._transitions = None
+            self.integrators = np.zeros(2)
 
     def _choose_integral_poles(self) -> None:
         """At a (re)start of the law (integrators at zero): the schedule's poles on a fast link,
@@ -633,6 +645,11 @@ class TransverseController:
                 )
         return c
 
+
+#: a law flying the fast-link integral poles restarts on the mission's when the link's delay
+#: exceeds this multiple of the schedule's limit (hysteresis: a delay near the limit does not
+#: restart the law back and forth)
+SLOW_LINK_RESTART_FACTOR = 2.0
 
 #: Gauss-Newton iterations of :func:`_projection` (quadratic convergence from centimetres)
 PROJECTION_ITERATIONS = 8
