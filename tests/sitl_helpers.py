@@ -36,7 +36,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -51,6 +50,7 @@ import yaml
 
 # the lockstep plant's keepalive before the first setpoint [s, wall]: the scenario suite's
 # (one value, its reasons there)
+from tpf_offboard.analysis.ports import free_port
 from tpf_offboard.analysis.scenarios import KEEPALIVE_S
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -88,17 +88,15 @@ def _exe(name: str) -> list[str]:
 
 
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago (the kernel's pick)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        return int(s.getsockname()[1])
+    """A UDP port on 127.0.0.1 for a process about to bind it (outside the kernel's ephemeral
+    range: :func:`tpf_offboard.analysis.ports.free_port`)."""
+    return free_port()
 
 
 def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (for Zenoh endpoints)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((HOST, 0))
-        return int(s.getsockname()[1])
+    """A TCP port on 127.0.0.1 for a process about to bind it (for Zenoh endpoints; see
+    :func:`free_udp_port`)."""
+    return free_port()
 
 
 def mission_path(mission: str | Path) -> Path:

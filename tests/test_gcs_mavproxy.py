@@ -16,7 +16,6 @@ import queue
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,6 +26,7 @@ from pathlib import Path
 import pytest
 from tpf_sim.parameters import SPECS
 
+from tpf_offboard.analysis.ports import free_port as free_udp_port
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 pytestmark = pytest.mark.realtime  # the plant runs on the wall clock
@@ -40,11 +40,6 @@ REFUSAL = "AP: Switching to Offboard is currently not available: no setpoints st
 WAIT_S = 120.0
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 class Lines:

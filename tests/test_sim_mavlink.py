@@ -10,7 +10,6 @@ import functools
 import json
 import math
 import signal
-import socket
 import sys
 from collections import Counter
 from collections.abc import AsyncIterator, Callable, Coroutine
@@ -21,6 +20,7 @@ from typing import Any
 import pytest
 from tpf_sim.cli import main as sim_main
 
+from tpf_offboard.analysis.ports import free_port
 from tpf_offboard.core.params import default_vehicle
 from tpf_offboard.mavlink.transport import MavLink, mavlink2, open_link
 
@@ -265,9 +265,7 @@ async def test_discovery_streams_and_requests() -> None:
 
 @run_async
 async def test_udpin_replies_to_the_peer_it_heard() -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        port = s.getsockname()[1]
+    port = free_port()
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "tpf_sim.cli", "--mavlink", f"udpin:{HOST}:{port}", "--quiet",
         stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)

@@ -26,7 +26,6 @@ import math
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,6 +39,7 @@ from typing import Any, Final, Literal
 
 import yaml
 
+from tpf_offboard.analysis.ports import free_port
 from tpf_offboard.mission.schema import load_mission
 
 HOST = "127.0.0.1"
@@ -263,9 +263,7 @@ def result_from_summaries(sc: Scenario, exit_status: int | None, truth: Mapping[
 
 
 def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((HOST, 0))
-        return int(s.getsockname()[1])
+    return free_port()
 
 
 def _exe(name: str) -> list[str]:
