@@ -54,6 +54,8 @@ def test_rigid_plant_rate_mode_full_mission(tmp_path: Path, mission: str) -> Non
             timeout=240)
     report(r, f"{mission} rates rigid 40 s")
     assert_flown(r)
+    # lockstep: no link delay, so the fast-link integral poles
+    assert "law: integral poles -3, -3 1/s (link delay 0.0 ms)" in r.companion_log
     # the estimate's own figures agree with the truth to within a few millimetres
     assert abs(r.estimate["cross_track_rms_m"] - r.truth["cross_track_rms_m"]) < 0.005
     assert r.log_path is not None and r.log_path.stat().st_size > 100_000
@@ -175,6 +177,16 @@ def test_real_time_flight_without_lockstep(tmp_path: Path) -> None:
     assert_flown(r)
     loop = r.estimate["loop"]
     assert 4.5 < loop["period_p50_ms"] < 5.5  # the 200 Hz timer held
+    # the integral poles follow the measured link delay (a loaded machine's round trips may
+    # pass the 10 ms limit: then the mission's poles, as on a slow link)
+    law = re.findall(r"law: integral poles (-?[\d.]+), (-?[\d.]+) 1/s \(link delay ([\d.]+) ms\)",
+                     r.companion_log)
+    assert law, r.companion_log[-2000:]
+    for p_xi, p_zeta, delay_ms in law:
+        d = float(delay_ms)  # printed to 0.1 ms: at the limit itself either choice is right
+        want = {(-3.0, -3.0)} if d < 9.95 else {(-1.0, -1.0)} if d > 10.05 else \
+            {(-3.0, -3.0), (-1.0, -1.0)}
+        assert (float(p_xi), float(p_zeta)) in want, law
 
 
 @pytest.mark.sitl
