@@ -87,16 +87,9 @@ def _exe(name: str) -> list[str]:
     return [found]
 
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 for a process about to bind it (outside the kernel's ephemeral
-    range: :func:`tpf_offboard.analysis.ports.free_port`)."""
-    return free_port()
-
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 for a process about to bind it (for Zenoh endpoints; see
-    :func:`free_udp_port`)."""
-    return free_port()
+#: a UDP or TCP port on 127.0.0.1 for a process about to bind it (outside the kernel's
+#: ephemeral range: :func:`tpf_offboard.analysis.ports.free_port`; TCP for Zenoh endpoints)
+free_udp_port = free_tcp_port = free_port
 
 
 def mission_path(mission: str | Path) -> Path:

@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 from tpf_sim.parameters import SPECS
 
-from tpf_offboard.analysis.ports import free_port as free_udp_port
+from tests.sitl_helpers import free_udp_port
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 pytestmark = pytest.mark.realtime  # the plant runs on the wall clock

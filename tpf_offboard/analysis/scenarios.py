@@ -262,10 +262,6 @@ def result_from_summaries(sc: Scenario, exit_status: int | None, truth: Mapping[
 # --- one flight ------------------------------------------------------------------------------
 
 
-def _free_udp_port() -> int:
-    return free_port()
-
-
 def _exe(name: str) -> list[str]:
     """The installed entry point beside this interpreter, else on PATH."""
     p = Path(sys.executable).parent / name
@@ -410,8 +406,8 @@ def fly_scenario(sc: Scenario, opts: SuiteOptions, workdir: Path) -> ScenarioRes
     mission_path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     truth_json, est_json, proxy_json = (workdir / n for n in
                                         ("truth.json", "estimate.json", "proxy.json"))
-    companion_port = _free_udp_port()
-    sim_port = companion_port if sc.proxy is None and sc.router is None else _free_udp_port()
+    companion_port = free_port()
+    sim_port = companion_port if sc.proxy is None and sc.router is None else free_port()
     sim_argv = [*_exe("tpf-sim"), "--mission", str(mission_path), "--plant", "rigid",
                 "--start", opts.start, "--mavlink", f"udpout:{HOST}:{sim_port}",
                 "--summary-json", str(truth_json), "--exit-after-disarm",

@@ -59,10 +59,14 @@ class FlightMetrics:
         self._unavailable = False
         self._speed_mode = self.reference.mode is RefMode.SPEED
 
+    def _series(self) -> tuple[list[float] | list[bool], ...]:
+        """Every per-sample list, in step with ``t``."""
+        return (self.t, self.cross, self.speed_err, self.heading_err, self.thrust, self.torque,
+                self.tilt, self.saturated)
+
     def reset(self) -> None:
         """Forget every sample (a new evaluation window starts)."""
-        for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
-                       self.torque, self.tilt, self.saturated):
+        for series in self._series():
             series.clear()
 
     @property
@@ -87,8 +91,7 @@ class FlightMetrics:
         keep = bisect.bisect_right(self.t, t_s)
         dropped = len(self.t) - keep
         if dropped:
-            for series in (self.t, self.cross, self.speed_err, self.heading_err, self.thrust,
-                           self.torque, self.tilt, self.saturated):
+            for series in self._series():
                 del series[keep:]
         return dropped
 

@@ -320,9 +320,10 @@ class TransverseController:
         """At a (re)start of the law (integrators at zero): the schedule's poles on a fast link,
         else the mission's."""
         sched, d = self.integral_schedule, self._link_delay_s
-        fast = sched is not None and sched.poles in self._laws and d is not None \
-            and d <= sched.max_delay_s
-        poles = sched.poles if fast and sched is not None else self.integral_poles
+        poles = self.integral_poles
+        if sched is not None and sched.poles in self._laws and d is not None \
+                and d <= sched.max_delay_s:
+            poles = sched.poles
         self.integral_poles_in_use = poles
         self.gains, self._law = self._laws[poles]
 

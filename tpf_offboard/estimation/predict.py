@@ -79,6 +79,10 @@ class LinkClock:
         self._offset_s: float | None = None
         self._last_now_s = -math.inf
         self._last_local_s = -math.inf
+        #: the delays of the window (:meth:`one_way_delay_s`, :meth:`one_way_delay_high_s`),
+        #: worked out where the window changes (:meth:`add`, 20 Hz), read every control period
+        self._delay_s = 0.0
+        self._delay_high_s: float | None = None
 
     @property
     def synced(self) -> bool:
@@ -108,6 +112,11 @@ class LinkClock:
         self._samples.append(sample)
         best = min(self._samples, key=lambda s: s.rtt_s)
         self._offset_s = best.offset_s
+        r = [s.rtt_s for s in self._samples]
+        low, high = (statistics.quantiles(r, n=4)[0], statistics.quantiles(r, n=10)[-1]) \
+            if len(r) >= 2 else (r[0], r[0])
+        self._delay_s = min(0.5 * max(low, 0.0), MAX_PREDICTION_S)
+        self._delay_high_s = 0.5 * max(high, 0.0)
         return True
 
     def one_way_delay_s(self) -> float:
@@ -120,11 +129,7 @@ class LinkClock:
         float
             The delay [s], at most :data:`MAX_PREDICTION_S`.
         """
-        if not self._samples:
-            return 0.0
-        q = statistics.quantiles((s.rtt_s for s in self._samples), n=4)[0] \
-            if len(self._samples) >= 2 else self._samples[0].rtt_s
-        return min(0.5 * max(q, 0.0), MAX_PREDICTION_S)
+        return self._delay_s
 
     def one_way_delay_high_s(self) -> float | None:
         """Half the round trip's 90th percentile over the window [s], None before any exchange:
@@ -136,11 +141,7 @@ class LinkClock:
         float or None
             The delay [s].
         """
-        if not self._samples:
-            return None
-        r = [s.rtt_s for s in self._samples]
-        q = statistics.quantiles(r, n=10)[-1] if len(r) >= 2 else r[0]
-        return 0.5 * max(q, 0.0)
+        return self._delay_high_s
 
     def rtt_stats_ms(self) -> dict[str, float]:
         """Round trip p50, max and min over the window [ms] (NaN before any exchange)."""
