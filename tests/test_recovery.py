@@ -189,3 +189,57 @@ def test_the_recovery_gives_up_off_the_path_not_along_it() -> None:
     # 1.3 m above the path point: refused, naming both distances
     with pytest.raises(ControllerRefusal, match=r"1\.30 m from the path and .* from its target"):
         c.step(_at(x, (1.0, 0.0, 0.3 + limit + 0.3)))
+
+
+def test_the_holding_chain_is_never_faster_than_the_attitude_loop() -> None:
+    """The recovery law holds on the mission's factors times sqrt(g / L), scaled down only where
+    their sum (the law's feedback of the vehicle's velocity, through the payload's jerk) would
+    exceed ``max_velocity_gain_ratio`` times the attitude gain: the circle's 0.4 m cable (sum
+    15.8 1/s) is scaled to 9.6 1/s, a 2 m cable (7.1 1/s) is not; ``None`` keeps the poles as
+    given. It arrests on the poles as given."""
+    from tpf_offboard.control.recovery import horizontal_poles
+
+    cfg = Recovery()
+    assert cfg.max_velocity_gain_ratio is not None
+    limit = cfg.max_velocity_gain_ratio * cfg.attitude_gain_1_s
+    circle = load_mission(ROOT / "missions" / "circle.yaml").vehicle
+    for p, scaled in ((circle, True), (circle.replace(cable_length_m=2.0), False)):
+        pendulum = math.sqrt(p.gravity_m_s2 / p.cable_length_m)
+        given = [pendulum * f for f in cfg.horizontal_pole_factors]
+        poles = horizontal_poles(p, cfg)
+        total = sum(abs(x) for x in poles)
+        assert total <= limit * (1 + 1e-12)
+        if scaled:
+            assert sum(abs(x) for x in given) > limit
+            assert total == pytest.approx(limit, rel=1e-12)
+            ratios = [a / b for a, b in zip(poles, given, strict=True)]
+            assert max(ratios) - min(ratios) < 1e-12  # one scale for all: the shape kept
+        else:
+            np.testing.assert_allclose(poles, given, rtol=1e-15)
+        off = horizontal_poles(p, dataclasses.replace(cfg, max_velocity_gain_ratio=None))
+        np.testing.assert_allclose(off, given, rtol=1e-15)
+        # it arrests on the poles as given (its stop time from their second slowest)
+        law = RecoveryLaw(p, cfg, 0.005)
+        np.testing.assert_allclose(law.arrest_poles, given, rtol=1e-15)
+        assert law.horizontal_poles == poles
+        assert law.stop_time_s == pytest.approx(1.0 / sorted(abs(x) for x in given)[1])
+
+
+def test_the_law_arrests_on_the_given_poles_and_holds_on_the_calmer_ones() -> None:
+    """A payload still moving is arrested on the poles as given; once it is slower than
+    ``hold_speed_m_s`` the law holds it on the calmer poles, and a new start arrests again."""
+    p = load_mission(ROOT / "missions" / "circle.yaml").vehicle
+    cfg = Recovery()
+    law = RecoveryLaw(p, cfg, 0.005)
+    target = np.array([1.0, 0.0, 0.3])
+    moving = _hover(p, target)
+    moving[S.LOAD_VEL] = (0.3, 0.0, 0.0)
+    law.start(target, 0.0)
+    law.step(moving)
+    assert not law.holding
+    law.step(_hover(p, target))
+    assert law.holding
+    law.step(moving)
+    assert law.holding  # once per recovery
+    law.start(target, 0.0)
+    assert not law.holding

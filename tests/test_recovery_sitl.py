@@ -8,11 +8,13 @@ docs/control-in-the-large.md, section 6.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 
 from tests.sitl_helpers import fly
+from tpf_offboard.analysis.scenarios import recovery_time_s
 
 pytestmark = pytest.mark.sitl
 
@@ -37,3 +39,9 @@ def test_half_newton_push_ends_without_failsafe(tmp_path: Path) -> None:
     assert t["cross_track_peak_m"] <= 0.45, info
     assert t["recovered_after_s"] is not None, info
     assert t["cross_track_settled_m"] <= 0.02, info
+    # and the payload follows the path again: a recovery law that took the flight handed it
+    # back (before section 14 of docs/control-in-the-large.md it held the payload at one point
+    # to the end, within 2 cm of the path but not moving along it)
+    held = recovery_time_s(r.estimate)
+    assert held is None or math.isfinite(held), [
+        e for e in r.estimate.get("events", []) if e.get("kind") == "recovery"]

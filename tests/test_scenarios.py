@@ -70,6 +70,26 @@ def test_figures_come_from_the_summaries() -> None:
     table = sc.format_table([r, bad]).splitlines()
     assert len(table) == 4 and table[0] == sc.TABLE_HEADER
     assert "| never |" in table[3]  # a push it never came back from
+    assert r.resumed is None and table[2].endswith("| - |")  # no recovery
+
+
+def test_the_recovery_laws_hold_comes_from_the_events() -> None:
+    """How long the recovery law held the flight, from the companion's ``recovery`` events:
+    from the last take-over to the hand-back, or "to the end" when it never handed back (the
+    payload then held at one point near the path, not moving along it)."""
+    s = sc.select(["push-load-x-0.5N"])[0]
+    truth = {"cross_track_peak_m": 0.15, "recovered_after_s": 1.9, "disturbance_s": [26.0, 28.0]}
+    ev = [{"t_s": 3.0, "kind": "law", "text": "integral poles -3, -3 1/s"},
+          {"t_s": 26.355, "kind": "recovery", "text": "recover: chain error 10.2 cm > 10.0 cm"}]
+    held = sc.result_from_summaries(s, 0, truth, {"events": ev}, None, 12.0)
+    assert held.resumed is False and held.recovery_s is None
+    back = [*ev, {"t_s": 33.545, "kind": "recovery", "text": "follow: payload 1.4 cm from ..."}]
+    r = sc.result_from_summaries(s, 0, truth, {"events": back}, None, 12.0)
+    assert r.resumed is True and r.recovery_s == pytest.approx(7.19, abs=1e-9)
+    again = [*back, {"t_s": 35.0, "kind": "recovery", "text": "recover: tilt 20.5 deg > 20.0 deg"}]
+    assert sc.result_from_summaries(s, 0, truth, {"events": again}, None, 1.0).resumed is False
+    table = sc.format_table([held, r]).splitlines()
+    assert table[2].endswith("| to the end |") and table[3].endswith("| 7.19 |")
 
 
 @pytest.mark.sitl

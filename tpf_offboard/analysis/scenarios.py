@@ -186,6 +186,12 @@ class ScenarioResult:
     stale_setpoints: int | None
     setpoints_accepted: int | None
     wall_s: float
+    #: how long [s] the recovery law held the flight, from its last take-over to its hand-back
+    #: to the paper's law (None: no recovery, or no hand-back), and whether it handed back
+    #: (None: no recovery; False: the flight ended held at one point near the path, its payload
+    #: no longer moving along it)
+    recovery_s: float | None = None
+    resumed: bool | None = None
     error: str | None = None
     truth: dict[str, Any] = field(default_factory=dict)
     estimate: dict[str, Any] = field(default_factory=dict)
@@ -244,6 +250,10 @@ def result_from_summaries(sc: Scenario, exit_status: int | None, truth: Mapping[
     rejected = truth.get("setpoints_rejected")
     stale = int(rejected.get("stale", 0)) if isinstance(rejected, Mapping) else None
     accepted = truth.get("setpoints_accepted")
+    held = recovery_time_s(estimate)
+    resumed = None if held is None else math.isfinite(held)
+    if held is not None and not resumed:
+        held = None
     return ScenarioResult(
         name=sc.name, description=sc.description, tier=sc.tier, exit_status=exit_status,
         failsafe=None if failsafe is None else str(failsafe),
@@ -255,8 +265,40 @@ def result_from_summaries(sc: Scenario, exit_status: int | None, truth: Mapping[
         settled_cm=_cm(truth.get("cross_track_settled_m")),
         stale_setpoints=stale,
         setpoints_accepted=int(accepted) if isinstance(accepted, int) else None,
-        wall_s=wall_s, error=error, truth=dict(truth), estimate=dict(estimate),
-        proxy=None if proxy is None else dict(proxy))
+        wall_s=wall_s, recovery_s=held, resumed=resumed, error=error, truth=dict(truth),
+        estimate=dict(estimate), proxy=None if proxy is None else dict(proxy))
+
+
+def recovery_time_s(estimate: Mapping[str, Any]) -> float | None:
+    """How long the last recovery held the flight, from the companion's ``recovery`` events.
+
+    Parameters
+    ----------
+    estimate : mapping
+        The companion's flight summary (its ``events``).
+
+    Returns
+    -------
+    float or None
+        Seconds from the last switch to the recovery law to the switch back; ``inf`` if it never
+        switched back; None if there was no recovery.
+    """
+    events = estimate.get("events")
+    if not isinstance(events, list):
+        return None
+    start: float | None = None
+    back: float | None = None
+    for e in events:
+        if not isinstance(e, Mapping) or e.get("kind") != "recovery":
+            continue
+        text = str(e.get("text", ""))
+        if text.startswith("recover:"):
+            start, back = float(e["t_s"]), None
+        elif text.startswith("follow:") and start is not None:
+            back = float(e["t_s"])
+    if start is None:
+        return None
+    return math.inf if back is None else back - start
 
 
 # --- one flight ------------------------------------------------------------------------------
@@ -566,7 +608,14 @@ def _f(v: float | None, fmt: str = ".2f") -> str:
 
 
 TABLE_HEADER = ("| scenario | exit | failsafe | peak (cm) | back within 2 cm after (s) | "
-                "converged after (s) | max tilt (deg) | RMS (cm) | settled (cm) | stale sp |")
+                "converged after (s) | max tilt (deg) | RMS (cm) | settled (cm) | stale sp | "
+                "recovery law held (s) |")
+
+
+def _held(r: ScenarioResult) -> str:
+    if r.resumed is None:
+        return "-"
+    return f"{r.recovery_s:.2f}" if r.resumed and r.recovery_s is not None else "to the end"
 
 
 def format_table(results: Sequence[ScenarioResult]) -> str:
@@ -582,7 +631,7 @@ def format_table(results: Sequence[ScenarioResult]) -> str:
     str
         The Markdown table.
     """
-    lines = [TABLE_HEADER, "|" + "---|" * 10]
+    lines = [TABLE_HEADER, "|" + "---|" * 11]
     for r in results:
         fs = r.error or r.failsafe or "-"
         fs = fs.replace("|", "/")
@@ -595,7 +644,7 @@ def format_table(results: Sequence[ScenarioResult]) -> str:
         lines.append(f"| {r.name} | {'-' if r.exit_status is None else r.exit_status} | {fs} | "
                      f"{_f(r.peak_cm)} | {rec} | {_f(r.converged_after_s)} | "
                      f"{_f(r.max_tilt_deg, '.1f')} | {_f(r.rms_cm)} | {_f(r.settled_cm)} | "
-                     f"{stale} |")
+                     f"{stale} | {_held(r)} |")
     return "\n".join(lines)
 
 

@@ -331,6 +331,7 @@ class Companion:
         self.cross_track_m = math.nan
         #: the law's integral poles as last logged (the schedule's choice, at each (re)start)
         self._integral_poles_logged: tuple[float, float] | None = None
+        self._recovery_holding_logged = False
         self._done = asyncio.Event()
         self._tasks: set[asyncio.Task[Any]] = set()
         #: set after every control step and telemetry message (what the waits below watch)
@@ -784,6 +785,12 @@ class Companion:
             # the supervisor's hand-overs between the paper's law and the recovery law
             for sw in self.controller.take_switches():
                 self.event("recovery", f"{sw.to.value}: {sw.why}")
+            rec = self.controller.recovery_law
+            if rec.holding != self._recovery_holding_logged:
+                self._recovery_holding_logged = rec.holding
+                if rec.holding:
+                    hold = ", ".join(f"{p:.2f}" for p in rec.horizontal_poles)
+                    self.event("recovery", f"hold: payload arrested; horizontal poles {hold} 1/s")
             poles = self.controller.integral_poles_in_use
             if poles != self._integral_poles_logged:
                 self._integral_poles_logged = poles

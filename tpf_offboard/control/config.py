@@ -117,6 +117,19 @@ class Recovery:
     rate_p: tuple[float, float, float] = (0.5, 0.5, 0.6)
     #: the attitude loop's body-rate bound [rad/s]
     max_rate_rad_s: float = 6.0
+    #: once the payload is arrested the law holds it on a horizontal chain slower than the
+    #: attitude loop under it: the poles scaled down, where needed, so that their sum (the
+    #: gain [1/s] with which the law feeds the vehicle's velocity back, through the payload's
+    #: jerk) is at most this times ``attitude_gain_1_s``. As fast as the arrest, a large tilt
+    #: saturates the rate bound, whose phase lag sustains an oscillation that never let the
+    #: law hand back (docs/control-in-the-large.md section 14). None: hold on the arrest's poles.
+    max_velocity_gain_ratio: float | None = 0.8
+    #: the payload counts as arrested (the law switches to the holding poles, once per
+    #: recovery) when its horizontal speed is below ``hold_speed_m_s`` [m/s] and the external
+    #: acceleration its observer sees below ``hold_external_accel_m_s2`` [m/s^2] (the push is
+    #: over: the 0.5 N push on the 0.13 kg payload is 3.8 m/s^2)
+    hold_speed_m_s: float = 0.1
+    hold_external_accel_m_s2: float = 1.5
     reentry_error_m: float = 0.02
     reentry_speed_m_s: float = 0.1
     reentry_tilt_rad: float = math.radians(10.0)

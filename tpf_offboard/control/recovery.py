@@ -16,7 +16,10 @@ The recovery law (world z-up, body FLU):
 * horizontal, per axis, the payload position ``y`` is a flat output of the hanging pendulum:
   ``y'' = g d_h / d_z`` (``d`` = vehicle minus payload position), and with the vehicle's
   horizontal acceleration ``a`` as input ``y'''' = (g / L)(a - y'')``. A pole-placed chain of
-  four states plus an integrator gives ``v = y''''``, and ``a = y'' + (L / g) v``;
+  four states plus an integrator gives ``v = y''''``, and ``a = y'' + (L / g) v``. The chain
+  arrests the payload on the poles as given and, once the payload is slow, holds it on poles
+  no faster than the attitude loop (:func:`horizontal_poles`): as fast as the arrest, the
+  clipped body rate sustains an oscillation of the tilt at its clamp;
 * vertical: the payload's height by a PID on the vehicle's vertical acceleration (rigid cable);
 * the thrust vector ``f = m_q (a + g e_z) + T n`` (``n`` the cable's unit vector from payload to
   vehicle, ``T`` the quasi-static tension) has its horizontal part clamped so that its tilt
@@ -26,6 +29,7 @@ The recovery law (world z-up, body FLU):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from enum import StrEnum
@@ -235,12 +239,18 @@ class RecoveryLaw:
         wo = cfg.observer_rad_s
         self._l_obs = (2.0 * wo, wo * wo)
         #: chain gains: horizontal (integral, y, y', y'', y'''), vertical (integral, z, z')
-        pendulum = math.sqrt(params.gravity_m_s2 / params.cable_length_m)
-        self._kh = chain_gains([pendulum * f for f in cfg.horizontal_pole_factors])
+        #: the horizontal chain's poles while it arrests the payload (as given) and once it
+        #: holds it (never faster than the attitude loop, :func:`horizontal_poles`)
+        self.arrest_poles = horizontal_poles(params, dataclasses.replace(
+            cfg, max_velocity_gain_ratio=None))
+        self.horizontal_poles = horizontal_poles(params, cfg)
+        self._kh_arrest = chain_gains(list(self.arrest_poles))
+        self._kh_hold = chain_gains(list(self.horizontal_poles))
+        self._kh = self._kh_arrest
+        self.holding = False
         #: about how long the payload takes to stop [s] (the second-slowest horizontal pole:
         #: the slowest is the integrator's)
-        self.stop_time_s = 1.0 / (pendulum * sorted(abs(f) for f in
-                                                    cfg.horizontal_pole_factors)[1])
+        self.stop_time_s = 1.0 / sorted(abs(p) for p in self.arrest_poles)[1]
         self._kv = chain_gains(cfg.vertical_poles)
         self.target_m = np.zeros(3)
         self.yaw_rad = 0.0
@@ -265,6 +275,8 @@ class RecoveryLaw:
         self.yaw_rad = yaw_rad
         self._int[:] = 0.0
         self._started = False
+        self._kh = self._kh_arrest
+        self.holding = False
 
     def step(self, x18: np.ndarray, force_load_n: np.ndarray | None = None) -> RecoveryCommand:
         """One period.
@@ -302,6 +314,11 @@ class RecoveryLaw:
         # y'''' = (g / L)(a - y''): a = y'' + (L / g) v, v from the pole-placed chain
         e = pl - self.target_m
         self._int += dt * e
+        if not self.holding and math.hypot(vl[0], vl[1]) < c.hold_speed_m_s and \
+                math.hypot(self.w_hat[0], self.w_hat[1]) < c.hold_external_accel_m_s2:
+            # arrested, the push over: hold on the calmer chain from here on
+            self.holding = True
+            self._kh = self._kh_hold
         kh, kv = self._kh, self._kv
         dz = max(float(d[2]), MIN_CABLE_COS * L)
         a_q = np.zeros(3)
@@ -352,6 +369,34 @@ class RecoveryLaw:
         saturated = saturated or bool(np.any(torque != tau))
         thrust = float(np.clip(f @ R[:, 2], 0.0, p.max_thrust_n))
         return RecoveryCommand(thrust, torque, saturated)
+
+
+def horizontal_poles(params: VehicleParams, cfg: Recovery) -> tuple[float, ...]:
+    """The recovery law's horizontal chain poles [1/s] while it holds the payload:
+    ``cfg.horizontal_pole_factors`` times the pendulum's frequency sqrt(g / L) (the arrest's),
+    scaled down where their sum would exceed ``cfg.max_velocity_gain_ratio`` times the attitude
+    loop's gain.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle (gravity [m/s^2], cable length [m]).
+    cfg : Recovery
+        The factors, the attitude gain [1/s] and the ratio.
+
+    Returns
+    -------
+    tuple of float
+        The five poles [1/s] (integrator, y, y', y'', y''').
+    """
+    pendulum = math.sqrt(params.gravity_m_s2 / params.cable_length_m)
+    poles = [pendulum * f for f in cfg.horizontal_pole_factors]
+    if cfg.max_velocity_gain_ratio is not None:
+        limit = cfg.max_velocity_gain_ratio * cfg.attitude_gain_1_s
+        total = sum(abs(p) for p in poles)
+        if total > limit:
+            poles = [p * limit / total for p in poles]
+    return tuple(poles)
 
 
 #: the cable counts at most this far from the vertical (cosine) in the recovery law's model

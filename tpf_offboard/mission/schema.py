@@ -261,6 +261,9 @@ class RecoverySpec(_Strict):
         _RECOVERY.observer_rad_s
     attitude_gain_1_s: PosFloat = _RECOVERY.attitude_gain_1_s
     max_rate_rad_s: PosFloat = _RECOVERY.max_rate_rad_s
+    max_velocity_gain_ratio: PosFloat | None = _RECOVERY.max_velocity_gain_ratio
+    hold_speed_m_s: PosFloat = _RECOVERY.hold_speed_m_s
+    hold_external_accel_m_s2: PosFloat = _RECOVERY.hold_external_accel_m_s2
     reentry_error_m: PosFloat = _RECOVERY.reentry_error_m
     reentry_speed_m_s: PosFloat = _RECOVERY.reentry_speed_m_s
     reentry_tilt_deg: Tilt = math.degrees(_RECOVERY.reentry_tilt_rad)
@@ -272,36 +275,6 @@ class RecoverySpec(_Strict):
 
     def to_config(self, rate_p: tuple[float, float, float]) -> Recovery:
         """The control layer's :class:`Recovery`, with the vehicle's rate-loop gains.
-
-        Parameters
-        ----------
-        rate_p : tuple of 3 float
-            The vehicle's rate-loop proportional gains (roll, pitch, yaw).
-
-        Returns
-        -------
-        Recovery
-            The recovery settings, angles in [rad].
-
-        Parameters
-        ----------
-        rate_p : tuple of 3 float
-            The vehicle's rate-loop proportional gains (roll, pitch, yaw).
-
-        Returns
-        -------
-        Recovery
-            The recovery settings, angles in [rad].
-
-        Parameters
-        ----------
-        rate_p : tuple of 3 float
-            The vehicle's rate-loop proportional gains (roll, pitch, yaw).
-
-        Returns
-        -------
-        Recovery
-            The recovery settings, angles in [rad].
 
         Parameters
         ----------

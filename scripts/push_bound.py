@@ -1,0 +1,250 @@
+"""The least peak cross-track error that any controller of the vehicle can reach under a push on
+the payload: a lower bound for the suite's push rows (docs/control-in-the-large.md section 14).
+
+    python scripts/push_bound.py missions/circle.yaml --at 3.92 --push 0.5,0,0
+    python scripts/push_bound.py missions/sine.yaml --at 21.1 --push 0.5,0,0 --max-tilt-deg 35
+
+The payload starts on the path at the curve parameter ``--at`` [m] (the bundled paths' parameter
+is their along coordinate), moving along it at the mission's speed, with the vehicle where the
+hanging payload's steady motion puts it; a constant force acts on the payload for
+``--duration`` seconds. Over the horizon an optimiser (casadi + IPOPT, direct multiple shooting)
+chooses the vehicle's thrust vector to make the largest distance from the payload to the path as
+small as it can be. The model is the project's rigid-cable model
+(:func:`tpf_offboard.dynamics.models.build_model_functions`, taut), integrated by the project's
+RK4, with the vehicle's own limits: thrust within ``[0, max_thrust_n]``, torque within
+``max_torque_nm`` per axis, tilt within ``--max-tilt-deg``. The optimiser knows the push
+beforehand (when it starts, how strong it is, when it ends) and has no sensor noise, estimator,
+link delay, rate loop or motor lag; every real controller has all of those, so no controller of
+this vehicle can have a smaller peak. The figure is a lower bound, not a target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from tpf_offboard.core import state as S
+from tpf_offboard.dynamics.integrate import rk4_step
+from tpf_offboard.dynamics.models import build_model_functions
+from tpf_offboard.mission.schema import Mission, load_mission
+from tpf_offboard.paths.geometry import PathDistance
+
+#: the optimiser's control interval [s] and RK4 sub-steps per interval
+INTERVAL_S = 0.02
+SUBSTEPS = 2
+
+
+def _vec(text: str) -> np.ndarray:
+    parts = [float(p) for p in text.split(",")]
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
+    return np.array(parts)
+
+
+def steady_state(mission_path: str, at_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The payload on the path at ``at_m``, moving along it at the mission's speed, the vehicle
+    where the taut cable of that steady motion puts it, and the thrust that keeps it so.
+
+    Returns
+    -------
+    x0 : numpy.ndarray, shape (12,)
+        Vehicle position, vehicle velocity, payload position, payload velocity [m, m/s], world
+        z-up.
+    thrust_n : numpy.ndarray, shape (3,)
+        The thrust vector [N], world z-up.
+    """
+    m = load_mission(mission_path)
+    v = m.vehicle
+    lam = ca.SX.sym("lam")
+    rate = float(m.reference.speed)  # d lam / dt: the along coordinate is lam on these paths
+    g = ca.DM([0.0, 0.0, v.gravity_m_s2])
+    pl = m.path.sigma(lam)
+    al = ca.jacobian(ca.jacobian(pl, lam), lam) * rate**2
+    # the cable is along the payload's acceleration plus gravity; the vehicle's position is
+    # then a function of lam alone, and so are its velocity and acceleration
+    pq = pl + v.cable_length_m * (al + g) / ca.norm_2(al + g)
+    vq = ca.jacobian(pq, lam) * rate
+    aq = ca.jacobian(ca.jacobian(pq, lam), lam) * rate**2
+    vl = ca.jacobian(pl, lam) * rate
+    thrust = v.quad_mass_kg * (aq + g) + v.payload_mass_kg * (al + g)
+    f = ca.Function("steady", [lam], [ca.vertcat(pq, vq, pl, vl), thrust])
+    x0, f0 = f(at_m)
+    return np.asarray(x0).ravel(), np.asarray(f0).ravel()
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The discretised push: the step over one control interval, the start, the steady input."""
+
+    mission: Mission
+    step: ca.Function  # (x[18], u[4], push[3]) -> x[18] after INTERVAL_S
+    x0: np.ndarray  # (18,)
+    u0: np.ndarray  # (4,): torques [N m] body FLU, thrust [N]
+    n: int  # intervals over the horizon
+
+    def push_at(self, k: int, push_n: np.ndarray, duration_s: float) -> np.ndarray:
+        """The push [N] over interval ``k``."""
+        return push_n if k * INTERVAL_S < duration_s - 1e-9 else np.zeros(3)
+
+    def peak_m(self, xs: np.ndarray) -> tuple[float, int]:
+        """The largest distance [m] of the payload from the path over the nodes ``xs``
+        (18, n + 1), and its node."""
+        dist = PathDistance(self.mission.path)
+        d = [dist(xs[S.LOAD_POS, k]) for k in range(xs.shape[1])]
+        k = int(np.argmax(d))
+        return float(d[k]), k
+
+
+def problem(mission_path: str, at_m: float, horizon_s: float) -> Problem:
+    """The model, the steady start at ``at_m`` and the steady input, for ``horizon_s`` [s]."""
+    m = load_mission(mission_path)
+    x12, f0 = steady_state(mission_path, at_m)
+    model = build_model_functions(m.vehicle)
+    h = INTERVAL_S / SUBSTEPS
+    xs = ca.SX.sym("x", S.N_PLANT)
+    us = ca.SX.sym("u", S.N_INPUT)
+    ps = ca.SX.sym("push", 3)
+    zero = ca.DM.zeros(3)
+    xe = xs
+    for _ in range(SUBSTEPS):
+        xe, _k1 = rk4_step(lambda x: model.rigid(x, us, ps, zero)[0], xe, h)
+    step = ca.Function("step", [xs, us, ps], [xe], {"cse": True})
+    x0, u0 = _steady_full(m, x12, f0)
+    return Problem(m, step, x0, u0, round(horizon_s / INTERVAL_S))
+
+
+def _steady_full(m: Mission, x12: np.ndarray, f0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plant state and input of the steady motion: the attitude that points the thrust along
+    ``f0`` at the mission's heading, body rates zero (the steady motion's are below 0.02 rad/s
+    on the bundled missions)."""
+    yaw = float(m.reference.heading_rad)
+    fy = np.array([[math.cos(yaw), math.sin(yaw), 0.0], [-math.sin(yaw), math.cos(yaw), 0.0],
+                   [0.0, 0.0, 1.0]]) @ (f0 / np.linalg.norm(f0))
+    x0 = np.zeros(S.N_PLANT)
+    x0[S.QUAD_POS], x0[S.QUAD_VEL] = x12[0:3], x12[3:6]
+    x0[S.LOAD_POS], x0[S.LOAD_VEL] = x12[6:9], x12[9:12]
+    x0[S.EULER] = (-math.asin(fy[1]), math.atan2(fy[0], fy[2]), yaw)
+    return x0, np.array([0.0, 0.0, 0.0, float(np.linalg.norm(f0))])
+
+
+def held_peak(mission_path: str, at_m: float, push_n: np.ndarray, duration_s: float,
+              horizon_s: float) -> float:
+    """The peak distance [m] when the steady input is held through the push (no control).
+
+    Parameters
+    ----------
+    mission_path, at_m, push_n, duration_s, horizon_s
+        As :func:`least_peak`.
+
+    Returns
+    -------
+    float
+        The peak distance of the payload from the path [m].
+    """
+    pr = problem(mission_path, at_m, horizon_s)
+    return pr.peak_m(_rollout(pr, push_n, duration_s))[0]
+
+
+def _rollout(pr: Problem, push_n: np.ndarray, duration_s: float) -> np.ndarray:
+    xs = np.zeros((S.N_PLANT, pr.n + 1))
+    xs[:, 0] = pr.x0
+    for k in range(pr.n):
+        xs[:, k + 1] = np.asarray(pr.step(xs[:, k], pr.u0, pr.push_at(k, push_n, duration_s))
+                                  ).ravel()
+    return xs
+
+
+def least_peak(
+    mission_path: str, at_m: float, push_n: np.ndarray, duration_s: float, horizon_s: float,
+    max_tilt_deg: float,
+) -> dict[str, float | str]:
+    """Solve for the smallest peak distance of the payload from the path.
+
+    Parameters
+    ----------
+    mission_path : str
+        The mission file (its path, vehicle and speed).
+    at_m : float
+        The curve parameter of the payload when the push starts [m].
+    push_n : numpy.ndarray, shape (3,)
+        The force on the payload [N], world z-up, from t = 0 for ``duration_s``.
+    duration_s, horizon_s : float
+        The push's length and the optimisation's horizon [s].
+    max_tilt_deg : float
+        The largest angle of the thrust from the vertical [deg].
+
+    Returns
+    -------
+    dict
+        ``peak_m`` (the bound) and ``peak_time_s`` after the push starts, the largest tilt
+        [deg], thrust range [N] and body rate [rad/s] of the solution, IPOPT's ``status``.
+    """
+    pr = problem(mission_path, at_m, horizon_s)
+    m, v, n = pr.mission, pr.mission.vehicle, pr.n
+    # the initial guess: the steady motion along the path (as if there were no push)
+    speed = float(m.reference.speed)
+    steady = [_steady_full(m, *steady_state(mission_path, at_m + speed * k * INTERVAL_S))
+              for k in range(n + 1)]
+    opti = ca.Opti()
+    X = opti.variable(S.N_PLANT, n + 1)
+    U = opti.variable(S.N_INPUT, n)
+    lam = opti.variable(1, n + 1)  # the nearest curve parameter at each node (free)
+    peak2 = opti.variable()
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    opti.subject_to(X[:, 0] == pr.x0)
+    for k in range(n):
+        opti.subject_to(X[:, k + 1] == pr.step(X[:, k], U[:, k],
+                                               pr.push_at(k, push_n, duration_s)))
+        opti.subject_to(opti.bounded(0.0, U[S.U_THRUST, k], v.max_thrust_n))
+        opti.subject_to(opti.bounded(-v.max_torque_nm, U[S.TORQUE, k], v.max_torque_nm))
+        opti.set_initial(U[:, k], steady[k][1])
+    for k in range(n + 1):
+        opti.subject_to(ca.cos(X[S.ROLL, k]) * ca.cos(X[S.PITCH, k]) >= cos_tilt)
+        opti.subject_to(ca.sumsqr(X[S.LOAD_POS, k] - m.path.sigma(lam[k])) <= peak2)
+        opti.set_initial(X[:, k], steady[k][0])
+        opti.set_initial(lam[k], at_m + k * INTERVAL_S * speed)
+    opti.subject_to(peak2 >= 0)
+    opti.minimize(peak2)
+    opti.solver("ipopt", {"print_time": False, "expand": True},
+                {"print_level": 0, "sb": "yes", "max_iter": 3000, "tol": 1e-9})
+    sol = opti.solve()
+    xv = np.asarray(sol.value(X))
+    uv = np.asarray(sol.value(U))
+    peak, k = pr.peak_m(xv)
+    tilt = np.degrees(np.arccos(np.clip(np.cos(xv[S.ROLL]) * np.cos(xv[S.PITCH]), -1.0, 1.0)))
+    return {"peak_m": peak, "peak_time_s": k * INTERVAL_S, "max_tilt_deg": float(tilt.max()),
+            "max_thrust_n": float(uv[S.U_THRUST].max()),
+            "min_thrust_n": float(uv[S.U_THRUST].min()),
+            "max_rate_rad_s": float(np.abs(xv[S.RATE]).max()),
+            "status": str(sol.stats()["return_status"])}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("mission")
+    ap.add_argument("--at", type=float, required=True,
+                    help="curve parameter of the payload when the push starts [m]")
+    ap.add_argument("--push", type=_vec, default=np.array([0.5, 0.0, 0.0]),
+                    help="force on the payload fx,fy,fz [N], world z-up (default 0.5,0,0)")
+    ap.add_argument("--duration", type=float, default=2.0, help="the push's length [s]")
+    ap.add_argument("--horizon", type=float, default=5.0, help="optimisation horizon [s]")
+    ap.add_argument("--max-tilt-deg", type=float, default=35.0,
+                    help="largest tilt of the thrust [deg] (default 35, the issue's target)")
+    a = ap.parse_args(argv)
+    r = least_peak(a.mission, a.at, a.push, a.duration, a.horizon, a.max_tilt_deg)
+    held = held_peak(a.mission, a.at, a.push, a.duration, a.horizon)
+    print(f"holding the steady input: peak {100 * held:.2f} cm")
+    print(f"least peak distance from the path: {100 * r['peak_m']:.2f} cm at "
+          f"{r['peak_time_s']:.2f} s after the push starts (tilt up to {r['max_tilt_deg']:.1f} "
+          f"deg, thrust {r['min_thrust_n']:.1f} to {r['max_thrust_n']:.1f} N, body rates up to "
+          f"{r['max_rate_rad_s']:.1f} rad/s; IPOPT: {r['status']})")
+    return 0 if r["status"] == "Solve_Succeeded" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
