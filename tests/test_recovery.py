@@ -197,7 +197,7 @@ def test_the_holding_chain_is_never_faster_than_the_attitude_loop() -> None:
     exceed ``max_velocity_gain_ratio`` times the attitude gain: the circle's 0.4 m cable (sum
     15.8 1/s) is scaled to 9.6 1/s, a 2 m cable (7.1 1/s) is not; ``None`` keeps the poles as
     given. It arrests on the poles as given."""
-    from tpf_offboard.control.recovery import horizontal_poles
+    from tpf_offboard.control.recovery import hold_poles
 
     cfg = Recovery()
     assert cfg.max_velocity_gain_ratio is not None
@@ -206,7 +206,7 @@ def test_the_holding_chain_is_never_faster_than_the_attitude_loop() -> None:
     for p, scaled in ((circle, True), (circle.replace(cable_length_m=2.0), False)):
         pendulum = math.sqrt(p.gravity_m_s2 / p.cable_length_m)
         given = [pendulum * f for f in cfg.horizontal_pole_factors]
-        poles = horizontal_poles(p, cfg)
+        poles = hold_poles(p, cfg)
         total = sum(abs(x) for x in poles)
         assert total <= limit * (1 + 1e-12)
         if scaled:
@@ -216,12 +216,12 @@ def test_the_holding_chain_is_never_faster_than_the_attitude_loop() -> None:
             assert max(ratios) - min(ratios) < 1e-12  # one scale for all: the shape kept
         else:
             np.testing.assert_allclose(poles, given, rtol=1e-15)
-        off = horizontal_poles(p, dataclasses.replace(cfg, max_velocity_gain_ratio=None))
+        off = hold_poles(p, dataclasses.replace(cfg, max_velocity_gain_ratio=None))
         np.testing.assert_allclose(off, given, rtol=1e-15)
         # it arrests on the poles as given (its stop time from their second slowest)
         law = RecoveryLaw(p, cfg, 0.005)
         np.testing.assert_allclose(law.arrest_poles, given, rtol=1e-15)
-        assert law.horizontal_poles == poles
+        assert law.hold_poles == poles
         assert law.stop_time_s == pytest.approx(1.0 / sorted(abs(x) for x in given)[1])
 
 

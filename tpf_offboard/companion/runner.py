@@ -789,7 +789,7 @@ class Companion:
             if rec.holding != self._recovery_holding_logged:
                 self._recovery_holding_logged = rec.holding
                 if rec.holding:
-                    hold = ", ".join(f"{p:.2f}" for p in rec.horizontal_poles)
+                    hold = ", ".join(f"{p:.2f}" for p in rec.hold_poles)
                     self.event("recovery", f"hold: payload arrested; horizontal poles {hold} 1/s")
             poles = self.controller.integral_poles_in_use
             if poles != self._integral_poles_logged:

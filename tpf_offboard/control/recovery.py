@@ -18,7 +18,7 @@ The recovery law (world z-up, body FLU):
   horizontal acceleration ``a`` as input ``y'''' = (g / L)(a - y'')``. A pole-placed chain of
   four states plus an integrator gives ``v = y''''``, and ``a = y'' + (L / g) v``. The chain
   arrests the payload on the poles as given and, once the payload is slow, holds it on poles
-  no faster than the attitude loop (:func:`horizontal_poles`): as fast as the arrest, the
+  no faster than the attitude loop (:func:`hold_poles`): as fast as the arrest, the
   clipped body rate sustains an oscillation of the tilt at its clamp;
 * vertical: the payload's height by a PID on the vehicle's vertical acceleration (rigid cable);
 * the thrust vector ``f = m_q (a + g e_z) + T n`` (``n`` the cable's unit vector from payload to
@@ -29,7 +29,6 @@ The recovery law (world z-up, body FLU):
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from enum import StrEnum
@@ -240,12 +239,11 @@ class RecoveryLaw:
         self._l_obs = (2.0 * wo, wo * wo)
         #: chain gains: horizontal (integral, y, y', y'', y'''), vertical (integral, z, z')
         #: the horizontal chain's poles while it arrests the payload (as given) and once it
-        #: holds it (never faster than the attitude loop, :func:`horizontal_poles`)
-        self.arrest_poles = horizontal_poles(params, dataclasses.replace(
-            cfg, max_velocity_gain_ratio=None))
-        self.horizontal_poles = horizontal_poles(params, cfg)
+        #: holds it (never faster than the attitude loop, :func:`hold_poles`)
+        self.arrest_poles = arrest_poles(params, cfg)
+        self.hold_poles = hold_poles(params, cfg)
         self._kh_arrest = chain_gains(list(self.arrest_poles))
-        self._kh_hold = chain_gains(list(self.horizontal_poles))
+        self._kh_hold = chain_gains(list(self.hold_poles))
         self._kh = self._kh_arrest
         self.holding = False
         #: about how long the payload takes to stop [s] (the second-slowest horizontal pole:
@@ -371,18 +369,16 @@ class RecoveryLaw:
         return RecoveryCommand(thrust, torque, saturated)
 
 
-def horizontal_poles(params: VehicleParams, cfg: Recovery) -> tuple[float, ...]:
-    """The recovery law's horizontal chain poles [1/s] while it holds the payload:
-    ``cfg.horizontal_pole_factors`` times the pendulum's frequency sqrt(g / L) (the arrest's),
-    scaled down where their sum would exceed ``cfg.max_velocity_gain_ratio`` times the attitude
-    loop's gain.
+def arrest_poles(params: VehicleParams, cfg: Recovery) -> tuple[float, ...]:
+    """The recovery law's horizontal chain poles [1/s] while it arrests the payload:
+    ``cfg.horizontal_pole_factors`` times the pendulum's frequency sqrt(g / L).
 
     Parameters
     ----------
     params : VehicleParams
         The vehicle (gravity [m/s^2], cable length [m]).
     cfg : Recovery
-        The factors, the attitude gain [1/s] and the ratio.
+        The factors.
 
     Returns
     -------
@@ -390,13 +386,32 @@ def horizontal_poles(params: VehicleParams, cfg: Recovery) -> tuple[float, ...]:
         The five poles [1/s] (integrator, y, y', y'', y''').
     """
     pendulum = math.sqrt(params.gravity_m_s2 / params.cable_length_m)
-    poles = [pendulum * f for f in cfg.horizontal_pole_factors]
-    if cfg.max_velocity_gain_ratio is not None:
-        limit = cfg.max_velocity_gain_ratio * cfg.attitude_gain_1_s
-        total = sum(abs(p) for p in poles)
-        if total > limit:
-            poles = [p * limit / total for p in poles]
-    return tuple(poles)
+    return tuple(pendulum * f for f in cfg.horizontal_pole_factors)
+
+
+def hold_poles(params: VehicleParams, cfg: Recovery) -> tuple[float, ...]:
+    """The recovery law's horizontal chain poles [1/s] once it holds the payload: the arrest's
+    (:func:`arrest_poles`), scaled down where their sum would exceed
+    ``cfg.max_velocity_gain_ratio`` times the attitude loop's gain.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The vehicle (gravity [m/s^2], cable length [m]).
+    cfg : Recovery
+        The factors, the attitude gain [1/s] and the ratio (None: no scaling).
+
+    Returns
+    -------
+    tuple of float
+        The five poles [1/s] (integrator, y, y', y'', y''').
+    """
+    poles = arrest_poles(params, cfg)
+    if cfg.max_velocity_gain_ratio is None:
+        return poles
+    limit = cfg.max_velocity_gain_ratio * cfg.attitude_gain_1_s
+    total = sum(abs(p) for p in poles)
+    return poles if total <= limit else tuple(p * limit / total for p in poles)
 
 
 #: the cable counts at most this far from the vertical (cosine) in the recovery law's model
