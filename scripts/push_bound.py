@@ -31,7 +31,7 @@ import numpy as np
 from tpf_offboard.core import state as S
 from tpf_offboard.dynamics.integrate import rk4_step
 from tpf_offboard.dynamics.models import build_model_functions
-from tpf_offboard.mission.schema import Mission, load_mission
+from tpf_offboard.mission.schema import Mission, MissionError, load_mission
 from tpf_offboard.paths.geometry import PathDistance
 
 #: the optimiser's control interval [s] and RK4 sub-steps per interval
@@ -46,19 +46,22 @@ def _vec(text: str) -> np.ndarray:
     return np.array(parts)
 
 
-def steady_state(mission_path: str, at_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The payload on the path at ``at_m``, moving along it at the mission's speed, the vehicle
-    where the taut cable of that steady motion puts it, and the thrust that keeps it so.
+def steady_motion(m: Mission) -> ca.Function:
+    """The steady motion along the path as a function of the curve parameter: the payload on
+    the path moving at the mission's speed, the vehicle where the taut cable of that motion
+    puts it, and the thrust that keeps it so.
+
+    Parameters
+    ----------
+    m : Mission
+        The mission (its path, vehicle and speed).
 
     Returns
     -------
-    x0 : numpy.ndarray, shape (12,)
-        Vehicle position, vehicle velocity, payload position, payload velocity [m, m/s], world
-        z-up.
-    thrust_n : numpy.ndarray, shape (3,)
-        The thrust vector [N], world z-up.
+    casadi.Function
+        ``lam [m] -> (x[12], thrust_n[3])``: vehicle position, vehicle velocity, payload
+        position, payload velocity [m, m/s], and the thrust vector [N], world z-up.
     """
-    m = load_mission(mission_path)
     v = m.vehicle
     lam = ca.SX.sym("lam")
     rate = float(m.reference.speed)  # d lam / dt: the along coordinate is lam on these paths
@@ -72,24 +75,37 @@ def steady_state(mission_path: str, at_m: float) -> tuple[np.ndarray, np.ndarray
     aq = ca.jacobian(ca.jacobian(pq, lam), lam) * rate**2
     vl = ca.jacobian(pl, lam) * rate
     thrust = v.quad_mass_kg * (aq + g) + v.payload_mass_kg * (al + g)
-    f = ca.Function("steady", [lam], [ca.vertcat(pq, vq, pl, vl), thrust])
-    x0, f0 = f(at_m)
-    return np.asarray(x0).ravel(), np.asarray(f0).ravel()
+    return ca.Function("steady", [lam], [ca.vertcat(pq, vq, pl, vl), thrust], {"cse": True})
 
 
 @dataclass(frozen=True)
 class Problem:
-    """The discretised push: the step over one control interval, the start, the steady input."""
+    """The discretised push: the mission, its steady motion, the step over one control
+    interval, the horizon."""
 
     mission: Mission
+    steady: ca.Function  # :func:`steady_motion`
     step: ca.Function  # (x[18], u[4], push[3]) -> x[18] after INTERVAL_S
-    x0: np.ndarray  # (18,)
-    u0: np.ndarray  # (4,): torques [N m] body FLU, thrust [N]
     n: int  # intervals over the horizon
 
-    def push_at(self, k: int, push_n: np.ndarray, duration_s: float) -> np.ndarray:
-        """The push [N] over interval ``k``."""
-        return push_n if k * INTERVAL_S < duration_s - 1e-9 else np.zeros(3)
+    def steady_at(self, at_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The plant state (18,) and input (4,) of the steady motion at ``at_m`` [m]: the
+        attitude that points the thrust along the steady thrust at the mission's heading, body
+        rates zero (the steady motion's are below 0.02 rad/s on the bundled missions)."""
+        x12, f0 = (np.asarray(a).ravel() for a in self.steady(at_m))
+        yaw = float(self.mission.reference.heading_rad)
+        fy = np.array([[math.cos(yaw), math.sin(yaw), 0.0], [-math.sin(yaw), math.cos(yaw), 0.0],
+                       [0.0, 0.0, 1.0]]) @ (f0 / np.linalg.norm(f0))
+        x = np.zeros(S.N_PLANT)
+        x[S.QUAD_POS], x[S.QUAD_VEL] = x12[0:3], x12[3:6]
+        x[S.LOAD_POS], x[S.LOAD_VEL] = x12[6:9], x12[9:12]
+        x[S.EULER] = (-math.asin(fy[1]), math.atan2(fy[0], fy[2]), yaw)
+        return x, np.array([0.0, 0.0, 0.0, float(np.linalg.norm(f0))])
+
+    @staticmethod
+    def push_at(k: int, push_n: np.ndarray, duration_s: float) -> np.ndarray:
+        """The push [N] over interval ``k`` (on while the interval starts before its end)."""
+        return push_n if (k + 0.5) * INTERVAL_S < duration_s else np.zeros(3)
 
     def peak_m(self, xs: np.ndarray) -> tuple[float, int]:
         """The largest distance [m] of the payload from the path over the nodes ``xs``
@@ -100,10 +116,21 @@ class Problem:
         return float(d[k]), k
 
 
-def problem(mission_path: str, at_m: float, horizon_s: float) -> Problem:
-    """The model, the steady start at ``at_m`` and the steady input, for ``horizon_s`` [s]."""
-    m = load_mission(mission_path)
-    x12, f0 = steady_state(mission_path, at_m)
+def problem(m: Mission, horizon_s: float) -> Problem:
+    """The model and the steady motion of ``m``, discretised over ``horizon_s`` [s].
+
+    Parameters
+    ----------
+    m : Mission
+        The mission.
+    horizon_s : float
+        The optimisation's horizon [s].
+
+    Returns
+    -------
+    Problem
+        What :func:`least_peak` and :func:`held_peak` solve.
+    """
     model = build_model_functions(m.vehicle)
     h = INTERVAL_S / SUBSTEPS
     xs = ca.SX.sym("x", S.N_PLANT)
@@ -114,31 +141,17 @@ def problem(mission_path: str, at_m: float, horizon_s: float) -> Problem:
     for _ in range(SUBSTEPS):
         xe, _k1 = rk4_step(lambda x: model.rigid(x, us, ps, zero)[0], xe, h)
     step = ca.Function("step", [xs, us, ps], [xe], {"cse": True})
-    x0, u0 = _steady_full(m, x12, f0)
-    return Problem(m, step, x0, u0, round(horizon_s / INTERVAL_S))
+    return Problem(m, steady_motion(m), step, round(horizon_s / INTERVAL_S))
 
 
-def _steady_full(m: Mission, x12: np.ndarray, f0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The plant state and input of the steady motion: the attitude that points the thrust along
-    ``f0`` at the mission's heading, body rates zero (the steady motion's are below 0.02 rad/s
-    on the bundled missions)."""
-    yaw = float(m.reference.heading_rad)
-    fy = np.array([[math.cos(yaw), math.sin(yaw), 0.0], [-math.sin(yaw), math.cos(yaw), 0.0],
-                   [0.0, 0.0, 1.0]]) @ (f0 / np.linalg.norm(f0))
-    x0 = np.zeros(S.N_PLANT)
-    x0[S.QUAD_POS], x0[S.QUAD_VEL] = x12[0:3], x12[3:6]
-    x0[S.LOAD_POS], x0[S.LOAD_VEL] = x12[6:9], x12[9:12]
-    x0[S.EULER] = (-math.asin(fy[1]), math.atan2(fy[0], fy[2]), yaw)
-    return x0, np.array([0.0, 0.0, 0.0, float(np.linalg.norm(f0))])
-
-
-def held_peak(mission_path: str, at_m: float, push_n: np.ndarray, duration_s: float,
-              horizon_s: float) -> float:
+def held_peak(pr: Problem, at_m: float, push_n: np.ndarray, duration_s: float) -> float:
     """The peak distance [m] when the steady input is held through the push (no control).
 
     Parameters
     ----------
-    mission_path, at_m, push_n, duration_s, horizon_s
+    pr : Problem
+        The discretised problem.
+    at_m, push_n, duration_s
         As :func:`least_peak`.
 
     Returns
@@ -146,35 +159,30 @@ def held_peak(mission_path: str, at_m: float, push_n: np.ndarray, duration_s: fl
     float
         The peak distance of the payload from the path [m].
     """
-    pr = problem(mission_path, at_m, horizon_s)
-    return pr.peak_m(_rollout(pr, push_n, duration_s))[0]
-
-
-def _rollout(pr: Problem, push_n: np.ndarray, duration_s: float) -> np.ndarray:
+    x0, u0 = pr.steady_at(at_m)
     xs = np.zeros((S.N_PLANT, pr.n + 1))
-    xs[:, 0] = pr.x0
+    xs[:, 0] = x0
     for k in range(pr.n):
-        xs[:, k + 1] = np.asarray(pr.step(xs[:, k], pr.u0, pr.push_at(k, push_n, duration_s))
+        xs[:, k + 1] = np.asarray(pr.step(xs[:, k], u0, pr.push_at(k, push_n, duration_s))
                                   ).ravel()
-    return xs
+    return pr.peak_m(xs)[0]
 
 
 def least_peak(
-    mission_path: str, at_m: float, push_n: np.ndarray, duration_s: float, horizon_s: float,
-    max_tilt_deg: float,
+    pr: Problem, at_m: float, push_n: np.ndarray, duration_s: float, max_tilt_deg: float,
 ) -> dict[str, float | str]:
     """Solve for the smallest peak distance of the payload from the path.
 
     Parameters
     ----------
-    mission_path : str
-        The mission file (its path, vehicle and speed).
+    pr : Problem
+        The discretised problem (mission, model, horizon).
     at_m : float
         The curve parameter of the payload when the push starts [m].
     push_n : numpy.ndarray, shape (3,)
         The force on the payload [N], world z-up, from t = 0 for ``duration_s``.
-    duration_s, horizon_s : float
-        The push's length and the optimisation's horizon [s].
+    duration_s : float
+        The push's length [s].
     max_tilt_deg : float
         The largest angle of the thrust from the vertical [deg].
 
@@ -184,19 +192,18 @@ def least_peak(
         ``peak_m`` (the bound) and ``peak_time_s`` after the push starts, the largest tilt
         [deg], thrust range [N] and body rate [rad/s] of the solution, IPOPT's ``status``.
     """
-    pr = problem(mission_path, at_m, horizon_s)
     m, v, n = pr.mission, pr.mission.vehicle, pr.n
     # the initial guess: the steady motion along the path (as if there were no push)
     speed = float(m.reference.speed)
-    steady = [_steady_full(m, *steady_state(mission_path, at_m + speed * k * INTERVAL_S))
-              for k in range(n + 1)]
+    lams = [at_m + speed * k * INTERVAL_S for k in range(n + 1)]
+    steady = [pr.steady_at(lam) for lam in lams]
     opti = ca.Opti()
     X = opti.variable(S.N_PLANT, n + 1)
     U = opti.variable(S.N_INPUT, n)
     lam = opti.variable(1, n + 1)  # the nearest curve parameter at each node (free)
     peak2 = opti.variable()
     cos_tilt = math.cos(math.radians(max_tilt_deg))
-    opti.subject_to(X[:, 0] == pr.x0)
+    opti.subject_to(X[:, 0] == steady[0][0])
     for k in range(n):
         opti.subject_to(X[:, k + 1] == pr.step(X[:, k], U[:, k],
                                                pr.push_at(k, push_n, duration_s)))
@@ -207,7 +214,7 @@ def least_peak(
         opti.subject_to(ca.cos(X[S.ROLL, k]) * ca.cos(X[S.PITCH, k]) >= cos_tilt)
         opti.subject_to(ca.sumsqr(X[S.LOAD_POS, k] - m.path.sigma(lam[k])) <= peak2)
         opti.set_initial(X[:, k], steady[k][0])
-        opti.set_initial(lam[k], at_m + k * INTERVAL_S * speed)
+        opti.set_initial(lam[k], lams[k])
     opti.subject_to(peak2 >= 0)
     opti.minimize(peak2)
     opti.solver("ipopt", {"print_time": False, "expand": True},
@@ -236,8 +243,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-tilt-deg", type=float, default=35.0,
                     help="largest tilt of the thrust [deg] (default 35, the issue's target)")
     a = ap.parse_args(argv)
-    r = least_peak(a.mission, a.at, a.push, a.duration, a.horizon, a.max_tilt_deg)
-    held = held_peak(a.mission, a.at, a.push, a.duration, a.horizon)
+    try:
+        m = load_mission(a.mission)
+    except MissionError as exc:
+        print(f"push_bound: {exc}", file=sys.stderr)
+        return 2
+    pr = problem(m, a.horizon)
+    r = least_peak(pr, a.at, a.push, a.duration, a.max_tilt_deg)
+    held = held_peak(pr, a.at, a.push, a.duration)
     print(f"holding the steady input: peak {100 * held:.2f} cm")
     print(f"least peak distance from the path: {100 * r['peak_m']:.2f} cm at "
           f"{r['peak_time_s']:.2f} s after the push starts (tilt up to {r['max_tilt_deg']:.1f} "

@@ -48,9 +48,10 @@ from typing import Any
 
 import yaml
 
+from tpf_offboard.analysis.ports import free_port
+
 # the lockstep plant's keepalive before the first setpoint [s, wall]: the scenario suite's
 # (one value, its reasons there)
-from tpf_offboard.analysis.ports import free_port
 from tpf_offboard.analysis.scenarios import KEEPALIVE_S
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -38,7 +38,8 @@ def test_the_steady_motion_is_the_rigid_models(mission: str, at_m: float) -> Non
     path = ROOT / "missions" / f"{mission}.yaml"
     m = load_mission(path)
     v = m.vehicle
-    x12, f0 = pb.steady_state(str(path), at_m)
+    steady = pb.steady_motion(m)
+    x12, f0 = (np.asarray(a).ravel() for a in steady(at_m))
     pq, vq, pl, vl = x12[0:3], x12[3:6], x12[6:9], x12[9:12]
     assert np.linalg.norm(pq - pl) == pytest.approx(v.cable_length_m, rel=1e-12)
     assert abs(float(np.dot(pq - pl, vq - vl))) < 1e-12
@@ -46,8 +47,8 @@ def test_the_steady_motion_is_the_rigid_models(mission: str, at_m: float) -> Non
     # the kinematic accelerations: a central second difference along the path in time
     dt = 1e-3
     rate = float(m.reference.speed)
-    before, _ = pb.steady_state(str(path), at_m - rate * dt)
-    after, _ = pb.steady_state(str(path), at_m + rate * dt)
+    before = np.asarray(steady(at_m - rate * dt)[0]).ravel()
+    after = np.asarray(steady(at_m + rate * dt)[0]).ravel()
     acc = (after - 2 * x12 + before) / dt**2
     # the model's, with the thrust along f0 (attitude with any yaw: f0's direction, rates 0)
     x = np.zeros(S.N_PLANT)
@@ -69,10 +70,10 @@ def test_the_optimiser_does_no_worse_than_holding_still() -> None:
     """A 0.4 s horizon of the circle's 0.5 N push: the optimal peak is positive and below the
     peak of holding the steady input through the push, which the optimiser could have chosen."""
     pb = _bound()
-    path = str(ROOT / "missions" / "circle.yaml")
+    pr = pb.problem(load_mission(ROOT / "missions" / "circle.yaml"), 0.4)
     push = np.array([0.5, 0.0, 0.0])
-    r = pb.least_peak(path, 3.873, push, 2.0, 0.4, 35.0)
+    r = pb.least_peak(pr, 3.873, push, 2.0, 35.0)
     assert r["status"] == "Solve_Succeeded", r
-    held = pb.held_peak(path, 3.873, push, 2.0, 0.4)
+    held = pb.held_peak(pr, 3.873, push, 2.0)
     assert 0.0 < float(r["peak_m"]) < held, (r, held)
     assert float(r["max_tilt_deg"]) <= 35.0 + 1e-6

@@ -40,6 +40,7 @@ from typing import Any, Final, Literal
 import yaml
 
 from tpf_offboard.analysis.ports import free_port
+from tpf_offboard.control.recovery import Mode
 from tpf_offboard.mission.schema import load_mission
 
 HOST = "127.0.0.1"
@@ -291,10 +292,11 @@ def recovery_time_s(estimate: Mapping[str, Any]) -> float | None:
     for e in events:
         if not isinstance(e, Mapping) or e.get("kind") != "recovery":
             continue
+        # the companion's text of a switch: "<mode entered>: <why>"
         text = str(e.get("text", ""))
-        if text.startswith("recover:"):
+        if text.startswith(f"{Mode.RECOVER.value}:"):
             start, back = float(e["t_s"]), None
-        elif text.startswith("follow:") and start is not None:
+        elif text.startswith(f"{Mode.FOLLOW.value}:") and start is not None:
             back = float(e["t_s"])
     if start is None:
         return None
