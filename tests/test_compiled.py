@@ -37,6 +37,7 @@ def _controller(name: str, backend: str, **kw: object) -> TransverseController:
     args: dict[str, object] = dict(path=m.path, params=m.vehicle, reference=m.reference,
                                    poles=m.poles, guards=m.guards, shaping=m.shaping,
                                    integral=m.integral, integral_poles=m.integral_poles,
+                                   integral_along_pole=m.integral_along_pole,
                                    dt_s=1.0 / m.control_rate_hz,
                                    # the law alone: no supervisor (random states leave its
                                    # envelope)
@@ -70,7 +71,7 @@ def _reference_input(ctrl: TransverseController, x18: np.ndarray) -> np.ndarray:
     e = c.eta - ref
     if ctrl.reference.mode is RefMode.STOP and ctrl.path.along_period is not None:
         e[0] = _wrap(float(e[0]), ctrl.path.along_period)
-    v[2] = te[n] - g.k_eta @ e
+    v[2] = te[n] - g.k_eta @ e - g.ki[2] * ctrl.integrators[2]
     mu_err = np.array([_wrap(c.mu[0] - ctrl.reference.heading_rad, 2 * np.pi), c.mu[1]])
     v[3] = -g.k_mu @ mu_err
     return np.linalg.solve(c.decoupling, v - c.lf_r)

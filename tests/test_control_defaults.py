@@ -22,7 +22,9 @@ def test_minimal_mission_gets_integral_action_and_the_bundled_poles() -> None:
     assert m.poles.eta == (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)  # stop mode: six
     c = m.compensation
     assert c.cable_length and not c.tension and c.accelerometer
-    assert c.payload_force and not c.vehicle_force
+    assert c.payload_force and c.vehicle_force and c.vehicle_force_across_thrust
+    assert c.vehicle_force_time_constant_s == 0.3
+    assert m.integral_along_pole is None
     assert m.integral_poles == (-1.0, -1.0)
     assert not m.envelope.enabled
 

@@ -31,7 +31,10 @@ def held() -> Mission:
     return dataclasses.replace(m, start_load_position_m=(1.0, 0.0, 0.3),
                                reference=Reference(mode=RefMode.SPEED, speed=0.0),
                                integral=False,
-                               compensation=Compensation(payload_force=True, vehicle_force=True))
+                               # the true forces, whole (the default leaves out the vehicle
+                               # force's part along the thrust axis, where the estimate errs)
+                               compensation=Compensation(payload_force=True, vehicle_force=True,
+                                                         vehicle_force_across_thrust=False))
 
 
 def _settled_offset_m(m: Mission, feed: bool) -> float:

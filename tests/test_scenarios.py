@@ -127,6 +127,21 @@ def test_small_lockstep_suite(tmp_path: Path) -> None:
     assert p.returncode == (0 if push["exit_status"] == 0 else 1)
 
 
+
+@pytest.mark.sitl
+def test_steady_wind_does_not_stop_the_payload(tmp_path: Path) -> None:
+    """2 m/s of wind along +x, hover start: the payload keeps the reference speed along the
+    circle. (Before the vehicle force's estimate went into the law, the wind's drag on the
+    vehicle stopped it on the path: speed error RMS 0.49 m/s of the 0.5 m/s reference, while
+    the cross-track figures looked fine.)"""
+    out = tmp_path / "wind.json"
+    p = run_cli("scenarios", "--only", "wind-2", "--start", "hover", "--json", str(out),
+                cwd=tmp_path)
+    row = json.loads(out.read_text())["scenarios"][0]
+    assert row["exit_status"] == 0, p.stdout + p.stderr
+    assert row["truth"]["speed_error_rms_mps"] < 0.1
+    assert row["settled_cm"] < 1.0
+
 @pytest.mark.realtime
 def test_plain_real_time_has_no_stale_setpoints(tmp_path: Path) -> None:
     """Real time, no router: every setpoint the companion sends is accepted (they were 4-6 %

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Final
 
 import numpy as np
 
@@ -32,6 +33,10 @@ JET = 3
 
 #: number of eta states under feedback for each mode (the rest have zero gain)
 ETA_ORDER = {RefMode.STOP: 6, RefMode.SPEED: 5, RefMode.ACCELERATION: 4}
+
+#: the law's integrators: xi1, zeta1 and the eta chain's lowest tracked state (their errors
+#: against the references, integrated over time)
+N_INTEGRATORS: Final = 3
 
 
 @dataclass(frozen=True)
@@ -175,12 +180,21 @@ class Compensation:
     #: 0.077 cm (0.103 without), sine RMS 0.44 cm (0.88), wind 2 m/s + 0.5 m/s gusts settled
     #: 1.65 cm (4.86)
     payload_force: bool = True
-    #: the external force on the vehicle (from its accelerometer): off by default. Its
-    #: estimate takes in the motors' lag, which the model leaves out; fed back, the law then
-    #: chases its own thrust (SITL nominal circle settled 0.27 cm with both forces against
-    #: 0.08 cm with the payload's alone;
-    #: with a 0.5 s low-pass on it the nominal sine ended in the recovery's abort)
-    vehicle_force: bool = False
+    #: the external force on the vehicle (from its accelerometer): on by default, its part
+    #: across the thrust axis, low-passed at ``vehicle_force_time_constant_s``. Without it the
+    #: wind's drag on the vehicle, which nothing else in the law models, acts along the path as
+    #: well as across it: in SITL 2 m/s of wind stopped the circle's payload on the path (speed
+    #: error RMS 0.49 m/s of the 0.5 m/s reference; docs/control-in-the-large.md section 15)
+    vehicle_force: bool = True
+    #: the vehicle force's part along the thrust axis is left out: its estimate takes in the
+    #: motors' lag, which the model leaves out, and fed back the law chases its own thrust
+    #: (SITL, hover start, a 0.1 s low-pass and integral action along the path: nominal circle
+    #: settled 0.19 cm with the whole force, 0.11 cm with this part alone)
+    vehicle_force_across_thrust: bool = True
+    #: time constant of the vehicle force's low-pass [s] (0: none; section 15: 0.1 s let the
+    #: y 0.5 N push on the payload end in the cross-track failsafe, 1 s left wind 2 m/s with
+    #: gusts at 1.02 cm settled)
+    vehicle_force_time_constant_s: float = 0.3
     cable_length: bool = True
     #: the tension estimate is floored at this fraction of ``m_l g``: a slack or nearly slack
     #: cable has no tension to cancel, and D carries T^3 (it would go singular)
@@ -214,8 +228,50 @@ class Compensation:
         float
             ``1 - exp(-dt_s / tau)``, in (0, 1].
         """
-        tau = self.filter_time_constant_s
-        return 1.0 if tau <= 0.0 else 1.0 - math.exp(-dt_s / tau)
+        return _low_pass_gain(self.filter_time_constant_s, dt_s)
+
+    def vehicle_low_pass_gain(self, dt_s: float) -> float:
+        """The vehicle force's low-pass gain per control period ``dt_s`` [s] (1: no filter).
+
+        Parameters
+        ----------
+        dt_s : float
+            The control period [s].
+
+        Returns
+        -------
+        float
+            ``1 - exp(-dt_s / vehicle_force_time_constant_s)``, in (0, 1].
+        """
+        return _low_pass_gain(self.vehicle_force_time_constant_s, dt_s)
+
+
+def _low_pass_gain(tau_s: float, dt_s: float) -> float:
+    """A first-order low-pass's gain per period ``dt_s`` for the time constant ``tau_s`` [s]."""
+    return 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
+
+
+def across_thrust(x18: np.ndarray, force_n: np.ndarray) -> np.ndarray:
+    """``force_n`` without its component along the vehicle's thrust axis (body z).
+
+    Parameters
+    ----------
+    x18 : numpy.ndarray, shape (18,)
+        The state (its ZYX Euler angles [rad]).
+    force_n : numpy.ndarray, shape (3,)
+        A force [N], world z-up.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        Its part normal to the body z axis [N], world z-up.
+    """
+    phi, theta, psi = (float(v) for v in x18[S.EULER])
+    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                              math.cos(psi), math.sin(psi))
+    b3 = np.array([cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf])
+    f = np.asarray(force_n, dtype=float)
+    return f - float(f @ b3) * b3
 
 
 def split_along_cable(x18: np.ndarray, force_bias_n: np.ndarray) -> tuple[float, np.ndarray]:
@@ -271,8 +327,9 @@ class LawGains:
     """Feedback gains of the linear controllers (20)-(22), lowest derivative first.
 
     ``k_xi``/``k_zeta`` (6,) [s^-6 .. s^-1], ``k_eta`` (6,) (zero where the mode leaves a state
-    free), ``k_mu`` (2,), ``ki`` (2,) the integral gains of the xi and zeta chains [s^-7] (zero
-    without integral action).
+    free), ``k_mu`` (2,), ``ki`` (:data:`N_INTEGRATORS`,) the integral gains of the xi and zeta
+    chains [s^-7] and of the eta chain (on the integral of its lowest tracked state, see
+    :func:`law_gains`) (zero without integral action).
     """
 
     k_xi: np.ndarray
@@ -283,7 +340,8 @@ class LawGains:
 
 
 def law_gains(mode: RefMode, poles: Poles, integral: bool,
-              integral_poles: tuple[float, float]) -> LawGains:
+              integral_poles: tuple[float, float],
+              along_pole: float | None = None) -> LawGains:
     """Pole placement of every chain (:func:`~tpf_offboard.control.gains.chain_gains`).
 
     Parameters
@@ -296,10 +354,16 @@ def law_gains(mode: RefMode, poles: Poles, integral: bool,
         Integral action on the xi and zeta chains (one more pole each, ``integral_poles``).
     integral_poles : tuple of float
         The extra pole [1/s] of the xi and of the zeta chain.
+    along_pole : float, optional
+        With ``integral``: the extra pole [1/s] of the eta chain, whose integrator integrates
+        the error of the lowest state the mode tracks (the along-path speed in speed mode, the
+        stop point's error in stop mode, the acceleration in acceleration mode). None: no
+        integral action along the path (the paper's eq. 21).
 
     Returns
     -------
     LawGains
+        The gains.
 
     Raises
     ------
@@ -310,12 +374,18 @@ def law_gains(mode: RefMode, poles: Poles, integral: bool,
     if len(poles.eta) != order:
         raise ValueError(f"eta needs {order} poles in mode {mode.value}, got {len(poles.eta)}")
     k_eta = np.zeros(6)
-    k_eta[6 - order:] = chain_gains(poles.eta)
     k_mu = chain_gains(poles.mu)
+    ki = np.zeros(N_INTEGRATORS)
+    if integral and along_pole is not None:
+        ke = chain_gains((*poles.eta, along_pole))
+        k_eta[6 - order:] = ke[1:]
+        ki[2] = ke[0]
+    else:
+        k_eta[6 - order:] = chain_gains(poles.eta)
     if integral:
         kx = chain_gains((*poles.xi, integral_poles[0]))
         kz = chain_gains((*poles.zeta, integral_poles[1]))
-        return LawGains(k_xi=kx[1:], k_zeta=kz[1:], k_eta=k_eta, k_mu=k_mu,
-                        ki=np.array([kx[0], kz[0]]))
+        ki[0], ki[1] = kx[0], kz[0]
+        return LawGains(k_xi=kx[1:], k_zeta=kz[1:], k_eta=k_eta, k_mu=k_mu, ki=ki)
     return LawGains(k_xi=chain_gains(poles.xi), k_zeta=chain_gains(poles.zeta), k_eta=k_eta,
-                    k_mu=k_mu, ki=np.zeros(2))
+                    k_mu=k_mu, ki=ki)

@@ -179,6 +179,12 @@ class ControllerSpec(Protocol):
         ...
 
     @property
+    def integral_along_pole(self) -> float | None:
+        """The extra pole [1/s] of the eta chain's integrator (None: no integral along the
+        path)."""
+        ...
+
+    @property
     def integral_schedule(self) -> IntegralSchedule | None:
         """Faster integral poles on a fast link (None: ``integral_poles`` always)."""
         ...
@@ -236,6 +242,7 @@ def make_controller(
             path=spec.path, params=p, reference=spec.reference, poles=spec.poles,
             guards=spec.guards, shaping=spec.shaping, integral=spec.integral,
             integral_poles=spec.integral_poles, integral_schedule=spec.integral_schedule,
+            integral_along_pole=spec.integral_along_pole,
             dt_s=dt, backend=backend,
             compensation=spec.compensation, envelope=spec.envelope)
     if kind == "geometric":

@@ -46,6 +46,7 @@ from tpf_offboard.control.config import (
     Reference,
     RefMode,
     Shaping,
+    across_thrust,
     split_along_cable,
 )
 from tpf_offboard.control.law import N_TRANSITION, VMFunction, _transition_at, transition_params
@@ -587,7 +588,11 @@ class GeometricController:
                 f[:3] = 0.0
             if not c.vehicle_force:
                 f[3:] = 0.0
-            self.force_n += a * (f - self.force_n)  # the same low-pass as the transverse law's
+            elif c.vehicle_force_across_thrust:
+                f[3:] = across_thrust(x18, f[3:])
+            # the same low-passes as the transverse law's
+            self.force_n[:3] += a * (f[:3] - self.force_n[:3])
+            self.force_n[3:] += c.vehicle_low_pass_gain(self.dt_s) * (f[3:] - self.force_n[3:])
         if c.cable_length:
             self.cable_length_m += a * (float(cable_length_m) - self.cable_length_m)
 

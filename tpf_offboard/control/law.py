@@ -30,6 +30,7 @@ import numpy as np
 
 from tpf_offboard.control.config import (
     ETA_ORDER,
+    N_INTEGRATORS,
     Envelope,
     Guards,
     LawGains,
@@ -48,9 +49,10 @@ N_TRANSITION: Final = N_COEFFS + 5
 
 P_X: Final = slice(0, 20)  # x18 + (z1 [N], z2 [N/s])
 P_T: Final = 20  # controller time [s]
-P_INTEGRATORS: Final = slice(21, 23)
-P_TRANSITIONS: Final = slice(23, 23 + 3 * N_TRANSITION)  # xi, zeta, eta
-_N_BASE: Final = 23 + 3 * N_TRANSITION
+P_INTEGRATORS: Final = slice(21, 21 + N_INTEGRATORS)
+_N_HEAD: Final = 21 + N_INTEGRATORS
+P_TRANSITIONS: Final = slice(_N_HEAD, _N_HEAD + 3 * N_TRANSITION)  # xi, zeta, eta
+_N_BASE: Final = _N_HEAD + 3 * N_TRANSITION
 #: the design model's tension, external forces and cable length (controller.N_DISTURBANCE)
 P_DISTURBANCE: Final = slice(_N_BASE, _N_BASE + 8)
 N_IN: Final = _N_BASE + 8
@@ -67,10 +69,12 @@ Y_THRUST: Final = 47  # mean thrust over the period, clamped [N]
 Y_Z: Final = slice(48, 50)  # next (z1 [N], z2 [N/s])
 Y_SAT_TORQUE: Final = 50
 Y_SAT_THRUST: Final = 51
-Y_E1: Final = slice(52, 54)  # (xi1 - r, zeta1 - r) for the integrators [m]
-Y_COND_BOUND: Final = 54  # 4 cond_1(D) >= cond_2(D)
-Y_ENVELOPE: Final = 55  # 1 where the attitude envelope replaced the law's torque
-N_OUT: Final = 56
+#: (xi1 - r, zeta1 - r [m], the eta chain's lowest tracked state's error) for the integrators
+Y_E1: Final = slice(52, 52 + N_INTEGRATORS)
+Y_COND_BOUND: Final = 52 + N_INTEGRATORS  # 4 cond_1(D) >= cond_2(D)
+#: 1 where the attitude envelope replaced the law's torque
+Y_ENVELOPE: Final = Y_COND_BOUND + 1
+N_OUT: Final = Y_ENVELOPE + 1
 
 
 def _horner(c: Sequence[ca.SX], x: ca.SX) -> ca.SX:
@@ -185,7 +189,6 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
     trs = [p[P_TRANSITIONS.start + i * N_TRANSITION: P_TRANSITIONS.start + (i + 1) * N_TRANSITION]
            for i in range(3)]
     rx, rz, r = (_transition_at(q, t) for q in trs)
-    e1 = ca.vertcat(xi[0] - rx[0], zeta[0] - rz[0])
     ki = gains.ki
     if envelope is not None and envelope.enabled and envelope.schedule:
         c = _bandwidth_scale(x, envelope)
@@ -205,7 +208,9 @@ def build_control_law(transverse: ca.Function, path: Path, params: VehicleParams
     e = [eta[i] - ref[i] for i in range(6)]
     if mode is RefMode.STOP and path.along_period is not None:
         e[0] = _wrap(e[0], path.along_period)
-    v2 = ff - _dot(gains.k_eta, e)
+    # the along-path integrator integrates the lowest tracked state's error (zero gain without)
+    v2 = ff - _dot(gains.k_eta, e) - float(ki[2]) * integ[2]
+    e1 = ca.vertcat(xi[0] - rx[0], zeta[0] - rz[0], e[6 - n])
     mu_err = [_wrap(mu[0] - reference.heading_rad, 2 * math.pi), mu[1]]
     v3 = -_dot(gains.k_mu, mu_err)
     v = ca.vertcat(v0, v1, v2, v3)

@@ -19,6 +19,7 @@ import numpy as np
 from tpf_offboard.control import law as L
 from tpf_offboard.control.config import (
     JET,
+    N_INTEGRATORS,
     Compensation,
     Envelope,
     Guards,
@@ -28,6 +29,7 @@ from tpf_offboard.control.config import (
     Reference,
     RefMode,
     Shaping,
+    across_thrust,
     law_gains,
     split_along_cable,
 )
@@ -235,6 +237,9 @@ class TransverseController:
     shaping: Shaping = field(default_factory=Shaping)
     integral: bool = False
     integral_poles: tuple[float, float] = (-1.0, -1.0)  # extra pole of the xi and zeta chains
+    #: with ``integral``: the extra pole [1/s] of the eta chain (integral action along the path,
+    #: see :func:`~tpf_offboard.control.config.law_gains`); None: none, as in the paper
+    integral_along_pole: float | None = None
     #: faster integral poles on a fast link (None: ``integral_poles`` always)
     integral_schedule: IntegralSchedule | None = None
     dt_s: float = 0.005
@@ -250,13 +255,15 @@ class TransverseController:
     def __post_init__(self) -> None:
         self.transverse = build_transverse_function(self.path, self.params,
                                                     disturbance_input=True)
-        slow = law_gains(self.reference.mode, self.poles, self.integral, self.integral_poles)
+        slow = law_gains(self.reference.mode, self.poles, self.integral, self.integral_poles,
+                         self.integral_along_pole)
         #: the law of each integral pole choice: the mission's poles, and the schedule's for a
         #: fast link (:meth:`set_link_delay`); ``gains`` and the law in use are one of them
         self._laws = {self.integral_poles: (slow, _make_law(self, slow))}
         sched = self.integral_schedule
         if self.integral and sched is not None and sched.poles != self.integral_poles:
-            fast = law_gains(self.reference.mode, self.poles, True, sched.poles)
+            fast = law_gains(self.reference.mode, self.poles, True, sched.poles,
+                             self.integral_along_pole)
             self._laws[sched.poles] = (fast, _make_law(self, fast))
         #: the integral poles [1/s] of the law in use (the mission's until a fast link is known)
         self.integral_poles_in_use = self.integral_poles
@@ -284,14 +291,14 @@ class TransverseController:
             The thrust [N] at the hand-over; None: the hover thrust.
         """
         self.z = np.array([self.params.hover_thrust_n if thrust_n is None else thrust_n, 0.0])
-        self.integrators = np.zeros(2)
+        self.integrators = np.zeros(N_INTEGRATORS)
         self.disturbance[:] = nominal_disturbance(self.params)
         self._x20 = np.zeros(S.N_EXTENDED)
         self.t_s = 0.0
         self._transitions: tuple[Transition, Transition, Transition] | None = None
         self.supervisor.reset()
         self.force_load_est_n[:] = 0.0
-        self._e1 = np.zeros(2)
+        self._e1 = np.zeros(N_INTEGRATORS)
 
     def set_link_delay(self, delay_s: float | None) -> None:
         """The link's one-way delay [s] (None: unknown), for the integral poles'
@@ -314,7 +321,7 @@ class TransverseController:
             # at a return from the recovery law (references re-planned from the state then,
             # integrators at zero), rather than fly on without the margin the delay needs
             self._transitions = None
-            self.integrators = np.zeros(2)
+            self.integrators = np.zeros(N_INTEGRATORS)
 
     def _choose_integral_poles(self) -> None:
         """At a (re)start of the law (integrators at zero): the schedule's poles on a fast link,
@@ -404,7 +411,11 @@ class TransverseController:
         if c.payload_force:
             d[DIST_FORCE_LOAD] += a * (force_bias_n[:3] - d[DIST_FORCE_LOAD])
         if c.vehicle_force:
-            d[DIST_FORCE_QUAD] += a * (force_bias_n[3:6] - d[DIST_FORCE_QUAD])
+            # the motors' lag errs along the thrust axis: the law takes the rest, more slowly
+            fq = across_thrust(x18, force_bias_n[3:6]) if c.vehicle_force_across_thrust \
+                else force_bias_n[3:6]
+            aq = c.vehicle_low_pass_gain(self.dt_s)
+            d[DIST_FORCE_QUAD] += aq * (fq - d[DIST_FORCE_QUAD])
         if c.cable_length:
             d[DIST_CABLE_LENGTH] += a * (float(cable_length_m) - d[DIST_CABLE_LENGTH])
 
@@ -615,7 +626,7 @@ class TransverseController:
         if sw is not None:
             # re-enter: the extension starts at the thrust now, the references from this state
             self.z = np.array([cmd.thrust_n, 0.0])
-            self.integrators = np.zeros(2)
+            self.integrators = np.zeros(N_INTEGRATORS)
             self._transitions = None
         self.counters.steps += 1
         self.counters.recovery_steps += 1

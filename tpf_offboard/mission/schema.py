@@ -199,7 +199,8 @@ _SCHEDULE = IntegralSchedule()
 
 class IntegralSpec(_Strict):
     """``integral``: integral action on xi1 and zeta1, and the extra pole [1/s] of each chain
-    (faster on a fast link: :class:`~tpf_offboard.control.config.IntegralSchedule`)."""
+    (faster on a fast link: :class:`~tpf_offboard.control.config.IntegralSchedule`); optionally
+    along the path too (``along_pole``)."""
 
     enabled: bool = True
     poles: tuple[Pole, Pole] = (-1.0, -1.0)
@@ -208,6 +209,13 @@ class IntegralSpec(_Strict):
     fast_link_poles: tuple[Pole, Pole] | None = _SCHEDULE.poles
     fast_link_max_delay_ms: Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)] = \
         _SCHEDULE.max_delay_s * 1e3
+    #: the extra pole [1/s] of the eta chain: integral action along the path (on the speed in
+    #: speed mode, the stop point in stop mode, the acceleration in acceleration mode) against
+    #: a steady force along the path that no estimate cancels (offline, where there is no
+    #: estimator); null (the default): none, as in the paper's eq. (21). In SITL the vehicle
+    #: force's estimate does that job better: the integrator winds up during a push
+    #: (docs/control-in-the-large.md section 15)
+    along_pole: Pole | None = None
 
 
 class CompensationSpec(_Strict):
@@ -217,6 +225,10 @@ class CompensationSpec(_Strict):
     tension: bool = Compensation.tension
     payload_force: bool = Compensation.payload_force
     vehicle_force: bool = Compensation.vehicle_force
+    vehicle_force_across_thrust: bool = Compensation.vehicle_force_across_thrust
+    #: the low-pass on the vehicle force [s] (0: none)
+    vehicle_force_time_constant_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = \
+        Compensation.vehicle_force_time_constant_s
     #: shorthand for both forces at once (``payload_force`` and ``vehicle_force``); it may not
     #: be given with either of them
     forces: bool | None = None
@@ -423,6 +435,7 @@ class Mission:
     shaping: Shaping
     integral: bool
     integral_poles: tuple[float, float]
+    integral_along_pole: float | None
     integral_schedule: IntegralSchedule | None
     compensation: Compensation
     envelope: Envelope
@@ -833,6 +846,7 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
         shaping=Shaping(**spec.shaping.model_dump()),
         integral=spec.integral.enabled,
         integral_poles=spec.integral.poles,
+        integral_along_pole=spec.integral.along_pole,
         integral_schedule=None if spec.integral.fast_link_poles is None else IntegralSchedule(
             poles=spec.integral.fast_link_poles,
             max_delay_s=spec.integral.fast_link_max_delay_ms * 1e-3),
