@@ -22,7 +22,11 @@ def test_minimal_mission_gets_integral_action_and_the_bundled_poles() -> None:
     assert m.poles.eta == (-2.0, -2.5, -3.0, -3.5, -4.0, -4.5)  # stop mode: six
     c = m.compensation
     assert c.cable_length and not c.tension and c.accelerometer
-    assert c.payload_force and c.vehicle_force and c.vehicle_force_across_thrust
+    # the vehicle force: each law's own default (on in the transverse law, off in the geometric)
+    assert c.payload_force and c.vehicle_force is None and c.vehicle_force_across_thrust
+    assert c.takes_vehicle_force(True) and not c.takes_vehicle_force(False)
+    assert parse_mission(MINIMAL + "compensation:\n  vehicle_force: false\n")\
+        .compensation.takes_vehicle_force(True) is False
     assert c.vehicle_force_time_constant_s == 0.3
     assert m.integral_along_pole is None
     assert m.integral_poles == (-1.0, -1.0)
@@ -62,9 +66,9 @@ def test_forces_is_shorthand_for_both_forces() -> None:
     """``compensation.forces`` sets the payload's and the vehicle's force at once; given with
     either of them it is one error line naming the key."""
     both = parse_mission(MINIMAL + "compensation:\n  forces: true\n").compensation
-    assert both.payload_force and both.vehicle_force and both.forces
+    assert both.payload_force and both.vehicle_force
     none = parse_mission(MINIMAL + "compensation:\n  forces: false\n").compensation
-    assert not none.payload_force and not none.vehicle_force and not none.forces
+    assert not none.payload_force and not none.vehicle_force
     vehicle = parse_mission(MINIMAL + "compensation:\n  vehicle_force: true\n").compensation
     assert vehicle.payload_force and vehicle.vehicle_force
     with pytest.raises(MissionError, match=r"^<mission>:7: compensation\.forces: give either "

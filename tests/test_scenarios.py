@@ -57,7 +57,7 @@ def test_figures_come_from_the_summaries() -> None:
     truth = {"cross_track_peak_m": 0.064, "recovered_after_s": 1.25, "converged_after_s": 3.0,
              "max_tilt_deg": 12.5, "cross_track_rms_m": 0.011, "cross_track_settled_m": 0.004,
              "setpoints_rejected": {"stale": 3, "range": 1}, "setpoints_accepted": 9000,
-             "failsafe": None, "disturbance_s": [26.0, 28.0]}
+             "failsafe": None, "disturbance_s": [26.0, 28.0], "speed_error_rms_mps": 0.4866}
     r = sc.result_from_summaries(s, 0, truth, {"failsafe": None}, None, 12.0)
     assert r.peak_cm == pytest.approx(6.4)
     assert r.recovered_after_s == 1.25 and r.max_tilt_deg == 12.5
@@ -71,6 +71,7 @@ def test_figures_come_from_the_summaries() -> None:
     assert len(table) == 4 and table[0] == sc.TABLE_HEADER
     assert "| never |" in table[3]  # a push it never came back from
     assert r.resumed is None and table[2].endswith("| - |")  # no recovery
+    assert "| 0.49 | 3 | - |" in table[2]  # the speed error: a payload held still shows there
 
 
 def test_the_recovery_laws_hold_comes_from_the_events() -> None:

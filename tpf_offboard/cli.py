@@ -112,9 +112,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         "through tpf-faultproxy or MAVProxy): circle or sine mission, rigid "
                         "plant, from the ground (or --start hover). Each row: exit status, "
                         "failsafe, peak cross-track, time back within 2 cm after a push ends, "
-                        "converged after, max tilt, RMS, settled error, stale setpoints, all "
-                        "from the plant's truth summary. Exit status 1 if any flight did not "
-                        "exit 0.")
+                        "converged after, max tilt, RMS, settled error, speed error, stale "
+                        "setpoints, all from the plant's truth summary. Exit status 1 if any "
+                        "flight did not exit 0.")
     sc.add_argument("--only", nargs="+", metavar="NAME", help="fly only these scenarios")
     sc.add_argument("--list", action="store_true", help="list the scenarios and exit")
     sc.add_argument("--json", metavar="FILE", help="write every figure and summary here")

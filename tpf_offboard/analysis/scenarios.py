@@ -610,8 +610,8 @@ def _f(v: float | None, fmt: str = ".2f") -> str:
 
 
 TABLE_HEADER = ("| scenario | exit | failsafe | peak (cm) | back within 2 cm after (s) | "
-                "converged after (s) | max tilt (deg) | RMS (cm) | settled (cm) | stale sp | "
-                "recovery law held (s) |")
+                "converged after (s) | max tilt (deg) | RMS (cm) | settled (cm) | "
+                "speed error RMS (m/s) | stale sp | recovery law held (s) |")
 
 
 def _held(r: ScenarioResult) -> str:
@@ -633,7 +633,7 @@ def format_table(results: Sequence[ScenarioResult]) -> str:
     str
         The Markdown table.
     """
-    lines = [TABLE_HEADER, "|" + "---|" * 11]
+    lines = [TABLE_HEADER, "|" + "---|" * 12]
     for r in results:
         fs = r.error or r.failsafe or "-"
         fs = fs.replace("|", "/")
@@ -643,10 +643,12 @@ def format_table(results: Sequence[ScenarioResult]) -> str:
         if r.recovered_after_s is None and r.truth.get("disturbance_s") is not None:
             rec = "never"
         stale = "-" if r.stale_setpoints is None else str(r.stale_setpoints)
+        # a payload held still on the path shows here, not in the cross-track columns
+        speed = _num(r.truth.get("speed_error_rms_mps"))
         lines.append(f"| {r.name} | {'-' if r.exit_status is None else r.exit_status} | {fs} | "
                      f"{_f(r.peak_cm)} | {rec} | {_f(r.converged_after_s)} | "
                      f"{_f(r.max_tilt_deg, '.1f')} | {_f(r.rms_cm)} | {_f(r.settled_cm)} | "
-                     f"{stale} | {_held(r)} |")
+                     f"{_f(speed)} | {stale} | {_held(r)} |")
     return "\n".join(lines)
 
 

@@ -180,12 +180,15 @@ class Compensation:
     #: 0.077 cm (0.103 without), sine RMS 0.44 cm (0.88), wind 2 m/s + 0.5 m/s gusts settled
     #: 1.65 cm (4.86)
     payload_force: bool = True
-    #: the external force on the vehicle (from its accelerometer): on by default, its part
-    #: across the thrust axis, low-passed at ``vehicle_force_time_constant_s``. Without it the
-    #: wind's drag on the vehicle, which nothing else in the law models, acts along the path as
-    #: well as across it: in SITL 2 m/s of wind stopped the circle's payload on the path (speed
-    #: error RMS 0.49 m/s of the 0.5 m/s reference; docs/control-in-the-large.md section 15)
-    vehicle_force: bool = True
+    #: the external force on the vehicle (from its accelerometer), its part across the thrust
+    #: axis, low-passed at ``vehicle_force_time_constant_s``; None (the default): each law's
+    #: own default (:meth:`takes_vehicle_force`): on in the transverse law, where without it
+    #: the wind's drag on the vehicle, which nothing else in the law models, stopped the
+    #: circle's payload on the path in 2 m/s of wind (speed error RMS 0.49 m/s of the 0.5 m/s
+    #: reference; docs/control-in-the-large.md section 15); off in the geometric law, whose
+    #: nominal sine from the ground then ended 2.7 cm off the path (SITL, seed 1). True or
+    #: False: that, in either law
+    vehicle_force: bool | None = None
     #: the vehicle force's part along the thrust axis is left out: its estimate takes in the
     #: motors' lag, which the model leaves out, and fed back the law chases its own thrust
     #: (SITL, hover start, a 0.1 s low-pass and integral action along the path: nominal circle
@@ -210,45 +213,40 @@ class Compensation:
     #: payload force's agility comes only with ``payload_force`` (``WITHOUT_AGILITY``)
     accelerometer: bool = True
 
-    @property
-    def forces(self) -> bool:
-        """Whether the law takes any external-force estimate (payload or vehicle)."""
-        return self.payload_force or self.vehicle_force
+    def takes_vehicle_force(self, law_default: bool) -> bool:
+        """Whether a law takes the vehicle force: ``vehicle_force`` where the mission set it,
+        else the law's own default.
 
-    def low_pass_gain(self, dt_s: float) -> float:
+        Parameters
+        ----------
+        law_default : bool
+            The law's default (transverse: True, geometric: False).
+
+        Returns
+        -------
+        bool
+            Whether the vehicle force enters the law.
+        """
+        return law_default if self.vehicle_force is None else self.vehicle_force
+
+    def low_pass_gain(self, dt_s: float, vehicle: bool = False) -> float:
         """The first-order low-pass's gain per control period ``dt_s`` [s] (1: no filter).
 
         Parameters
         ----------
         dt_s : float
             The control period [s].
+        vehicle : bool
+            The vehicle force's low-pass (``vehicle_force_time_constant_s``) instead of the
+            estimates' (``filter_time_constant_s``).
 
         Returns
         -------
         float
             ``1 - exp(-dt_s / tau)``, in (0, 1].
         """
-        return _low_pass_gain(self.filter_time_constant_s, dt_s)
-
-    def vehicle_low_pass_gain(self, dt_s: float) -> float:
-        """The vehicle force's low-pass gain per control period ``dt_s`` [s] (1: no filter).
-
-        Parameters
-        ----------
-        dt_s : float
-            The control period [s].
-
-        Returns
-        -------
-        float
-            ``1 - exp(-dt_s / vehicle_force_time_constant_s)``, in (0, 1].
-        """
-        return _low_pass_gain(self.vehicle_force_time_constant_s, dt_s)
-
-
-def _low_pass_gain(tau_s: float, dt_s: float) -> float:
-    """A first-order low-pass's gain per period ``dt_s`` for the time constant ``tau_s`` [s]."""
-    return 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
+        tau_s = self.vehicle_force_time_constant_s if vehicle else self.filter_time_constant_s
+        return 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
 
 
 def across_thrust(x18: np.ndarray, force_n: np.ndarray) -> np.ndarray:

@@ -92,6 +92,10 @@ class GeometricGains:
 
 #: largest integral force, as a fraction of the weight (m_q + m_l) g, per axis
 INTEGRAL_LIMIT: Final = 0.2
+#: this law leaves the vehicle force out unless the mission asks for it
+#: (Compensation.vehicle_force): with it the nominal sine from the ground ended 2.7 cm off
+#: the path (SITL, seed 1); in wind it helps (README, the geometric law's tables)
+VEHICLE_FORCE_DEFAULT: Final = False
 
 
 #: the trajectory jets carry the load position's derivatives 0..ORDER (the flat map needs the
@@ -582,17 +586,19 @@ class GeometricController:
         del tension_n
         c = self.compensation
         a = c.low_pass_gain(self.dt_s)
-        if c.forces:
+        vehicle = c.takes_vehicle_force(VEHICLE_FORCE_DEFAULT)
+        if c.payload_force or vehicle:
             _, f = split_along_cable(x18, force_bias_n)  # a new array
             if not c.payload_force:
                 f[:3] = 0.0
-            if not c.vehicle_force:
+            if not vehicle:
                 f[3:] = 0.0
             elif c.vehicle_force_across_thrust:
                 f[3:] = across_thrust(x18, f[3:])
             # the same low-passes as the transverse law's
+            aq = c.low_pass_gain(self.dt_s, vehicle=True)
             self.force_n[:3] += a * (f[:3] - self.force_n[:3])
-            self.force_n[3:] += c.vehicle_low_pass_gain(self.dt_s) * (f[3:] - self.force_n[3:])
+            self.force_n[3:] += aq * (f[3:] - self.force_n[3:])
         if c.cable_length:
             self.cable_length_m += a * (float(cable_length_m) - self.cable_length_m)
 

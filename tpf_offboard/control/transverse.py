@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Final
 
 import casadi as ca
 import numpy as np
@@ -97,6 +98,8 @@ DIST_TENSION = 0
 DIST_FORCE_LOAD = slice(1, 4)
 DIST_FORCE_QUAD = slice(4, 7)
 DIST_CABLE_LENGTH = 7
+#: this law takes the vehicle force unless the mission says not (Compensation.vehicle_force)
+VEHICLE_FORCE_DEFAULT: Final = True
 
 
 def nominal_disturbance(params: VehicleParams) -> np.ndarray:
@@ -410,11 +413,11 @@ class TransverseController:
             d[DIST_TENSION] += a * (t - d[DIST_TENSION])
         if c.payload_force:
             d[DIST_FORCE_LOAD] += a * (force_bias_n[:3] - d[DIST_FORCE_LOAD])
-        if c.vehicle_force:
+        if c.takes_vehicle_force(VEHICLE_FORCE_DEFAULT):
             # the motors' lag errs along the thrust axis: the law takes the rest, more slowly
             fq = across_thrust(x18, force_bias_n[3:6]) if c.vehicle_force_across_thrust \
                 else force_bias_n[3:6]
-            aq = c.vehicle_low_pass_gain(self.dt_s)
+            aq = c.low_pass_gain(self.dt_s, vehicle=True)
             d[DIST_FORCE_QUAD] += aq * (fq - d[DIST_FORCE_QUAD])
         if c.cable_length:
             d[DIST_CABLE_LENGTH] += a * (float(cable_length_m) - d[DIST_CABLE_LENGTH])

@@ -224,7 +224,8 @@ class CompensationSpec(_Strict):
 
     tension: bool = Compensation.tension
     payload_force: bool = Compensation.payload_force
-    vehicle_force: bool = Compensation.vehicle_force
+    #: null (the default): each law's own (on in the transverse law, off in the geometric)
+    vehicle_force: bool | None = Compensation.vehicle_force
     vehicle_force_across_thrust: bool = Compensation.vehicle_force_across_thrust
     #: the low-pass on the vehicle force [s] (0: none)
     vehicle_force_time_constant_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = \
