@@ -143,6 +143,7 @@ def test_steady_wind_does_not_stop_the_payload(tmp_path: Path) -> None:
     assert row["truth"]["speed_error_rms_mps"] < 0.1
     assert row["settled_cm"] < 1.0
 
+
 @pytest.mark.realtime
 def test_plain_real_time_has_no_stale_setpoints(tmp_path: Path) -> None:
     """Real time, no router: every setpoint the companion sends is accepted (they were 4-6 %

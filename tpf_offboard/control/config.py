@@ -17,6 +17,7 @@ import numpy as np
 
 from tpf_offboard.control.gains import chain_gains
 from tpf_offboard.core import state as S
+from tpf_offboard.core.rotations import rotation_zyx_rows
 
 
 class RefMode(StrEnum):
@@ -264,10 +265,8 @@ def across_thrust(x18: np.ndarray, force_n: np.ndarray) -> np.ndarray:
     numpy.ndarray, shape (3,)
         Its part normal to the body z axis [N], world z-up.
     """
-    phi, theta, psi = (float(v) for v in x18[S.EULER])
-    cf, sf, ct, st, cp, sp = (math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
-                              math.cos(psi), math.sin(psi))
-    b3 = np.array([cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf])
+    rows = rotation_zyx_rows(*(float(v) for v in x18[S.EULER]))
+    b3 = np.array([rows[0][2], rows[1][2], rows[2][2]])  # R's third column: body z in the world
     f = np.asarray(force_n, dtype=float)
     return f - float(f @ b3) * b3
 
