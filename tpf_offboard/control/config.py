@@ -230,6 +230,26 @@ class Compensation:
         """
         return law_default if self.vehicle_force is None else self.vehicle_force
 
+    def vehicle_force_in(self, x18: np.ndarray, force_n: np.ndarray) -> np.ndarray:
+        """The vehicle force as a law takes it: its part across the thrust axis where
+        ``vehicle_force_across_thrust`` (:func:`across_thrust`), else the whole of it.
+
+        Parameters
+        ----------
+        x18 : numpy.ndarray, shape (18,)
+            The state (its ZYX Euler angles [rad]).
+        force_n : numpy.ndarray, shape (3,)
+            The estimated external force on the vehicle [N], world z-up.
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,)
+            The force the law cancels [N], world z-up.
+        """
+        if self.vehicle_force_across_thrust:
+            return across_thrust(x18, force_n)
+        return np.asarray(force_n, dtype=float)
+
     def low_pass_gain(self, dt_s: float, vehicle: bool = False) -> float:
         """The first-order low-pass's gain per control period ``dt_s`` [s] (1: no filter).
 

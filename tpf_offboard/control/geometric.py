@@ -46,7 +46,6 @@ from tpf_offboard.control.config import (
     Reference,
     RefMode,
     Shaping,
-    across_thrust,
     split_along_cable,
 )
 from tpf_offboard.control.law import N_TRANSITION, VMFunction, _transition_at, transition_params
@@ -593,8 +592,8 @@ class GeometricController:
                 f[:3] = 0.0
             if not vehicle:
                 f[3:] = 0.0
-            elif c.vehicle_force_across_thrust:
-                f[3:] = across_thrust(x18, f[3:])
+            else:
+                f[3:] = c.vehicle_force_in(x18, f[3:])
             # the same low-passes as the transverse law's
             aq = c.low_pass_gain(self.dt_s, vehicle=True)
             self.force_n[:3] += a * (f[:3] - self.force_n[:3])

@@ -30,7 +30,6 @@ from tpf_offboard.control.config import (
     Reference,
     RefMode,
     Shaping,
-    across_thrust,
     law_gains,
     split_along_cable,
 )
@@ -415,8 +414,7 @@ class TransverseController:
             d[DIST_FORCE_LOAD] += a * (force_bias_n[:3] - d[DIST_FORCE_LOAD])
         if c.takes_vehicle_force(VEHICLE_FORCE_DEFAULT):
             # the motors' lag errs along the thrust axis: the law takes the rest, more slowly
-            fq = across_thrust(x18, force_bias_n[3:6]) if c.vehicle_force_across_thrust \
-                else force_bias_n[3:6]
+            fq = c.vehicle_force_in(x18, force_bias_n[3:6])
             aq = c.low_pass_gain(self.dt_s, vehicle=True)
             d[DIST_FORCE_QUAD] += aq * (fq - d[DIST_FORCE_QUAD])
         if c.cable_length:
