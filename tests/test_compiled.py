@@ -105,6 +105,34 @@ def test_library_is_cached_by_source(cache: Path) -> None:
     assert len(list(cache.glob("*.so"))) == 1
 
 
+def test_second_load_goes_through_the_index_without_generating_source(
+        cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The second CompiledFunction of the same Function finds its library through the index
+    entry (no densified copy, no code generator) and evaluates the same; a library deleted
+    behind the index is built again."""
+    import casadi as ca
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("index_probe", [x], [ca.vertcat(ca.sin(x[0]) * x[1], x[2] ** 2)],
+                    {"cse": True})
+    a = compiled.CompiledFunction(f)
+    assert len(list(cache.glob("index_probe-*.index.json"))) == 1
+    want = a(np.array([0.3, -2.0, 1.5]))[0].copy()
+
+    def no_source(_: object) -> str:
+        raise AssertionError("the index entry was not used")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(compiled, "generate_source", no_source)
+        b = compiled.CompiledFunction(f)
+    assert b.library_path == a.library_path
+    assert b.signature == a.signature
+    np.testing.assert_array_equal(b(np.array([0.3, -2.0, 1.5]))[0], want)
+    a.library_path.unlink()
+    c = compiled.CompiledFunction(f)  # stale entry: generated and compiled again
+    assert c.library_path.is_file()
+    np.testing.assert_array_equal(c(np.array([0.3, -2.0, 1.5]))[0], want)
+
+
 @pytest.mark.parametrize("name", ["sine", "circle", "helix"])
 def test_controller_steps_follow_eq_18_on_both_backends(name: str, cache: Path) -> None:
     ctrls = {b: _controller(name, b) for b in ("casadi", "compiled")}

@@ -15,22 +15,26 @@ Environment:
 * ``TPF_CACHE_DIR``: where the libraries go (default ``$XDG_CACHE_HOME/tpf-offboard`` or
   ``~/.cache/tpf-offboard``).
 
-Compilation is safe under concurrency (Monte Carlo workers): each process compiles into a
-temporary name and renames it into place atomically.
+Compilation is safe under concurrency (Monte Carlo workers, flights starting together): one
+process compiles a library while the others wait on its lock file, into a temporary name renamed
+into place atomically. A small index entry per Function (keyed by its serialization) names its
+library, so a later process loads it without generating the source again.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import fcntl
 import hashlib
+import json
 import logging
 import os
 import shlex
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,12 +45,16 @@ import numpy.typing as npt
 
 log = logging.getLogger(__name__)
 
-#: flags: optimised, position independent, no FMA contraction (so that the results equal
-#: casadi's virtual machine to rounding: same operations in the same order)
 #: what a compiled Function takes: arrays, sequences of floats, scalars
 ArrayLike = npt.ArrayLike
 
-CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: flags: position independent, no FMA contraction and no fast-math (so that the results equal
+#: casadi's virtual machine to rounding: same operations in the same order, whatever the
+#: optimisation level). -O1, not -O2: gcc takes 1.7x less time over the generated code (the
+#: estimator's kernels 13 s against 30 s of CPU, which a fresh machine pays at its first
+#: flight) and the kernels run 0.1-0.6 us slower each (about 2 us a call, a few microseconds
+#: a control period)
+CFLAGS = ("-O1", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 
 
 class CompilerUnavailable(RuntimeError):
@@ -178,6 +186,34 @@ def build_library(source: str, stem: str, cc: str | None = None) -> Path:
     if lib.exists():
         return lib
     out_dir.mkdir(parents=True, exist_ok=True)
+    # one compiler run per library: a process that finds another compiling it waits for that
+    # one (two flights starting together on a fresh machine compile the same kernels)
+    with _compile_lock(out_dir / f".{stem}-{key}.lock"):
+        if lib.exists():
+            return lib
+        _compile(source, stem, cc, flags, out_dir, lib)
+    return lib
+
+
+@contextlib.contextmanager
+def _compile_lock(path: Path) -> Iterator[None]:
+    """An exclusive advisory lock on ``path`` (none where the file cannot be opened: then two
+    processes may both compile, which is only slower)."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _compile(source: str, stem: str, cc: str, flags: list[str], out_dir: Path,
+             lib: Path) -> None:
+    """Compile ``source`` into ``lib`` through a temporary name (an atomic rename)."""
     fd, tmp_c = tempfile.mkstemp(suffix=".c", prefix=f"{stem}-", dir=out_dir)
     tmp_so = tmp_c[:-2] + ".so"
     try:
@@ -195,7 +231,6 @@ def build_library(source: str, stem: str, cc: str | None = None) -> Path:
         for p in (tmp_c, tmp_so):
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(p)
-    return lib
 
 
 @dataclass(frozen=True)
@@ -205,6 +240,66 @@ class Signature:
     name: str
     inputs: tuple[tuple[int, int], ...]
     outputs: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True)
+class _IndexEntry:
+    """What loading a cached library needs without generating its source: its file name in
+    :func:`cache_dir`, the densified Function's shapes and its work sizes (sz_arg, sz_res,
+    sz_iw, sz_w)."""
+
+    library: str
+    signature: Signature
+    sizes: tuple[int, int, int, int]
+
+
+#: bump when the index entry's layout or the generation of the source changes
+_INDEX_VERSION = 1
+
+
+def _index_path(f: ca.Function, cc: str) -> Path:
+    """Where the index entry of ``f`` compiled by ``cc`` lives: the hash of its serialization,
+    casadi's version (its code generator) and the compiler command."""
+    text = "\0".join([f.serialize(), ca.CasadiMeta.version(), cc, *CFLAGS, str(_INDEX_VERSION)])
+    key = hashlib.sha256(text.encode()).hexdigest()[:24]
+    return cache_dir() / f"{f.name()}-{key}.index.json"
+
+
+def _read_index(path: Path) -> _IndexEntry | None:
+    """The entry at ``path`` whose library exists, or None (absent, unreadable, stale)."""
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+        sig = d["signature"]
+        entry = _IndexEntry(
+            library=str(d["library"]),
+            signature=Signature(str(sig["name"]),
+                                tuple((int(r), int(c)) for r, c in sig["inputs"]),
+                                tuple((int(r), int(c)) for r, c in sig["outputs"])),
+            sizes=(int(d["sizes"][0]), int(d["sizes"][1]), int(d["sizes"][2]),
+                   int(d["sizes"][3])))
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        return None
+    if "/" in entry.library or not (cache_dir() / entry.library).is_file():
+        return None
+    return entry
+
+
+def _write_index(path: Path, entry: _IndexEntry) -> None:
+    """Write ``entry`` atomically (concurrent processes may write the same one); a cache that
+    cannot be written only costs the next start the code generation."""
+    text = json.dumps({"library": entry.library, "sizes": list(entry.sizes),
+                       "signature": {"name": entry.signature.name,
+                                     "inputs": [list(s) for s in entry.signature.inputs],
+                                     "outputs": [list(s) for s in entry.signature.outputs]}})
+    with contextlib.suppress(OSError):
+        fd, tmp = tempfile.mkstemp(suffix=".tmp", prefix=".index-", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, path)
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
 
 
 class CompiledFunction:
@@ -223,19 +318,33 @@ class CompiledFunction:
     """
 
     def __init__(self, f: ca.Function, cc: str | None = None) -> None:
-        fd = dense_function(f)
-        self.signature = Signature(
-            fd.name(),
-            tuple((fd.size1_in(i), fd.size2_in(i)) for i in range(fd.n_in())),
-            tuple((fd.size1_out(i), fd.size2_out(i)) for i in range(fd.n_out())),
-        )
-        self.source = generate_source(fd)
-        self.library_path = build_library(self.source, fd.name(), cc)
+        cc = cc or find_compiler()
+        if cc is None:
+            raise CompilerUnavailable("no C compiler (TPF_NO_COMPILE set, or neither $CC nor "
+                                      "gcc/cc found)")
+        # A library built before for the same Function is found through its index entry,
+        # keyed by the Function's serialization (which fixes the generated C): a process
+        # start then skips the densified copy and the code generator (about 30 ms a kernel,
+        # a third of a lockstep flight's start-up).
+        index = _index_path(f, cc)
+        entry = _read_index(index)
+        if entry is None:
+            fd = dense_function(f)
+            entry = _IndexEntry(
+                library=build_library(generate_source(fd), fd.name(), cc).name,
+                signature=Signature(
+                    fd.name(),
+                    tuple((fd.size1_in(i), fd.size2_in(i)) for i in range(fd.n_in())),
+                    tuple((fd.size1_out(i), fd.size2_out(i)) for i in range(fd.n_out()))),
+                sizes=(fd.sz_arg(), fd.sz_res(), fd.sz_iw(), fd.sz_w()))
+            _write_index(index, entry)
+        self.signature = entry.signature
+        self.library_path = cache_dir() / entry.library
         self._lib = ctypes.CDLL(str(self.library_path))
-        entry = getattr(self._lib, fd.name())
-        entry.restype = ctypes.c_int
-        entry.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
-        self._entry = entry
+        entry_fn = getattr(self._lib, self.signature.name)
+        entry_fn.restype = ctypes.c_int
+        entry_fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self._entry = entry_fn
         # Fortran order: casadi stores column-major
         self._inputs = [np.zeros(s, order="F") for s in self.signature.inputs]
         self._outputs = [np.zeros(s, order="F") for s in self.signature.outputs]
@@ -243,11 +352,12 @@ class CompiledFunction:
         self.inputs = [_vector_view(a) for a in self._inputs]
         #: output buffers (a column vector as 1-D), overwritten by each call
         self.outputs = [_vector_view(o) for o in self._outputs]
-        n_arg, n_res = max(fd.sz_arg(), 1), max(fd.sz_res(), 1)
+        sz_arg, sz_res, sz_iw, sz_w = entry.sizes
+        n_arg, n_res = max(sz_arg, 1), max(sz_res, 1)
         self._arg = (ctypes.c_void_p * n_arg)(*[a.ctypes.data for a in self._inputs])
         self._res = (ctypes.c_void_p * n_res)(*[o.ctypes.data for o in self._outputs])
-        self._iw = np.zeros(max(fd.sz_iw(), 1), dtype=np.int64)
-        self._w = np.zeros(max(fd.sz_w(), 1))
+        self._iw = np.zeros(max(sz_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(sz_w, 1))
         self._args = (ctypes.cast(self._arg, ctypes.c_void_p), ctypes.cast(self._res,
                       ctypes.c_void_p), ctypes.c_void_p(self._iw.ctypes.data),
                       ctypes.c_void_p(self._w.ctypes.data), 0)
