@@ -83,12 +83,15 @@ class ClockConfig:
 
 @dataclass
 class RunStats:
-    """The clock's figures of a run: wall time [s], overruns, lockstep periods and timeouts."""
+    """The clock's figures of a run: wall time [s], overruns, lockstep periods, timeouts and
+    releases."""
 
     wall_s: float = 0.0
     overruns: int = 0
     lockstep_periods: int = 0
     lockstep_timeouts: int = 0
+    #: the companion's lockstep releases (it left; the clock then ran free at once)
+    lockstep_releases: int = 0
     keepalives: int = 0
 
     def as_dict(self) -> dict[str, float]:
@@ -227,6 +230,8 @@ class Runner:
                 self._flush()
             if is_setpoint:
                 return True
+            if self.v.lockstep_released and not self._standing:
+                return False  # no setpoint will come: the companion has left
         return False
 
     async def _recv(self, timeout_s: float) -> object:
@@ -265,7 +270,11 @@ class Runner:
                 self._end_period()
                 continue
             else:
-                self.stats.lockstep_timeouts += 1
+                if v.lockstep_released:
+                    self.stats.lockstep_releases += 1
+                    v.lockstep_released = False
+                else:
+                    self.stats.lockstep_timeouts += 1
                 await self._free_run()
                 if self._done():
                     break

@@ -30,6 +30,7 @@ from tpf_offboard.dynamics.plant import (
     paper_parameters,
     paper_step_function,
 )
+from tpf_offboard.mavlink.px4 import LOCKSTEP_RELEASE
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 from .autopilot import Autopilot, Decision
@@ -436,6 +437,9 @@ class SimVehicle:
         #: the clock runs in lockstep (set by :mod:`sim.runner`): a setpoint then answers the
         #: period whose marker time it carries
         self.lockstep = False
+        #: the companion sent the lockstep release (it exits): the runner runs free at once
+        #: (cleared by the runner)
+        self.lockstep_released = False
         self._u = np.zeros(S.N_INPUT)
         self._hold_target()
         if cfg.start == "hover":
@@ -857,7 +861,11 @@ class SimVehicle:
         return False
 
     def _on_named_value_int(self, msg: Any) -> bool:
-        if str(msg.name).rstrip("\x00") == EVAL_MARKER:
+        name = str(msg.name).rstrip("\x00")
+        if name == LOCKSTEP_RELEASE and msg.value == 0 and self.lockstep:
+            self.lockstep_released = True
+            return False
+        if name == EVAL_MARKER:
             opened = bool(msg.value)
             if opened and self.eval_window is None:
                 # the first window replaces the default (all of OFFBOARD) evaluation

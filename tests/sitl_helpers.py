@@ -484,20 +484,22 @@ def fly(
     log: bool = True,
     zenoh: bool = False,
     lockstep: bool = True,
+    sim_grace_s: float = 15.0,
 ) -> FlightResult:
     """Fly ``mission`` (a name in tests/data or missions/, or a path) once, start to end.
 
-    ``timeout`` is the wall-clock budget [s] for the companion to exit; the plant then has a
-    grace period to exit after disarming and is stopped with SIGTERM otherwise (a failsafe
-    HOLD keeps it hovering). ``lockstep=False`` runs both in real time (plant at speed 1, the
-    companion on its wall-clock timer): what network faults need, since lockstep assumes a
-    reliable link. All processes are killed on the way out, pass or fail."""
+    ``timeout`` is the wall-clock budget [s] for the companion to exit; the plant then has
+    ``sim_grace_s`` to exit after disarming and is stopped with SIGTERM otherwise (a failsafe
+    HOLD keeps it hovering: a test that expects one passes a short grace).
+    ``lockstep=False`` runs both in real time (plant at speed 1, the companion on its
+    wall-clock timer): what network faults need, since lockstep assumes a reliable link.
+    All processes are killed on the way out, pass or fail."""
     with Flight(tmp_path, mission, mode=mode, plant=plant, sim_args=sim_args,
                 companion_args=companion_args, proxy=proxy,
                 mission_overrides=mission_overrides, log=log, zenoh=zenoh,
                 lockstep=lockstep) as f:
         f.start()
-        return f.finish(timeout=timeout)
+        return f.finish(timeout=timeout, sim_grace_s=sim_grace_s)
 
 
 def phase_time_s(summary: Mapping[str, Any], phase: str) -> float:

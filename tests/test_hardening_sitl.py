@@ -375,7 +375,8 @@ def test_forger_heard_before_the_vehicle(tmp_path: Path) -> None:
             forger.sendto(hb.pack(enc), (HOST, f.companion_port))
             comp.wait_for(r"system 1 \(the vehicle\) pinned to", timeout=60)
             f.start_sim()
-            r = f.finish(timeout=180)
+            # the plant, never armed, stands until stopped: stopped 1 s after the companion
+            r = f.finish(timeout=180, sim_grace_s=1.0)
     assert r.companion_rc == 5, r.companion_log[-3000:]
     e = r.estimate
     # whichever comes first: the estimate timeout, or the link watchdog while the stream

@@ -216,6 +216,7 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
             if watch is not None:
                 watch.notice = companion.event
             status = await companion.run()
+            companion.leave_lockstep()
             summary = _jsonable(companion.summary())
             summary["log"] = str(log_path) if log_path is not None else None
             summary["sources"] = {

@@ -1168,6 +1168,16 @@ class Companion:
                                                  if self.failsafe_reason else ""))
         return status
 
+    def leave_lockstep(self) -> None:
+        """After :meth:`run` (lockstep only): stop stepping on the plant's markers and send the
+        lockstep release, so that a SITL plant runs on by its own clock at once (a LAND
+        commanded by a failsafe then lands without waiting out the plant's lockstep timeout)."""
+        if not self.opts.lockstep:
+            return
+        self._direct_ticks = False
+        self._pending_tick = None
+        self.vehicle.send_lockstep_release(self.t_s)
+
     def counters(self) -> dict[str, int]:
         """Counters for the status message: rejections, saturation, link, estimator.
 

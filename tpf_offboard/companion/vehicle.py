@@ -20,7 +20,7 @@ from typing import Any, Final
 import numpy as np
 
 from tpf_offboard.mavlink import frames
-from tpf_offboard.mavlink.px4 import FlightMode
+from tpf_offboard.mavlink.px4 import LOCKSTEP_RELEASE, FlightMode
 from tpf_offboard.mavlink.transport import MavLink, SourceEvent, format_address
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
@@ -329,6 +329,19 @@ class VehicleLink:
         """
         self.link.send(self.link.mav.named_value_int_encode(_ms(t_s), b"tpf_eval",
                                                             1 if active else 0))
+
+    def send_lockstep_release(self, t_s: float) -> None:
+        """NAMED_VALUE_INT ``tpf_unlock`` = 0: the companion leaves the lockstep (it exits),
+        so that a SITL plant runs on by its own clock at once rather than after its lockstep
+        timeout; a real autopilot ignores it.
+
+        Parameters
+        ----------
+        t_s : float
+            Vehicle time [s] (the message's ``time_boot_ms``).
+        """
+        self.link.send(self.link.mav.named_value_int_encode(_ms(t_s), LOCKSTEP_RELEASE.encode(),
+                                                            0))
 
     def send_rates(self, t_s: float, thrust_norm: float, rate_flu_rad_s: np.ndarray) -> None:
         """SET_ATTITUDE_TARGET, type_mask 128: body rates (FLU in, FRD on the wire), thrust 0..1.

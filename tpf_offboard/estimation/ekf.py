@@ -164,7 +164,6 @@ class PayloadEKF:
                 if cfg.estimate_force_bias and agile_quad:
                     qa[BIAS_QUAD] = cfg.agile_quad_force_noise_n_rt_hz**2
                 self._q_density[agile_load, agile_quad] = qa
-        self._diag = np.arange(n) * (n + 1)  # flat indices of P's diagonal
         thrust0 = (
             self.params.hover_thrust_n if cfg.initial_thrust_n is None else cfg.initial_thrust_n
         )
@@ -623,7 +622,8 @@ class PayloadEKF:
                     xn[vel.start + 2] = max(xn[vel.start + 2], 0.0)
         F = np.asarray(F, dtype=float)
         Pn = F @ P @ F.T
-        Pn.flat[self._diag] += q * h
+        # the diagonal as a strided view (fancy indexing of .flat costs 3x more)
+        Pn.reshape(-1)[:: self._n + 1] += q * h
         return xn, Pn, taut
 
     def _output(self, node: Node, t_s: float) -> StateEstimate:

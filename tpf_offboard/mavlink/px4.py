@@ -18,6 +18,11 @@ MAIN_OFFBOARD: Final = 6
 SUB_AUTO_LOITER: Final = 3
 SUB_AUTO_LAND: Final = 6
 
+#: SITL only (the tpf-sim plant's convention; a real autopilot ignores it): the NAMED_VALUE_INT
+#: a companion sends with value 0 when it leaves the lockstep, so that the plant runs on by its
+#: own clock at once instead of after its lockstep timeout (the name field holds 10 characters)
+LOCKSTEP_RELEASE: Final = "tpf_unlock"
+
 
 class FlightMode(Enum):
     """The modes this plant flies; value = (main, sub)."""
