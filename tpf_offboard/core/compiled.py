@@ -435,7 +435,13 @@ class FastCall:
                 self._fallback = True
                 return self._virtual(args)
             self._cf = cf
-        outs = cf(*args)
+        # CompiledFunction.__call__ inlined: the estimator makes about 15 of these calls a
+        # control period
+        for buf, a in zip(cf.inputs, args, strict=True):
+            buf[...] = a
+        if cf._entry(*cf._args) != 0:
+            raise RuntimeError(f"{cf.signature.name}: evaluation failed")
+        outs = cf.outputs
         if len(outs) == 1:
             return outs[0].copy()
         return [o.copy() for o in outs]
