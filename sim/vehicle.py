@@ -30,7 +30,7 @@ from tpf_offboard.dynamics.plant import (
     paper_parameters,
     paper_step_function,
 )
-from tpf_offboard.mavlink.px4 import LOCKSTEP_RELEASE
+from tpf_offboard.mavlink.px4 import EVAL_MARKER, LOCKSTEP_RELEASE
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
 from .autopilot import Autopilot, Decision
@@ -80,9 +80,8 @@ SEED_KEEPALIVE: Final = 4
 SNAPSHOT_PAYLOAD_KEY: Final = 1 << 24
 #: release time [us] that frees every queued message (a clock standing still)
 STANDING_RELEASE_US: Final = 1 << 62
-#: NAMED_VALUE_INT with this name marks the evaluation window of the truth summary: value 1
-#: opens it, 0 closes it (a client's path-following segment); without it, all of OFFBOARD counts
-EVAL_MARKER = "tpf_eval"
+# EVAL_MARKER (tpf_offboard.mavlink.px4) marks the evaluation window of the truth summary: a
+# client's path-following segment; without it, all of OFFBOARD counts
 #: the marker's stamp is whole milliseconds: samples up to this after it belong to the window
 EVAL_STAMP_TOL_S = 0.0005
 ID = M  # message ids read as ID.MAVLINK_MSG_ID_...

@@ -20,7 +20,7 @@ from typing import Any, Final
 import numpy as np
 
 from tpf_offboard.mavlink import frames
-from tpf_offboard.mavlink.px4 import LOCKSTEP_RELEASE, FlightMode
+from tpf_offboard.mavlink.px4 import EVAL_MARKER, LOCKSTEP_RELEASE, FlightMode
 from tpf_offboard.mavlink.transport import MavLink, SourceEvent, format_address
 from tpf_offboard.mavlink.transport import mavlink2 as M
 
@@ -327,7 +327,7 @@ class VehicleLink:
         active : bool
             True opens the window, False closes it.
         """
-        self.link.send(self.link.mav.named_value_int_encode(_ms(t_s), b"tpf_eval",
+        self.link.send(self.link.mav.named_value_int_encode(_ms(t_s), EVAL_MARKER.encode(),
                                                             1 if active else 0))
 
     def send_lockstep_release(self, t_s: float) -> None:

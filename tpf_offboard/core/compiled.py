@@ -324,8 +324,8 @@ class CompiledFunction:
                                       "gcc/cc found)")
         # A library built before for the same Function is found through its index entry,
         # keyed by the Function's serialization (which fixes the generated C): a process
-        # start then skips the densified copy and the code generator (about 30 ms a kernel,
-        # a third of a lockstep flight's start-up).
+        # start then skips the densified copy and the code generator (about 25 ms a kernel,
+        # a quarter of the companion's start-up).
         index = _index_path(f, cc)
         entry = _read_index(index)
         if entry is None:
@@ -435,12 +435,11 @@ class FastCall:
                 self._fallback = True
                 return self._virtual(args)
             self._cf = cf
-        # CompiledFunction.__call__ inlined: the estimator makes about 15 of these calls a
-        # control period
+        # CompiledFunction.__call__ inlined (one frame less): the estimator makes about 15 of
+        # these calls a control period
         for buf, a in zip(cf.inputs, args, strict=True):
             buf[...] = a
-        if cf._entry(*cf._args) != 0:
-            raise RuntimeError(f"{cf.signature.name}: evaluation failed")
+        cf.call()
         outs = cf.outputs
         if len(outs) == 1:
             return outs[0].copy()

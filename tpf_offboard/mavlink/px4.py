@@ -18,9 +18,12 @@ MAIN_OFFBOARD: Final = 6
 SUB_AUTO_LOITER: Final = 3
 SUB_AUTO_LAND: Final = 6
 
-#: SITL only (the tpf-sim plant's convention; a real autopilot ignores it): the NAMED_VALUE_INT
-#: a companion sends with value 0 when it leaves the lockstep, so that the plant runs on by its
-#: own clock at once instead of after its lockstep timeout (the name field holds 10 characters)
+# SITL only, the tpf-sim plant's NAMED_VALUE_INT conventions (a real autopilot ignores them;
+# the name field holds 10 characters)
+#: value 1 opens, 0 closes the window the plant's truth summary evaluates (path following)
+EVAL_MARKER: Final = "tpf_eval"
+#: value 0: the companion leaves the lockstep (it exits), so that the plant runs on by its own
+#: clock at once instead of after its lockstep timeout
 LOCKSTEP_RELEASE: Final = "tpf_unlock"
 
 
