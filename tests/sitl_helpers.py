@@ -58,6 +58,10 @@ ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "missions"
 DATA = Path(__file__).resolve().parent / "data"
 HOST = "127.0.0.1"
+#: a plant left in HOLD (or never armed) stands or hovers until it is stopped: a test that
+#: expects that asserts what happened before the companion exited, and stops the plant
+#: (SIGTERM: its summary) after this [s, wall] instead of the default grace
+STANDING_PLANT_GRACE_S = 1.0
 #: the flights of the running test: conftest prints their processes' last log lines when the
 #: test fails (and clears the list before each test)
 FLIGHTS: list[Flight] = []

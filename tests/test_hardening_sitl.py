@@ -35,7 +35,15 @@ from typing import Any
 import pytest
 
 from tests.hardening_helpers import small_disk
-from tests.sitl_helpers import DATA, HOST, Flight, FlightResult, Proc, free_tcp_port
+from tests.sitl_helpers import (
+    DATA,
+    HOST,
+    STANDING_PLANT_GRACE_S,
+    Flight,
+    FlightResult,
+    Proc,
+    free_tcp_port,
+)
 from tpf_offboard.companion.runner import LOCKSTEP_LINK_TIMEOUT_S
 from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, read_log
@@ -375,8 +383,8 @@ def test_forger_heard_before_the_vehicle(tmp_path: Path) -> None:
             forger.sendto(hb.pack(enc), (HOST, f.companion_port))
             comp.wait_for(r"system 1 \(the vehicle\) pinned to", timeout=60)
             f.start_sim()
-            # the plant, never armed, stands until stopped: stopped 1 s after the companion
-            r = f.finish(timeout=180, sim_grace_s=1.0)
+            # the plant, never armed, stands until stopped
+            r = f.finish(timeout=180, sim_grace_s=STANDING_PLANT_GRACE_S)
     assert r.companion_rc == 5, r.companion_log[-3000:]
     e = r.estimate
     # whichever comes first: the estimate timeout, or the link watchdog while the stream

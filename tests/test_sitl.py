@@ -16,13 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.sitl_helpers import Flight, FlightResult, fly
+from tests.sitl_helpers import STANDING_PLANT_GRACE_S, Flight, FlightResult, fly
 from tpf_offboard.mavlink.px4 import LOCKSTEP_RELEASE
 
 RMS_LIMIT_M = 0.03  # issue 4: within 3 cm RMS of the path after convergence
-#: a plant left in HOLD hovers until it is stopped: what a HOLD test asserts happened before
-#: the companion exited, so the plant is stopped (SIGTERM: its summary) after this [s, wall]
-HOLD_GRACE_S = 1.0
 
 
 def report(r: FlightResult, label: str) -> None:
@@ -137,7 +134,7 @@ def test_failsafe_payload_too_far_from_the_path(tmp_path: Path) -> None:
     # a 4 N push on the payload for 1 s during path following, with a 15 cm allowance
     r = fly(tmp_path, "short_circle", sim_args=["--push", "load:12:1:4,0,0"],
             mission_overrides={"flight": {"max_cross_track_m": 0.15, "failsafe_action": "hold"},
-                               "duration_s": 20}, timeout=120, sim_grace_s=HOLD_GRACE_S)
+                               "duration_s": 20}, timeout=120, sim_grace_s=STANDING_PLANT_GRACE_S)
     assert_failsafe(r, r"payload [0-9.]+ m from the path", "HOLD")
 
 
@@ -176,7 +173,8 @@ def test_sigterm_mid_flight_lands_or_holds(tmp_path: Path, action: str, mode: st
         assert f.companion is not None
         f.companion.wait_for(r"-> follow:", timeout=90)
         f.companion.terminate(grace_s=30)
-        r = f.finish_without_companion(sim_grace_s=15.0 if mode == "LAND" else HOLD_GRACE_S)
+        r = f.finish_without_companion(
+            sim_grace_s=15.0 if mode == "LAND" else STANDING_PLANT_GRACE_S)
     info = f"\n--- companion ---\n{r.companion_log[-3000:]}\n--- sim ---\n{r.sim_log[-2000:]}"
     assert r.companion_rc == 4, info
     assert f"SIGTERM: commanding {mode}" in r.companion_log, info

@@ -485,6 +485,11 @@ class GeometricController:
 
     def __post_init__(self) -> None:
         _check_parametrization(self.path)
+        c = self.compensation
+        # per-period constants of compensate(): the low-passes' gains, the vehicle force's choice
+        self._gain = c.low_pass_gain(self.dt_s)
+        self._gain_vehicle = c.low_pass_gain(self.dt_s, vehicle=True)
+        self._takes_vehicle_force = c.takes_vehicle_force(VEHICLE_FORCE_DEFAULT)
         self.law_function = build_geometric_law(self)
         self._law = _make_law(self.law_function, self.backend)
         y = ca.SX.sym("y", 3)
@@ -584,8 +589,8 @@ class GeometricController:
         """
         del tension_n
         c = self.compensation
-        a = c.low_pass_gain(self.dt_s)
-        vehicle = c.takes_vehicle_force(VEHICLE_FORCE_DEFAULT)
+        a = self._gain
+        vehicle = self._takes_vehicle_force
         if c.payload_force or vehicle:
             _, f = split_along_cable(x18, force_bias_n)  # a new array
             if not c.payload_force:
@@ -595,9 +600,8 @@ class GeometricController:
             else:
                 f[3:] = c.vehicle_force_in(x18, f[3:])
             # the same low-passes as the transverse law's
-            aq = c.low_pass_gain(self.dt_s, vehicle=True)
             self.force_n[:3] += a * (f[:3] - self.force_n[:3])
-            self.force_n[3:] += aq * (f[3:] - self.force_n[3:])
+            self.force_n[3:] += self._gain_vehicle * (f[3:] - self.force_n[3:])
         if c.cable_length:
             self.cable_length_m += a * (float(cable_length_m) - self.cable_length_m)
 

@@ -257,6 +257,11 @@ class TransverseController:
     def __post_init__(self) -> None:
         self.transverse = build_transverse_function(self.path, self.params,
                                                     disturbance_input=True)
+        c = self.compensation
+        # per-period constants of compensate(): the low-passes' gains, the vehicle force's choice
+        self._gain = c.low_pass_gain(self.dt_s)
+        self._gain_vehicle = c.low_pass_gain(self.dt_s, vehicle=True)
+        self._takes_vehicle_force = c.takes_vehicle_force(VEHICLE_FORCE_DEFAULT)
         slow = law_gains(self.reference.mode, self.poles, self.integral, self.integral_poles,
                          self.integral_along_pole)
         #: the law of each integral pole choice: the mission's poles, and the schedule's for a
@@ -403,7 +408,7 @@ class TransverseController:
         tension_n = tension_n - along
         # first-order low-pass: the estimates (the tension above all) carry the estimator's
         # noise, which the chains' high gains would amplify
-        a = c.low_pass_gain(self.dt_s)
+        a = self._gain
         d = self.disturbance
         self.force_load_est_n += a * (force_bias_n[:3] - self.force_load_est_n)
         if c.tension:
@@ -412,11 +417,10 @@ class TransverseController:
             d[DIST_TENSION] += a * (t - d[DIST_TENSION])
         if c.payload_force:
             d[DIST_FORCE_LOAD] += a * (force_bias_n[:3] - d[DIST_FORCE_LOAD])
-        if c.takes_vehicle_force(VEHICLE_FORCE_DEFAULT):
+        if self._takes_vehicle_force:
             # the motors' lag errs along the thrust axis: the law takes the rest, more slowly
             fq = c.vehicle_force_in(x18, force_bias_n[3:6])
-            aq = c.low_pass_gain(self.dt_s, vehicle=True)
-            d[DIST_FORCE_QUAD] += aq * (fq - d[DIST_FORCE_QUAD])
+            d[DIST_FORCE_QUAD] += self._gain_vehicle * (fq - d[DIST_FORCE_QUAD])
         if c.cable_length:
             d[DIST_CABLE_LENGTH] += a * (float(cable_length_m) - d[DIST_CABLE_LENGTH])
 
