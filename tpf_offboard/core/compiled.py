@@ -257,10 +257,12 @@ class _IndexEntry:
 _INDEX_VERSION = 1
 
 
-def _index_path(f: ca.Function, cc: str) -> Path:
-    """Where the index entry of ``f`` compiled by ``cc`` lives: the hash of its serialization,
-    casadi's version (its code generator) and the compiler command."""
-    text = "\0".join([f.serialize(), ca.CasadiMeta.version(), cc, *CFLAGS, str(_INDEX_VERSION)])
+def _index_path(f: ca.Function, cc: str, serialized: str | None = None) -> Path:
+    """Where the index entry of ``f`` compiled by ``cc`` lives: the hash of its serialization
+    (``serialized`` when the caller has it), casadi's version (its code generator) and the
+    compiler command."""
+    text = "\0".join([f.serialize() if serialized is None else serialized,
+                      ca.CasadiMeta.version(), cc, *CFLAGS, str(_INDEX_VERSION)])
     key = hashlib.sha256(text.encode()).hexdigest()[:24]
     return cache_dir() / f"{f.name()}-{key}.index.json"
 
@@ -315,9 +317,13 @@ class CompiledFunction:
         The Function (densified here).
     cc : str, optional
         The C compiler command (default: the first found).
+    serialized : str, optional
+        ``f.serialize()``, where the caller has it (see
+        :class:`~tpf_offboard.core.buildcache.BuiltFunction`).
     """
 
-    def __init__(self, f: ca.Function, cc: str | None = None) -> None:
+    def __init__(self, f: ca.Function, cc: str | None = None,
+                 serialized: str | None = None) -> None:
         cc = cc or find_compiler()
         if cc is None:
             raise CompilerUnavailable("no C compiler (TPF_NO_COMPILE set, or neither $CC nor "
@@ -326,7 +332,7 @@ class CompiledFunction:
         # keyed by the Function's serialization (which fixes the generated C): a process
         # start then skips the densified copy and the code generator (about 25 ms a kernel,
         # a quarter of the companion's start-up).
-        index = _index_path(f, cc)
+        index = _index_path(f, cc, serialized)
         entry = _read_index(index)
         if entry is None:
             fd = dense_function(f)
@@ -405,11 +411,14 @@ class FastCall:
         The Function.
     what : str
         What it is, for the warning when it cannot be compiled.
+    serialized : str, optional
+        ``f.serialize()``, where the caller has it (the compiled-code index's key).
     """
 
-    def __init__(self, f: ca.Function, what: str) -> None:
+    def __init__(self, f: ca.Function, what: str, serialized: str | None = None) -> None:
         self._f = f
         self._what = what
+        self._serialized = serialized
         self._cf: CompiledFunction | None = None
         self._fallback = False
 
@@ -430,7 +439,7 @@ class FastCall:
         if cf is None:
             if self._fallback:
                 return self._virtual(args)
-            cf = try_compile(self._f, self._what)
+            cf = try_compile(self._f, self._what, self._serialized)
             if cf is None:
                 self._fallback = True
                 return self._virtual(args)
@@ -449,7 +458,7 @@ class FastCall:
         """Compile (or load from the cache) now rather than at the first call, which would stall
         that call by the compiler's run (milliseconds from the cache, seconds for gcc)."""
         if self._cf is None and not self._fallback:
-            self._cf = try_compile(self._f, self._what)
+            self._cf = try_compile(self._f, self._what, self._serialized)
             self._fallback = self._cf is None
 
     def _virtual(self, args: tuple[ArrayLike, ...]) -> Any:
@@ -461,7 +470,7 @@ class FastCall:
         return outs[0] if len(outs) == 1 else outs
 
 
-def fast_call(f: ca.Function, what: str) -> Any:
+def fast_call(f: ca.Function, what: str, serialized: str | None = None) -> Any:
     """:class:`FastCall` of ``f``: same call, same results, 5-10x cheaper where compiled.
 
     Parameters
@@ -470,12 +479,14 @@ def fast_call(f: ca.Function, what: str) -> Any:
         The Function.
     what : str
         What it is, for the warning where it cannot be compiled.
+    serialized : str, optional
+        ``f.serialize()``, where the caller has it.
 
     Returns
     -------
     FastCall
     """
-    return FastCall(f, what)
+    return FastCall(f, what, serialized)
 
 
 def packed(f: ca.Function, name: str | None = None) -> tuple[ca.Function, tuple[slice, ...]]:
@@ -565,7 +576,8 @@ class PackedCall:
         return cf.outputs[0]
 
 
-def try_compile(f: ca.Function, what: str) -> CompiledFunction | None:
+def try_compile(f: ca.Function, what: str,
+                serialized: str | None = None) -> CompiledFunction | None:
     """:class:`CompiledFunction` of ``f``, or None with a logged warning where it cannot be
     compiled (the caller then uses casadi's virtual machine).
 
@@ -575,13 +587,15 @@ def try_compile(f: ca.Function, what: str) -> CompiledFunction | None:
         The Function.
     what : str
         What it is, for the warning.
+    serialized : str, optional
+        ``f.serialize()``, where the caller has it.
 
     Returns
     -------
     CompiledFunction or None
     """
     try:
-        return CompiledFunction(f)
+        return CompiledFunction(f, serialized=serialized)
     except CompilerUnavailable as exc:
         log.warning("%s: not compiled, falling back to casadi's virtual machine (slower): %s",
                     what, exc)

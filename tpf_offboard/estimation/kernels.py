@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from tpf_offboard.core import state as S
+from tpf_offboard.core.buildcache import cached_functions
 from tpf_offboard.core.compiled import FastCall, fast_call
 from tpf_offboard.core.params import VehicleParams
 from tpf_offboard.dynamics.integrate import rk4_step
@@ -96,6 +97,34 @@ def build_kernels(
     FilterKernels
         See the class; the state size ``n`` is 18, or 24 with the force biases.
     """
+    # built once per set of inputs on this machine: later starts read the graphs back
+    # (0.04 s against 0.28 s of building)
+    fns = cached_functions("estimator-kernels", (p, model, cfg),
+                           lambda: _build_functions(p, model, cfg))
+
+    def fc(name: str, what: str) -> FastCall:
+        b = fns[name]
+        return fast_call(b.function, what, b.serialized)
+
+    def family(prefix: str, what: str) -> dict[str, FastCall]:
+        return {k.split(":", 1)[1]: fc(k, what.format(k.split(":", 1)[1]))
+                for k in fns if k.startswith(prefix + ":")}
+
+    return FilterKernels(
+        n=S.N_PLANT + (N_BIAS if cfg.estimate_force_bias else 0),
+        steps=family("step", "estimator {} step"),
+        updates=family("update", "estimator {} update"),
+        accel_updates=family("accel", "estimator accel {} update"),
+        constrain=fc("constrain", "estimator constraint") if "constrain" in fns else None,
+        tension=fc("tension", "estimator tension"),
+    )
+
+
+def _build_functions(
+    p: VehicleParams, model: EstimatorModel, cfg: EstimatorConfig
+) -> dict[str, ca.Function]:
+    """The kernels of :func:`build_kernels` as casadi Functions, by ``family:mode`` (``step:``,
+    ``update:``, ``accel:``), ``constrain`` (rigid model) and ``tension``."""
     with_bias, bias_tau_s = cfg.estimate_force_bias, cfg.force_bias_time_constant_s
     n = S.N_PLANT + (N_BIAS if with_bias else 0)
     xa = ca.SX.sym("x", n)
@@ -239,14 +268,13 @@ def build_kernels(
         "attitude": update("attitude", S.EULER, cfg.attitude_std_rad, True),
         "gyro": update("gyro", S.RATE, cfg.gyro_std_rad_s, False),
     }
-    return FilterKernels(
-        n=n, steps={k: fast_call(f, f"estimator {k} step") for k, f in steps.items()},
-        updates={k: fast_call(f, f"estimator {k} update") for k, f in updates.items()},
-        accel_updates={k: fast_call(f, f"estimator accel {k} update")
-                       for k, f in accel_updates.items()},
-        constrain=None if constrain is None else fast_call(constrain, "estimator constraint"),
-        tension=fast_call(tension, "estimator tension"),
-    )
+    out = {f"step:{k}": f for k, f in steps.items()}
+    out.update({f"update:{k}": f for k, f in updates.items()})
+    out.update({f"accel:{k}": f for k, f in accel_updates.items()})
+    if constrain is not None:
+        out["constrain"] = constrain
+    out["tension"] = tension
+    return out
 
 
 def _inv3(m: ca.SX) -> ca.SX:
