@@ -44,3 +44,8 @@ fi
 # shellcheck disable=SC1091
 source "$VENV/bin/activate"
 cd "$ROOT"
+# The project's own modules as bytecode (an editable install: they are imported from this tree).
+# Where PYTHONDONTWRITEBYTECODE is set, as on this project's machines, no process writes it,
+# and every process compiled them from source at import: 0.25 s of CPU for a companion, 0.1 s
+# for a plant, every flight. compileall writes what changed since (0.04 s when nothing did)
+python -m compileall -q tpf_offboard sim tests scripts >/dev/null || true
