@@ -44,8 +44,9 @@ def _stop(proc: subprocess.Popen[str]) -> int:
 def endpoints() -> Iterator[list[str]]:
     socks = [Path("/tmp") / f"tpf-dash-{os.getpid()}-{i}.sock" for i in range(2)]
     yield [f"unixsock-stream/{s}" for s in socks]
-    for s in socks:
-        s.unlink(missing_ok=True)
+    for s in socks:  # and the lock file Zenoh's unix-socket listener leaves beside it
+        for p in (s, s.with_name(s.name + ".lock")):
+            p.unlink(missing_ok=True)
 
 
 @pytest.fixture

@@ -103,7 +103,8 @@ def test_dashboard_follows_a_sitl_flight(tmp_path: Path) -> None:
     finally:
         if dash is not None:
             _stop(dash)
-        sock.unlink(missing_ok=True)
+        for p in (sock, sock.with_name(sock.name + ".lock")):  # Zenoh's lock file too
+            p.unlink(missing_ok=True)
     assert not errors, errors
     assert r.companion_rc == 0, r.companion_log[-2000:]
     assert first["path"] == 300  # the mission (300 samples), from the companion's queryable

@@ -74,7 +74,8 @@ def endpoint() -> Iterator[str]:
     # unix socket paths are limited to ~107 bytes: pytest's tmp_path can be longer
     short = Path("/tmp") / f"tpf-test-{os.getpid()}-{time.monotonic_ns() % 10**9}.sock"
     yield f"unixsock-stream/{short}"
-    short.unlink(missing_ok=True)
+    for p in (short, short.with_name(short.name + ".lock")):  # Zenoh's lock file too
+        p.unlink(missing_ok=True)
 
 
 @pytest.fixture
