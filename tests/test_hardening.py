@@ -274,3 +274,29 @@ def test_a_flush_that_fails_anywhere_leaves_exactly_the_kept_messages(tmp_path: 
     wrong = [r for r in rows if r[1] is None or r[1] != r[2] or r[1] % 20]
     assert not wrong, wrong[:10]
     assert len({r[1] for r in rows}) >= 3, rows  # the sweep crossed several flushes
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("option, value", [("--link-timeout", "-1"), ("--link-timeout", "0"),
+                                           ("--estimate-timeout", "nan"),
+                                           ("--duration", "inf")])
+def test_companion_refuses_a_bad_number_of_seconds(option: str, value: str) -> None:
+    """One line naming the option and the value, exit 2, before any socket is opened."""
+    import argparse
+    import contextlib
+    import io
+
+    from tpf_offboard.companion.app import add_fly_arguments, fly_main
+
+    ap = argparse.ArgumentParser()
+    add_fly_arguments(ap)
+    mission = Path(__file__).resolve().parent.parent / "missions" / "circle.yaml"
+    args = ap.parse_args(["--connect", "udpin:127.0.0.1:0", "--mission", str(mission),
+                          "--no-log", "--no-zenoh", option, value])
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = fly_main(args)
+    assert rc == 2
+    assert err.getvalue().strip().splitlines() == [
+        f"tpf-offboard: error: {option} must be a positive number of seconds, not "
+        f"{float(value)}"]

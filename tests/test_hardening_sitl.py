@@ -44,11 +44,15 @@ from tests.sitl_helpers import (
     Proc,
     free_tcp_port,
 )
-from tpf_offboard.companion.runner import LOCKSTEP_LINK_TIMEOUT_S
 from tpf_offboard.telemetry import keys
 from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, read_log
 
 MISSION = "short_circle"
+#: the companion's link timeout [s, wall] in the flights that lose their plant: its lockstep
+#: default (15 s) allows for a machine that stalls both processes; before the plant is lost
+#: these flights are nominal lockstep flights, where 5 s still leaves room for the stalls of
+#: more than 1 s seen under load (below)
+LINK_TIMEOUT_S = 5.0
 #: "link lost" comes this long [s, wall] after the link timeout at most (checked once a second,
 #: with slack for a loaded machine)
 LINK_CHECK_SLACK_S = 5.0
@@ -65,7 +69,7 @@ SPRAY_FOLLOW_S = 20.0
 MAX_SENT_AFTER_EXIT = 30
 #: a lost lockstep marker or setpoint (line noise, a flood meeting a full socket buffer) costs
 #: the plant this long a wait [s, wall]: shorter than the companion's link timeout in lockstep
-#: (LOCKSTEP_LINK_TIMEOUT_S, 15 s), longer than any scheduling stall of a loaded machine (a
+#: (15 s, its default), longer than any scheduling stall of a loaded machine (a
 #: late reply taken for a lost one lets the plant run free on the old setpoint; at 50 ms and
 #: load 14 that tipped the approach over the 45 deg tilt limit, and so did a stall of more
 #: than 1 s in the serial flight, with a hog and five flights on two cores)
@@ -404,21 +408,22 @@ def test_plant_restarted_with_another_system_id(tmp_path: Path) -> None:
     """The plant is killed when path following starts and a fresh one comes up on the same
     port as system 3: the companion takes nothing of system 3 for its vehicle (counted as
     other_system), hears nothing of system 1 and ends with "link lost" (exit 5) after its
-    lockstep link timeout (15 s wall, + 5 s) without commanding anything; the fresh plant is
-    never armed."""
-    with Flight(tmp_path, MISSION) as f:
+    link timeout (``--link-timeout`` 5 s wall, + 5 s) without commanding anything; the fresh
+    plant is never armed."""
+    with Flight(tmp_path, MISSION,
+                companion_args=["--link-timeout", f"{LINK_TIMEOUT_S:g}"]) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"-> follow", timeout=300)
         t_kill = time.monotonic()
         f.restart_sim(["--sysid", "3", "--payload-sysid", "4"])
-        f.companion.wait_for(r"link lost", timeout=LOCKSTEP_LINK_TIMEOUT_S + 20)
+        f.companion.wait_for(r"link lost", timeout=LINK_TIMEOUT_S + 20)
         dt = time.monotonic() - t_kill
         r = f.finish(timeout=300, sim_grace_s=2)
     assert r.companion_rc == 5, r.companion_log[-3000:]
     assert r.estimate["failsafe"] == "link lost", r.estimate
     assert r.estimate["sources"]["other_system"] > 0, r.estimate["sources"]
-    assert dt < LOCKSTEP_LINK_TIMEOUT_S + LINK_CHECK_SLACK_S, dt
+    assert dt < LINK_TIMEOUT_S + LINK_CHECK_SLACK_S, dt
     assert not re.search(r"commanding (LAND|HOLD)", r.companion_log)
     assert r.truth["armed_at_end"] is False and r.truth["offboard_losses"] == 0, r.truth
     print(f"\nplant restarted as system 3: link lost after {dt:.1f} s (wall); other_system "
@@ -431,17 +436,19 @@ def test_plant_restarted_from_another_address(tmp_path: Path) -> None:
     starts and a fresh one (system 1 again, disarmed, POSITION) comes up from another port: to
     the companion that is a stranger claiming the vehicle. Its frames are dropped and counted
     (conflicting_source, one warning line naming both addresses); nothing is heard from the
-    pinned address, and the companion ends with "link lost" (exit 5) after its lockstep link
-    timeout (15 s wall, + 5 s) without commanding anything. (A vehicle that comes back on its
-    own address, as PX4 does, is followed: tests/test_faults.py::test_plant_restarted_mid_flight.)
+    pinned address, and the companion ends with "link lost" (exit 5) after its link timeout
+    (``--link-timeout`` 5 s wall, + 5 s) without commanding anything. (A vehicle that comes back
+    on its own address, as PX4 does, is followed:
+    tests/test_faults.py::test_plant_restarted_mid_flight.)
     """
-    with Flight(tmp_path, MISSION) as f:
+    with Flight(tmp_path, MISSION,
+                companion_args=["--link-timeout", f"{LINK_TIMEOUT_S:g}"]) as f:
         f.start()
         assert f.companion is not None
         f.companion.wait_for(r"-> follow", timeout=300)
         t_kill = time.monotonic()
         f.restart_sim()
-        f.companion.wait_for(r"link lost", timeout=LOCKSTEP_LINK_TIMEOUT_S + 20)
+        f.companion.wait_for(r"link lost", timeout=LINK_TIMEOUT_S + 20)
         dt = time.monotonic() - t_kill
         r = f.finish(timeout=300, sim_grace_s=2)
     assert r.companion_rc == 5, r.companion_log[-3000:]
@@ -450,7 +457,7 @@ def test_plant_restarted_from_another_address(tmp_path: Path) -> None:
     assert src["conflicting_source"] > 0 and src["conflicting_by_message"].get("1:HEARTBEAT"), src
     warn = [ln for ln in r.companion_log.splitlines() if "claiming system 1" in ln]
     assert len(warn) == 1 and f"pinned to {src['pinned']['1']}" in warn[0], warn
-    assert dt < LOCKSTEP_LINK_TIMEOUT_S + LINK_CHECK_SLACK_S, dt
+    assert dt < LINK_TIMEOUT_S + LINK_CHECK_SLACK_S, dt
     assert not re.search(r"commanding (LAND|HOLD)", r.companion_log)
     assert "vehicle left OFFBOARD" not in r.companion_log
     assert r.truth["armed_at_end"] is False and r.truth["offboard_losses"] == 0, r.truth

@@ -81,6 +81,11 @@ def add_fly_arguments(ap: argparse.ArgumentParser) -> None:
                     default=CompanionOptions.estimate_timeout_s,
                     help="wall-clock seconds, once the vehicle is heard, to wait for a converged "
                     "estimate before giving up (exit 5; nothing armed); default %(default)g")
+    ap.add_argument("--link-timeout", type=float, metavar="S",
+                    help="wall-clock seconds without a message from the vehicle before the link "
+                    f"counts as lost (exit 5); default {CompanionOptions.link_timeout_s:g}, "
+                    f"{LOCKSTEP_LINK_TIMEOUT_S:g} with --lockstep (the plant waits for the "
+                    "companion there: a stalled machine is not a lost link)")
     ap.add_argument("--duration", type=float, metavar="S",
                     help="seconds of path following (default: the mission's duration_s)")
     ap.add_argument("--summary-json", metavar="FILE", help="write the flight summary as JSON")
@@ -123,11 +128,14 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     except MissionError as exc:
         print(f"tpf-offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
-    if args.duration is not None:
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            print(f"tpf-offboard: error: --duration must be a positive number of seconds, not "
-                  f"{args.duration}", file=sys.stderr)
+    for option, seconds in (("--duration", args.duration),
+                            ("--estimate-timeout", args.estimate_timeout),
+                            ("--link-timeout", args.link_timeout)):
+        if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
+            print(f"tpf-offboard: error: {option} must be a positive number of seconds, not "
+                  f"{seconds}", file=sys.stderr)
             return EXIT_USAGE, None
+    if args.duration is not None:
         mission = dataclasses.replace(mission, duration_s=args.duration)
     try:
         parse_url(args.connect, args.baud)
@@ -139,7 +147,8 @@ async def _fly(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
                             payload_system=args.payload_system, status_line=not args.quiet,
                             controller=args.controller,
                             estimate_timeout_s=args.estimate_timeout,
-                            link_timeout_s=LOCKSTEP_LINK_TIMEOUT_S if args.lockstep
+                            link_timeout_s=args.link_timeout if args.link_timeout is not None
+                            else LOCKSTEP_LINK_TIMEOUT_S if args.lockstep
                             else CompanionOptions.link_timeout_s)
     try:
         keys.check_vehicle(args.vehicle)
