@@ -130,8 +130,9 @@ def test_offline_push_of_half_a_newton_ends_without_refusal_with_the_supervisor(
     """Rigid plant, default perturbations and sensor noise, circle, 0.5 N on the payload along
     +x for 2 s at t = 26 s. The paper's law alone refuses (80 deg); with the supervisor the
     recovery law takes it, keeps the tilt below 35 deg, and the payload is back on the path.
-    Measured (seed 0): peak 46.5 cm, tilt 26.8 deg, back within 2 cm 9.3 s after the push,
-    final error 0.21 cm."""
+    Measured (seed 0): peak 36.2 cm, tilt 24.0 deg, back within 2 cm 6.5 s after the push,
+    final error 0.06 cm (46.5 cm, 26.8 deg, 9.3 s, 0.21 cm before section 16 of
+    docs/control-in-the-large.md: the observer at 10 rad/s, the clamp at 30 deg)."""
     paper = _push_flight(recovery=False)
     assert paper["refusal"] is not None and "exceeds" in str(paper["refusal"])
     s = _push_flight(recovery=True)

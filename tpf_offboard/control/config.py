@@ -113,10 +113,13 @@ class Recovery:
     horizontal_pole_factors: tuple[float, ...] = (-0.2, -0.6, -0.7, -0.8, -0.9)
     #: poles [1/s] of the vertical PID (integrator, z, z')
     vertical_poles: tuple[float, ...] = (-1.0, -2.5, -3.0)
-    max_tilt_rad: float = math.radians(30.0)
+    #: the thrust vector's clamp; the attitude loop overshoots it by a few degrees under a hard
+    #: push, and 28 keeps that within the issue's 35 deg (docs/control-in-the-large.md, 16)
+    max_tilt_rad: float = math.radians(28.0)
     #: the disturbance observer's double pole [rad/s] (0: none, the force estimate or the
-    #: integrators alone)
-    observer_rad_s: float = 10.0
+    #: integrators alone); at 10 rad/s the arrest lagged the push it was learning and swung the
+    #: tilt from clamp to clamp (docs/control-in-the-large.md, section 16)
+    observer_rad_s: float = 30.0
     #: attitude loop: body rate [rad/s] per rad of attitude error (PX4's MC_ROLL_P), into the
     #: vehicle's rate loop of gains ``rate_p`` (``flight.rate_p``, normalized torque per rad/s)
     attitude_gain_1_s: float = 12.0
