@@ -20,16 +20,13 @@ start's rebuild.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import hashlib
 import json
 import logging
 import math
-import os
 import platform
-import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .compiled import cache_dir
+from .compiled import cache_dir, write_text_atomically
 
 log = logging.getLogger(__name__)
 
@@ -174,14 +171,5 @@ def _read(path: Path) -> dict[str, BuiltFunction] | None:
 
 def _write(path: Path, built: Mapping[str, BuiltFunction]) -> None:
     """Write the entry atomically (processes that start together may write the same one)."""
-    text = json.dumps({name: b.serialized for name, b in built.items()})
-    with contextlib.suppress(OSError):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".tmp", prefix=".functions-", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="ascii") as fh:
-                fh.write(text)
-            os.replace(tmp, path)
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+    write_text_atomically(path, json.dumps({name: b.serialized for name, b in built.items()}),
+                          prefix=".functions-")

@@ -293,8 +293,26 @@ def _write_index(path: Path, entry: _IndexEntry) -> None:
                        "signature": {"name": entry.signature.name,
                                      "inputs": [list(s) for s in entry.signature.inputs],
                                      "outputs": [list(s) for s in entry.signature.outputs]}})
+    write_text_atomically(path, text, prefix=".index-")
+
+
+def write_text_atomically(path: Path, text: str, prefix: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file beside it and a rename, so that a
+    reader never sees half a file (processes that start together may write the same entry);
+    a cache that cannot be written is no error (its next reader builds again).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The file (its folder is created if missing).
+    text : str
+        The contents (UTF-8).
+    prefix : str
+        The temporary file's name prefix (a hidden name, e.g. ``".index-"``).
+    """
     with contextlib.suppress(OSError):
-        fd, tmp = tempfile.mkstemp(suffix=".tmp", prefix=".index-", dir=path.parent)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(suffix=".tmp", prefix=prefix, dir=path.parent)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
                 fh.write(text)
