@@ -333,3 +333,43 @@ def test_proxy_plant_clock_reads_markers_and_answers() -> None:
     assert plant_time_of(answer) == pytest.approx(13.25)
     assert plant_time_of(hb) is None
     assert plant_time_of(hb + answer + hb) == pytest.approx(13.25)  # batched frames
+
+
+@pytest.mark.realtime  # the order of a real vehicle: it flies before the companion starts
+def test_companion_joins_a_vehicle_already_hovering(tmp_path: Path) -> None:
+    """The plant hovers in POSITION with the payload hanging (``--start hover``, real time)
+    for a while before the companion starts. Its first HEARTBEAT (once a second) can come up
+    to a second after the first telemetry; until then the companion knows neither its arming
+    nor its mode and takes none of its own (unsent) setpoints as acting. (It took its idle
+    zero thrust as acting: the model fell, the filter read the hanging payload's cable as
+    slack, a tension of 0.00-0.05 N for seconds or 8 N at the take-over, and 2 of 7 such
+    flights ended in the cross-track failsafe; how long the fall lasted depended on where in
+    the HEARTBEAT's second the companion joined: this flight failed with it in 1 of 3 runs.)
+    Asserted: from the converged estimate to the start of path following (the vehicle hovers
+    and is taken over) the estimated tension stays within 30 % of the payload's weight, and
+    the flight is nominal."""
+    m = load_mission(mission_path(MISSION))
+    weight_n = m.vehicle.payload_mass_kg * m.vehicle.gravity_m_s2
+    with Flight(tmp_path, MISSION, lockstep=False, sim_args=["--start", "hover"]) as f:
+        f.start_sim()
+        # a wall-clock wait only makes the join later (under load the plant may start late
+        # and the companion join at its start, the easy case): no bound on anything
+        time.sleep(2.0)
+        f.start_companion()
+        r = f.finish(timeout=300)
+    assert r.companion_rc == 0, r.companion_log[-3000:]
+    assert r.truth["failsafe"] is None, r.truth
+    phases = [(e["t_s"], e["text"]) for e in r.estimate["events"] if e["kind"] == "phase"]
+    t_conv = next(t for t, text in phases if text.startswith("estimate -> arm"))
+    t_follow = next(t for t, text in phases if text.startswith("damp -> follow"))
+    assert r.log_path is not None
+    states = [s for s in read_log(r.log_path)["telemetry/state"]
+              if t_conv <= s["t_s"] <= t_follow]
+    tension = np.array([s["tension_n"] for s in states])
+    assert len(tension) > 100, (t_conv, t_follow, len(tension))
+    assert np.all(np.abs(tension / weight_n - 1.0) <= 0.3), (
+        float(tension.min()), float(tension.max()), weight_n)
+    assert r.truth["cross_track_rms_m"] <= RIDE_THROUGH_RMS_M, r.truth
+    print(f"\njoined a hovering vehicle: tension {tension.min():.2f}-{tension.max():.2f} N "
+          f"(weight {weight_n:.2f} N) over {t_follow - t_conv:.1f} s; RMS "
+          f"{r.truth['cross_track_rms_m'] * 100:.2f} cm")

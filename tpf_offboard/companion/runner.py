@@ -103,6 +103,13 @@ LANDED_LANDING = 4
 _POSITION_PHASES = frozenset({Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.LOWER})
 #: the phases before the companion's first OFFBOARD (the vehicle's own controller flies it)
 _BEFORE_OFFBOARD = frozenset({Phase.CONNECT, Phase.ESTIMATE, Phase.ARM, Phase.OFFBOARD})
+
+
+def _payload_hangs(x18: np.ndarray) -> bool:
+    """Whether the state shows the payload hanging in the air: below the vehicle and clear of
+    the ground by the estimator's own margin (``EstimatorConfig.hanging_above_ground_m``)."""
+    load_z, quad_z = float(x18[S.LOAD_POS][2]), float(x18[S.QUAD_POS][2])
+    return quad_z > load_z > GROUND_Z_M + EstimatorConfig.hanging_above_ground_m
 #: the one-way delay [s] from which the companion compensates it, and below which it stops
 COMPENSATE_ON_S = 0.005
 COMPENSATE_OFF_S = 0.003
@@ -691,12 +698,14 @@ class Companion:
                 self.timing.latency_follow.append(lat)
             if len(self.timing.latency) > 40000:
                 del self.timing.latency[:20000]
-        model_thrust, model_torque = self._input_in_effect(thrust_n, torque)
-        self.estimator.add(InputSample(act, model_thrust, (float(model_torque[0]),
-                                                           float(model_torque[1]),
-                                                           float(model_torque[2]))))
-        if self.predictor is not None:
-            self.predictor.sent(act, model_thrust, model_torque)
+        in_effect = self._input_in_effect(thrust_n, torque)
+        if in_effect is not None:
+            model_thrust, model_torque = in_effect
+            self.estimator.add(InputSample(act, model_thrust, (float(model_torque[0]),
+                                                               float(model_torque[1]),
+                                                               float(model_torque[2]))))
+            if self.predictor is not None:
+                self.predictor.sent(act, model_thrust, model_torque)
         self.last_command = {"t_s": t_s, "thrust_n": thrust_n, "rate_flu_rad_s": rate,
                              "torque_nm": torque, "thrust_norm": thrust_norm,
                              "saturated": saturated}
@@ -719,7 +728,9 @@ class Companion:
             return self.opts.lockstep and vs.heard and not _flown_by_another(vs.armed, vs.mode)
         return self.opts.lockstep or self.phase is not Phase.ESTIMATE
 
-    def _input_in_effect(self, thrust_n: float, torque: np.ndarray) -> tuple[float, np.ndarray]:
+    def _input_in_effect(
+        self, thrust_n: float, torque: np.ndarray
+    ) -> tuple[float, np.ndarray] | None:
         """The input the vehicle acts on, for the estimator's and the predictor's model: the
         setpoint once the vehicle is in OFFBOARD; before that (real time) its own controller
         flies it: hover thrust in the air, nothing on the ground. (A setpoint streamed before
@@ -727,8 +738,20 @@ class Companion:
         lockstep too, until the first OFFBOARD: a vehicle taken over in the air hovers on its
         own controller, and the idle setpoints of the first periods taken as acting read as a
         free fall, learnt as forces that took 30 s to unwind; from the ground those setpoints
-        are zero, as the input.)"""
-        if self.vehicle.status.mode is FlightMode.OFFBOARD:
+        are zero, as the input.) None (no input to record) before the vehicle is heard and the
+        estimator has started."""
+        vs = self.vehicle.status
+        if not vs.heard:
+            # its arming is not known before its first HEARTBEAT (once a second), and nothing
+            # is sent to it: a companion that joined a vehicle already hovering took its idle
+            # zero thrust as acting, and the model fell for up to a second (the cable read
+            # slack, the tension 0 or 8 N at the take-over, and 2 of 6 real-time flights
+            # ended in the cross-track failsafe); the fixes tell a payload hanging in the air
+            est = self.last_estimate
+            if est is None:
+                return None
+            return (self.params.hover_thrust_n if _payload_hangs(est.x) else 0.0), np.zeros(3)
+        if vs.mode is FlightMode.OFFBOARD:
             return thrust_n, torque
         in_air = self._in_air()
         if self.compensating or (in_air and self.phase in _BEFORE_OFFBOARD):
