@@ -106,8 +106,10 @@ class Recovery:
     #: payload this far from its target and from the path [m]
     abort_error_m: float = 1.0
     trigger_tilt_rad: float = math.radians(20.0)
-    #: the tilt trigger looks this far ahead along the current roll and pitch rates [s]
-    tilt_horizon_s: float = 0.15
+    #: the tilt trigger looks this far ahead along the current roll and pitch rates [s]; 0.25
+    #: (0.15 before) hands a hard push over sooner (the vehicle's 1 N push 10.5 cm, was 15.9;
+    #: docs/control-in-the-large.md section 16)
+    tilt_horizon_s: float = 0.25
     #: poles of the horizontal chain (integrator, y, y', y'', y''') in units of the
     #: pendulum's frequency sqrt(g / L) (a longer cable swings slower: the same factors fit)
     horizontal_pole_factors: tuple[float, ...] = (-0.2, -0.6, -0.7, -0.8, -0.9)
