@@ -103,13 +103,6 @@ LANDED_LANDING = 4
 _POSITION_PHASES = frozenset({Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.LOWER})
 #: the phases before the companion's first OFFBOARD (the vehicle's own controller flies it)
 _BEFORE_OFFBOARD = frozenset({Phase.CONNECT, Phase.ESTIMATE, Phase.ARM, Phase.OFFBOARD})
-
-
-def _payload_hangs(x18: np.ndarray) -> bool:
-    """Whether the state shows the payload hanging in the air: below the vehicle and clear of
-    the ground by the estimator's own margin (``EstimatorConfig.hanging_above_ground_m``)."""
-    load_z, quad_z = float(x18[S.LOAD_POS][2]), float(x18[S.QUAD_POS][2])
-    return quad_z > load_z > GROUND_Z_M + EstimatorConfig.hanging_above_ground_m
 #: the one-way delay [s] from which the companion compensates it, and below which it stops
 COMPENSATE_ON_S = 0.005
 COMPENSATE_OFF_S = 0.003
@@ -745,12 +738,13 @@ class Companion:
             # its arming is not known before its first HEARTBEAT (once a second), and nothing
             # is sent to it: a companion that joined a vehicle already hovering took its idle
             # zero thrust as acting, and the model fell for up to a second (the cable read
-            # slack, the tension 0 or 8 N at the take-over, and 2 of 6 real-time flights
+            # slack, the tension 0 or 8 N at the take-over, and 2 of 7 real-time flights
             # ended in the cross-track failsafe); the fixes tell a payload hanging in the air
             est = self.last_estimate
             if est is None:
                 return None
-            return (self.params.hover_thrust_n if _payload_hangs(est.x) else 0.0), np.zeros(3)
+            hangs = self.estimator.config.payload_hangs(est.x[S.LOAD_POS], est.x[S.QUAD_POS])
+            return (self.params.hover_thrust_n if hangs else 0.0), np.zeros(3)
         if vs.mode is FlightMode.OFFBOARD:
             return thrust_n, torque
         in_air = self._in_air()

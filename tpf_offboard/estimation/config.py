@@ -4,8 +4,11 @@ force-bias states."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final, Literal
+
+import numpy as np
 
 EstimatorModel = Literal["rigid", "paper"]
 
@@ -109,6 +112,25 @@ class EstimatorConfig:
     hanging_above_ground_m: float = 0.05
     #: thrust assumed before the first InputSample [N]; None = hover thrust
     initial_thrust_n: float | None = None
+
+    def payload_hangs(self, load_pos_m: Sequence[float] | np.ndarray,
+                      quad_pos_m: Sequence[float] | np.ndarray) -> bool:
+        """Whether these positions show the payload hanging in the air: below the vehicle and
+        at least ``hanging_above_ground_m`` above ``ground_z_m`` (never where the ground is not
+        known).
+
+        Parameters
+        ----------
+        load_pos_m, quad_pos_m : sequence of 3 float or numpy.ndarray, shape (3,)
+            The payload's and the vehicle's positions [m], world z-up.
+
+        Returns
+        -------
+        bool
+        """
+        gz = self.ground_z_m
+        load_z, quad_z = float(load_pos_m[2]), float(quad_pos_m[2])
+        return gz is not None and quad_z > load_z > gz + self.hanging_above_ground_m
 
 
 #: what a filter without the accelerometer changes from the defaults above (the companion's

@@ -403,12 +403,10 @@ class PayloadEKF:
         """The cable length [m] the filter starts with: the measured distance when the first
         fixes show the payload hanging (see ``EstimatorConfig.hanging_above_ground_m``), else
         the nominal one (a payload on the ground, a slack cable)."""
-        cfg, nominal = self.config, self.params.cable_length_m
+        nominal = self.params.cable_length_m
         load, quad = payload.pos_m, pose.pos_m
         d = math.dist(load, quad)
-        gz = cfg.ground_z_m
-        hanging = (gz is not None and load[2] < quad[2]
-                   and load[2] > gz + cfg.hanging_above_ground_m
+        hanging = (self.config.payload_hangs(load, quad)
                    and abs(d / nominal - 1.0) < CABLE_LENGTH_TOLERANCE)
         return d if hanging else nominal
 
