@@ -40,7 +40,7 @@ from tpf_offboard.mavlink.transport import (
     parse_url,
 )
 
-from .runner import ClockConfig, Runner, RunStats
+from .runner import DISARM_HEARD_WITHIN_S, ClockConfig, Runner, RunStats
 from .streams import LinkQuality
 from .telemetry import NO_NOISE, SensorNoise
 from .truth import CsvTruthRecord, TruthSink
@@ -139,7 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no counters at exit")
     g.add_argument("--exit-after-disarm", type=float, metavar="S",
                    help="exit S seconds (plant time) after the vehicle disarms at the end of a "
-                   "flight (for scripted SITL runs)")
+                   "flight (for scripted SITL runs); from S = "
+                   f"{DISARM_HEARD_WITHIN_S:g} on, a companion still streaming setpoints then "
+                   "has not heard of the disarm (a lossy link lost the HEARTBEATs): the plant "
+                   "runs on, as a real vehicle would, until the stream stops")
     g.add_argument("--zenoh", action="store_true",
                    help="publish the truth on tpf/<vehicle>/truth/state over Zenoh, as a client "
                    "of the companion's session (tcp/127.0.0.1:7447) unless --zenoh-config")

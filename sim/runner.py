@@ -21,6 +21,15 @@ from typing import Protocol
 from .streams import Outgoing
 from .vehicle import SimVehicle
 
+#: exit after disarm: a companion still streaming setpoints this long [s, plant time] after the
+#: disarm has not heard of it. Only HEARTBEAT carries the armed state, once a second (the first
+#: within a second of the disarm), and a companion that hears it streams only a fraction of a
+#: second more (tpf-offboard: 0.2 s of wall time, 1.2 s of a lockstep plant's time measured on
+#: a 2-core machine); a lossy link can lose several in a row (20 % loss: four once in 625
+#: flights). The plant then stays on, sending its HEARTBEATs as a real vehicle does, until the
+#: stream stops
+DISARM_HEARD_WITHIN_S = 3.0
+
 
 class Link(Protocol):
     """What the runner needs of :class:`tpf_offboard.mavlink.transport.MavLink`."""
@@ -77,7 +86,8 @@ class ClockConfig:
     tick_s: float = 0.002
     #: stop after this much plant time [s] (None: until stopped)
     duration_s: float | None = None
-    #: stop this long [s, plant time] after the vehicle disarms at the end of a flight
+    #: stop this long [s, plant time] after the vehicle disarms at the end of a flight (from
+    #: DISARM_HEARD_WITHIN_S on: later, while a companion unaware of the disarm streams on)
     exit_after_disarm_s: float | None = None
 
 
@@ -93,6 +103,9 @@ class RunStats:
     #: the companion's lockstep releases (it left; the clock then ran free at once)
     lockstep_releases: int = 0
     keepalives: int = 0
+    #: plant time [s] the exit after disarm waited beyond ``exit_after_disarm_s`` for a
+    #: companion that streamed on, not having heard the disarm (DISARM_HEARD_WITHIN_S)
+    exit_held_s: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """The figures as a dict (the plant's summary)."""
@@ -133,6 +146,8 @@ class Runner:
         self._tick_steps = max(1, round(clock.tick_s / vehicle.dt_s))
         self._flew = False
         self._disarmed_at_s: float | None = None
+        #: the exit after disarm waited for a companion unaware of the disarm
+        self._exit_held = False
 
     def _send(self, items: list[Outgoing]) -> None:
         if not items:
@@ -147,17 +162,36 @@ class Runner:
 
     def _done(self) -> bool:
         d = self.clock.duration_s
-        if self.clock.exit_after_disarm_s is not None:
-            armed = self.v.autopilot.armed
-            if armed:
-                self._flew = True
-                self._disarmed_at_s = None
-            elif self._flew and self._disarmed_at_s is None:
-                self._disarmed_at_s = self.v.t_s
-            if (self._disarmed_at_s is not None
-                    and self.v.t_s - self._disarmed_at_s >= self.clock.exit_after_disarm_s):
-                return True
+        if self.clock.exit_after_disarm_s is not None and self._disarmed_long_enough(
+                self.clock.exit_after_disarm_s):
+            return True
         return self.stop.is_set() or (d is not None and self.v.t_s >= d - 1e-12)
+
+    def _disarmed_long_enough(self, linger_s: float) -> bool:
+        """Whether the vehicle, disarmed after a flight, has lingered ``linger_s`` [s, plant
+        time] and no companion streams setpoints on, unaware of the disarm (the autopilot's
+        :meth:`~tpf_sim.autopilot.Autopilot.streaming`, from :data:`DISARM_HEARD_WITHIN_S` after
+        the disarm on)."""
+        ap = self.v.autopilot
+        if ap.armed:
+            self._flew = True
+            self._disarmed_at_s = None
+            self._exit_held = False
+            return False
+        if not self._flew:
+            return False
+        if self._disarmed_at_s is None:
+            self._disarmed_at_s = self.v.t_s
+        since_s = self.v.t_s - self._disarmed_at_s
+        if since_s < linger_s:
+            return False
+        if since_s >= DISARM_HEARD_WITHIN_S and ap.streaming(self.v.t_us):
+            # still streaming: it has not heard the disarm (DISARM_HEARD_WITHIN_S)
+            self._exit_held = True
+            return False
+        if self._exit_held:
+            self.stats.exit_held_s = since_s - linger_s
+        return True
 
     def _drain(self) -> bool:
         """Handle every queued message; True if one of them was a setpoint."""
@@ -169,7 +203,7 @@ class Runner:
 
     async def run(self) -> RunStats:
         """Run until ``stop`` is set, the duration is reached or (``exit_after_disarm_s``) the
-        vehicle has disarmed after a flight.
+        vehicle has disarmed after a flight (and no companion streams on unaware of it).
 
         Returns
         -------

@@ -16,6 +16,7 @@ so these flights are in the ``realtime`` tier (run one at a time, not beside oth
 
 from __future__ import annotations
 
+import asyncio
 import re
 import time
 from pathlib import Path
@@ -23,6 +24,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from tpf_sim.autopilot import STREAMING_MAX_AGE_US, Autopilot
+from tpf_sim.parameters import ParameterSet
+from tpf_sim.runner import DISARM_HEARD_WITHIN_S, ClockConfig, Runner
 
 from tests.sitl_helpers import Flight, FlightResult, event_time_s, fly, mission_path
 from tpf_offboard.mission.schema import load_mission
@@ -32,7 +36,8 @@ from tpf_offboard.telemetry.flightlog import CLOCK_TOPIC, iter_log, read_log
 MISSION = "short_circle"
 #: a lost marker or setpoint costs the plant this long a wait [s, wall]
 FAST_TIMEOUT = ["--lockstep-timeout-s", "0.005"]
-#: on a lossy link the last HEARTBEATs after disarming can be lost: the plant stays a little
+#: on a lossy link the HEARTBEATs after disarming can be lost: the plant stays a little, and
+#: (from DISARM_HEARD_WITHIN_S on) as long as the companion streams on, unaware of the disarm
 LINGER = ["--exit-after-disarm", "4"]
 #: the nominal flight's truth cross-track RMS is 0.9 cm; faults that the loop rides through
 #: must keep it within this [m]
@@ -333,6 +338,65 @@ def test_proxy_plant_clock_reads_markers_and_answers() -> None:
     assert plant_time_of(answer) == pytest.approx(13.25)
     assert plant_time_of(hb) is None
     assert plant_time_of(hb + answer + hb) == pytest.approx(13.25)  # batched frames
+
+
+class _DisarmingVehicle:
+    """What the plant's runner reads of a vehicle at its exit after disarm: the autopilot and
+    the clock (a control period at a time)."""
+
+    dt_s = 0.001  # the physics step [s] (1 kHz)
+
+    def __init__(self) -> None:
+        self.autopilot = Autopilot(ParameterSet())
+        self.autopilot.armed = True
+        self.t_us = 0
+
+    @property
+    def t_s(self) -> float:
+        return self.t_us * 1e-6
+
+
+def _plant_exit_after_disarm(linger_s: float, disarm_s: float, streams_until_s: float
+                             ) -> tuple[float, float]:
+    """(plant time of the exit [s], the clock's ``exit_held_s``) of a plant with
+    ``--exit-after-disarm linger_s`` whose vehicle disarms at ``disarm_s`` while a companion
+    streams a setpoint every control period until ``streams_until_s``."""
+    v = _DisarmingVehicle()
+    runner = Runner(v, None, ClockConfig(exit_after_disarm_s=linger_s), asyncio.Event())
+    period_us = round(DT_S * 1e6)
+    while not runner._done():
+        v.t_us += period_us
+        if v.t_s <= streams_until_s + 1e-9:
+            v.autopilot.last_setpoint_us = v.t_us
+        if v.autopilot.armed and v.t_s >= disarm_s - 1e-9:
+            v.autopilot.armed = False
+        assert v.t_s < 60.0, "the plant never exited"  # a bound far beyond every case
+    return v.t_s, runner.stats.exit_held_s
+
+
+@pytest.mark.unit
+def test_plant_exit_after_disarm_waits_for_a_companion_unaware_of_it() -> None:
+    """``--exit-after-disarm S``: the plant exits S s (plant time) after the disarm once the
+    companion has stopped streaming (it heard the disarm from a HEARTBEAT and left: a nominal
+    flight's exit, as before). A companion still streaming setpoints DISARM_HEARD_WITHIN_S after
+    the disarm has not heard it (the link lost every HEARTBEAT since: the one message that
+    carries it, once a second; 20 % loss loses the four of a 4 s linger once in 625 flights, and
+    the companion, its vehicle gone, ended with "link lost"): the plant runs on, as a real
+    vehicle would, until the stream stops (the autopilot's streaming age). A linger shorter than
+    DISARM_HEARD_WITHIN_S exits as before, whoever streams."""
+    stream_age_s = STREAMING_MAX_AGE_US * 1e-6
+    # (each exit comes within a control period of its time: the check runs once a period)
+    # heard the first HEARTBEAT after the disarm (at 21 s) and left 1.2 s later
+    t_exit, held_s = _plant_exit_after_disarm(4.0, 20.3, 22.2)
+    assert t_exit == pytest.approx(20.3 + 4.0, abs=1.01 * DT_S) and held_s == 0.0
+    # heard none of those sent before the linger ran out: stays until the stream stops
+    t_exit, held_s = _plant_exit_after_disarm(4.0, 20.3, 26.2)
+    assert t_exit == pytest.approx(26.2 + stream_age_s, abs=1.01 * DT_S)
+    assert held_s == pytest.approx(t_exit - 20.3 - 4.0, abs=1e-6)
+    assert float(LINGER[-1]) >= DISARM_HEARD_WITHIN_S  # the link-fault flights get the wait
+    # a short linger (the nominal flights' 1 s): exits as before
+    t_exit, held_s = _plant_exit_after_disarm(1.0, 20.3, 26.2)
+    assert t_exit == pytest.approx(20.3 + 1.0, abs=1.01 * DT_S) and held_s == 0.0
 
 
 @pytest.mark.realtime  # the order of a real vehicle: it flies before the companion starts
