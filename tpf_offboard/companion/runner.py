@@ -101,6 +101,9 @@ LANDED_IN_AIR = 2
 LANDED_LANDING = 4
 #: the phases flown by the position controller (:meth:`Companion._flies_position`)
 _POSITION_PHASES = frozenset({Phase.TAKEOFF, Phase.LIFT, Phase.DAMP, Phase.LOWER})
+#: the phases that command the autopilot's own mode (HOLD or LAND): until its HEARTBEAT shows
+#: it has left OFFBOARD the companion holds the vehicle where it is
+_HANDED_TO_AUTOPILOT = frozenset({Phase.FAILSAFE, Phase.LAND})
 #: the phases before the companion's first OFFBOARD (the vehicle's own controller flies it)
 _BEFORE_OFFBOARD = frozenset({Phase.CONNECT, Phase.ESTIMATE, Phase.ARM, Phase.OFFBOARD})
 #: the one-way delay [s] from which the companion compensates it, and below which it stops
@@ -648,7 +651,7 @@ class Companion:
         if est is not None and self.phase is Phase.FOLLOW:
             thrust, torque, rate, saturated = self._follow_step(est)
         elif est is not None and self._flies_position():
-            if self.phase is Phase.FAILSAFE:
+            if self.phase in _HANDED_TO_AUTOPILOT:
                 # until the autopilot has taken over: hold position ourselves
                 self.position.hold(est.x[S.QUAD_POS], est.x[S.YAW])
             thrust, rate = self._position_step(est)
@@ -758,11 +761,12 @@ class Companion:
         vehicle taken over in the air, ARM and OFFBOARD (OFFBOARD takes the setpoints streaming
         when it engages, before its HEARTBEAT confirms it, up to a second: the idle zero thrust
         of a ground start would be a free fall until then, so the vehicle is held where it was
-        taken over)."""
+        taken over); and LAND, too, until the vehicle has switched (a LAND command lost on the
+        link leaves it in OFFBOARD, where the idle zero thrust would drop it)."""
         phase = self.phase
         if phase in _POSITION_PHASES:
             return True
-        if phase is Phase.FAILSAFE:
+        if phase in _HANDED_TO_AUTOPILOT:
             return self.vehicle.status.mode is FlightMode.OFFBOARD
         return self._airborne_handover and phase in (Phase.ARM, Phase.OFFBOARD)
 
