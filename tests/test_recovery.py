@@ -130,9 +130,10 @@ def test_offline_push_of_half_a_newton_ends_without_refusal_with_the_supervisor(
     """Rigid plant, default perturbations and sensor noise, circle, 0.5 N on the payload along
     +x for 2 s at t = 26 s. The paper's law alone refuses (80 deg); with the supervisor the
     recovery law takes it, keeps the tilt below 35 deg, and the payload is back on the path.
-    Measured (seed 0): peak 36.2 cm, tilt 24.0 deg, back within 2 cm 6.5 s after the push,
-    final error 0.06 cm (46.5 cm, 26.8 deg, 9.3 s, 0.21 cm before section 16 of
-    docs/control-in-the-large.md: the observer at 10 rad/s, the clamp at 30 deg)."""
+    Measured (seed 0): peak 36.3 cm, tilt 24.1 deg, back within 2 cm 6.3 s after the push,
+    final error 0.06 cm (36.2 cm, 24.0 deg, 6.5 s before section 17 of
+    docs/control-in-the-large.md, the integrators everywhere; 46.5 cm, 26.8 deg, 9.3 s, 0.21 cm
+    before section 16: the observer at 10 rad/s, the clamp at 30 deg)."""
     paper = _push_flight(recovery=False)
     assert paper["refusal"] is not None and "exceeds" in str(paper["refusal"])
     s = _push_flight(recovery=True)
@@ -244,3 +245,49 @@ def test_the_law_arrests_on_the_given_poles_and_holds_on_the_calmer_ones() -> No
     assert law.holding  # once per recovery
     law.start(target, 0.0)
     assert not law.holding
+
+
+def test_the_integrators_take_only_a_small_error() -> None:
+    """Outside ``integral_band_horizontal_m`` / ``integral_band_vertical_m`` of the target the
+    recovery law's integrators stand still: a payload held 5 cm off horizontally gets the same
+    command after 1 s as at the start, and so does one 3 cm high that moves vertically; 3 cm
+    high at rest (held, slow: a model error's steady offset) the vertical integrator takes the
+    band's 2 cm per second, within the band the whole error, and with no bands everything."""
+    p = load_mission(ROOT / "missions" / "circle.yaml").vehicle
+    target = np.array([1.0, 0.0, 0.3])
+    dt_s, steps = 0.005, 200
+
+    def thrust_and_torque(cfg: Recovery, offset_m: tuple[float, float, float],
+                          vz_m_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        law = RecoveryLaw(p, cfg, dt_s)
+        law.start(target, 0.0)
+        # the payload hanging straight below the vehicle (the observer sees nothing)
+        x = _hover(p, target + np.asarray(offset_m))
+        x[S.LOAD_VEL] = (0.0, 0.0, vz_m_s)
+        x[S.QUAD_VEL] = (0.0, 0.0, vz_m_s)
+        first = law.step(x)
+        for _ in range(steps - 1):
+            last = law.step(x)
+        assert not first.saturated and not last.saturated
+        return (np.array([first.thrust_n, *first.torque_nm]),
+                np.array([last.thrust_n, *last.torque_nm]))
+
+    cfg = Recovery()
+    assert cfg.integral_band_horizontal_m == 0.03 and cfg.integral_band_vertical_m == 0.02
+    first, last = thrust_and_torque(cfg, (0.05, 0.0, 0.0))
+    np.testing.assert_allclose(last, first, rtol=1e-12, atol=1e-12)
+    first, last = thrust_and_torque(cfg, (0.0, 0.0, 0.03), vz_m_s=2 * cfg.hold_speed_m_s)
+    np.testing.assert_allclose(last, first, rtol=1e-12, atol=1e-12)
+    # vertically a = -(k_i int + ...): the thrust falls by m_q k_i times what was integrated
+    k_i = float(np.prod(np.abs(cfg.vertical_poles)))
+    integrated = {0.03: (steps - 1) * dt_s * cfg.integral_band_vertical_m,  # the band's worth
+                  0.01: (steps - 1) * dt_s * 0.01}  # within the band: the whole error
+    for dz_m, int_m_s in integrated.items():
+        first, last = thrust_and_torque(cfg, (0.0, 0.0, dz_m))
+        assert last[0] - first[0] == pytest.approx(-p.quad_mass_kg * k_i * int_m_s, rel=1e-9)
+        np.testing.assert_allclose(last[1:], 0.0, atol=1e-12)
+    first, last = thrust_and_torque(cfg, (0.01, 0.0, 0.0))
+    assert np.max(np.abs(last - first)) > 1e-4  # within the horizontal band: integrates
+    off = Recovery(integral_band_horizontal_m=None, integral_band_vertical_m=None)
+    first, last = thrust_and_torque(off, (0.05, 0.0, 0.03))
+    assert np.max(np.abs(last - first)) > 1e-4

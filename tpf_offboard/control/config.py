@@ -118,6 +118,15 @@ class Recovery:
     #: the thrust vector's clamp; the attitude loop overshoots it by a few degrees under a hard
     #: push, and 28 keeps that within the issue's 35 deg (docs/control-in-the-large.md, 16)
     max_tilt_rad: float = math.radians(28.0)
+    #: the integrators take the whole error only within this distance of the target [m],
+    #: horizontally and vertically (None: everywhere); outside it they stand still, except
+    #: that vertically, once the payload is held and slow, they take the band's worth
+    #: (``RecoveryLaw._integral_weight``). The observer carries the push; integrating the
+    #: arrest's decimetres wound the integrators up, and they unwound after the push at the
+    #: holding chain's slowest pole (0.6 1/s): the x 0.5 N push was back within 2 cm 4.45 s
+    #: after it, 1.85 s with the bands (docs/control-in-the-large.md, section 17)
+    integral_band_horizontal_m: float | None = 0.03
+    integral_band_vertical_m: float | None = 0.02
     #: the disturbance observer's double pole [rad/s] (0: none, the force estimate or the
     #: integrators alone); at 10 rad/s the arrest lagged the push it was learning and swung the
     #: tilt from clamp to clamp (docs/control-in-the-large.md, section 16)

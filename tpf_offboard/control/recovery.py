@@ -21,6 +21,9 @@ The recovery law (world z-up, body FLU):
   no faster than the attitude loop (:func:`hold_poles`): as fast as the arrest, the
   clipped body rate sustains an oscillation of the tilt at its clamp;
 * vertical: the payload's height by a PID on the vehicle's vertical acceleration (rigid cable);
+* the integrators remove a small steady error; the push is the observer's: outside
+  ``integral_band_horizontal_m`` / ``integral_band_vertical_m`` of the target they stand still
+  while the payload is arrested (:meth:`RecoveryLaw._integral_weight`);
 * the thrust vector ``f = m_q (a + g e_z) + T n`` (``n`` the cable's unit vector from payload to
   vehicle, ``T`` the quasi-static tension) has its horizontal part clamped so that its tilt
   stays below ``max_tilt_rad``; the attitude follows by a PD on SO(3) (Lee's error) within the
@@ -311,7 +314,12 @@ class RecoveryLaw:
         # horizontal, per axis: the flat output y (the payload) with y'' = cable + w and
         # y'''' = (g / L)(a - y''): a = y'' + (L / g) v, v from the pole-placed chain
         e = pl - self.target_m
-        self._int += dt * e
+        inc = dt * e
+        inc[:2] *= self._integral_weight(math.hypot(e[0], e[1]), None,
+                                         c.integral_band_horizontal_m)
+        inc[2] *= self._integral_weight(abs(float(e[2])), abs(float(vl[2])),
+                                        c.integral_band_vertical_m)
+        self._int += inc
         if not self.holding and math.hypot(vl[0], vl[1]) < c.hold_speed_m_s and \
                 math.hypot(self.w_hat[0], self.w_hat[1]) < c.hold_external_accel_m_s2:
             # arrested, the push over: hold on the calmer chain from here on
@@ -337,7 +345,7 @@ class RecoveryLaw:
         if horiz > max_h:
             f[:2] *= max_h / horiz
             saturated = True
-            self._int[:2] -= dt * e[:2]  # anti-windup: no integration while clamped
+            self._int[:2] -= inc[:2]  # anti-windup: no integration while clamped
         if c.observer_rad_s > 0:
             # explicit Euler over the period (the observer's poles well below 1 / dt)
             l1, l2 = self._l_obs
@@ -367,6 +375,23 @@ class RecoveryLaw:
         saturated = saturated or bool(np.any(torque != tau))
         thrust = float(np.clip(f @ R[:, 2], 0.0, p.max_thrust_n))
         return RecoveryCommand(thrust, torque, saturated)
+
+    def _integral_weight(self, error_m: float, speed_m_s: float | None,
+                         band_m: float | None) -> float:
+        """How much of this period's error an integrator takes (0..1): all of it within
+        ``band_m`` [m] of the target (or with no band); outside it nothing while the payload is
+        being arrested (the arrest's decimetres, integrated while the observer carried the push,
+        wound the integrators up, and they unwound at the holding chain's slowest pole after
+        it). With ``speed_m_s`` given [m/s], once the payload is held and slower than
+        ``hold_speed_m_s`` along that axis, the band's worth of the error: a steady error that a
+        model error leaves outside the band is still removed (vertically the law has no
+        observer; a payload 30 % heavier than the mission's hangs 3.5 cm low on its PID alone).
+        Horizontally the observer takes a steady error, and the integrator's rest is zero."""
+        if band_m is None or error_m < band_m:
+            return 1.0
+        if speed_m_s is not None and self.holding and speed_m_s < self.cfg.hold_speed_m_s:
+            return band_m / error_m
+        return 0.0
 
 
 def arrest_poles(params: VehicleParams, cfg: Recovery) -> tuple[float, ...]:

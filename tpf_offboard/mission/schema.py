@@ -270,6 +270,8 @@ class RecoverySpec(_Strict):
     vertical_poles: tuple[NegFloat, NegFloat, NegFloat] = \
         _RECOVERY.vertical_poles  # type: ignore[assignment]
     max_tilt_deg: Tilt = math.degrees(_RECOVERY.max_tilt_rad)
+    integral_band_horizontal_m: PosFloat | None = _RECOVERY.integral_band_horizontal_m
+    integral_band_vertical_m: PosFloat | None = _RECOVERY.integral_band_vertical_m
     observer_rad_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
         _RECOVERY.observer_rad_s
     attitude_gain_1_s: PosFloat = _RECOVERY.attitude_gain_1_s
