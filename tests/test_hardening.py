@@ -8,6 +8,7 @@ restarted plant, a full disk) are in tests/test_hardening_sitl.py.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import subprocess
@@ -18,7 +19,7 @@ from typing import Any
 import pytest
 
 from tests.hardening_helpers import small_disk
-from tpf_offboard.companion.vehicle import VehicleLink
+from tpf_offboard.companion.vehicle import CommandFailed, VehicleLink
 from tpf_offboard.mavlink.transport import (
     MavLink,
     SourcePins,
@@ -300,3 +301,18 @@ def test_companion_refuses_a_bad_number_of_seconds(option: str, value: str) -> N
     assert err.getvalue().strip().splitlines() == [
         f"tpf-offboard: error: {option} must be a positive number of seconds, not "
         f"{float(value)}"]
+
+
+@pytest.mark.unit
+def test_an_unanswered_command_is_resent_and_the_log_says_so() -> None:
+    """A COMMAND_LONG that no COMMAND_ACK answers is resent after each timeout, and each
+    resend is announced (the companion logs it: a lost LAND command's retry came 10 s of wall
+    time later in lockstep, with nothing in the log); after the last try it fails."""
+    link = MavLink(parse_url("udpin:127.0.0.1:0"), 245, 191)
+    vl = VehicleLink(link, 1, 1, 2)
+    vl.command_timeout_s = 0.01  # nothing will answer
+    resends: list[tuple[int, int, int]] = []
+    vl.on_command_retry.append(lambda *a: resends.append(a))
+    with pytest.raises(CommandFailed, match="no COMMAND_ACK after 3 tries"):
+        asyncio.run(vl.command(M.MAV_CMD_DO_SET_MODE, 1.0, retries=2))
+    assert resends == [(M.MAV_CMD_DO_SET_MODE, 2, 3), (M.MAV_CMD_DO_SET_MODE, 3, 3)]

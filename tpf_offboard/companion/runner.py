@@ -357,6 +357,10 @@ class Companion:
         #: the vehicle was in the air when the companion took it (a pilot's hover): from ARM on
         #: it streams a hold where the vehicle is, not the idle zero thrust
         self._airborne_handover = False
+        #: FAILSAFE / LAND before the autopilot has taken over: the height held [m, world z-up]
+        #: and the start of the phase it was taken in [s]
+        self._hold_height_m = 0.0
+        self._hold_height_since_s: float | None = None
         #: lockstep: telemetry samples not fused, having come before that (:meth:`_flush_samples`)
         self.samples_before_streams = 0
         #: real time: the vehicle clock and link delay (TIMESYNC), the state predicted to the
@@ -383,6 +387,7 @@ class Companion:
         self._clock_check = ClockCheck(self.opts.lockstep)
         vehicle.on_telemetry.append(self._on_telemetry)
         vehicle.on_heartbeat.append(self._changed.set)
+        vehicle.on_command_retry.append(self._on_command_retry)
 
     # --- events and phases ----------------------------------------------------------
 
@@ -401,6 +406,10 @@ class Companion:
         print(f"[{self.t_s:8.3f} s] {kind}: {text}", file=sys.stderr, flush=True)
         if self.on_event is not None:
             self.on_event(ev)
+
+    def _on_command_retry(self, command: int, attempt: int, attempts: int) -> None:
+        self.event("warning", f"command {command} not acknowledged within "
+                   f"{self.vehicle.command_timeout_s:g} s; resending (try {attempt} of {attempts})")
 
     def _enter(self, phase: Phase, why: str) -> None:
         self.transitions.append({"t_s": self.t_s, "from": self.phase.value, "to": phase.value,
@@ -652,8 +661,16 @@ class Companion:
             thrust, torque, rate, saturated = self._follow_step(est)
         elif est is not None and self._flies_position():
             if self.phase in _HANDED_TO_AUTOPILOT:
-                # until the autopilot has taken over: hold position ourselves
-                self.position.hold(est.x[S.QUAD_POS], est.x[S.YAW])
+                # until the autopilot has taken over: hold position ourselves, braking where the
+                # vehicle is and at the height it had when the phase began (re-targeted every
+                # period, the height crept with the position loop's integrator: 10 cm up in the
+                # 34 s of a lost LAND command's retry)
+                if self._hold_height_since_s != self.phase_since_s:
+                    self._hold_height_since_s = self.phase_since_s
+                    self._hold_height_m = float(est.x[S.QUAD_POS][2])
+                target = np.array(est.x[S.QUAD_POS], dtype=float)
+                target[2] = self._hold_height_m
+                self.position.hold(target, est.x[S.YAW])
             thrust, rate = self._position_step(est)
             torque = self._rate_to_torque(est, rate)
         self._send(t_s, thrust, rate, torque, saturated)

@@ -106,6 +106,9 @@ class VehicleLink:
         #: wall-clock seconds to wait for a COMMAND_ACK before a retry (the app sets
         #: :data:`LOCKSTEP_COMMAND_TIMEOUT_S` in lockstep)
         self.command_timeout_s = COMMAND_TIMEOUT_S
+        #: called (MAV_CMD id, the try about to be sent, of how many) before each resend of an
+        #: unanswered command, so that the log says why a command took long
+        self.on_command_retry: list[Callable[[int, int, int], None]] = []
         self.status = VehicleStatus()
         self.stats = LinkStats()
         self._acks: dict[int, asyncio.Future[int]] = {}
@@ -251,6 +254,9 @@ class VehicleLink:
                     async with asyncio.timeout(timeout_s):
                         result = await fut
                 except TimeoutError:
+                    if attempt < retries:
+                        for cb in self.on_command_retry:
+                            cb(command, attempt + 2, retries + 1)
                     continue
                 finally:
                     self._acks.pop(command, None)
