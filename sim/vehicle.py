@@ -427,7 +427,10 @@ class SimVehicle:
         self.eval_window: bool | None = None
         #: (plant time [s], "OLD -> NEW") of every flight-mode change
         self.mode_log: list[tuple[float, str]] = []
-        self.slack_events_before_window = 0
+        #: slack events counted while the evaluation window was open (the plant's counter at
+        #: the previous record tells which are new)
+        self.slack_events_in_window = 0
+        self._slack_events_seen = 0
         self.eval_windows = 0
         self.home_enu_m = np.asarray(self.plant.state[S.QUAD_POS], dtype=float).copy()
         self._frozen_fix: Any = None
@@ -730,6 +733,11 @@ class SimVehicle:
             for sink in self.truth_sinks:
                 sink.write(sample)
         in_window = self.eval_window is None or self.eval_window
+        new_slack = p.counters.slack_events - self._slack_events_seen
+        self._slack_events_seen = p.counters.slack_events
+        if in_window:
+            # only while the window is open (the lowering after it closes slackens the cable)
+            self.slack_events_in_window += new_slack
         if ap.armed and ap.mode is FlightMode.OFFBOARD and in_window:
             self.tension_min_n = (p.tension_n if self.tension_min_n is None
                                   else min(self.tension_min_n, p.tension_n))
@@ -869,7 +877,7 @@ class SimVehicle:
             if opened and self.eval_window is None:
                 # the first window replaces the default (all of OFFBOARD) evaluation
                 self.tension_min_n = None
-                self.slack_events_before_window = self.plant.counters.slack_events
+                self.slack_events_in_window = 0
                 if self.metrics is not None:
                     self.metrics.reset()
             if opened and not self.eval_window:
@@ -1036,8 +1044,7 @@ class SimVehicle:
         return {
             "tension_min_n": self.tension_min_n,
             "slack_events": self.plant.counters.slack_events,
-            "slack_events_in_window": self.plant.counters.slack_events
-            - self.slack_events_before_window,
+            "slack_events_in_window": self.slack_events_in_window,
             "offboard_losses": ap.offboard_losses,
             "final_mode": ap.mode.name,
             "armed_at_end": ap.armed,

@@ -328,3 +328,24 @@ def test_a_late_close_of_the_evaluation_window_drops_what_came_after_its_stamp(
                                         metrics.tilt))
     v.handle(g.wire(g.tx.named_value_int_encode(5_000, b"tpf_eval", 0)))  # a repeat: closed
     assert len(metrics.t) == 1501
+
+
+def test_slack_events_in_the_window_stop_counting_when_it_closes(params: Any) -> None:
+    """The summary's ``slack_events_in_window`` counts what happened while the evaluation
+    window was open, not the lowering's slack after it closed (it counted those: 2 against 1 in
+    a flight with a long wait in LAND); ``slack_events`` stays the whole flight's."""
+    v, g = make_vehicle(params), Gcs()
+    v.pop_due()
+    counters = v.plant.counters
+    counters.slack_events += 1  # before the first window: not path following
+    v._record()
+    v.handle(g.wire(g.tx.named_value_int_encode(0, b"tpf_eval", 1)))
+    counters.slack_events += 1
+    v._record()
+    v.handle(g.wire(g.tx.named_value_int_encode(1_000, b"tpf_eval", 0)))
+    counters.slack_events += 2  # the lowering
+    v._record()
+    v._record()
+    summary = v.plant_summary()
+    assert summary["slack_events"] == 4
+    assert summary["slack_events_in_window"] == 1
