@@ -130,9 +130,10 @@ def test_offline_push_of_half_a_newton_ends_without_refusal_with_the_supervisor(
     """Rigid plant, default perturbations and sensor noise, circle, 0.5 N on the payload along
     +x for 2 s at t = 26 s. The paper's law alone refuses (80 deg); with the supervisor the
     recovery law takes it, keeps the tilt below 35 deg, and the payload is back on the path.
-    Measured (seed 0): peak 36.3 cm, tilt 24.1 deg, back within 2 cm 6.3 s after the push,
-    final error 0.06 cm (36.2 cm, 24.0 deg, 6.5 s before section 17 of
-    docs/control-in-the-large.md, the integrators everywhere; 46.5 cm, 26.8 deg, 9.3 s, 0.21 cm
+    Measured (seed 0): peak 35.5 cm, tilt 12.0 deg, back within 2 cm 5.9 s after the push,
+    final error 0.06 cm (36.3 cm, 24.1 deg, 6.3 s before section 18 of
+    docs/control-in-the-large.md, without the velocity lead and the holding clamp; 36.2 cm,
+    24.0 deg, 6.5 s before section 17, the integrators everywhere; 46.5 cm, 26.8 deg, 9.3 s, 0.21 cm
     before section 16: the observer at 10 rad/s, the clamp at 30 deg)."""
     paper = _push_flight(recovery=False)
     assert paper["refusal"] is not None and "exceeds" in str(paper["refusal"])
@@ -197,7 +198,7 @@ def test_the_holding_chain_is_never_faster_than_the_attitude_loop() -> None:
     """The recovery law holds on the mission's factors times sqrt(g / L), scaled down only where
     their sum (the law's feedback of the vehicle's velocity, through the payload's jerk) would
     exceed ``max_velocity_gain_ratio`` times the attitude gain: the circle's 0.4 m cable (sum
-    15.8 1/s) is scaled to 9.6 1/s, a 2 m cable (7.1 1/s) is not; ``None`` keeps the poles as
+    15.8 1/s) is scaled to 13.2 1/s, a 2 m cable (7.1 1/s) is not; ``None`` keeps the poles as
     given. It arrests on the poles as given."""
     from tpf_offboard.control.recovery import hold_poles
 
@@ -291,3 +292,77 @@ def test_the_integrators_take_only_a_small_error() -> None:
     off = Recovery(integral_band_horizontal_m=None, integral_band_vertical_m=None)
     first, last = thrust_and_torque(off, (0.05, 0.0, 0.03))
     assert np.max(np.abs(last - first)) > 1e-4
+
+
+def test_the_law_takes_the_vehicle_velocity_ahead_along_its_acceleration() -> None:
+    """The recovery law feeds back the vehicle's velocity taken ``vehicle_velocity_lead_s``
+    ahead along the vehicle's acceleration now (the last thrust along its body axis, less the
+    cable's quasi-static pull, less gravity): a law with the lead at a state commands what a law
+    without it commands at that state with the vehicle's velocity so advanced. Its first step
+    has no last thrust and no lead."""
+    from tpf_offboard.core.rotations import rotation_zyx_rows
+
+    p = load_mission(ROOT / "missions" / "circle.yaml").vehicle
+    cfg = Recovery()
+    assert cfg.vehicle_velocity_lead_s == 0.075
+    lead = RecoveryLaw(p, cfg, 0.005)
+    plain = RecoveryLaw(p, dataclasses.replace(cfg, vehicle_velocity_lead_s=0.0), 0.005)
+    target = np.array([1.0, 0.0, 0.3])
+    x = _hover(p, target + np.array([0.01, -0.005, 0.0]))
+    x[S.QUAD_POS] += (0.02, 0.01, 0.0)  # the cable a little off the vertical
+    x[S.EULER] = (math.radians(4.0), math.radians(-3.0), 0.0)
+    x[S.QUAD_VEL] = (0.1, -0.2, 0.05)
+    x[S.LOAD_VEL] = (0.05, 0.02, 0.0)
+    for law in (lead, plain):
+        law.start(target, 0.0)
+    first_lead, first_plain = lead.step(x), plain.step(x)
+    assert first_lead.thrust_n == pytest.approx(first_plain.thrust_n, rel=1e-12)
+    np.testing.assert_allclose(first_lead.torque_nm, first_plain.torque_nm, rtol=1e-12)
+    # the vehicle's acceleration at x under the first command's thrust [m/s^2], world z-up
+    d = x[S.QUAD_POS] - x[S.LOAD_POS]
+    n = d / np.linalg.norm(d)
+    tension_n = p.payload_mass_kg * p.gravity_m_s2 / n[2]
+    R = np.array(rotation_zyx_rows(*(float(v) for v in x[S.EULER])))
+    a_now = ((first_lead.thrust_n * R[:, 2] - tension_n * n) / p.quad_mass_kg
+             - np.array([0.0, 0.0, p.gravity_m_s2]))
+    assert np.linalg.norm(a_now[:2]) > 0.5  # the lead is not nothing here
+    ahead = x.copy()
+    ahead[S.QUAD_VEL] = x[S.QUAD_VEL] + cfg.vehicle_velocity_lead_s * a_now
+    with_lead, without = lead.step(x), plain.step(ahead)
+    assert with_lead.thrust_n == pytest.approx(without.thrust_n, rel=1e-12)
+    np.testing.assert_allclose(with_lead.torque_nm, without.torque_nm, rtol=1e-9, atol=1e-12)
+    # the thrust (its projection on the tilted body axis: never clipped here) tells the two apart
+    assert abs(with_lead.thrust_n - plain.step(x).thrust_n) > 1e-3
+
+
+def test_a_held_payload_gets_the_holding_clamp() -> None:
+    """Once the payload is held the thrust's tilt is clamped at ``hold_max_tilt_rad``: a held
+    law asked for far more than either clamp commands what a law of that maximum tilt does, and
+    less than its own arrest clamp would give (None: the one clamp throughout)."""
+    p = load_mission(ROOT / "missions" / "circle.yaml").vehicle
+    cfg = Recovery()
+    assert cfg.hold_max_tilt_rad == pytest.approx(math.radians(20.0), rel=1e-15)
+    target = np.array([1.0, 0.0, 0.3])
+
+    assert cfg.hold_max_tilt_rad is not None
+
+    def held_command(c: Recovery) -> np.ndarray:
+        law = RecoveryLaw(p, c, 0.005)
+        law.start(target, 0.0)
+        law.step(_hover(p, target))  # slow, no external force: held from here on
+        assert law.holding
+        law.target_m = target + np.array([2.0, 0.0, 0.0])  # far beyond either clamp
+        # the vehicle already pitched 20 deg towards it: at the holding clamp, nothing to turn
+        x = _hover(p, target)
+        x[S.EULER] = (0.0, cfg.hold_max_tilt_rad, 0.0)
+        cmd = law.step(x)
+        assert cmd.saturated
+        return np.array([cmd.thrust_n, *cmd.torque_nm])
+
+    hold = held_command(cfg)
+    as_max = held_command(dataclasses.replace(cfg, max_tilt_rad=cfg.hold_max_tilt_rad,
+                                                 hold_max_tilt_rad=None))
+    np.testing.assert_allclose(hold, as_max, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(hold[1:], 0.0, atol=1e-9)
+    wide = held_command(dataclasses.replace(cfg, hold_max_tilt_rad=None))
+    assert wide[2] > 0.1  # [N m] pitching on towards 28 deg

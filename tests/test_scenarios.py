@@ -144,6 +144,26 @@ def test_steady_wind_does_not_stop_the_payload(tmp_path: Path) -> None:
     assert row["settled_cm"] < 1.0
 
 
+@pytest.mark.sitl
+def test_the_issues_push_from_a_hover_start_meets_its_targets(tmp_path: Path) -> None:
+    """Issue 11's target row: circle, hover start, 0.5 N on the payload along +x for 2 s from
+    plant time 26 s: exit 0, no failsafe, peak <= 15 cm, back within 2 cm for good <= 2 s after
+    the push, tilt <= 35 deg. Measured 9.36 cm, 1.41 s, 26.3 deg; the same push 0.05-0.2 s
+    earlier or later is back after 1.08-1.52 s (docs/control-in-the-large.md section 18), so
+    the 2 s is no edge of this one flight (before section 18 it was: 1.85 s here, 1.93-3.96 s
+    around it)."""
+    out = tmp_path / "push.json"
+    p = run_cli("scenarios", "--only", "push-load-x-0.5N", "--start", "hover", "--json",
+                str(out), cwd=tmp_path)
+    row = json.loads(out.read_text())["scenarios"][0]
+    info = p.stdout + p.stderr
+    assert row["exit_status"] == 0 and row["failsafe"] is None, info
+    assert row["truth"]["disturbance_s"] == [26.0, 28.0]
+    assert row["peak_cm"] <= 15.0, info
+    assert row["recovered_after_s"] is not None and row["recovered_after_s"] <= 2.0, info
+    assert row["max_tilt_deg"] <= 35.0, info
+
+
 @pytest.mark.realtime
 def test_plain_real_time_has_no_stale_setpoints(tmp_path: Path) -> None:
     """Real time, no router: every setpoint the companion sends is accepted (they were 4-6 %

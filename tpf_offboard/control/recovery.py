@@ -24,10 +24,18 @@ The recovery law (world z-up, body FLU):
 * the integrators remove a small steady error; the push is the observer's: outside
   ``integral_band_horizontal_m`` / ``integral_band_vertical_m`` of the target they stand still
   while the payload is arrested (:meth:`RecoveryLaw._integral_weight`);
-* the thrust vector ``f = m_q (a + g e_z) + T n`` (``n`` the cable's unit vector from payload to
-  vehicle, ``T`` the quasi-static tension) has its horizontal part clamped so that its tilt
+* the thrust vector ``f = m_q (a + g e_z) + T n - F_q`` (``n`` the cable's unit vector from
+  payload to vehicle, ``T`` the quasi-static tension, ``F_q`` the estimated external force on
+  the vehicle) has its horizontal part clamped so that its tilt
   stays below ``max_tilt_rad``; the attitude follows by a PD on SO(3) (Lee's error) within the
-  torque limit.
+  torque limit;
+* the law feeds the vehicle's velocity back (through the payload's jerk) with a gain near the
+  attitude loop's; the vehicle answers a new thrust direction only through that loop, and the
+  velocity is taken ``vehicle_velocity_lead_s`` ahead along the vehicle's present acceleration
+  (its body axis and the last thrust, the cable, ``F_q``) to give the loop back the phase the
+  attitude loop takes;
+  once the payload is held the clamp is ``hold_max_tilt_rad``: a swing of the tilt between
+  wider clamps outruns the body-rate bound, whose lag then sustains it.
 """
 
 from __future__ import annotations
@@ -261,6 +269,8 @@ class RecoveryLaw:
         self._v_hat = np.zeros(3)
         self.w_hat = np.zeros(3)
         self._started = False
+        #: the thrust of the last command [N] (None: none yet), for the vehicle's acceleration
+        self._thrust_prev_n: float | None = None
 
     def start(self, target_m: np.ndarray, yaw_rad: float) -> None:
         """Hold the payload at ``target_m`` (world z-up [m]) with heading ``yaw_rad``.
@@ -276,10 +286,12 @@ class RecoveryLaw:
         self.yaw_rad = yaw_rad
         self._int[:] = 0.0
         self._started = False
+        self._thrust_prev_n = None
         self._kh = self._kh_arrest
         self.holding = False
 
-    def step(self, x18: np.ndarray, force_load_n: np.ndarray | None = None) -> RecoveryCommand:
+    def step(self, x18: np.ndarray, force_load_n: np.ndarray | None = None,
+             force_vehicle_n: np.ndarray | None = None) -> RecoveryCommand:
         """One period.
 
         Parameters
@@ -289,6 +301,10 @@ class RecoveryLaw:
         force_load_n : numpy.ndarray, shape (3,), optional
             An estimate of the external force on the payload (world z-up [N]) that starts the
             disturbance observer (none: it starts from zero).
+        force_vehicle_n : numpy.ndarray, shape (3,), optional
+            An estimate of the external force on the vehicle (world z-up [N]): the thrust
+            cancels it, and the vehicle's acceleration for the velocity lead counts it (none:
+            zero).
 
         Returns
         -------
@@ -327,6 +343,15 @@ class RecoveryLaw:
             self._kh = self._kh_hold
         kh, kv = self._kh, self._kv
         dz = max(float(d[2]), MIN_CABLE_COS * L)
+        roll, pitch, yaw = (float(v) for v in x18[S.EULER])
+        R = np.array(rotation_zyx_rows(roll, pitch, yaw))
+        tension = ml * g / max(float(n[2]), MIN_CABLE_COS)
+        f_vehicle = np.zeros(3) if force_vehicle_n is None else np.asarray(force_vehicle_n,
+                                                                            dtype=float)
+        if c.vehicle_velocity_lead_s > 0 and self._thrust_prev_n is not None:
+            # the vehicle's acceleration now: its thrust along its body axis, the cable's pull
+            a_now = (self._thrust_prev_n * R[:, 2] - tension * n + f_vehicle) / mq - ez
+            vq = vq + c.vehicle_velocity_lead_s * a_now
         a_q = np.zeros(3)
         for i in (0, 1):
             acc = cable_acc[i] + self.w_hat[i]
@@ -336,12 +361,15 @@ class RecoveryLaw:
             a_q[i] = acc + (L / g) * v4
         # vertical: the rigid cable moves the payload with the vehicle
         a_q[2] = -(kv[0] * self._int[2] + kv[1] * e[2] + kv[2] * vl[2])
-        tension = ml * g / max(float(n[2]), MIN_CABLE_COS)
-        f = mq * (a_q + ez) + tension * n
+        # the external force on the vehicle: the thrust cancels it
+        f = mq * (a_q + ez) + tension * n - f_vehicle
         f[2] = max(float(f[2]), MIN_THRUST_FRACTION * mq * g)
         saturated = False
         horiz = math.hypot(f[0], f[1])
-        max_h = f[2] * math.tan(c.max_tilt_rad)
+        clamp_rad = c.max_tilt_rad
+        if self.holding and c.hold_max_tilt_rad is not None:
+            clamp_rad = min(clamp_rad, c.hold_max_tilt_rad)
+        max_h = f[2] * math.tan(clamp_rad)
         if horiz > max_h:
             f[:2] *= max_h / horiz
             saturated = True
@@ -356,8 +384,6 @@ class RecoveryLaw:
             # there (the vehicle's own acceleration would feed back)
             self._v_hat[2] = vl[2]
             self.w_hat[2] = 0.0
-        roll, pitch, yaw = (float(v) for v in x18[S.EULER])
-        R = np.array(rotation_zyx_rows(roll, pitch, yaw))
         b3 = f / float(np.linalg.norm(f))
         c1 = np.array([math.cos(self.yaw_rad), math.sin(self.yaw_rad), 0.0])
         b2 = np.cross(b3, c1)
@@ -374,6 +400,7 @@ class RecoveryLaw:
         torque = np.clip(tau, -tmax, tmax)
         saturated = saturated or bool(np.any(torque != tau))
         thrust = float(np.clip(f @ R[:, 2], 0.0, p.max_thrust_n))
+        self._thrust_prev_n = thrust
         return RecoveryCommand(thrust, torque, saturated)
 
     def _integral_weight(self, error_m: float, speed_m_s: float | None,

@@ -603,7 +603,8 @@ class TransverseController:
         so (its references re-planned from this state at the next step)."""
         rc = self.recovery_law
         use_force = self.envelope.recovery.use_force_estimate
-        cmd = rc.step(x18, self.force_load_est_n if use_force else None)
+        cmd = rc.step(x18, self.force_load_est_n if use_force else None,
+                      self.disturbance[DIST_FORCE_QUAD] if self._takes_vehicle_force else None)
         # the law's coordinates at this state (telemetry, and the chains' rest for re-entry)
         law = self._law
         law.inputs[0][L.P_X] = self._x20

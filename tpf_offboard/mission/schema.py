@@ -277,6 +277,10 @@ class RecoverySpec(_Strict):
     attitude_gain_1_s: PosFloat = _RECOVERY.attitude_gain_1_s
     max_rate_rad_s: PosFloat = _RECOVERY.max_rate_rad_s
     max_velocity_gain_ratio: PosFloat | None = _RECOVERY.max_velocity_gain_ratio
+    vehicle_velocity_lead_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
+        _RECOVERY.vehicle_velocity_lead_s
+    hold_max_tilt_deg: Tilt | None = (None if _RECOVERY.hold_max_tilt_rad is None
+                                      else math.degrees(_RECOVERY.hold_max_tilt_rad))
     hold_speed_m_s: PosFloat = _RECOVERY.hold_speed_m_s
     hold_external_accel_m_s2: PosFloat = _RECOVERY.hold_external_accel_m_s2
     reentry_error_m: PosFloat = _RECOVERY.reentry_error_m
@@ -303,8 +307,9 @@ class RecoverySpec(_Strict):
         """
         d = self.model_dump()
         d["rate_p"] = tuple(rate_p)
-        for k in ("trigger_tilt", "max_tilt", "reentry_tilt"):
-            d[f"{k}_rad"] = math.radians(d.pop(f"{k}_deg"))
+        for k in ("trigger_tilt", "max_tilt", "reentry_tilt", "hold_max_tilt"):
+            deg = d.pop(f"{k}_deg")
+            d[f"{k}_rad"] = None if deg is None else math.radians(deg)
         return Recovery(**d)
 
 
