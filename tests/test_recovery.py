@@ -194,6 +194,31 @@ def test_the_recovery_gives_up_off_the_path_not_along_it() -> None:
         c.step(_at(x, (1.0, 0.0, 0.3 + limit + 0.3)))
 
 
+def test_the_recovery_hands_back_on_the_path_anywhere_along_it() -> None:
+    """On the path, slow and calm for ``reentry_hold_s``, the recovery hands back to the paper's
+    law wherever along the path the payload is (its references are re-planned from there): 17 cm
+    along the circle from the hold point it does, 3 cm off the path at the hold point it does
+    not. (Waiting for the hold point held the x 0.5 N push 1.1 s longer.)"""
+    m = load_mission(ROOT / "missions" / "circle.yaml")
+    p = m.vehicle
+    c = make_controller(m)
+    assert isinstance(c, TransverseController)
+    assert c.supervisor.refused(0.0, "test") is not None
+    c._start_recovery(_hover(p, np.array([1.0, 0.0, 0.3])))  # at rest: held there
+    np.testing.assert_allclose(c.recovery_law.target_m, (1.0, 0.0, 0.3), atol=1e-9)
+    periods = round(c.envelope.recovery.reentry_hold_s / c.dt_s) + 5
+    off_path = _hover(p, np.array([1.03, 0.0, 0.3]))
+    for _ in range(periods):
+        c.step(off_path)
+    assert c.mode is Mode.RECOVER
+    along = math.radians(10.0)  # 17.4 cm of the 1 m circle
+    on_path = _hover(p, np.array([math.cos(along), math.sin(along), 0.3]))
+    for _ in range(periods):
+        c.step(on_path)
+    assert c.mode is Mode.FOLLOW
+    assert "from the path" in c.supervisor.switches[-1].why
+
+
 def test_the_holding_chain_is_never_faster_than_the_attitude_loop() -> None:
     """The recovery law holds on the mission's factors times sqrt(g / L), scaled down only where
     their sum (the law's feedback of the vehicle's velocity, through the payload's jerk) would

@@ -91,10 +91,10 @@ class Recovery:
 
     Leave path following when the chain position error ``hypot(xi1 - r, zeta1 - r)`` exceeds
     ``trigger_error_m`` or the tilt exceeds ``trigger_tilt_rad``. Come back when the payload is
-    within ``reentry_error_m`` of the recovery target, slower than ``reentry_speed_m_s``
-    relative to it, the tilt below ``reentry_tilt_rad``, the chains' velocity and acceleration
-    errors below ``reentry_chain_rate_m_s`` and ``reentry_chain_accel_m_s2``, all for
-    ``reentry_hold_s``.
+    within ``reentry_error_m`` of the path (not of the recovery's hold point on it), slower
+    than ``reentry_speed_m_s``, the tilt below ``reentry_tilt_rad``, the chains' velocity and
+    acceleration errors below ``reentry_chain_rate_m_s`` and ``reentry_chain_accel_m_s2``, all
+    for ``reentry_hold_s``.
     """
 
     enabled: bool = True

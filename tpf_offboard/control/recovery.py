@@ -168,7 +168,7 @@ class Supervisor:
                      chain: ChainErrors) -> Switch | None:
         """In RECOVER: back to FOLLOW once everything has been small for ``reentry_hold_s``.
 
-        ``error_m`` is the payload's distance to the recovery target [m], ``speed_m_s`` its
+        ``error_m`` is the payload's distance to the path [m], ``speed_m_s`` its
         speed [m/s], ``chain`` the law's chain errors at this state (against a reference that
         starts here: rate and acceleration as the law's model sees them).
 
@@ -177,7 +177,8 @@ class Supervisor:
         t_s : float
             Controller time [s].
         error_m : float
-            Distance of the payload to the recovery target [m].
+            Distance of the payload to the path [m] (the paper's law re-plans from wherever
+            along it the payload is).
         speed_m_s : float
             The payload's speed [m/s].
         tilt_rad : float
@@ -202,7 +203,7 @@ class Supervisor:
         if t_s - self._ok_since_s < c.reentry_hold_s:
             return None
         return self._switch(t_s, Mode.FOLLOW,
-                            f"payload {error_m * 100:.1f} cm from the target at "
+                            f"payload {error_m * 100:.1f} cm from the path at "
                             f"{speed_m_s:.2f} m/s for {c.reentry_hold_s:g} s")
 
     def _switch(self, t_s: float, to: Mode, why: str) -> Switch:

@@ -617,18 +617,21 @@ class TransverseController:
         pl = x18[S.LOAD_POS]
         tilt = max(abs(float(x18[S.ROLL])), abs(float(x18[S.PITCH])))
         off = float(np.linalg.norm(pl - rc.target_m))
-        if off > self.envelope.recovery.abort_error_m:
+        cross = float(np.linalg.norm(pl - self._project(pl)))
+        if off > self.envelope.recovery.abort_error_m and \
+                cross > self.envelope.recovery.abort_error_m:
             # far from its target: given up only if far from the path too. A push along the
             # path carries the payload along it, away from the point the recovery holds,
             # without taking it off the path (a 1 N push on the vehicle: 1.0 m from the
             # target, 0.33 m from the path); that is no failure
-            cross = float(np.linalg.norm(pl - self._project(pl)))
-            if cross > self.envelope.recovery.abort_error_m:
-                raise ControllerRefusal(
-                    f"recovery failed: payload {cross:.2f} m from the path and {off:.2f} m from "
-                    f"its target (limit {self.envelope.recovery.abort_error_m:g} m)")
-        sw = self.supervisor.recover_step(self.t_s, off, float(np.linalg.norm(x18[S.LOAD_VEL])),
-                                          tilt, chain)
+            raise ControllerRefusal(
+                f"recovery failed: payload {cross:.2f} m from the path and {off:.2f} m from "
+                f"its target (limit {self.envelope.recovery.abort_error_m:g} m)")
+        # back on the path is enough to hand back: the paper's law re-plans its references
+        # from wherever along the path the payload is (waiting for the recovery's hold point
+        # along the path held the x 0.5 N push 1.1 s longer; docs/control-in-the-large.md 18)
+        sw = self.supervisor.recover_step(self.t_s, cross,
+                                          float(np.linalg.norm(x18[S.LOAD_VEL])), tilt, chain)
         if sw is not None:
             # re-enter: the extension starts at the thrust now, the references from this state
             self.z = np.array([cmd.thrust_n, 0.0])
