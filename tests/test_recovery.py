@@ -164,6 +164,16 @@ def test_recovery_section_is_validated_with_file_line_and_key(tmp_path: Path) ->
                   encoding="utf-8")
     rec = load_mission(ok).envelope.recovery
     assert not rec.enabled and rec.trigger_error_m == 0.1
+    bad.write_text(src + "recovery:\n  vehicle_velocity_lead_s: -0.1\n", encoding="utf-8")
+    with pytest.raises(MissionError, match=r"m\.yaml:\d+: recovery\.vehicle_velocity_lead_s"):
+        load_mission(bad)
+    ok.write_text(src + "recovery:\n  hold_max_tilt_deg: null\n  vehicle_velocity_lead_s: 0\n"
+                  "  max_velocity_gain_ratio: null\n", encoding="utf-8")
+    rec = load_mission(ok).envelope.recovery
+    assert rec.hold_max_tilt_rad is None and rec.vehicle_velocity_lead_s == 0.0
+    ok.write_text(src + "recovery:\n  hold_max_tilt_deg: 15\n", encoding="utf-8")
+    rec = load_mission(ok).envelope.recovery
+    assert rec.hold_max_tilt_rad == pytest.approx(math.radians(15.0), rel=1e-15)
 
 
 def _at(x: np.ndarray, load_pos_m: tuple[float, float, float]) -> np.ndarray:
