@@ -29,12 +29,12 @@ def test_half_newton_push_ends_without_failsafe(tmp_path: Path) -> None:
     # with the defaults the push is ridden out by the paper's law or handed over to the
     # recovery law (chain error or tilt trigger), depending on the flight: not asserted
     assert t["disturbance_s"] == [26.0, 28.0], info
-    # measured 25.5 deg (34.3 before docs/control-in-the-large.md section 18, 33.9 before
+    # measured 26.6 deg (34.3 before docs/control-in-the-large.md section 18, 33.9 before
     # section 17): the recovery law's clamp is 28 deg, the target 35 deg; without the velocity
     # lead of section 18 the attitude loop overshot the clamp under this push
     assert t["max_tilt_deg"] <= 35.0, info
     # measured in the suite's row of this flight (docs/control-in-the-large.md section 18's
-    # defaults): 34.7 cm peak, back within 2 cm 3.22 s after the push, settled 0.13 cm
+    # defaults): 35.2 cm peak, back within 2 cm 2.96 s after the push, settled 0.14 cm
     # (section 17: 36.7 cm, 4.44 s; section 16: 36.5 cm, 7.07 s; section 15: 39.0 cm, 6.51 s;
     # af0153b: 43.6 cm, 10.4 s).
     # From the ground the issue's 15 cm and 2 s are missed (its targets are from a hover

@@ -148,8 +148,8 @@ def test_steady_wind_does_not_stop_the_payload(tmp_path: Path) -> None:
 def test_the_issues_push_from_a_hover_start_meets_its_targets(tmp_path: Path) -> None:
     """Issue 11's target row: circle, hover start, 0.5 N on the payload along +x for 2 s from
     plant time 26 s: exit 0, no failsafe, peak <= 15 cm, back within 2 cm for good <= 2 s after
-    the push, tilt <= 35 deg. Measured 9.36 cm, 1.41 s, 26.3 deg; the same push 0.05-0.2 s
-    earlier or later is back after 1.08-1.52 s (docs/control-in-the-large.md section 18), so
+    the push, tilt <= 35 deg. Measured 8.72 cm, 1.32 s, 27.1 deg; the same push 0.05-0.2 s
+    earlier or later is back after 1.26-1.54 s (docs/control-in-the-large.md section 18), so
     the 2 s is no edge of this one flight (before section 18 it was: 1.85 s here, 1.93-3.96 s
     around it)."""
     out = tmp_path / "push.json"

@@ -144,15 +144,16 @@ class Recovery:
     #: saturates the rate bound, whose phase lag sustains an oscillation that never let the
     #: law hand back (docs/control-in-the-large.md section 14). None: hold on the arrest's poles.
     #: 1.1 (0.8 before) with the velocity lead and the holding clamp below: the x 0.5 N push at
-    #: nine moments back within 2 cm after 1.70 s (median; 2.94 s before; section 18)
+    #: nine moments back within 2 cm after 1.93 s (median; 2.94 s before; section 18)
     max_velocity_gain_ratio: float | None = 1.1
     #: the law takes the vehicle's velocity this far ahead [s] along the vehicle's present
     #: acceleration (its body axis, the last thrust, the cable): the vehicle answers a new
     #: thrust direction only through its attitude loop (about 1 / ``attitude_gain_1_s``), and
     #: without the lead the velocity feedback of the arrest (15.8 1/s on the circle's cable) had
     #: a few degrees of phase margin left: the tilt swung from clamp to clamp at 2.5-3 Hz (0:
-    #: the measured velocity; docs/control-in-the-large.md, section 18)
-    vehicle_velocity_lead_s: float = 0.075
+    #: the measured velocity; 0.075 returned the circle's pushes as fast and the sine's slower:
+    #: docs/control-in-the-large.md, section 18)
+    vehicle_velocity_lead_s: float = 0.05
     #: the tilt clamp [rad] once the payload is held (None: ``max_tilt_rad``); a swing between
     #: wider clamps at the holding chain's frequency outruns ``max_rate_rad_s``, and the rate
     #: bound's lag sustained it (a ground-start 0.2 N push held 7 cm off to the end)
