@@ -1,12 +1,14 @@
 # Sourced by the scripts: creates (once) and activates the project's virtual environment.
-# The venv lives in .venv beside the repo; it is rebuilt when pyproject.toml or this file changes.
+# The venv lives in .venv beside the repo; it is rebuilt when pyproject.toml, this file or
+# scripts/constraints.txt (the exact releases tested) changes.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${TPF_VENV:-$ROOT/.venv}"
 PY="${PYTHON:-python3}"
 stamp="$VENV/.tpf-installed"
 MAVPROXY_VERSION=1.8.75
-want="$(cat "$ROOT/pyproject.toml" "${BASH_SOURCE[0]}" | sha256sum | cut -d' ' -f1)"
+CONSTRAINTS="$ROOT/scripts/constraints.txt"
+want="$(cat "$ROOT/pyproject.toml" "${BASH_SOURCE[0]}" "$CONSTRAINTS" | sha256sum | cut -d' ' -f1)"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "[setup] creating virtual environment in $VENV (first run only)" >&2
     "$PY" -m venv "$VENV"
@@ -19,13 +21,15 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
     # are noise to a new user: filter them
     pyv="$VENV/bin/python"
     uv_install() {
-        "$pyv" -m pip install --quiet --disable-pip-version-check uv \
-            && "$pyv" -m uv pip install --quiet --compile-bytecode --python "$pyv" -e "$ROOT[dev]" \
+        "$pyv" -m pip install --quiet --disable-pip-version-check -c "$CONSTRAINTS" uv \
+            && "$pyv" -m uv pip install --quiet --compile-bytecode --python "$pyv" \
+                -c "$CONSTRAINTS" -e "$ROOT[dev]" \
             && "$pyv" -m uv pip install --quiet --compile-bytecode --python "$pyv" --no-deps \
                 "mavproxy==$MAVPROXY_VERSION"
     }
     pip_install() {
-        "$pyv" -m pip install --quiet --disable-pip-version-check -e "$ROOT[dev]" \
+        "$pyv" -m pip install --quiet --disable-pip-version-check -c "$CONSTRAINTS" \
+                -e "$ROOT[dev]" \
             && "$pyv" -m pip install --quiet --disable-pip-version-check --no-deps \
                 "mavproxy==$MAVPROXY_VERSION"
     }

@@ -22,6 +22,30 @@ if [ "$fast" = 0 ] && ! command -v chromium >/dev/null; then
 fi
 # each step's wall time, so a slow run shows where its minutes went
 step() { echo "== $1 (at $SECONDS s)"; }
+# A test stuck where pytest-timeout cannot break it (native code holding the GIL, a teardown
+# waiting on a stuck child) is ended by tests/conftest.py's watchdog, which leaves every
+# thread's stack in this folder; they are printed at the end. A tier that still does not end
+# is stopped after TIER_LIMIT_S, so that a run always ends and says where it stood.
+TPF_HANG_DIR="$(mktemp -d)"
+export TPF_HANG_DIR
+TIER_LIMIT_S=2700
+hang_reports() {
+    for f in "$TPF_HANG_DIR"/*.txt; do
+        [ -s "$f" ] || continue
+        echo "== hang report $(basename "$f")"
+        cat "$f"
+    done
+    rm -rf "$TPF_HANG_DIR"
+}
+trap hang_reports EXIT
+tier() {  # tier ARGS...: one pytest run under the tier's time limit
+    local rc=0
+    timeout -k 30 "$TIER_LIMIT_S" "$@" || rc=$?
+    if [ "$rc" = 124 ] || [ "$rc" = 137 ]; then
+        echo "== the tier did not end within $TIER_LIMIT_S s and was stopped: $*"
+    fi
+    return "$rc"
+}
 step ruff; ruff check tpf_offboard sim tests scripts
 step docstrings; python scripts/check_docstrings.py
 step mypy; mypy
@@ -44,10 +68,10 @@ else
     if python -c "import os; os.nice(-1)" 2>/dev/null; then
         rt_out="$(mktemp -d)"
         step "pytest (realtime tier, one flight at a time, above the others; its report below)"
-        "${realtime[@]}" --basetemp "$rt_out/tmp" > "$rt_out/report.txt" 2>&1 &
+        tier "${realtime[@]}" --basetemp "$rt_out/tmp" > "$rt_out/report.txt" 2>&1 &
         rt_pid=$!
         step "pytest (unit, sitl and bench tiers, two workers)"
-        python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
+        tier python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
         rt_status=0
         wait "$rt_pid" || rt_status=$?
         step "pytest (realtime tier: its report)"
@@ -57,9 +81,9 @@ else
         status=$((status ? status : rt_status))
     else
         step "pytest (unit, sitl and bench tiers, two workers)"
-        python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
+        tier python -m pytest -q -m "not realtime" "${workers[@]}" --durations=20 || status=$?
         step "pytest (realtime tier, one flight at a time)"
-        "${realtime[@]}" || status=$((status ? status : $?))
+        tier "${realtime[@]}" || status=$((status ? status : $?))
     fi
     step "end"
     exit "$status"

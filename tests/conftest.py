@@ -16,7 +16,9 @@ otherwise unit. Mark a test explicitly where that guess would be wrong.
 from __future__ import annotations
 
 import ast
+import atexit
 import contextlib
+import faulthandler
 import inspect
 import os
 import re
@@ -140,3 +142,71 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
 @pytest.fixture
 def missions_dir() -> Path:
     return MISSIONS
+
+
+# --- hangs that no Python-level timeout breaks ------------------------------------------------
+#: seconds beyond a test's pytest-timeout after which the C-level watchdog gives up on it
+HANG_WATCHDOG_MARGIN_S = 120.0
+#: seconds a worker may take to exit after its last test (a library thread that never ends)
+EXIT_WATCHDOG_S = 120.0
+_HANG_FILE: Any = None
+
+
+def _hang_file() -> Any:
+    """This process's hang report: ``$TPF_HANG_DIR/<pid>.txt`` (scripts/test.sh prints what
+    is left there), the test's node id at its top; removed when the process ends normally."""
+    global _HANG_FILE
+    if _HANG_FILE is None:
+        folder = Path(os.environ.get("TPF_HANG_DIR") or ROOT / "out" / "hangs")
+        folder.mkdir(parents=True, exist_ok=True)
+        _HANG_FILE = (folder / f"{os.getpid()}.txt").open("w+", encoding="utf-8")
+    return _HANG_FILE
+
+
+def _test_timeout_s(item: pytest.Item) -> float:
+    marker = item.get_closest_marker("timeout")
+    if marker is not None and marker.args:
+        return float(marker.args[0])
+    given = item.config.getoption("timeout", None)  # --timeout, else the ini's
+    return float(given if given is not None else item.config.getini("timeout") or 0) or 1800.0
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Any:
+    """pytest-timeout interrupts a test from a Python signal handler, which never runs while
+    the main thread is stuck in native code (a library call holding the GIL), nor once a
+    timed-out test's teardown waits on something stuck: faulthandler's watchdog, a C thread,
+    then writes every thread's stack to the hang report and ends this process, so that the
+    run goes on (pytest-xdist reports the test as crashed) and says where it hung."""
+    f = _hang_file()
+    f.seek(0)
+    f.truncate()
+    f.write(f"hung in {item.nodeid} (pid {os.getpid()}), every thread's stack:\n")
+    f.flush()
+    faulthandler.dump_traceback_later(_test_timeout_s(item) + HANG_WATCHDOG_MARGIN_S,
+                                      exit=True, file=f)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """After the last test the process must still exit: a watchdog for its interpreter's end
+    (a Zenoh session left open with a callback subscriber hangs it); the report is removed
+    at exit."""
+    f = _hang_file()
+    f.seek(0)
+    f.truncate()
+    f.write(f"process {os.getpid()} did not exit {EXIT_WATCHDOG_S:g} s after its last test:\n")
+    f.flush()
+    faulthandler.dump_traceback_later(EXIT_WATCHDOG_S, exit=True, file=f)
+    atexit.register(_remove_hang_file)
+
+
+def _remove_hang_file() -> None:
+    # the watchdog stays armed: a hang later in the interpreter's end still ends the process
+    # (its report then goes to the removed file)
+    if _HANG_FILE is not None:
+        with contextlib.suppress(OSError):
+            os.unlink(_HANG_FILE.name)
