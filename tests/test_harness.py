@@ -1,0 +1,63 @@
+"""The test harness itself: a test stuck in native code, where pytest-timeout's signal handler
+never runs, is ended by tests/conftest.py's watchdog with every thread's stack in the hang
+report, and the run goes on (a real pytest run with two xdist workers, in a child process)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+HANGING = '''
+import ctypes
+
+import pytest
+
+
+@pytest.mark.unit
+@pytest.mark.timeout(2)
+def test_stuck_in_native_code():
+    # a mutex locked twice by one thread, the GIL held (PyDLL): no Python code runs again
+    libc = ctypes.PyDLL("libc.so.6")
+    mutex = ctypes.create_string_buffer(64)  # zeroed: PTHREAD_MUTEX_INITIALIZER
+    libc.pthread_mutex_lock(mutex)
+    libc.pthread_mutex_lock(mutex)
+
+
+@pytest.mark.unit
+def test_after_it():
+    assert True
+'''
+
+
+@pytest.mark.sitl
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's pthread mutex")
+def test_a_test_stuck_in_native_code_is_ended_with_its_stacks(tmp_path: Path) -> None:
+    test_file = tmp_path / "test_stuck.py"
+    test_file.write_text(HANGING, encoding="utf-8")
+    hang_dir = tmp_path / "hangs"
+    env = {**os.environ, "TPF_HANG_DIR": str(hang_dir), "TPF_HANG_WATCHDOG_MARGIN_S": "3",
+           "PYTEST_ADDOPTS": ""}
+    # the project's pytest configuration and conftest, on a test file outside tests/
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-c", str(ROOT / "pyproject.toml"),
+                        "-p", "tests.conftest", "-n", "2", "-p", "no:cacheprovider",
+                        str(test_file)], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=600)
+    out = p.stdout + p.stderr
+    assert p.returncode == 1, out
+    assert "crashed while running" in out and "test_stuck_in_native_code" in out, out
+    assert "1 failed, 1 passed" in out, out
+    reports = [f.read_text(encoding="utf-8") for f in hang_dir.glob("*.txt")]
+    stuck = [r for r in reports if "test_stuck_in_native_code (pid" in r]
+    assert len(stuck) == 1, reports
+    # every thread's stack, the stuck one at the line that locks the second time
+    lines = HANGING.splitlines()
+    second_lock = len(lines) - lines[::-1].index("    libc.pthread_mutex_lock(mutex)")
+    assert "Thread 0x" in stuck[0], stuck[0]
+    assert f'test_stuck.py", line {second_lock} in test_stuck_in_native_code' in stuck[0], \
+        stuck[0]
