@@ -31,7 +31,9 @@ export TPF_HANG_DIR
 TIER_LIMIT_S=2700
 hang_reports() {
     for f in "$TPF_HANG_DIR"/*.txt; do
-        [ -s "$f" ] || continue
+        # a report only where the watchdog wrote its stacks (a worker that pytest-xdist ended
+        # itself leaves the header alone)
+        grep -q "^Timeout (" "$f" || continue
         echo "== hang report $(basename "$f")"
         cat "$f"
     done

@@ -148,8 +148,9 @@ def missions_dir() -> Path:
 #: seconds beyond a test's pytest-timeout after which the C-level watchdog gives up on it
 #: (``TPF_HANG_WATCHDOG_MARGIN_S`` sets it: tests/test_harness.py's short hang)
 HANG_WATCHDOG_MARGIN_S = float(os.environ.get("TPF_HANG_WATCHDOG_MARGIN_S", "120"))
-#: seconds a worker may take to exit after its last test (a library thread that never ends)
-EXIT_WATCHDOG_S = 120.0
+#: seconds a worker may take to exit after its last test (a library thread that never ends;
+#: ``TPF_EXIT_WATCHDOG_S`` sets it)
+EXIT_WATCHDOG_S = float(os.environ.get("TPF_EXIT_WATCHDOG_S", "120"))
 _HANG_FILE: Any = None
 
 

@@ -1,6 +1,7 @@
 """The test harness itself: a test stuck in native code, where pytest-timeout's signal handler
 never runs, is ended by tests/conftest.py's watchdog with every thread's stack in the hang
-report, and the run goes on (a real pytest run with two xdist workers, in a child process)."""
+report, and the run goes on; a worker that cannot exit after its last test is ended too (real
+pytest runs with two xdist workers, in child processes)."""
 
 from __future__ import annotations
 
@@ -61,3 +62,43 @@ def test_a_test_stuck_in_native_code_is_ended_with_its_stacks(tmp_path: Path) ->
     assert "Thread 0x" in stuck[0], stuck[0]
     assert f'test_stuck.py", line {second_lock} in test_stuck_in_native_code' in stuck[0], \
         stuck[0]
+
+
+LINGERING = '''
+import threading
+
+import pytest
+
+
+@pytest.mark.unit
+def test_leaves_a_thread_that_never_ends():
+    # as a Zenoh session left open with a callback subscriber does: the interpreter's exit
+    # waits for it forever
+    threading.Thread(target=threading.Event().wait, name="never-ends").start()
+
+
+@pytest.mark.unit
+def test_other():
+    assert True
+'''
+
+
+@pytest.mark.sitl
+def test_a_run_that_cannot_exit_is_ended_with_its_stacks(tmp_path: Path) -> None:
+    """One process, as the realtime tier runs (pytest-xdist ends a lingering worker itself,
+    after about 10 s): the tests pass, the interpreter's exit waits on the thread, and the
+    watchdog ends the process with status 1 and the report."""
+    test_file = tmp_path / "test_lingering.py"
+    test_file.write_text(LINGERING, encoding="utf-8")
+    hang_dir = tmp_path / "hangs"
+    env = {**os.environ, "TPF_HANG_DIR": str(hang_dir), "TPF_EXIT_WATCHDOG_S": "3",
+           "PYTEST_ADDOPTS": ""}
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-c", str(ROOT / "pyproject.toml"),
+                        "-p", "tests.conftest", "-p", "no:cacheprovider", str(test_file)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    out = p.stdout + p.stderr
+    assert "2 passed" in out and p.returncode == 1, out
+    reports = [f.read_text(encoding="utf-8") for f in hang_dir.glob("*.txt")]
+    stuck = [r for r in reports if "did not exit 3 s after its last test" in r]
+    assert len(stuck) == 1, reports
+    assert "in _shutdown" in stuck[0], stuck[0]  # threading's wait for the thread at exit
