@@ -14,6 +14,21 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
+
+def _pytest(test_source: str, tmp_path: Path, env: dict[str, str],
+            *args: str) -> tuple[subprocess.CompletedProcess[str], list[str]]:
+    """pytest with the project's configuration and conftest on ``test_source`` written outside
+    tests/, its hang reports in ``tmp_path / "hangs"``: the run, and the reports' texts."""
+    test_file = tmp_path / "test_child.py"
+    test_file.write_text(test_source, encoding="utf-8")
+    hang_dir = tmp_path / "hangs"
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-c", str(ROOT / "pyproject.toml"),
+                        "-p", "tests.conftest", "-p", "no:cacheprovider", *args, str(test_file)],
+                       cwd=ROOT, env={**os.environ, "TPF_HANG_DIR": str(hang_dir),
+                                      "PYTEST_ADDOPTS": "", **env},
+                       capture_output=True, text=True, timeout=600)
+    return p, [f.read_text(encoding="utf-8") for f in hang_dir.glob("*.txt")]
+
 HANGING = '''
 import ctypes
 
@@ -39,28 +54,18 @@ def test_after_it():
 @pytest.mark.sitl
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's pthread mutex")
 def test_a_test_stuck_in_native_code_is_ended_with_its_stacks(tmp_path: Path) -> None:
-    test_file = tmp_path / "test_stuck.py"
-    test_file.write_text(HANGING, encoding="utf-8")
-    hang_dir = tmp_path / "hangs"
-    env = {**os.environ, "TPF_HANG_DIR": str(hang_dir), "TPF_HANG_WATCHDOG_MARGIN_S": "3",
-           "PYTEST_ADDOPTS": ""}
-    # the project's pytest configuration and conftest, on a test file outside tests/
-    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-c", str(ROOT / "pyproject.toml"),
-                        "-p", "tests.conftest", "-n", "2", "-p", "no:cacheprovider",
-                        str(test_file)], cwd=ROOT, env=env, capture_output=True, text=True,
-                       timeout=600)
+    p, reports = _pytest(HANGING, tmp_path, {"TPF_HANG_WATCHDOG_MARGIN_S": "3"}, "-n", "2")
     out = p.stdout + p.stderr
     assert p.returncode == 1, out
     assert "crashed while running" in out and "test_stuck_in_native_code" in out, out
     assert "1 failed, 1 passed" in out, out
-    reports = [f.read_text(encoding="utf-8") for f in hang_dir.glob("*.txt")]
     stuck = [r for r in reports if "test_stuck_in_native_code (pid" in r]
     assert len(stuck) == 1, reports
     # every thread's stack, the stuck one at the line that locks the second time
     lines = HANGING.splitlines()
     second_lock = len(lines) - lines[::-1].index("    libc.pthread_mutex_lock(mutex)")
     assert "Thread 0x" in stuck[0], stuck[0]
-    assert f'test_stuck.py", line {second_lock} in test_stuck_in_native_code' in stuck[0], \
+    assert f'test_child.py", line {second_lock} in test_stuck_in_native_code' in stuck[0], \
         stuck[0]
 
 
@@ -88,17 +93,9 @@ def test_a_run_that_cannot_exit_is_ended_with_its_stacks(tmp_path: Path) -> None
     """One process, as the realtime tier runs (pytest-xdist ends a lingering worker itself,
     after about 10 s): the tests pass, the interpreter's exit waits on the thread, and the
     watchdog ends the process with status 1 and the report."""
-    test_file = tmp_path / "test_lingering.py"
-    test_file.write_text(LINGERING, encoding="utf-8")
-    hang_dir = tmp_path / "hangs"
-    env = {**os.environ, "TPF_HANG_DIR": str(hang_dir), "TPF_EXIT_WATCHDOG_S": "3",
-           "PYTEST_ADDOPTS": ""}
-    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-c", str(ROOT / "pyproject.toml"),
-                        "-p", "tests.conftest", "-p", "no:cacheprovider", str(test_file)],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    p, reports = _pytest(LINGERING, tmp_path, {"TPF_EXIT_WATCHDOG_S": "3"})
     out = p.stdout + p.stderr
     assert "2 passed" in out and p.returncode == 1, out
-    reports = [f.read_text(encoding="utf-8") for f in hang_dir.glob("*.txt")]
     stuck = [r for r in reports if "did not exit 3 s after its last test" in r]
     assert len(stuck) == 1, reports
     assert "in _shutdown" in stuck[0], stuck[0]  # threading's wait for the thread at exit
