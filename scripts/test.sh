@@ -33,7 +33,7 @@ hang_reports() {
     for f in "$TPF_HANG_DIR"/*.txt; do
         # a report only where the watchdog wrote its stacks (a worker that pytest-xdist ended
         # itself leaves the header alone)
-        grep -q "^Timeout (" "$f" || continue
+        grep -qs "^Timeout (" "$f" || continue
         echo "== hang report $(basename "$f")"
         cat "$f"
     done
