@@ -166,11 +166,12 @@ def _hang_file() -> Any:
 
 
 def _test_timeout_s(item: pytest.Item) -> float:
+    """The test's pytest-timeout [s]: its marker, else ``--timeout``, else the ini's (0: none)."""
     marker = item.get_closest_marker("timeout")
     if marker is not None and marker.args:
         return float(marker.args[0])
-    given = item.config.getoption("timeout", None)  # --timeout, else the ini's
-    return float(given if given is not None else item.config.getini("timeout") or 0) or 1800.0
+    given = item.config.getoption("timeout", None)
+    return float(given if given is not None else item.config.getini("timeout") or 0)
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -180,13 +181,16 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
     timed-out test's teardown waits on something stuck: faulthandler's watchdog, a C thread,
     then writes every thread's stack to the hang report and ends this process, so that the
     run goes on (pytest-xdist reports the test as crashed) and says where it hung."""
+    timeout_s = _test_timeout_s(item)
+    if timeout_s <= 0:  # no timeout asked for (a debugging session): no watchdog either
+        yield
+        return
     f = _hang_file()
     f.seek(0)
     f.truncate()
     f.write(f"hung in {item.nodeid} (pid {os.getpid()}), every thread's stack:\n")
     f.flush()
-    faulthandler.dump_traceback_later(_test_timeout_s(item) + HANG_WATCHDOG_MARGIN_S,
-                                      exit=True, file=f)
+    faulthandler.dump_traceback_later(timeout_s + HANG_WATCHDOG_MARGIN_S, exit=True, file=f)
     try:
         yield
     finally:

@@ -29,6 +29,7 @@ def _pytest(test_source: str, tmp_path: Path, env: dict[str, str],
                        capture_output=True, text=True, timeout=600)
     return p, [f.read_text(encoding="utf-8") for f in hang_dir.glob("*.txt")]
 
+
 HANGING = '''
 import ctypes
 
