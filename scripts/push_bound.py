@@ -1,5 +1,6 @@
-"""The least peak cross-track error that any controller of the vehicle can reach under a push on
-the payload: a lower bound for the suite's push rows (docs/control-in-the-large.md section 14).
+"""The least peak cross-track error an optimiser finds for a clairvoyant controller of the
+vehicle under a push on the payload: what the suite's push rows could reach at best
+(docs/control-in-the-large.md sections 14 and 20).
 
     python scripts/push_bound.py missions/circle.yaml --at 3.92 --push 0.5,0,0
     python scripts/push_bound.py missions/sine.yaml --at 21.1 --push 0.5,0,0 --max-tilt-deg 35
@@ -14,8 +15,10 @@ small as it can be. The model is the project's rigid-cable model
 RK4, with the vehicle's own limits: thrust within ``[0, max_thrust_n]``, torque within
 ``max_torque_nm`` per axis, tilt within ``--max-tilt-deg``. The optimiser knows the push
 beforehand (when it starts, how strong it is, when it ends) and has no sensor noise, estimator,
-link delay, rate loop or motor lag; every real controller has all of those, so no controller of
-this vehicle can have a smaller peak. The figure is a lower bound, not a target.
+link delay, rate loop or motor lag, which every real controller has. The problem is not convex
+and IPOPT returns a local optimum: the figure is a peak that a clairvoyant controller reaches,
+and an estimate (not a proof) of the least any controller could; a controller doing better than
+it is unlikely, not impossible. A run whose IPOPT does not converge reports no figure (exit 1).
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ from tpf_offboard.paths.geometry import PathDistance
 #: the optimiser's control interval [s] and RK4 sub-steps per interval
 INTERVAL_S = 0.02
 SUBSTEPS = 2
+#: IPOPT's default iteration limit here
+MAX_ITER = 3000
 
 
 def _vec(text: str) -> np.ndarray:
@@ -170,6 +175,7 @@ def held_peak(pr: Problem, at_m: float, push_n: np.ndarray, duration_s: float) -
 
 def least_peak(
     pr: Problem, at_m: float, push_n: np.ndarray, duration_s: float, max_tilt_deg: float,
+    max_iter: int = MAX_ITER,
 ) -> dict[str, float | str]:
     """Solve for the smallest peak distance of the payload from the path.
 
@@ -185,6 +191,8 @@ def least_peak(
         The push's length [s].
     max_tilt_deg : float
         The largest angle of the thrust from the vertical [deg].
+    max_iter : int, optional
+        IPOPT's iteration limit.
 
     Returns
     -------
@@ -218,17 +226,22 @@ def least_peak(
     opti.subject_to(peak2 >= 0)
     opti.minimize(peak2)
     opti.solver("ipopt", {"print_time": False, "expand": True},
-                {"print_level": 0, "sb": "yes", "max_iter": 3000, "tol": 1e-9})
-    sol = opti.solve()
-    xv = np.asarray(sol.value(X))
-    uv = np.asarray(sol.value(U))
+                {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-9})
+    try:
+        sol = opti.solve()
+        value, stats = sol.value, sol.stats()
+    except RuntimeError:
+        # IPOPT stopped without converging: report its last iterate and status (no figure)
+        value, stats = opti.debug.value, opti.stats()
+    xv = np.asarray(value(X))
+    uv = np.asarray(value(U))
     peak, k = pr.peak_m(xv)
     tilt = np.degrees(np.arccos(np.clip(np.cos(xv[S.ROLL]) * np.cos(xv[S.PITCH]), -1.0, 1.0)))
     return {"peak_m": peak, "peak_time_s": k * INTERVAL_S, "max_tilt_deg": float(tilt.max()),
             "max_thrust_n": float(uv[S.U_THRUST].max()),
             "min_thrust_n": float(uv[S.U_THRUST].min()),
             "max_rate_rad_s": float(np.abs(xv[S.RATE]).max()),
-            "status": str(sol.stats()["return_status"])}
+            "status": str(stats["return_status"])}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -242,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=float, default=5.0, help="optimisation horizon [s]")
     ap.add_argument("--max-tilt-deg", type=float, default=35.0,
                     help="largest tilt of the thrust [deg] (default 35, the issue's target)")
+    ap.add_argument("--max-iter", type=int, default=MAX_ITER,
+                    help=f"IPOPT's iteration limit (default {MAX_ITER})")
     a = ap.parse_args(argv)
     try:
         m = load_mission(a.mission)
@@ -249,14 +264,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"push_bound: {exc}", file=sys.stderr)
         return 2
     pr = problem(m, a.horizon)
-    r = least_peak(pr, a.at, a.push, a.duration, a.max_tilt_deg)
+    r = least_peak(pr, a.at, a.push, a.duration, a.max_tilt_deg, a.max_iter)
     held = held_peak(pr, a.at, a.push, a.duration)
     print(f"holding the steady input: peak {100 * held:.2f} cm")
-    print(f"least peak distance from the path: {100 * r['peak_m']:.2f} cm at "
+    if r["status"] != "Solve_Succeeded":
+        print(f"push_bound: IPOPT did not converge ({r['status']}); its last iterate's peak "
+              f"{100 * r['peak_m']:.2f} cm is no figure (try another --horizon)", file=sys.stderr)
+        return 1
+    print(f"least peak distance from the path found: {100 * r['peak_m']:.2f} cm at "
           f"{r['peak_time_s']:.2f} s after the push starts (tilt up to {r['max_tilt_deg']:.1f} "
           f"deg, thrust {r['min_thrust_n']:.1f} to {r['max_thrust_n']:.1f} N, body rates up to "
-          f"{r['max_rate_rad_s']:.1f} rad/s; IPOPT: {r['status']})")
-    return 0 if r["status"] == "Solve_Succeeded" else 1
+          f"{r['max_rate_rad_s']:.1f} rad/s; IPOPT: {r['status']}, a local optimum)")
+    return 0
 
 
 if __name__ == "__main__":

@@ -77,3 +77,17 @@ def test_the_optimiser_does_no_worse_than_holding_still() -> None:
     held = pb.held_peak(pr, 3.873, push, 2.0)
     assert 0.0 < float(r["peak_m"]) < held, (r, held)
     assert float(r["max_tilt_deg"]) <= 35.0 + 1e-6
+
+
+def test_an_optimiser_that_does_not_converge_gives_no_figure(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """IPOPT stopped by its iteration limit: one line naming its status on stderr, no figure on
+    stdout, exit status 1 (not a traceback, not a bound)."""
+    pb = _bound()
+    rc = pb.main([str(ROOT / "missions" / "circle.yaml"), "--at", "3.873", "--horizon", "0.2",
+                  "--max-iter", "1"])
+    out, err = capsys.readouterr()
+    assert rc == 1
+    assert "IPOPT did not converge (Maximum_Iterations_Exceeded)" in err
+    assert "Traceback" not in err
+    assert "least peak" not in out

@@ -52,6 +52,35 @@ def test_select_names_an_unknown_scenario() -> None:
 
 
 @pytest.mark.unit
+def test_pushes_move_to_the_moments_given_and_the_rest_stay() -> None:
+    chosen = sc.select(["push-load-x-0.5N-sine", "wind-1", "push-quad-x-1N"])
+    moved = sc.at_push_times(chosen, [25.0, 28.5])
+    assert [s.name for s in moved] == ["push-load-x-0.5N-sine@25", "push-load-x-0.5N-sine@28.5",
+                                       "wind-1", "push-quad-x-1N@25", "push-quad-x-1N@28.5"]
+    by = {s.name: s for s in moved}
+    late = by["push-load-x-0.5N-sine@28.5"]
+    assert late.mission == "sine"
+    assert late.sim_args == ("--push", "load:28.5:2:0.5,0,0")
+    assert late.disturbance_s == (28.5, 30.5)
+    # the same following after the push as the 26 s row: 2.5 s later, 2.5 s longer
+    assert late.follow_s == pytest.approx(sc.PUSH_FOLLOW_S + 2.5)
+    assert by["push-load-x-0.5N-sine@25"].follow_s == sc.PUSH_FOLLOW_S
+    assert "plant t 28.5 s" in late.description
+    assert by["push-quad-x-1N@25"].sim_args == ("--push", "quad:25:2:1,0,0")
+    assert by["wind-1"] == chosen[1]
+    for bad, why in (([-1.0], "0 s or more"), ([float("nan")], "0 s or more"),
+                     ([25.0, 25.0], "twice")):
+        with pytest.raises(ValueError, match=why):
+            sc.at_push_times(chosen, bad)
+    p = run_cli("scenarios", "--only", "push-load-z-0.1N", "--push-at", "24", "30", "--list")
+    assert p.returncode == 0, p.stderr
+    assert "push-load-z-0.1N@24" in p.stdout and "push-load-z-0.1N@30" in p.stdout
+    p = run_cli("scenarios", "--push-at", "-2", "--list")
+    assert p.returncode == 2 and "--push-at: a push start must be" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+@pytest.mark.unit
 def test_figures_come_from_the_summaries() -> None:
     s = sc.select(["push-load-x-0.2N"])[0]
     truth = {"cross_track_peak_m": 0.064, "recovered_after_s": 1.25, "converged_after_s": 3.0,
@@ -126,6 +155,23 @@ def test_small_lockstep_suite(tmp_path: Path) -> None:
     assert "| nominal-circle | 0 |" in p.stdout  # the table
     # the suite's exit status says whether every flight exited 0
     assert p.returncode == (0 if push["exit_status"] == 0 else 1)
+
+
+@pytest.mark.sitl
+def test_a_push_moved_in_time_lands_when_asked(tmp_path: Path) -> None:
+    """``--push-at``: the plant pushes at the moment given, and the row's figures count from
+    there (hover start, the y 0.1 N push at 23 s instead of 26 s)."""
+    out = tmp_path / "moved.json"
+    p = run_cli("scenarios", "--only", "push-load-y-0.1N", "--push-at", "23", "--start",
+                "hover", "--json", str(out))
+    rows = {r["name"]: r for r in json.loads(out.read_text())["scenarios"]}
+    row = rows["push-load-y-0.1N@23"]
+    assert row["exit_status"] == 0, p.stdout + p.stderr
+    assert row["truth"]["disturbance_s"] == [23.0, 25.0]
+    # the push moved the payload off the path and it came back
+    assert row["peak_cm"] is not None and row["peak_cm"] > 2.0
+    assert row["recovered_after_s"] is not None
+    assert "| push-load-y-0.1N@23 | 0 |" in p.stdout
 
 
 

@@ -132,6 +132,9 @@ def _build_parser() -> argparse.ArgumentParser:
                     "OFFBOARD (the issue's targets' start)")
     sc.add_argument("--keep", metavar="DIR", help="keep each flight's logs and summaries in "
                     "DIR/<scenario>/ (default: a temporary folder, removed)")
+    sc.add_argument("--push-at", nargs="+", type=float, metavar="T",
+                    help="fly each chosen push scenario once per push start T [s, plant time; "
+                    "the rows push at 26 s], named NAME@T; the other scenarios as they are")
 
     cp = sub.add_parser("check", help="validate a mission and check its path assumptions",
                         description="Validate the mission schema and check Assumption 2 and "
@@ -391,6 +394,11 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
         chosen = sc.select(args.only)
     except ValueError as exc:
         raise UsageError(f"--only: {exc}") from None
+    if args.push_at:
+        try:
+            chosen = sc.at_push_times(chosen, args.push_at)
+        except ValueError as exc:
+            raise UsageError(f"--push-at: {exc}") from None
     if args.list:
         for s in chosen:
             print(f"{s.name:24s} {s.tier:8s} {s.description}")

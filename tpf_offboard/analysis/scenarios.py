@@ -33,7 +33,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final, Literal
 
@@ -543,6 +543,56 @@ def select(names: Iterable[str] | None,
         if n not in by_name:
             raise ValueError(f"unknown scenario {n!r} (known: {', '.join(by_name)})")
         out.append(by_name[n])
+    return out
+
+
+def at_push_times(scenarios: Sequence[Scenario], times_s: Sequence[float]) -> list[Scenario]:
+    """Each push scenario once per push start in ``times_s`` (plant time [s]), named
+    ``NAME@T``; the others as they are. Where a push lands matters: on the sine the payload is
+    at the crest at 25 s and in the trough at 28 s, where a push along +x is along the path
+    (docs/control-in-the-large.md section 20). Each moved push keeps the standard row's
+    following after the push (it ends ``PUSH_FOLLOW_S - PUSH_START_S`` seconds of following
+    later than the push starts).
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The chosen scenarios.
+    times_s : sequence of float
+        Push start times [s, plant time], each finite and not negative.
+
+    Returns
+    -------
+    list of Scenario
+        In the order given, every push scenario expanded in the order of ``times_s``.
+
+    Raises
+    ------
+    ValueError
+        A time that is negative or not finite, or the same time twice.
+    """
+    for t in times_s:
+        if not math.isfinite(t) or t < 0.0:
+            raise ValueError(f"a push start must be a plant time of 0 s or more, not {t:g}")
+    if len(set(times_s)) != len(times_s):
+        raise ValueError("the same push start is given twice")
+    out: list[Scenario] = []
+    for sc in scenarios:
+        if sc.disturbance_s is None or "--push" not in sc.sim_args:
+            out.append(sc)
+            continue
+        args = list(sc.sim_args)
+        i = args.index("--push")
+        body, t0, rest = args[i + 1].split(":", 2)
+        length = sc.disturbance_s[1] - sc.disturbance_s[0]
+        for t in times_s:
+            moved = list(args)
+            moved[i + 1] = f"{body}:{t:g}:{rest}"
+            out.append(replace(
+                sc, name=f"{sc.name}@{t:g}",
+                description=sc.description.replace(f"plant t {t0} s", f"plant t {t:g} s"),
+                sim_args=tuple(moved), disturbance_s=(t, t + length),
+                follow_s=max(sc.follow_s, sc.follow_s + t - float(t0))))
     return out
 
 
