@@ -174,7 +174,6 @@ def test_a_push_moved_in_time_lands_when_asked(tmp_path: Path) -> None:
     assert "| push-load-y-0.1N@23 | 0 |" in p.stdout
 
 
-
 @pytest.mark.sitl
 def test_steady_wind_does_not_stop_the_payload(tmp_path: Path) -> None:
     """2 m/s of wind along +x, hover start: the payload keeps the reference speed along the

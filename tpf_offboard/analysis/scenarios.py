@@ -550,9 +550,9 @@ def at_push_times(scenarios: Sequence[Scenario], times_s: Sequence[float]) -> li
     """Each push scenario once per push start in ``times_s`` (plant time [s]), named
     ``NAME@T``; the others as they are. Where a push lands matters: on the sine the payload is
     at the crest at 25 s and in the trough at 28 s, where a push along +x is along the path
-    (docs/control-in-the-large.md section 20). Each moved push keeps the standard row's
-    following after the push (it ends ``PUSH_FOLLOW_S - PUSH_START_S`` seconds of following
-    later than the push starts).
+    (docs/control-in-the-large.md section 20). A push later than the row's lengthens the path
+    following by as much, so that as much of it comes after the push (an earlier one keeps the
+    row's).
 
     Parameters
     ----------
