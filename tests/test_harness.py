@@ -1,7 +1,7 @@
 """The test harness itself: a test stuck in native code, where pytest-timeout's signal handler
 never runs, is ended by tests/conftest.py's watchdog with every thread's stack in the hang
-report, and the run goes on; a worker that cannot exit after its last test is ended too (real
-pytest runs with two xdist workers, in child processes)."""
+report, and the run goes on; a process that cannot exit after its last test is ended too (real
+pytest runs in child processes: two xdist workers, and one process as the realtime tier)."""
 
 from __future__ import annotations
 

@@ -583,16 +583,16 @@ def at_push_times(scenarios: Sequence[Scenario], times_s: Sequence[float]) -> li
             continue
         args = list(sc.sim_args)
         i = args.index("--push")
-        body, t0, rest = args[i + 1].split(":", 2)
-        length = sc.disturbance_s[1] - sc.disturbance_s[0]
+        body, _, rest = args[i + 1].split(":", 2)
+        start, end = sc.disturbance_s
         for t in times_s:
             moved = list(args)
             moved[i + 1] = f"{body}:{t:g}:{rest}"
             out.append(replace(
                 sc, name=f"{sc.name}@{t:g}",
-                description=sc.description.replace(f"plant t {t0} s", f"plant t {t:g} s"),
-                sim_args=tuple(moved), disturbance_s=(t, t + length),
-                follow_s=max(sc.follow_s, sc.follow_s + t - float(t0))))
+                description=sc.description.replace(f"plant t {start:g} s", f"plant t {t:g} s"),
+                sim_args=tuple(moved), disturbance_s=(t, t + end - start),
+                follow_s=sc.follow_s + max(0.0, t - start)))
     return out
 
 
