@@ -1157,6 +1157,11 @@ class Companion:
         self._along_of.prepare()
         if self.predictor is not None:
             self.predictor.prepare()
+        if isinstance(self.controller, TransverseController):
+            # the recovery's planner: its solver built now; in real time it plans on a thread
+            # (a plan's tens of milliseconds would stall the loop; in lockstep the plant waits)
+            self.controller.recovery_law.prepare()
+            self.controller.recovery_law.plan_in_background(not self.opts.lockstep)
 
     async def run(self) -> int:
         """Fly the mission: connect, estimate, arm, offboard, the phases, then stop.
@@ -1201,6 +1206,8 @@ class Companion:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
+            if isinstance(self.controller, TransverseController):
+                self.controller.recovery_law.close()
         status = self.exit_status if self.exit_status is not None else EXIT_FAILSAFE
         self.event("exit", f"status {status}" + (f": {self.failsafe_reason}"
                                                  if self.failsafe_reason else ""))

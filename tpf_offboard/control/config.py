@@ -174,6 +174,32 @@ class Recovery:
     #: from zero: it learns the push only after the hand-over); on since it turned the 0.5 N y
     #: push's cross-track failsafe into a recovery (docs/control-in-the-large.md, section 9)
     use_force_estimate: bool = True
+    #: while the payload is arrested, the thrust vector comes from a receding-horizon planner
+    #: (:mod:`tpf_offboard.control.planner`: the rigid cable, the path, the estimated forces and
+    #: the tilt bound in one optimal control problem) instead of the per-axis chain; the chain
+    #: holds the payload once it is arrested. Off: the chain throughout
+    planner_enabled: bool = True
+    #: the planner's horizon [s] and its control interval [s] (it re-plans every interval)
+    planner_horizon_s: float = 1.5
+    planner_interval_s: float = 0.05
+    #: the planner's tilt bound on the thrust vector [rad] (the attitude loop follows it
+    #: within a degree or two)
+    planner_max_tilt_rad: float = math.radians(33.0)
+    #: the planner's cost per second: the payload's squared distance from its point on the
+    #: path [1/m^2], its velocity against the path's tangent at the planned progress
+    #: [s^2/m^2], the progress rate (towards a stop), and the thrust vector's rate of change
+    #: [s^2/N^2 per s]
+    planner_cross_weight: float = 1000.0
+    planner_velocity_weight: float = 10.0
+    planner_progress_weight: float = 1.0
+    planner_smooth_weight: float = 0.002
+    #: the planned tension stays above this fraction of the payload's weight (the cable taut)
+    planner_min_tension_fraction: float = 0.3
+    #: IPOPT's iteration limit per plan (a plan that does not converge within it is not
+    #: flown: the chain flies that interval)
+    planner_max_iter: int = 100
+    #: the planner flies until the hand-back (no holding chain)
+    planner_throughout: bool = True
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,7 @@ import numpy as np
 
 from tpf_offboard.control.config import Recovery
 from tpf_offboard.control.gains import chain_gains
+from tpf_offboard.control.planner import Plan, PlanWorker, RecoveryPlanner
 from tpf_offboard.core import state as S
 from tpf_offboard.core.params import VehicleParams
 from tpf_offboard.core.rotations import rotation_zyx_rows
@@ -236,12 +237,28 @@ class RecoveryLaw:
         The cascade's poles, limits and observer bandwidth.
     dt_s : float
         The control period [s].
+    planner : RecoveryPlanner, optional
+        The receding-horizon planner that commands the thrust vector while the payload is
+        arrested (:mod:`tpf_offboard.control.planner`); none: the chain throughout.
     """
 
-    def __init__(self, params: VehicleParams, cfg: Recovery, dt_s: float) -> None:
+    def __init__(self, params: VehicleParams, cfg: Recovery, dt_s: float,
+                 planner: RecoveryPlanner | None = None) -> None:
         self.params = params
         self.cfg = cfg
         self.dt_s = dt_s
+        #: runs the planner inline or on a thread (:meth:`plan_in_background`); None: no planner
+        self.planner: PlanWorker | None = None if planner is None else PlanWorker(planner)
+        #: control periods per plan (the planner re-plans every interval)
+        self._plan_every = 1 if planner is None else max(1, round(planner.interval_s / dt_s))
+        self._plan_step = 0
+        #: the law's clock since :meth:`start` [s] (the plans' timeline)
+        self._t_s = 0.0
+        #: the thrust vector of the plan in force (world z-up [N]; None: the chain flies)
+        self._plan_thrust_n: np.ndarray | None = None
+        #: plans made and plans not flown (not converged) since construction
+        self.plans = 0
+        self.plans_not_flown = 0
         self._J = np.asarray(params.inertia_kg_m2, dtype=float)
         #: the vehicle's own rate loop [N m s] (the torque per rad/s of rate error): the law's
         #: torque is what that loop applies for its rate setpoint, so that in rate mode the
@@ -273,26 +290,36 @@ class RecoveryLaw:
         #: the thrust of the last command [N] (None: none yet), for the vehicle's acceleration
         self._thrust_prev_n: float | None = None
 
-    def start(self, target_m: np.ndarray, yaw_rad: float) -> None:
+    def start(self, target_m: np.ndarray, yaw_rad: float, thrust_n: float | None = None) -> None:
         """Hold the payload at ``target_m`` (world z-up [m]) with heading ``yaw_rad``.
 
         Parameters
         ----------
         target_m : numpy.ndarray, shape (3,)
-            The payload's hold position [m], world z-up.
+            The payload's hold position [m], world z-up (with a planner: where the chain holds
+            it should the planner not converge; once arrested, it is held where it stopped).
         yaw_rad : float
             The heading [rad].
+        thrust_n : float, optional
+            The thrust [N] the vehicle has now (the planner's start); none: the weight of both
+            bodies.
         """
         self.target_m = np.asarray(target_m, dtype=float).copy()
         self.yaw_rad = yaw_rad
         self._int[:] = 0.0
         self._started = False
-        self._thrust_prev_n = None
+        self._thrust_prev_n = thrust_n
         self._kh = self._kh_arrest
         self.holding = False
+        self._plan_step = 0
+        self._plan_thrust_n = None
+        self._t_s = 0.0
+        if self.planner is not None:
+            self.planner.reset()
 
     def step(self, x18: np.ndarray, force_load_n: np.ndarray | None = None,
-             force_vehicle_n: np.ndarray | None = None) -> RecoveryCommand:
+             force_vehicle_n: np.ndarray | None = None,
+             planner_forces_n: np.ndarray | None = None) -> RecoveryCommand:
         """One period.
 
         Parameters
@@ -306,6 +333,9 @@ class RecoveryLaw:
             An estimate of the external force on the vehicle (world z-up [N]): the thrust
             cancels it, and the vehicle's acceleration for the velocity lead counts it (none:
             zero).
+        planner_forces_n : numpy.ndarray, shape (6,), optional
+            The external forces on the payload then the vehicle (world z-up [N]) that the
+            planner takes (none: ``force_load_n`` or the observer's, and ``force_vehicle_n``).
 
         Returns
         -------
@@ -337,11 +367,20 @@ class RecoveryLaw:
         inc[2] *= self._integral_weight(abs(float(e[2])), abs(float(vl[2])),
                                         c.integral_band_vertical_m)
         self._int += inc
-        if not self.holding and math.hypot(vl[0], vl[1]) < c.hold_speed_m_s and \
+        if not self.holding and (self.planner is None or not c.planner_throughout) \
+                and math.hypot(vl[0], vl[1]) < c.hold_speed_m_s and \
                 math.hypot(self.w_hat[0], self.w_hat[1]) < c.hold_external_accel_m_s2:
             # arrested, the push over: hold on the calmer chain from here on
             self.holding = True
             self._kh = self._kh_hold
+            if self.planner is not None and self._plan_thrust_n is not None:
+                # the planner stopped the payload on the path where the push left it: hold
+                # it there (the integrators start now)
+                self.target_m = self.planner.planner.nearest_point(pl)
+                e = pl - self.target_m
+                self._int[:] = 0.0
+                inc = dt * e
+            self._plan_thrust_n = None
         kh, kv = self._kh, self._kv
         dz = max(float(d[2]), MIN_CABLE_COS * L)
         roll, pitch, yaw = (float(v) for v in x18[S.EULER])
@@ -365,9 +404,26 @@ class RecoveryLaw:
         # the external force on the vehicle: the thrust cancels it
         f = mq * (a_q + ez) + tension * n - f_vehicle
         f[2] = max(float(f[2]), MIN_THRUST_FRACTION * mq * g)
+        clamp_rad = c.max_tilt_rad
+        if self.planner is not None and not self.holding:
+            if planner_forces_n is not None:
+                fl_plan = np.asarray(planner_forces_n[:3], dtype=float)
+                fq_plan = np.asarray(planner_forces_n[3:6], dtype=float)
+            else:
+                fl_plan = (np.asarray(force_load_n, dtype=float) if force_load_n is not None
+                           else ml * self.w_hat)
+                fq_plan = f_vehicle
+            self._replan(x18, R, fl_plan, fq_plan)
+            self._plan_thrust_n = self.planner.thrust_at(self._t_s)
+            if self._plan_thrust_n is not None:
+                # the plan flies: the chain's integrators stand still meanwhile
+                f = self._plan_thrust_n.copy()
+                f[2] = max(float(f[2]), MIN_THRUST_FRACTION * mq * g)
+                self._int -= inc
+                inc = np.zeros(3)
+                clamp_rad = c.planner_max_tilt_rad
         saturated = False
         horiz = math.hypot(f[0], f[1])
-        clamp_rad = c.max_tilt_rad
         if self.holding and c.hold_max_tilt_rad is not None:
             clamp_rad = min(clamp_rad, c.hold_max_tilt_rad)
         max_h = f[2] * math.tan(clamp_rad)
@@ -402,7 +458,53 @@ class RecoveryLaw:
         saturated = saturated or bool(np.any(torque != tau))
         thrust = float(np.clip(f @ R[:, 2], 0.0, p.max_thrust_n))
         self._thrust_prev_n = thrust
+        self._t_s += dt
         return RecoveryCommand(thrust, torque, saturated)
+
+    def _replan(self, x18: np.ndarray, R: np.ndarray, force_load_n: np.ndarray,
+                force_vehicle_n: np.ndarray) -> None:
+        """Take a plan the planner's thread finished, and every planner interval ask for one
+        from this state with these external forces (world z-up [N]). A plan that does not
+        converge is not flown: the last one flies on its timeline, then the chain."""
+        assert self.planner is not None
+        done = self.planner.poll()
+        if done is not None:
+            self._count(done)
+        if self._plan_step % self._plan_every == 0:
+            p = self.params
+            thrust = (p.hover_thrust_n if self._thrust_prev_n is None else self._thrust_prev_n)
+            plan = self.planner.request(self._t_s, x18, thrust * R[:, 2], force_load_n,
+                                        force_vehicle_n)
+            if plan is not None:
+                self._count(plan)
+        self._plan_step += 1
+
+    def _count(self, plan: Plan) -> None:
+        self.plans += 1
+        self.plans_not_flown += not plan.flown
+
+    def plan_in_background(self, on: bool) -> None:
+        """Plan on a worker thread (real time: a plan's tens of milliseconds must not stall the
+        control loop) or inline (lockstep, offline: the default).
+
+        Parameters
+        ----------
+        on : bool
+            True: on the thread.
+        """
+        if self.planner is not None:
+            self.planner.set_background(on)
+
+    def prepare(self) -> None:
+        """Build the planner's solver now (about 0.7 s; blocking) rather than at the first
+        recovery."""
+        if self.planner is not None:
+            self.planner.planner.prepare()
+
+    def close(self) -> None:
+        """Stop the planner's thread, if any."""
+        if self.planner is not None:
+            self.planner.close()
 
     def _integral_weight(self, error_m: float, speed_m_s: float | None,
                          band_m: float | None) -> float:

@@ -33,6 +33,7 @@ from tpf_offboard.control.config import (
     law_gains,
     split_along_cable,
 )
+from tpf_offboard.control.planner import RecoveryPlanner
 from tpf_offboard.control.recovery import ChainErrors, Mode, RecoveryLaw, Supervisor, Switch
 from tpf_offboard.control.shaping import Transition, duration_for, ramp_duration_for
 from tpf_offboard.core import state as S
@@ -282,10 +283,17 @@ class TransverseController:
         self.disturbance = nominal_disturbance(self.params)
         #: the large-signal supervisor and its recovery law (mission ``recovery:``)
         self.supervisor = Supervisor(self.envelope.recovery)
-        self.recovery_law = RecoveryLaw(self.params, self.envelope.recovery, self.dt_s)
+        rcfg = self.envelope.recovery
+        planner = (RecoveryPlanner(self.params, self.path, rcfg)
+                   if rcfg.enabled and rcfg.planner_enabled else None)
+        self.recovery_law = RecoveryLaw(self.params, rcfg, self.dt_s, planner)
         self._project = _projection(self.path)
         #: the estimator's payload force (along-cable part removed), for the recovery law
         self.force_load_est_n = np.zeros(3)
+        #: the estimator's external forces, payload then vehicle, as it splits them (world
+        #: z-up [N], low-passed as the rest): the recovery's planner models the rigid cable, for
+        #: which a pull along the cable acts alike on either body
+        self.force_bias_est_n = np.zeros(6)
         self._switches_taken = 0
         self.reset()
 
@@ -305,6 +313,7 @@ class TransverseController:
         self._transitions: tuple[Transition, Transition, Transition] | None = None
         self.supervisor.reset()
         self.force_load_est_n[:] = 0.0
+        self.force_bias_est_n[:] = 0.0
         self._e1 = np.zeros(N_INTEGRATORS)
 
     def set_link_delay(self, delay_s: float | None) -> None:
@@ -403,12 +412,14 @@ class TransverseController:
             The estimated cable length [m].
         """
         c = self.compensation
-        # (also with forces and tension off: the recovery law takes the payload force)
-        along, force_bias_n = split_along_cable(x18, force_bias_n)
-        tension_n = tension_n - along
         # first-order low-pass: the estimates (the tension above all) carry the estimator's
         # noise, which the chains' high gains would amplify
         a = self._gain
+        self.force_bias_est_n += a * (np.asarray(force_bias_n, dtype=float)
+                                      - self.force_bias_est_n)
+        # (also with forces and tension off: the recovery law takes the payload force)
+        along, force_bias_n = split_along_cable(x18, force_bias_n)
+        tension_n = tension_n - along
         d = self.disturbance
         self.force_load_est_n += a * (force_bias_n[:3] - self.force_load_est_n)
         if c.tension:
@@ -595,7 +606,8 @@ class TransverseController:
         # recovery's slowest chain pole), on the path
         ahead = np.asarray(x18[S.LOAD_POS], dtype=float) \
             + self.recovery_law.stop_time_s * np.asarray(x18[S.LOAD_VEL], dtype=float)
-        self.recovery_law.start(self._project(ahead), self.reference.heading_rad)
+        self.recovery_law.start(self._project(ahead), self.reference.heading_rad,
+                                float(self.z[0]))
         return self._recover_step(x18)
 
     def _recover_step(self, x18: np.ndarray) -> Command:
@@ -604,7 +616,8 @@ class TransverseController:
         rc = self.recovery_law
         use_force = self.envelope.recovery.use_force_estimate
         cmd = rc.step(x18, self.force_load_est_n if use_force else None,
-                      self.disturbance[DIST_FORCE_QUAD] if self._takes_vehicle_force else None)
+                      self.disturbance[DIST_FORCE_QUAD] if self._takes_vehicle_force else None,
+                      self.force_bias_est_n if use_force else None)
         # the law's coordinates at this state (telemetry, and the chains' rest for re-entry)
         law = self._law
         law.inputs[0][L.P_X] = self._x20

@@ -197,15 +197,88 @@ def rigid_tension(
     """
     xl, vl, xq, vq, euler, _ = _split(x)
     R = rotation_zyx(euler[0], euler[1], euler[2])
+    return _taut_tension(xl, vl, xq, vq, u[S.U_THRUST] * R[:, 2], p, force_load_n,
+                         force_quad_n)
+
+
+def point_mass_tension(
+    x12: Sym,
+    thrust_n: Sym,
+    p: VehicleParams,
+    force_load_n: Sym | None = None,
+    force_quad_n: Sym | None = None,
+) -> Sym:
+    """The taut cable's tension [N] of :func:`point_mass_rhs` (:func:`rigid_tension` with the
+    thrust vector given); negative means the cable would go slack.
+
+    Parameters
+    ----------
+    x12, thrust_n, p, force_load_n, force_quad_n
+        As :func:`point_mass_rhs`.
+
+    Returns
+    -------
+    casadi.SX, scalar
+        Tension [N].
+    """
+    return _taut_tension(x12[S.LOAD_POS], x12[S.LOAD_VEL], x12[S.QUAD_POS], x12[S.QUAD_VEL],
+                         thrust_n, p, force_load_n, force_quad_n)
+
+
+def _taut_tension(xl: Sym, vl: Sym, xq: Sym, vq: Sym, thrust_n: Sym, p: VehicleParams,
+                  force_load_n: Sym | None, force_quad_n: Sym | None) -> Sym:
+    """The taut cable's tension [N] (:func:`rigid_tension`) for the thrust vector
+    ``thrust_n`` (world z-up [N])."""
     d = xl - xq
     rho = d / ca.norm_2(d)
-    f = u[S.U_THRUST] * R[:, 2]
+    f = thrust_n
     if force_quad_n is not None:
         f = f + force_quad_n
     mq, ml, L = p.quad_mass_kg, p.payload_mass_kg, p.cable_length_m
     w = vl - vq
     ext = 0 if force_load_n is None else ca.dot(rho, force_load_n) / ml
     return ml * mq / (ml + mq) * (ca.dot(w, w) / L + ext - ca.dot(rho, f) / mq)
+
+
+def point_mass_rhs(
+    x12: Sym,
+    thrust_n: Sym,
+    p: VehicleParams,
+    force_load_n: Sym | None = None,
+    force_quad_n: Sym | None = None,
+) -> Sym:
+    """The translational part of the rigid model with the thrust vector as the input: the
+    vehicle a point mass, the cable taut (its tension :func:`rigid_tension`'s). The recovery's
+    planner (:mod:`tpf_offboard.control.planner`) predicts with it; the attitude that points
+    the thrust is left to the loop under it.
+
+    Parameters
+    ----------
+    x12 : casadi.SX, shape (12,)
+        The first twelve states of :mod:`tpf_offboard.core.state` (payload and vehicle
+        positions [m] and velocities [m/s], world z-up).
+    thrust_n : casadi.SX, shape (3,)
+        The thrust vector [N], world z-up.
+    p : VehicleParams
+        Masses, gravity and cable length.
+    force_load_n, force_quad_n : casadi.SX, shape (3,), optional
+        External forces [N] world z-up.
+
+    Returns
+    -------
+    casadi.SX, shape (12,)
+        d x12 / dt.
+    """
+    xl, vl = x12[S.LOAD_POS], x12[S.LOAD_VEL]
+    xq, vq = x12[S.QUAD_POS], x12[S.QUAD_VEL]
+    T = point_mass_tension(x12, thrust_n, p, force_load_n, force_quad_n)
+    d = xl - xq
+    rho = d / ca.norm_2(d)
+    fl = 0 if force_load_n is None else force_load_n
+    fq = 0 if force_quad_n is None else force_quad_n
+    al = (-T * rho + fl) / p.payload_mass_kg - p.gravity_m_s2 * _e3()
+    aq = (thrust_n + T * rho + fq) / p.quad_mass_kg - p.gravity_m_s2 * _e3()
+    return ca.vertcat(vl, al, vq, aq)
 
 
 def cable_rhs(

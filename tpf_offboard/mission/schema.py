@@ -291,6 +291,20 @@ class RecoverySpec(_Strict):
     reentry_hold_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
         _RECOVERY.reentry_hold_s
     use_force_estimate: bool = _RECOVERY.use_force_estimate
+    planner_enabled: bool = _RECOVERY.planner_enabled
+    planner_horizon_s: PosFloat = _RECOVERY.planner_horizon_s
+    planner_interval_s: PosFloat = _RECOVERY.planner_interval_s
+    planner_max_tilt_deg: Tilt = math.degrees(_RECOVERY.planner_max_tilt_rad)
+    planner_cross_weight: PosFloat = _RECOVERY.planner_cross_weight
+    planner_velocity_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
+        _RECOVERY.planner_velocity_weight
+    planner_progress_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
+        _RECOVERY.planner_progress_weight
+    planner_smooth_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
+        _RECOVERY.planner_smooth_weight
+    planner_min_tension_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = \
+        _RECOVERY.planner_min_tension_fraction
+    planner_max_iter: Annotated[int, Field(ge=1)] = _RECOVERY.planner_max_iter
 
     def to_config(self, rate_p: tuple[float, float, float]) -> Recovery:
         """The control layer's :class:`Recovery`, with the vehicle's rate-loop gains.
@@ -307,7 +321,8 @@ class RecoverySpec(_Strict):
         """
         d = self.model_dump()
         d["rate_p"] = tuple(rate_p)
-        for k in ("trigger_tilt", "max_tilt", "reentry_tilt", "hold_max_tilt"):
+        for k in ("trigger_tilt", "max_tilt", "reentry_tilt", "hold_max_tilt",
+                  "planner_max_tilt"):
             deg = d.pop(f"{k}_deg")
             d[f"{k}_rad"] = None if deg is None else math.radians(deg)
         return Recovery(**d)
