@@ -130,8 +130,10 @@ def test_offline_push_of_half_a_newton_ends_without_refusal_with_the_supervisor(
     """Rigid plant, default perturbations and sensor noise, circle, 0.5 N on the payload along
     +x for 2 s at t = 26 s. The paper's law alone refuses (80 deg); with the supervisor the
     recovery law takes it, keeps the tilt below 35 deg, and the payload is back on the path.
-    Measured (seed 0): peak 35.6 cm, tilt 14.7 deg, back within 2 cm 5.6 s after the push,
-    final error 0.07 cm (36.3 cm, 24.1 deg, 6.3 s before section 18 of
+    Measured (seed 0): peak 27.7 cm, tilt 23.5 deg, back within 2 cm 5.75 s after the push,
+    final error 0.04 cm with the planner (offline there is no estimator: it plans with the
+    recovery law's observer; docs/control-in-the-large.md section 21); 35.6 cm, 14.7 deg,
+    5.6 s, 0.07 cm with the chain alone (36.3 cm, 24.1 deg, 6.3 s before section 18 of
     docs/control-in-the-large.md, without the velocity lead and the holding clamp; 36.2 cm,
     24.0 deg, 6.5 s before section 17, the integrators everywhere; 46.5 cm, 26.8 deg, 9.3 s, 0.21 cm
     before section 16: the observer at 10 rad/s, the clamp at 30 deg)."""

@@ -209,6 +209,51 @@ def test_the_issues_push_from_a_hover_start_meets_its_targets(tmp_path: Path) ->
     assert row["max_tilt_deg"] <= 35.0, info
 
 
+@pytest.mark.sitl
+def test_the_sines_push_at_its_crest_and_trough_no_longer_fails_safe(tmp_path: Path) -> None:
+    """The sine's 0.5 N push along +x at 25 s and 28 s (the payload at the crest and in the
+    trough: the push along the path where it bends most), hover start. With the chain alone
+    both ended in the cross-track failsafe (50.4 and 50.8 cm); the recovery's planner brings
+    them back: measured 27.97 cm / 2.77 s and 28.18 cm / 1.76 s, tilt 33.3 and 34.1 deg
+    (docs/control-in-the-large.md section 21)."""
+    out = tmp_path / "sine.json"
+    p = run_cli("scenarios", "--only", "push-load-x-0.5N-sine", "--push-at", "25", "28",
+                "--start", "hover", "--jobs", "2", "--json", str(out), cwd=tmp_path)
+    rows = json.loads(out.read_text())["scenarios"]
+    info = p.stdout + p.stderr
+    assert [r["name"] for r in rows] == ["push-load-x-0.5N-sine@25", "push-load-x-0.5N-sine@28"]
+    for r in rows:
+        assert r["exit_status"] == 0 and r["failsafe"] is None, info
+        assert r["peak_cm"] <= 35.0, info
+        assert r["recovered_after_s"] is not None and r["recovered_after_s"] <= 4.0, info
+        assert r["max_tilt_deg"] <= 35.0, info
+
+
+@pytest.mark.realtime
+def test_a_push_in_real_time_is_recovered_with_the_planner_on_its_thread(
+        tmp_path: Path) -> None:
+    """The sine's 0.5 N push in real time (hover start): the recovery's planner runs on its
+    worker thread, so its plans (about 40 ms each) never stall the control loop (inline, this
+    flight ended in the telemetry-stale failsafe, the loop blocked for 0.8 s; with the chain
+    alone in the cross-track failsafe). Measured: exit 0, 32.3 cm, back within 2 cm 1.96 s
+    after the push, tilt 32.5 deg, every plan flown."""
+    out = tmp_path / "rt.json"
+    p = run_cli("scenarios", "--only", "push-load-x-0.5N-sine-realtime", "--start", "hover",
+                "--json", str(out), "--keep", str(tmp_path / "keep"), cwd=tmp_path)
+    r = json.loads(out.read_text())["scenarios"][0]
+    info = p.stdout + p.stderr
+    assert r["tier"] == "realtime"
+    assert r["exit_status"] == 0 and r["failsafe"] is None, info
+    assert r["peak_cm"] <= 40.0, info
+    assert r["recovered_after_s"] is not None and r["recovered_after_s"] <= 4.0, info
+    assert r["max_tilt_deg"] <= 35.0, info
+    log = (tmp_path / "keep" / "push-load-x-0.5N-sine-realtime" / "companion.log").read_text()
+    backs = [ln for ln in log.splitlines() if "recovery: follow:" in ln]
+    assert backs, log[-2000:]
+    plans = [int(w) for w in backs[-1].split("(")[-1].split() if w.isdigit()]
+    assert plans[0] > 20 and plans[1] <= plans[0] // 10, backs[-1]
+
+
 @pytest.mark.realtime
 def test_plain_real_time_has_no_stale_setpoints(tmp_path: Path) -> None:
     """Real time, no router: every setpoint the companion sends is accepted (they were 4-6 %

@@ -53,6 +53,7 @@ from tpf_offboard.control.factory import ControllerKind, PathFollowingController
 from tpf_offboard.control.metrics import FlightMetrics
 from tpf_offboard.control.position import PositionController, PositionGains
 from tpf_offboard.control.rates import TorqueToRate
+from tpf_offboard.control.recovery import Mode
 from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import fast_call
@@ -821,9 +822,11 @@ class Companion:
             return 0.0, np.zeros(3), np.zeros(3), False
         if isinstance(self.controller, TransverseController):
             # the supervisor's hand-overs between the paper's law and the recovery law
-            for sw in self.controller.take_switches():
-                self.event("recovery", f"{sw.to.value}: {sw.why}")
             rec = self.controller.recovery_law
+            for sw in self.controller.take_switches():
+                plans = (f" ({rec.plans} plans so far, {rec.plans_not_flown} not flown)"
+                         if rec.planner is not None and sw.to is Mode.FOLLOW else "")
+                self.event("recovery", f"{sw.to.value}: {sw.why}{plans}")
             if rec.holding != self._recovery_holding_logged:
                 self._recovery_holding_logged = rec.holding
                 if rec.holding:

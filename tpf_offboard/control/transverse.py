@@ -294,6 +294,9 @@ class TransverseController:
         #: z-up [N], low-passed as the rest): the recovery's planner models the rigid cable, for
         #: which a pull along the cable acts alike on either body
         self.force_bias_est_n = np.zeros(6)
+        #: whether an estimator has handed its forces over (:meth:`compensate`); offline, with
+        #: none, the recovery law's own observer is all there is
+        self._force_estimated = False
         self._switches_taken = 0
         self.reset()
 
@@ -415,6 +418,7 @@ class TransverseController:
         # first-order low-pass: the estimates (the tension above all) carry the estimator's
         # noise, which the chains' high gains would amplify
         a = self._gain
+        self._force_estimated = True
         self.force_bias_est_n += a * (np.asarray(force_bias_n, dtype=float)
                                       - self.force_bias_est_n)
         # (also with forces and tension off: the recovery law takes the payload force)
@@ -614,7 +618,7 @@ class TransverseController:
         """One period of the recovery law; back to the paper's law when the supervisor says
         so (its references re-planned from this state at the next step)."""
         rc = self.recovery_law
-        use_force = self.envelope.recovery.use_force_estimate
+        use_force = self.envelope.recovery.use_force_estimate and self._force_estimated
         cmd = rc.step(x18, self.force_load_est_n if use_force else None,
                       self.disturbance[DIST_FORCE_QUAD] if self._takes_vehicle_force else None,
                       self.force_bias_est_n if use_force else None)

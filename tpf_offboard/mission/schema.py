@@ -826,6 +826,16 @@ def _build(spec: MissionSpec, source: str, located: _Located, check_path: bool) 
                    f"{fl.damp_give_up_s:g} s must not be below flight.damp_timeout_s "
                    f"({fl.damp_timeout_s:g} s), after which the damping may hand over")
     rec = spec.recovery
+    if rec.enabled and rec.planner_enabled and \
+            rec.planner_max_tilt_deg >= spec.flight.max_tilt_deg:
+        raise fail(("recovery", "planner_max_tilt_deg"),
+                   f"{rec.planner_max_tilt_deg:g} deg must be below flight.max_tilt_deg "
+                   f"({spec.flight.max_tilt_deg} deg): the planner is to avoid its failsafe")
+    if rec.enabled and rec.planner_enabled and \
+            rec.planner_interval_s > rec.planner_horizon_s:
+        raise fail(("recovery", "planner_interval_s"),
+                   f"{rec.planner_interval_s:g} s must not exceed recovery.planner_horizon_s "
+                   f"({rec.planner_horizon_s:g} s)")
     if rec.enabled and rec.max_tilt_deg >= spec.flight.max_tilt_deg:
         raise fail(("recovery", "max_tilt_deg"),
                    f"{rec.max_tilt_deg} deg must be below flight.max_tilt_deg "
