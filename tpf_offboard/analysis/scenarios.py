@@ -20,9 +20,8 @@ cross-track figures over the path-following window, ``max_tilt_deg``, ``cross_tr
 
 from __future__ import annotations
 
-import dataclasses
-
 import contextlib
+import dataclasses
 import json
 import math
 import os
