@@ -164,9 +164,9 @@ def default_scenarios() -> tuple[Scenario, ...]:
                         realtime=True))
     out.append(Scenario("mavproxy-router", "MAVProxy as a router between plant and companion, "
                         "real time", router="mavproxy", realtime=True))
-    # the sine's push in real time: the recovery's planner plans on its thread there
-    rt = _push("push-load-x-0.5N-sine-realtime", "load", 0, 0.5, mission="sine")
-    out.append(dataclasses.replace(rt, description=rt.description + ", sine mission, real time",
+    # the push in real time: the recovery's planner plans on its thread there
+    rt = _push("push-load-x-0.5N-realtime", "load", 0, 0.5)
+    out.append(dataclasses.replace(rt, description=rt.description + ", real time",
                                    realtime=True))
     return tuple(out)
 
