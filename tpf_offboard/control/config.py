@@ -174,10 +174,11 @@ class Recovery:
     #: from zero: it learns the push only after the hand-over); on since it turned the 0.5 N y
     #: push's cross-track failsafe into a recovery (docs/control-in-the-large.md, section 9)
     use_force_estimate: bool = True
-    #: while the payload is arrested, the thrust vector comes from a receding-horizon planner
+    #: while the recovery lasts, the thrust vector comes from a receding-horizon planner
     #: (:mod:`tpf_offboard.control.planner`: the rigid cable, the path, the estimated forces and
-    #: the tilt bound in one optimal control problem) instead of the per-axis chain; the chain
-    #: holds the payload once it is arrested. Off: the chain throughout
+    #: the tilt bound in one optimal control problem) instead of the per-axis chain (the sine's
+    #: push at its crest and trough: no longer the cross-track failsafe; section 21 of
+    #: docs/control-in-the-large.md). Off: the chain throughout
     planner_enabled: bool = True
     #: the planner's horizon [s] and its control interval [s] (it re-plans every interval)
     planner_horizon_s: float = 1.5
@@ -196,9 +197,12 @@ class Recovery:
     #: the planned tension stays above this fraction of the payload's weight (the cable taut)
     planner_min_tension_fraction: float = 0.3
     #: IPOPT's iteration limit per plan (a plan that does not converge within it is not
-    #: flown: the chain flies that interval)
+    #: flown: the last one flies on its timeline, then the chain)
     planner_max_iter: int = 100
-    #: the planner flies until the hand-back (no holding chain)
+    #: the planner flies until the hand-back; False: until the payload is arrested, then the
+    #: holding chain at the point where it stopped (which its observer's bias left 5.8 cm off
+    #: for seconds: the sine's push back after 3.98 s, 2.25 s throughout;
+    #: docs/control-in-the-large.md section 21)
     planner_throughout: bool = True
 
 

@@ -111,7 +111,6 @@ class RecoveryPlanner:
         self._guess: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
-        self._progress: float | None = None
 
     def prepare(self) -> None:
         """Build the solver now rather than at the first plan (blocking: about 0.7 s)."""
@@ -121,7 +120,6 @@ class RecoveryPlanner:
     def reset(self) -> None:
         """Forget the last plan (a new recovery: the next plan starts cold)."""
         self._guess = self._lam_g = self._lam_x = None
-        self._progress = None
 
     def nearest_point(self, point_m: np.ndarray) -> np.ndarray:
         """The path's point nearest to ``point_m`` (world z-up [m]).
@@ -195,7 +193,6 @@ class RecoveryPlanner:
             self._lam_x = np.asarray(r["lam_x"], dtype=float).ravel()
         else:
             self.reset()
-        self._progress = lam0
         return Plan(thrust_sequence_n=U[0:3].T.copy(), t_s=t_s, progress=lam0, status=status,
                     iterations=int(stats.get("iter_count", 0)), flown=flown)
 

@@ -35,7 +35,11 @@ The recovery law (world z-up, body FLU):
   (its body axis and the last thrust, the cable, ``F_q``) to give the loop back the phase the
   attitude loop takes;
   once the payload is held the clamp is ``hold_max_tilt_rad``: a swing of the tilt between
-  wider clamps outruns the body-rate bound, whose lag then sustains it.
+  wider clamps outruns the body-rate bound, whose lag then sustains it;
+* with a planner (:mod:`tpf_offboard.control.planner`, on by default) the thrust vector comes
+  from its plans instead, every period that one is in force (the chain's integrators stand
+  still meanwhile), and the attitude loop above follows it; the chain flies only until the
+  first plan and after a plan that did not converge has run out.
 """
 
 from __future__ import annotations
@@ -238,8 +242,9 @@ class RecoveryLaw:
     dt_s : float
         The control period [s].
     planner : RecoveryPlanner, optional
-        The receding-horizon planner that commands the thrust vector while the payload is
-        arrested (:mod:`tpf_offboard.control.planner`); none: the chain throughout.
+        The receding-horizon planner that commands the thrust vector while the recovery lasts
+        (``planner_throughout``; else until the payload is arrested, then the holding chain;
+        :mod:`tpf_offboard.control.planner`); none: the chain throughout.
     """
 
     def __init__(self, params: VehicleParams, cfg: Recovery, dt_s: float,
