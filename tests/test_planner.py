@@ -121,8 +121,8 @@ def _plan(t_s: float, n: int = 4) -> Plan:
 
 def test_the_plans_timeline_and_a_new_recovery_drops_the_old_plan() -> None:
     """thrust_at reads the newest flown plan by its intervals (0.05 s) from its start, none
-    before it or past its horizon; reset() drops it, and a thread's plan of an earlier
-    recovery is dropped when it comes."""
+    before it, past its horizon or past its age limit; reset() drops it, and a thread's plan of
+    an earlier recovery is dropped when it comes."""
     m = _sine()
     w = PlanWorker(RecoveryPlanner(m.vehicle, m.path, Recovery()))
     assert w.thrust_at(0.0) is None
@@ -135,6 +135,11 @@ def test_the_plans_timeline_and_a_new_recovery_drops_the_old_plan() -> None:
     np.testing.assert_array_equal(w.thrust_at(1.0 + 0.19), [9.0, 10.0, 11.0])
     assert w.thrust_at(0.99) is None
     assert w.thrust_at(1.0 + 0.2) is None  # past the horizon (4 intervals)
+    # a longer plan flies only planner_max_age_s (0.2 s) past its start: a late planner's
+    # stale plan is not flown open-loop
+    w._latest = _plan(1.0, n=30)
+    np.testing.assert_array_equal(w.thrust_at(1.0 + 0.19), [9.0, 10.0, 11.0])
+    assert w.thrust_at(1.0 + 0.21) is None
     w.reset()
     assert w.thrust_at(1.0) is None
     # a plan of the recovery before the reset, finished on the thread after it: not flown

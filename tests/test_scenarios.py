@@ -237,8 +237,10 @@ def test_a_push_in_real_time_is_recovered_with_the_planner_on_its_thread(
     each) never stall the control loop (inline, the sine's push in real time ended in the
     telemetry-stale failsafe, the loop blocked for 0.8 s). Measured: 7.2 cm, back within 2 cm
     0.39 s after the push (alone); with a CPU hog beside 8.8-12.8 cm, back after 1.0-11.7 s,
-    53-121 plans, none not flown, exit 0 in 3 of 3 (docs/control-in-the-large.md section
-    21)."""
+    53-121 plans, none not flown, exit 0 in 16 of 16; at nice -15 beside a lockstep suite and a
+    hog (this tier's own load) exit 0 in 4 of 4, 7.6-28.2 cm, since a plan flies at most 0.2 s
+    (before: the cross-track failsafe in 3 of 4, stale plans flown open-loop;
+    docs/control-in-the-large.md section 21)."""
     out = tmp_path / "rt.json"
     p = run_cli("scenarios", "--only", "push-load-x-0.5N-realtime", "--start", "hover",
                 "--json", str(out), "--keep", str(tmp_path / "keep"), cwd=tmp_path)

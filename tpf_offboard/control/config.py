@@ -199,6 +199,12 @@ class Recovery:
     #: IPOPT's iteration limit per plan (a plan that does not converge within it is not
     #: flown: the last one flies on its timeline, then the chain)
     planner_max_iter: int = 100
+    #: a plan flies at most this long [s] after the state it starts from; past it (the
+    #: planner's thread late on a loaded machine: in real time beside two lockstep workers and a
+    #: CPU hog, 3 of 4 flights flew stale plans open-loop into the cross-track failsafe) the
+    #: chain flies, its target the path's point nearest to the payload, until a fresh plan
+    #: comes. Inline (lockstep, offline) every plan is younger than an interval
+    planner_max_age_s: float = 0.2
     #: the planner flies until the hand-back; False: until the payload is arrested, then the
     #: holding chain at the point where it stopped (which its observer's bias left 5.8 cm off
     #: for seconds: the sine's push back after 3.98 s, 2.25 s throughout;

@@ -34,7 +34,10 @@ thrust vectors on its timeline from the moment it is ready, the chain until the 
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -333,6 +336,8 @@ class PlanWorker:
     def __init__(self, planner: RecoveryPlanner) -> None:
         self.planner = planner
         self.interval_s = planner.interval_s
+        #: how long after its start state a plan flies [s] (``planner_max_age_s``)
+        self.max_age_s = planner.cfg.planner_max_age_s
         self._executor: ThreadPoolExecutor | None = None
         self._future: Future[tuple[int, Plan]] | None = None
         self._latest: Plan | None = None
@@ -356,7 +361,8 @@ class PlanWorker:
         """
         if on and self._executor is None:
             self._executor = ThreadPoolExecutor(max_workers=1,
-                                                thread_name_prefix="recovery-planner")
+                                                thread_name_prefix="recovery-planner",
+                                                initializer=_below_the_loop)
         elif not on and self._executor is not None:
             self.close()
 
@@ -446,16 +452,34 @@ class PlanWorker:
         Returns
         -------
         numpy.ndarray of shape (3,), or None
-            None: no plan in force, or ``t_s`` past its horizon.
+            None: no plan in force, or ``t_s`` past its horizon or its ``max_age_s``.
         """
         plan = self._latest
-        if plan is None:
+        if plan is None or t_s - plan.t_s > self.max_age_s:
             return None
         k = math.floor((t_s - plan.t_s) / self.interval_s + TIMELINE_SLACK)
         if k < 0 or k >= len(plan.thrust_sequence_n):
             return None
         return np.asarray(plan.thrust_sequence_n[k], dtype=float).copy()
 
+
+def _below_the_loop() -> None:
+    """Run the calling thread (the planner's) :data:`PLANNER_NICE_INCREMENT` below the
+    process's priority, so that the control loop and the plant never wait on a plan (Linux,
+    where the nice value is a thread's own; elsewhere the thread keeps the process's)."""
+    prio = getattr(os, "PRIO_PROCESS", None)
+    if prio is None or not hasattr(threading, "get_native_id"):
+        return
+    tid = threading.get_native_id()
+    with contextlib.suppress(OSError):
+        os.setpriority(prio, tid, os.getpriority(prio, tid) + PLANNER_NICE_INCREMENT)
+
+
+#: how far below the control loop the planner's thread runs (nice levels): the loop's periods
+#: come first, the plans take the CPU left (in the test suite's real-time tier, at nice -15
+#: beside two workers' flights and a CPU hog, one flight in about ten ended in the cross-track
+#: failsafe with the planner's thread at the loop's priority)
+PLANNER_NICE_INCREMENT = 5
 
 #: a fraction of an interval the plan's timeline is read early by (the caller's clock is a sum
 #: of control periods, whose rounding must not put a plan's own start in the interval before)

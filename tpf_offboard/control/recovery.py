@@ -419,7 +419,13 @@ class RecoveryLaw:
                            else ml * self.w_hat)
                 fq_plan = f_vehicle
             self._replan(x18, R, fl_plan, fq_plan)
+            flew = self._plan_thrust_n is not None
             self._plan_thrust_n = self.planner.thrust_at(self._t_s)
+            if flew and self._plan_thrust_n is None:
+                # the plan ran out (a late planner): the chain holds the payload where it is,
+                # from the next period on, its integrators from zero
+                self.target_m = self.planner.planner.nearest_point(pl)
+                self._int[:] = 0.0
             if self._plan_thrust_n is not None:
                 # the plan flies: the chain's integrators stand still meanwhile
                 f = self._plan_thrust_n.copy()

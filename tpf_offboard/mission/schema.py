@@ -305,6 +305,7 @@ class RecoverySpec(_Strict):
     planner_min_tension_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = \
         _RECOVERY.planner_min_tension_fraction
     planner_max_iter: Annotated[int, Field(ge=1)] = _RECOVERY.planner_max_iter
+    planner_max_age_s: PosFloat = _RECOVERY.planner_max_age_s
     planner_throughout: bool = _RECOVERY.planner_throughout
 
     def to_config(self, rate_p: tuple[float, float, float]) -> Recovery:
