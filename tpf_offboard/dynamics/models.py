@@ -272,12 +272,7 @@ def point_mass_rhs(
     xl, vl = x12[S.LOAD_POS], x12[S.LOAD_VEL]
     xq, vq = x12[S.QUAD_POS], x12[S.QUAD_VEL]
     T = point_mass_tension(x12, thrust_n, p, force_load_n, force_quad_n)
-    d = xl - xq
-    rho = d / ca.norm_2(d)
-    fl = 0 if force_load_n is None else force_load_n
-    fq = 0 if force_quad_n is None else force_quad_n
-    al = (-T * rho + fl) / p.payload_mass_kg - p.gravity_m_s2 * _e3()
-    aq = (thrust_n + T * rho + fq) / p.quad_mass_kg - p.gravity_m_s2 * _e3()
+    al, aq = _cable_accelerations(xl, xq, thrust_n, T, p, force_load_n, force_quad_n)
     return ca.vertcat(vl, al, vq, aq)
 
 
@@ -310,16 +305,27 @@ def cable_rhs(
         xdot.
     """
     xl, vl, xq, vq, euler, rate = _split(x)
-    g = p.gravity_m_s2
     R = rotation_zyx(euler[0], euler[1], euler[2])
+    al, aq = _cable_accelerations(xl, xq, u[S.U_THRUST] * R[:, 2], tension_n, p, force_load_n,
+                                  force_quad_n)
+    euler_dot, rate_dot = _attitude_rhs(euler, rate, u[S.TORQUE], p)
+    return ca.vertcat(vl, al, vq, aq, euler_dot, rate_dot)
+
+
+def _cable_accelerations(xl: Sym, xq: Sym, thrust_n: Sym, tension_n: Sym, p: VehicleParams,
+                         force_load_n: Sym | None,
+                         force_quad_n: Sym | None) -> tuple[Sym, Sym]:
+    """The payload's and the vehicle's accelerations [m/s^2] (world z-up) under gravity, the
+    thrust vector ``thrust_n`` [N], the cable's pull ``tension_n`` [N] along it and the
+    external forces (the rigid plant's and the planner's point-mass model's one copy)."""
+    g = p.gravity_m_s2
     d = xl - xq
     rho = d / ca.norm_2(d)
     fl = 0 if force_load_n is None else force_load_n
     fq = 0 if force_quad_n is None else force_quad_n
     al = (-tension_n * rho + fl) / p.payload_mass_kg - g * _e3()
-    aq = (u[S.U_THRUST] * R[:, 2] + tension_n * rho + fq) / p.quad_mass_kg - g * _e3()
-    euler_dot, rate_dot = _attitude_rhs(euler, rate, u[S.TORQUE], p)
-    return ca.vertcat(vl, al, vq, aq, euler_dot, rate_dot)
+    aq = (thrust_n + tension_n * rho + fq) / p.quad_mass_kg - g * _e3()
+    return al, aq
 
 
 @dataclass(frozen=True)
