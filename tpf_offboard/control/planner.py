@@ -107,6 +107,9 @@ class RecoveryPlanner:
         self.n = max(1, round(cfg.planner_horizon_s / cfg.planner_interval_s))
         self._distance = PathDistance(path)
         self._refine = _progress_refine(path)
+        #: the same for :meth:`nearest_point`, which the recovery law calls on its own thread
+        #: while a plan may be running on the planner's (one Function each, no shared memory)
+        self._refine_caller = _progress_refine(path)
         self._step = _interval_step(params, cfg.attitude_gain_1_s, self.interval_s)
         #: the NLP and its bounds, built by :meth:`prepare` (0.7 s: not at construction)
         self._nlp: tuple[ca.Function, list[float], list[float], np.ndarray, np.ndarray] | None \
@@ -140,7 +143,7 @@ class RecoveryPlanner:
         # the global search (the windowed one keeps state, which the planner's thread uses)
         p = np.asarray(point_m, dtype=float)
         lam0 = self._distance.global_nearest_lam(p)
-        lam = float(np.asarray(self._refine(p, lam0)).ravel()[0])
+        lam = float(np.asarray(self._refine_caller(p, lam0)).ravel()[0])
         if not math.isfinite(lam):
             lam = lam0
         return np.asarray(self.path.sigma(lam), dtype=float).ravel()
