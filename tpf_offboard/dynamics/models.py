@@ -195,10 +195,10 @@ def rigid_tension(
     casadi.SX, scalar
         Tension [N]; negative means the cable would go slack.
     """
-    xl, vl, xq, vq, euler, _ = _split(x)
+    euler = x[S.EULER]
     R = rotation_zyx(euler[0], euler[1], euler[2])
-    return _taut_tension(xl, vl, xq, vq, u[S.U_THRUST] * R[:, 2], p, force_load_n,
-                         force_quad_n)
+    # the first twelve states are the two bodies' positions and velocities
+    return point_mass_tension(x[:12], u[S.U_THRUST] * R[:, 2], p, force_load_n, force_quad_n)
 
 
 def point_mass_tension(
@@ -221,14 +221,8 @@ def point_mass_tension(
     casadi.SX, scalar
         Tension [N].
     """
-    return _taut_tension(x12[S.LOAD_POS], x12[S.LOAD_VEL], x12[S.QUAD_POS], x12[S.QUAD_VEL],
-                         thrust_n, p, force_load_n, force_quad_n)
-
-
-def _taut_tension(xl: Sym, vl: Sym, xq: Sym, vq: Sym, thrust_n: Sym, p: VehicleParams,
-                  force_load_n: Sym | None, force_quad_n: Sym | None) -> Sym:
-    """The taut cable's tension [N] (:func:`rigid_tension`) for the thrust vector
-    ``thrust_n`` (world z-up [N])."""
+    xl, vl = x12[S.LOAD_POS], x12[S.LOAD_VEL]
+    xq, vq = x12[S.QUAD_POS], x12[S.QUAD_VEL]
     d = xl - xq
     rho = d / ca.norm_2(d)
     f = thrust_n
