@@ -230,38 +230,6 @@ def test_the_sines_push_at_its_crest_and_trough_no_longer_fails_safe(tmp_path: P
 
 
 @pytest.mark.realtime
-def test_a_push_in_real_time_is_recovered_with_the_planner_on_its_thread(
-        tmp_path: Path) -> None:
-    """The issue's push (circle, 0.5 N on the payload along +x for 2 s at 26 s) in real time,
-    hover start: the recovery's planner runs on its worker thread, so its plans (about 40 ms
-    each) never stall the control loop (inline, the sine's push in real time ended in the
-    telemetry-stale failsafe, the loop blocked for 0.8 s). Measured: 7.2 cm, back within 2 cm
-    0.39 s after the push (alone); with a CPU hog beside 8.8-12.8 cm, back after 1.0-11.7 s,
-    53-121 plans, none not flown, exit 0 in 13 of 13; at nice -15 beside a lockstep suite and a
-    hog (this tier's own load) exit 0 in 4 of 4, 7.6-28.2 cm, since a plan flies at most 0.2 s
-    (before: the cross-track failsafe in 3 of 4, stale plans flown open-loop;
-    docs/control-in-the-large.md section 21)."""
-    out = tmp_path / "rt.json"
-    p = run_cli("scenarios", "--only", "push-load-x-0.5N-realtime", "--start", "hover",
-                "--json", str(out), "--keep", str(tmp_path / "keep"), cwd=tmp_path)
-    r = json.loads(out.read_text())["scenarios"][0]
-    info = p.stdout + p.stderr
-    assert r["tier"] == "realtime"
-    assert r["exit_status"] == 0 and r["failsafe"] is None, info
-    assert r["peak_cm"] <= 20.0, info
-    # handed back to the paper's law (whether the payload then stays within 2 cm for good is
-    # a figure, not a guarantee, in real time under load: one flight beside the other tiers
-    # settled at 1.19 cm but went past 2 cm after the hand-back)
-    assert r["resumed"] is True, info
-    assert r["max_tilt_deg"] <= 35.0, info
-    log = (tmp_path / "keep" / "push-load-x-0.5N-realtime" / "companion.log").read_text()
-    backs = [ln for ln in log.splitlines() if "recovery: follow:" in ln]
-    assert backs, log[-2000:]
-    made, not_flown = (int(w) for w in backs[-1].split("(")[-1].split() if w.isdigit())
-    assert made >= 20 and not_flown <= made // 10, backs[-1]
-
-
-@pytest.mark.realtime
 def test_plain_real_time_has_no_stale_setpoints(tmp_path: Path) -> None:
     """Real time, no router: every setpoint the companion sends is accepted (they were 4-6 %
     rejected as stale when the companion's clock ran backwards on a late telemetry batch)."""

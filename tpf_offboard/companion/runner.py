@@ -1163,8 +1163,12 @@ class Companion:
         if isinstance(self.controller, TransverseController):
             # the recovery's planner: its solver built now; in real time it plans on a thread
             # (a plan's tens of milliseconds would stall the loop; in lockstep the plant waits)
-            self.controller.recovery_law.prepare()
-            self.controller.recovery_law.plan_in_background(not self.opts.lockstep)
+            rec = self.controller.recovery_law
+            if self.opts.lockstep or rec.cfg.planner_realtime:
+                rec.prepare()
+                rec.plan_in_background(not self.opts.lockstep)
+            else:
+                rec.drop_planner()
 
     async def run(self) -> int:
         """Fly the mission: connect, estimate, arm, offboard, the phases, then stop.

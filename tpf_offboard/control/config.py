@@ -210,6 +210,10 @@ class Recovery:
     #: for seconds: the sine's push back after 3.98 s, 2.25 s throughout;
     #: docs/control-in-the-large.md section 21)
     planner_throughout: bool = True
+    #: plan in real time too (on a worker thread); off by default: under a loaded machine the
+    #: thread's plans came late and the real-time push ended in a failsafe in 2 of about 6
+    #: whole test runs (docs/control-in-the-large.md section 21); off, real time flies the chain
+    planner_realtime: bool = False
 
 
 @dataclass(frozen=True)

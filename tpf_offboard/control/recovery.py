@@ -506,6 +506,11 @@ class RecoveryLaw:
         if self.planner is not None:
             self.planner.set_background(on)
 
+    def drop_planner(self) -> None:
+        """Fly the chain alone from now on (real time with ``planner_realtime`` off)."""
+        self.close()
+        self.planner = None
+
     def prepare(self) -> None:
         """Build the planner's solver now (about 0.7 s; blocking) rather than at the first
         recovery."""

@@ -307,6 +307,7 @@ class RecoverySpec(_Strict):
     planner_max_iter: Annotated[int, Field(ge=1)] = _RECOVERY.planner_max_iter
     planner_max_age_s: PosFloat = _RECOVERY.planner_max_age_s
     planner_throughout: bool = _RECOVERY.planner_throughout
+    planner_realtime: bool = _RECOVERY.planner_realtime
 
     def to_config(self, rate_p: tuple[float, float, float]) -> Recovery:
         """The control layer's :class:`Recovery`, with the vehicle's rate-loop gains.
