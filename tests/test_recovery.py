@@ -14,7 +14,7 @@ import pytest
 from tpf_offboard.analysis.simulate import SimOptions, simulate
 from tpf_offboard.control.config import Recovery
 from tpf_offboard.control.factory import make_controller
-from tpf_offboard.control.recovery import ChainErrors, Mode, RecoveryLaw, Supervisor
+from tpf_offboard.control.recovery import ChainErrors, ForceJump, Mode, RecoveryLaw, Supervisor
 from tpf_offboard.control.transverse import ControllerRefusal, TransverseController
 from tpf_offboard.core import state as S
 from tpf_offboard.dynamics.disturbance import Push
@@ -85,6 +85,55 @@ def test_supervisor_returns_only_after_everything_was_small_for_the_hold_time() 
         s = Supervisor(cfg)
         s.refused(0.0, "x")
         assert all(s.recover_step(0.005 * k, *args) is None for k in range(400))
+
+
+def test_force_jump_is_the_departure_from_a_slow_mean() -> None:
+    dt = 0.005
+    fj = ForceJump(1.0, dt)
+    assert fj.update(np.array([0.3, -0.1, 0.05])) == 0.0  # the first estimate starts the mean
+    for _ in range(2000):  # 10 s: the mean has the steady force (wind) to 1e-4 N
+        fj.update(np.array([0.3, -0.1, 0.05]))
+    assert fj.update(np.array([0.3, -0.1, 0.05])) < 1e-4
+    # a step of 0.2 N shows whole at once, then fades with the mean's time constant (1 s)
+    assert fj.update(np.array([0.5, -0.1, 0.05])) == pytest.approx(0.2, abs=1e-4)
+    for _ in range(200):
+        jump = fj.update(np.array([0.5, -0.1, 0.05]))
+    assert jump == pytest.approx(0.2 * math.exp(-1.0), rel=1e-3)
+    # a ramp of 0.1 N/s (a wind that grows) stays near 0.1 N/s times the time constant
+    fj.reset()
+    f = np.zeros(3)
+    for k in range(4000):
+        f[1] = 0.1 * k * dt
+        jump = fj.update(f)
+    assert jump == pytest.approx(0.1, rel=0.01)
+
+
+def test_supervisor_leaves_on_a_force_jump_once_armed_and_stays_armed_at_a_hand_back() -> None:
+    cfg = Recovery(trigger_force_n=0.15)
+    sup = Supervisor(cfg)
+    # not while the approach is under way, nor before the chains have converged
+    assert sup.follow_step(1.0, 0.0, ChainErrors(0.2, 0, 0), True, force_jump_n=0.5) is None
+    assert sup.follow_step(1.1, 0.0, ChainErrors(0.05, 0, 0), force_jump_n=0.5) is None
+    assert sup.follow_step(1.2, 0.0, ChainErrors(0.01, 0, 0), force_jump_n=0.149) is None
+    assert sup.armed
+    sw = sup.follow_step(1.3, 0.0, ChainErrors(0.01, 0, 0), force_jump_n=0.16)
+    assert sw is not None and sw.to is Mode.RECOVER
+    assert "payload force jumped 0.16 N > 0.15 N" in sw.why
+    assert not sup.armed
+    # the hand-back: armed at once, also while the paper's law's short approach runs
+    t = 1.3
+    while sup.mode is Mode.RECOVER:
+        t += 0.005
+        sup.recover_step(t, 0.01, 0.02, 0.05, SMALL)
+    assert sup.armed
+    sw = sup.follow_step(t + 0.005, 0.0, ChainErrors(0.04, 0, 0), True, force_jump_n=0.2)
+    assert sw is not None and sw.to is Mode.RECOVER
+    # a new flight (reset) starts disarmed; None turns the force trigger off
+    sup.reset()
+    assert not sup.armed
+    off = Supervisor(dataclasses.replace(cfg, trigger_force_n=None))
+    off.follow_step(1.0, 0.0, ChainErrors(0.01, 0, 0))
+    assert off.armed and off.follow_step(1.1, 0.0, SMALL, force_jump_n=10.0) is None
 
 
 def _hover(params: object, target: np.ndarray) -> np.ndarray:
@@ -176,6 +225,14 @@ def test_recovery_section_is_validated_with_file_line_and_key(tmp_path: Path) ->
     ok.write_text(src + "recovery:\n  hold_max_tilt_deg: 15\n", encoding="utf-8")
     rec = load_mission(ok).envelope.recovery
     assert rec.hold_max_tilt_rad == pytest.approx(math.radians(15.0), rel=1e-15)
+    assert rec.trigger_force_n == 0.15 and rec.trigger_force_mean_s == 1.0
+    bad.write_text(src + "recovery:\n  trigger_force_n: -0.2\n", encoding="utf-8")
+    with pytest.raises(MissionError, match=r"m\.yaml:\d+: recovery\.trigger_force_n"):
+        load_mission(bad)
+    ok.write_text(src + "recovery:\n  trigger_force_n: null\n  trigger_force_mean_s: 2\n",
+                  encoding="utf-8")
+    rec = load_mission(ok).envelope.recovery
+    assert rec.trigger_force_n is None and rec.trigger_force_mean_s == 2.0
 
 
 def _at(x: np.ndarray, load_pos_m: tuple[float, float, float]) -> np.ndarray:

@@ -215,7 +215,8 @@ def test_the_sines_push_at_its_crest_and_trough_no_longer_fails_safe(tmp_path: P
     trough: the push along the path where it bends most), hover start. With the chain alone
     both ended in the cross-track failsafe (50.4 and 50.8 cm); the recovery's planner brings
     them back: measured 27.97 cm / 2.77 s and 28.18 cm / 1.76 s, tilt 33.3 and 34.1 deg
-    (docs/control-in-the-large.md section 21)."""
+    (docs/control-in-the-large.md section 21); with the force trigger 27.39 cm / 2.75 s and
+    27.08 cm / 1.60 s, tilt 33.3 and 33.8 deg (section 22)."""
     out = tmp_path / "sine.json"
     p = run_cli("scenarios", "--only", "push-load-x-0.5N-sine", "--push-at", "25", "28",
                 "--start", "hover", "--jobs", "2", "--json", str(out), cwd=tmp_path)
@@ -227,6 +228,32 @@ def test_the_sines_push_at_its_crest_and_trough_no_longer_fails_safe(tmp_path: P
         assert r["peak_cm"] <= 35.0, info
         assert r["recovered_after_s"] is not None and r["recovered_after_s"] <= 4.0, info
         assert r["max_tilt_deg"] <= 35.0, info
+
+
+@pytest.mark.sitl
+def test_the_force_trigger_hands_the_sines_push_over_before_the_chain_error_does(
+        tmp_path: Path) -> None:
+    """The sine's 0.5 N push along +x at plant time 26 s, hover start: the estimated payload
+    force's jump hands over 0.10 s into the push, where the chain error's 10 cm trigger came
+    0.24 s into it (measured: the hand-over at 26.10 s, peak 27.56 cm against 32.18 cm on the
+    chain-error trigger alone, back within 2 cm 2.20 s after the push;
+    docs/control-in-the-large.md section 22)."""
+    out = tmp_path / "sine.json"
+    p = run_cli("scenarios", "--only", "push-load-x-0.5N-sine", "--start", "hover", "--json",
+                str(out), cwd=tmp_path)
+    row = json.loads(out.read_text())["scenarios"][0]
+    info = p.stdout + p.stderr
+    assert row["exit_status"] == 0 and row["failsafe"] is None, info
+    assert row["truth"]["disturbance_s"] == [26.0, 28.0]
+    events = [e for e in row["estimate"]["events"] if e["kind"] == "recovery"]
+    assert events, info
+    first = events[0]
+    assert first["text"].startswith("recover: payload force jumped"), first
+    # plant time [s] in lockstep: after the push's start, before the chain error's 26.24 s
+    assert 26.0 <= first["t_s"] <= 26.15, first
+    assert row["peak_cm"] <= 30.0, info
+    assert row["recovered_after_s"] is not None and row["recovered_after_s"] <= 3.0, info
+    assert row["max_tilt_deg"] <= 35.0, info
 
 
 @pytest.mark.realtime

@@ -90,11 +90,12 @@ class Recovery:
     """The supervisor's envelope and the recovery law's tuning (mission ``recovery:``).
 
     Leave path following when the chain position error ``hypot(xi1 - r, zeta1 - r)`` exceeds
-    ``trigger_error_m`` or the tilt exceeds ``trigger_tilt_rad``. Come back when the payload is
-    within ``reentry_error_m`` of the path (not of the recovery's hold point on it), slower
-    than ``reentry_speed_m_s``, the tilt below ``reentry_tilt_rad``, the chains' velocity and
-    acceleration errors below ``reentry_chain_rate_m_s`` and ``reentry_chain_accel_m_s2``, all
-    for ``reentry_hold_s``.
+    ``trigger_error_m``, the tilt exceeds ``trigger_tilt_rad`` or the estimated force on the
+    payload departs from its slow mean by more than ``trigger_force_n``. Come back when the
+    payload is within ``reentry_error_m`` of the path (not of the recovery's hold point on
+    it), slower than ``reentry_speed_m_s``, the tilt below ``reentry_tilt_rad``, the chains'
+    velocity and acceleration errors below ``reentry_chain_rate_m_s`` and
+    ``reentry_chain_accel_m_s2``, all for ``reentry_hold_s``.
     """
 
     enabled: bool = True
@@ -106,6 +107,16 @@ class Recovery:
     #: payload this far from its target and from the path [m]
     abort_error_m: float = 1.0
     trigger_tilt_rad: float = math.radians(20.0)
+    #: the force trigger [N] (None: off): the estimator's payload force (unfiltered by the
+    #: law's low-pass) against its mean over ``trigger_force_mean_s``. A push shows there about
+    #: 0.05 s after it starts, 0.15-0.2 s before the chain error reaches ``trigger_error_m``,
+    #: and every 0.05 s sooner is about 3 cm less of the sine's push (section 22 of
+    #: docs/control-in-the-large.md); the estimate's noise stays within 0.05 N, wind and
+    #: gusts move it slowly. It counts only where the planner flies the recovery (the chain,
+    #: handed a push that early, did worse than the paper's law)
+    trigger_force_n: float | None = 0.15
+    #: the time constant [s] of the force's slow mean (a first-order low-pass)
+    trigger_force_mean_s: float = 1.0
     #: the tilt trigger looks this far ahead along the current roll and pitch rates [s]; 0.25
     #: (0.15 before) hands a hard push over sooner (the vehicle's 1 N push 10.5 cm, was 15.9;
     #: docs/control-in-the-large.md section 16)

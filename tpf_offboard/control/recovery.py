@@ -84,6 +84,48 @@ class ChainErrors:
     accel: float
 
 
+class ForceJump:
+    """How far a force estimate has departed from its slow mean [N]: the force trigger's
+    measure (a push starts as a step of the estimated payload force; wind and the estimate's
+    walk move it slowly). Pure: one :meth:`update` per control period.
+
+    Parameters
+    ----------
+    mean_time_constant_s : float
+        The slow mean's time constant [s] (a first-order low-pass).
+    dt_s : float
+        The control period [s].
+    """
+
+    def __init__(self, mean_time_constant_s: float, dt_s: float) -> None:
+        self._gain = 1.0 - math.exp(-dt_s / mean_time_constant_s)
+        self._mean: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the mean: the next estimate starts it."""
+        self._mean = None
+
+    def update(self, force_n: np.ndarray) -> float:
+        """Take this period's estimate and return its distance from the mean before it.
+
+        Parameters
+        ----------
+        force_n : numpy.ndarray, shape (3,)
+            The estimated force [N, world z-up].
+
+        Returns
+        -------
+        float
+            ``|force_n - mean|`` [N] (0 at the first estimate).
+        """
+        f = np.asarray(force_n, dtype=float)
+        if self._mean is None:
+            self._mean = f.copy()
+        jump = float(np.linalg.norm(f - self._mean))
+        self._mean += self._gain * (f - self._mean)
+        return jump
+
+
 class Supervisor:
     """The switching logic, pure: :meth:`follow_step` in FOLLOW, :meth:`recover_step` in
     RECOVER, each returning the :class:`Switch` to take or None.
@@ -110,13 +152,16 @@ class Supervisor:
         self.armed = False
 
     def follow_step(self, t_s: float, tilt_rad: float, chain: ChainErrors,
-                    approaching: bool = False) -> Switch | None:
-        """In FOLLOW: leave it when the chain error or the tilt (the larger of now and a
-        little ahead) is out of the envelope. While ``approaching`` (the shaped approach to
-        the path is under way: the chains start from rest wherever the payload hangs, and
-        their error may be large) nothing counts: both triggers arm once the chains have been
-        within ``arm_error_m`` (a tilt trigger in the approach handed over 0.42 m off the path,
-        where the 0.5 m cross-track failsafe then took the flight).
+                    approaching: bool = False, force_jump_n: float = 0.0) -> Switch | None:
+        """In FOLLOW: leave it when the chain error, the tilt (the larger of now and a
+        little ahead) or the payload force's jump is out of the envelope. While
+        ``approaching`` (the shaped approach to the path is under way: the chains start from
+        rest wherever the payload hangs, and their error may be large) nothing counts: the
+        triggers arm once the chains have been within ``arm_error_m`` (a tilt trigger in the
+        approach handed over 0.42 m off the path, where the 0.5 m cross-track failsafe then
+        took the flight). A hand-back leaves them armed: the payload is on the path and slow
+        then, and the short approach the paper's law re-plans from there is no take-off (a
+        push that ended just after a hand-back was the paper's law's alone, 15.6 cm).
 
         Parameters
         ----------
@@ -128,6 +173,9 @@ class Supervisor:
             The chains' errors against their references.
         approaching : bool
             Whether the shaped approach is under way.
+        force_jump_n : float
+            The estimated payload force's departure from its slow mean [N]
+            (:class:`ForceJump`; 0 without an estimator).
 
         Returns
         -------
@@ -146,6 +194,8 @@ class Supervisor:
         elif self.armed and tilt_rad > c.trigger_tilt_rad:
             why = (f"tilt {math.degrees(tilt_rad):.1f} deg > "
                    f"{math.degrees(c.trigger_tilt_rad):.1f} deg")
+        elif self.armed and c.trigger_force_n is not None and force_jump_n > c.trigger_force_n:
+            why = f"payload force jumped {force_jump_n:.2f} N > {c.trigger_force_n:g} N"
         if why is None:
             return None
         return self._switch(t_s, Mode.RECOVER, why)
@@ -214,7 +264,8 @@ class Supervisor:
     def _switch(self, t_s: float, to: Mode, why: str) -> Switch:
         self.mode = to
         self._ok_since_s = None
-        self.armed = False
+        # armed again at a hand-back (see follow_step), disarmed for the recovery
+        self.armed = to is Mode.FOLLOW
         sw = Switch(t_s, to, why)
         self.switches.append(sw)
         return sw

@@ -34,7 +34,14 @@ from tpf_offboard.control.config import (
     split_along_cable,
 )
 from tpf_offboard.control.planner import RecoveryPlanner
-from tpf_offboard.control.recovery import ChainErrors, Mode, RecoveryLaw, Supervisor, Switch
+from tpf_offboard.control.recovery import (
+    ChainErrors,
+    ForceJump,
+    Mode,
+    RecoveryLaw,
+    Supervisor,
+    Switch,
+)
 from tpf_offboard.control.shaping import Transition, duration_for, ramp_duration_for
 from tpf_offboard.core import state as S
 from tpf_offboard.core.compiled import CompiledFunction, try_compile
@@ -297,6 +304,10 @@ class TransverseController:
         #: whether an estimator has handed its forces over (:meth:`compensate`); offline, with
         #: none, the recovery law's own observer is all there is
         self._force_estimated = False
+        #: the force trigger's measure: the estimator's payload force (before the low-pass)
+        #: against its slow mean [N]
+        self.force_jump = ForceJump(rcfg.trigger_force_mean_s, self.dt_s)
+        self.force_jump_n = 0.0
         self._switches_taken = 0
         self.reset()
 
@@ -317,6 +328,8 @@ class TransverseController:
         self.supervisor.reset()
         self.force_load_est_n[:] = 0.0
         self.force_bias_est_n[:] = 0.0
+        self.force_jump.reset()
+        self.force_jump_n = 0.0
         self._e1 = np.zeros(N_INTEGRATORS)
 
     def set_link_delay(self, delay_s: float | None) -> None:
@@ -419,6 +432,7 @@ class TransverseController:
         # noise, which the chains' high gains would amplify
         a = self._gain
         self._force_estimated = True
+        self.force_jump_n = self.force_jump.update(np.asarray(force_bias_n, dtype=float)[:3])
         self.force_bias_est_n += a * (np.asarray(force_bias_n, dtype=float)
                                       - self.force_bias_est_n)
         # (also with forces and tension off: the recovery law takes the payload force)
@@ -562,8 +576,11 @@ class TransverseController:
         # hand-over comes before the law has the vehicle tumbling
         h = self.envelope.recovery.tilt_horizon_s
         ahead = max(abs(x[S.ROLL] + h * x[S.RATE.start]), abs(x[S.PITCH] + h * x[S.RATE.start + 1]))
+        # the force trigger hands over to the planner only: the chain, handed a push that
+        # early, did worse than the paper's law riding its first 0.2 s (section 22)
+        jump = self.force_jump_n if self.recovery_law.planner is not None else 0.0
         if self.supervisor.follow_step(self.t_s, max(tilt, ahead), ChainErrors(err, 0.0, 0.0),
-                                       self._approaching()) is not None:
+                                       self._approaching(), jump) is not None:
             return self._start_recovery(x18)
         return cmd
 
@@ -654,6 +671,10 @@ class TransverseController:
             self.z = np.array([cmd.thrust_n, 0.0])
             self.integrators = np.zeros(N_INTEGRATORS)
             self._transitions = None
+            # the force the law comes back to is its new normal: the force trigger's mean
+            # starts there, so that a push that ends now shows whole (a mean that had tracked
+            # it through the recovery saw the end of the y 0.2 N push as a 0.12 N jump)
+            self.force_jump.reset()
         self.counters.steps += 1
         self.counters.recovery_steps += 1
         self.counters.torque += cmd.saturated

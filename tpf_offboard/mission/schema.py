@@ -262,6 +262,8 @@ class RecoverySpec(_Strict):
     trigger_error_m: PosFloat = _RECOVERY.trigger_error_m
     arm_error_m: PosFloat = _RECOVERY.arm_error_m
     trigger_tilt_deg: Tilt = math.degrees(_RECOVERY.trigger_tilt_rad)
+    trigger_force_n: PosFloat | None = _RECOVERY.trigger_force_n
+    trigger_force_mean_s: PosFloat = _RECOVERY.trigger_force_mean_s
     tilt_horizon_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = \
         _RECOVERY.tilt_horizon_s
     abort_error_m: PosFloat = _RECOVERY.abort_error_m
