@@ -288,6 +288,43 @@ def test_the_recovery_hands_back_on_the_path_anywhere_along_it() -> None:
     assert "from the path" in c.supervisor.switches[-1].why
 
 
+@pytest.mark.parametrize("planner", [True, False])
+def test_the_force_trigger_counts_after_a_hand_back_and_only_with_the_planner(
+        planner: bool) -> None:
+    """After a hand-back the triggers stay armed and the force trigger's mean starts at the
+    force then: a jump of 0.3 N of the estimated payload force hands over at once where the
+    planner flies the recovery; without it (real time by default: the chain) the force does not
+    count (the chain, handed a push that early, did worse; docs/control-in-the-large.md 22)."""
+    m = load_mission(ROOT / "missions" / "circle.yaml")
+    p = m.vehicle
+    c = make_controller(m)
+    assert isinstance(c, TransverseController)
+    if not planner:
+        c.recovery_law.drop_planner()
+    assert c.supervisor.refused(0.0, "test") is not None
+    x = _hover(p, np.array([1.0, 0.0, 0.3]))
+    c._start_recovery(x)
+    steady = np.zeros(6)
+    steady[:3] = (0.05, -0.02, 0.0)  # a wind's steady force: the new normal at the hand-back
+    while c.mode is Mode.RECOVER:
+        c.compensate(x, p.hover_tension_n, steady, p.cable_length_m)
+        c.step(x)
+    assert c.supervisor.armed
+    for _ in range(3):  # the steady force: no jump
+        c.compensate(x, p.hover_tension_n, steady, p.cable_length_m)
+        c.step(x)
+    assert c.mode is Mode.FOLLOW and c.force_jump_n < 1e-9
+    pushed = steady + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    c.compensate(x, p.hover_tension_n, pushed, p.cable_length_m)
+    assert c.force_jump_n == pytest.approx(0.3, abs=1e-9)
+    c.step(x)
+    if planner:
+        assert c.mode is Mode.RECOVER
+        assert c.supervisor.switches[-1].why == "payload force jumped 0.30 N > 0.15 N"
+    else:
+        assert c.mode is Mode.FOLLOW
+
+
 def test_the_holding_chain_is_never_faster_than_the_attitude_loop() -> None:
     """The recovery law holds on the mission's factors times sqrt(g / L), scaled down only where
     their sum (the law's feedback of the vehicle's velocity, through the payload's jerk) would
