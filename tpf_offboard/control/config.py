@@ -108,12 +108,13 @@ class Recovery:
     abort_error_m: float = 1.0
     trigger_tilt_rad: float = math.radians(20.0)
     #: the force trigger [N] (None: off): the estimator's payload force (unfiltered by the
-    #: law's low-pass) against its mean over ``trigger_force_mean_s``. A push shows there about
-    #: 0.05 s after it starts, 0.15-0.2 s before the chain error reaches ``trigger_error_m``,
-    #: and every 0.05 s sooner is about 3 cm less of the sine's push (section 22 of
-    #: docs/control-in-the-large.md); the estimate's noise stays within 0.05 N, wind and
-    #: gusts move it slowly. It counts only where the planner flies the recovery (the chain,
-    #: handed a push that early, did worse than the paper's law)
+    #: law's low-pass) against its mean over ``trigger_force_mean_s``. A 0.5 N push shows there
+    #: 0.04-0.11 s after it starts, about 0.15 s before the chain error reaches
+    #: ``trigger_error_m``, and every 0.05 s sooner is about 3 cm less of the sine's push
+    #: (section 22 of docs/control-in-the-large.md); the estimate's noise stayed within
+    #: 0.03 N in the suite's flights, wind and gusts move it slowly. It counts only where the
+    #: planner flies the recovery (the chain, handed a push that early, did worse than the
+    #: paper's law)
     trigger_force_n: float | None = 0.15
     #: the time constant [s] of the force's slow mean (a first-order low-pass)
     trigger_force_mean_s: float = 1.0
