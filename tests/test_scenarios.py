@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -19,6 +20,14 @@ def run_cli(*args: str, timeout: float = 900,
             cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "tpf_offboard.cli", *args], cwd=cwd,
                           capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def fly_row(tmp_path: Path, name: str) -> tuple[dict[str, Any], str]:
+    """One suite row from the hover start: its JSON figures and the suite's output."""
+    out = tmp_path / "row.json"
+    p = run_cli("scenarios", "--only", name, "--start", "hover", "--json", str(out),
+                cwd=tmp_path)
+    return json.loads(out.read_text())["scenarios"][0], p.stdout + p.stderr
 
 
 @pytest.mark.unit
@@ -180,11 +189,8 @@ def test_steady_wind_does_not_stop_the_payload(tmp_path: Path) -> None:
     circle. (Before the vehicle force's estimate went into the law, the wind's drag on the
     vehicle stopped it on the path: speed error RMS 0.49 m/s of the 0.5 m/s reference, while
     the cross-track figures looked fine.)"""
-    out = tmp_path / "wind.json"
-    p = run_cli("scenarios", "--only", "wind-2", "--start", "hover", "--json", str(out),
-                cwd=tmp_path)
-    row = json.loads(out.read_text())["scenarios"][0]
-    assert row["exit_status"] == 0, p.stdout + p.stderr
+    row, info = fly_row(tmp_path, "wind-2")
+    assert row["exit_status"] == 0, info
     assert row["truth"]["speed_error_rms_mps"] < 0.1
     assert row["settled_cm"] < 1.0
 
@@ -197,11 +203,7 @@ def test_the_issues_push_from_a_hover_start_meets_its_targets(tmp_path: Path) ->
     earlier or later is back after 1.26-1.54 s (docs/control-in-the-large.md section 18), so
     the 2 s is no edge of this one flight (before section 18 it was: 1.85 s here, 1.93-3.96 s
     around it)."""
-    out = tmp_path / "push.json"
-    p = run_cli("scenarios", "--only", "push-load-x-0.5N", "--start", "hover", "--json",
-                str(out), cwd=tmp_path)
-    row = json.loads(out.read_text())["scenarios"][0]
-    info = p.stdout + p.stderr
+    row, info = fly_row(tmp_path, "push-load-x-0.5N")
     assert row["exit_status"] == 0 and row["failsafe"] is None, info
     assert row["truth"]["disturbance_s"] == [26.0, 28.0]
     assert row["peak_cm"] <= 15.0, info
@@ -238,11 +240,7 @@ def test_the_force_trigger_hands_the_sines_push_over_before_the_chain_error_does
     0.24 s into it (measured: the hand-over at 26.10 s, peak 27.56 cm against 32.18 cm on the
     chain-error trigger alone, back within 2 cm 2.20 s after the push;
     docs/control-in-the-large.md section 22)."""
-    out = tmp_path / "sine.json"
-    p = run_cli("scenarios", "--only", "push-load-x-0.5N-sine", "--start", "hover", "--json",
-                str(out), cwd=tmp_path)
-    row = json.loads(out.read_text())["scenarios"][0]
-    info = p.stdout + p.stderr
+    row, info = fly_row(tmp_path, "push-load-x-0.5N-sine")
     assert row["exit_status"] == 0 and row["failsafe"] is None, info
     assert row["truth"]["disturbance_s"] == [26.0, 28.0]
     events = [e for e in row["estimate"]["events"] if e["kind"] == "recovery"]
