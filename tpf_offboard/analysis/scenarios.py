@@ -164,7 +164,8 @@ def default_scenarios() -> tuple[Scenario, ...]:
                         realtime=True))
     out.append(Scenario("mavproxy-router", "MAVProxy as a router between plant and companion, "
                         "real time", router="mavproxy", realtime=True))
-    # the push in real time: the recovery's planner plans on its thread there
+    # the push in real time: the recovery law's chain flies it there (the planner
+    # only with recovery.planner_realtime, and without it no force trigger)
     rt = _push("push-load-x-0.5N-realtime", "load", 0, 0.5)
     out.append(dataclasses.replace(rt, description=rt.description + ", real time",
                                    realtime=True))

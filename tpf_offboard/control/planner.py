@@ -27,8 +27,9 @@ under the planner turns the vehicle's thrust towards the command in about
 
 No clock, no I/O; the solver is built once (:meth:`RecoveryPlanner.prepare`). A plan takes
 tens of milliseconds (about 40 ms on a 2-core 2.x GHz machine, IPOPT's iterations): in lockstep
-and offline the recovery law waits for it (:class:`PlanWorker`, inline), in real time it runs on
-a worker thread (casadi lets go of the GIL while IPOPT runs) and the law flies each plan's
+and offline the recovery law waits for it (:class:`PlanWorker`, inline); in real time the
+runner drops the planner (the chain flies the recovery) unless ``planner_realtime``, which runs
+it on a worker thread (casadi lets go of the GIL while IPOPT runs), the law flying each plan's
 thrust vectors on its timeline from the moment it is ready, the chain until the first.
 """
 

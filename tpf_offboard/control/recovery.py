@@ -5,7 +5,8 @@ The paper's law linearizes the payload's motion into chains of six integrators w
 thousands of s^-6. Inside a small error the chains are linear and the law is exact; a push that
 the design model does not know (a payload force, a tension far from ``m_l g``) makes the law ask
 for tilts no vehicle survives (docs/control-in-the-large.md). :class:`Supervisor` watches the
-chain error and the tilt; when either leaves its envelope it switches to :class:`RecoveryLaw`,
+chain error, the tilt and the jump of the estimated payload force (:class:`ForceJump`); when
+one leaves its envelope it switches to :class:`RecoveryLaw`,
 a low-order controller whose tilt is clamped by construction, and switches back (the law's
 reference re-planned from the state then) once the payload is back, slow and the chains'
 errors are small again. Both are pure (no clock, no I/O): the caller passes the state and the

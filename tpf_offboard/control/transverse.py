@@ -432,9 +432,10 @@ class TransverseController:
         # noise, which the chains' high gains would amplify
         a = self._gain
         self._force_estimated = True
-        self.force_jump_n = self.force_jump.update(np.asarray(force_bias_n, dtype=float)[:3])
-        self.force_bias_est_n += a * (np.asarray(force_bias_n, dtype=float)
-                                      - self.force_bias_est_n)
+        force_bias_n = np.asarray(force_bias_n, dtype=float)
+        # the force trigger takes the estimate before the low-pass (a push shows sooner)
+        self.force_jump_n = self.force_jump.update(force_bias_n[:3])
+        self.force_bias_est_n += a * (force_bias_n - self.force_bias_est_n)
         # (also with forces and tension off: the recovery law takes the payload force)
         along, force_bias_n = split_along_cable(x18, force_bias_n)
         tension_n = tension_n - along
