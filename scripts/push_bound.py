@@ -4,6 +4,7 @@ vehicle under a push on the payload: what the suite's push rows could reach at b
 
     python scripts/push_bound.py missions/circle.yaml --at 3.92 --push 0.5,0,0
     python scripts/push_bound.py missions/sine.yaml --at 21.1 --push 0.5,0,0 --max-tilt-deg 35
+    python scripts/push_bound.py missions/sine.yaml --at 21.67 --horizon 1.5 --react-after 0.06
 
 The payload starts on the path at the curve parameter ``--at`` [m] (the bundled paths' parameter
 is their along coordinate), moving along it at the mission's speed, with the vehicle where the
@@ -13,9 +14,14 @@ chooses the vehicle's thrust vector to make the largest distance from the payloa
 small as it can be. The model is the project's rigid-cable model
 (:func:`tpf_offboard.dynamics.models.build_model_functions`, taut), integrated by the project's
 RK4, with the vehicle's own limits: thrust within ``[0, max_thrust_n]``, torque within
-``max_torque_nm`` per axis, tilt within ``--max-tilt-deg``. The optimiser knows the push
-beforehand (when it starts, how strong it is, when it ends) and has no sensor noise, estimator,
-link delay, rate loop or motor lag, which every real controller has. The problem is not convex
+``max_torque_nm`` per axis, tilt within ``--max-tilt-deg``, the cable's tension at least
+``--min-tension`` (0: a cable pulls only), optionally body rates within ``--max-rate`` and
+thrust above ``--min-thrust``. The optimiser knows the push beforehand (when it starts, how
+strong it is, when it ends) and has no sensor noise, estimator, link delay, rate loop or motor
+lag, which every real controller has; ``--react-after`` takes the first of those back: the
+optimiser learns of the push that late (in whole 0.02 s intervals), holding the steady motion's
+input until then, as a controller whose detector needs that long would (section 23 of
+docs/control-in-the-large.md). The problem is not convex
 and IPOPT returns a local optimum: the figure is a peak that a clairvoyant controller reaches,
 and an estimate (not a proof) of the least any controller could; a controller doing better than
 it is unlikely, not impossible. A run whose IPOPT does not converge reports no figure (exit 1).
@@ -92,6 +98,7 @@ class Problem:
     steady: ca.Function  # :func:`steady_motion`
     step: ca.Function  # (x[18], u[4], push[3]) -> x[18] after INTERVAL_S
     n: int  # intervals over the horizon
+    tension: ca.Function  # (x[18], u[4], push[3]) -> the rigid cable's tension [N]
 
     def steady_at(self, at_m: float) -> tuple[np.ndarray, np.ndarray]:
         """The plant state (18,) and input (4,) of the steady motion at ``at_m`` [m]: the
@@ -146,7 +153,9 @@ def problem(m: Mission, horizon_s: float) -> Problem:
     for _ in range(SUBSTEPS):
         xe, _k1 = rk4_step(lambda x: model.rigid(x, us, ps, zero)[0], xe, h)
     step = ca.Function("step", [xs, us, ps], [xe], {"cse": True})
-    return Problem(m, steady_motion(m), step, round(horizon_s / INTERVAL_S))
+    tension = ca.Function("tension", [xs, us, ps], [model.rigid(xs, us, ps, zero)[1]],
+                          {"cse": True})
+    return Problem(m, steady_motion(m), step, round(horizon_s / INTERVAL_S), tension)
 
 
 def held_peak(pr: Problem, at_m: float, push_n: np.ndarray, duration_s: float) -> float:
@@ -175,7 +184,9 @@ def held_peak(pr: Problem, at_m: float, push_n: np.ndarray, duration_s: float) -
 
 def least_peak(
     pr: Problem, at_m: float, push_n: np.ndarray, duration_s: float, max_tilt_deg: float,
-    max_iter: int = MAX_ITER,
+    max_iter: int = MAX_ITER, react_after_s: float = 0.0,
+    min_tension_n: float | None = 0.0, max_rate_rad_s: float | None = None,
+    min_thrust_n: float = 0.0,
 ) -> dict[str, float | str]:
     """Solve for the smallest peak distance of the payload from the path.
 
@@ -193,6 +204,16 @@ def least_peak(
         The largest angle of the thrust from the vertical [deg].
     max_iter : int, optional
         IPOPT's iteration limit.
+    react_after_s : float, optional
+        How late the controller learns of the push [s], rounded up to whole intervals
+        (``INTERVAL_S``): until then it holds the steady motion's input (0: clairvoyant).
+    min_tension_n : float or None, optional
+        The least tension of the cable at the start of every interval [N] (0: a cable cannot
+        push; None: unbounded, the rigid model's rod, as the figures before this option).
+    max_rate_rad_s : float or None, optional
+        The largest body rate about each axis [rad/s] (None: unbounded; the torque bounds it).
+    min_thrust_n : float, optional
+        The least thrust [N] (0: the motors may stop).
 
     Returns
     -------
@@ -210,16 +231,25 @@ def least_peak(
     U = opti.variable(S.N_INPUT, n)
     lam = opti.variable(1, n + 1)  # the nearest curve parameter at each node (free)
     peak2 = opti.variable()
+    held_intervals = math.ceil(react_after_s / INTERVAL_S - 1e-9)
     cos_tilt = math.cos(math.radians(max_tilt_deg))
     opti.subject_to(X[:, 0] == steady[0][0])
     for k in range(n):
         opti.subject_to(X[:, k + 1] == pr.step(X[:, k], U[:, k],
                                                pr.push_at(k, push_n, duration_s)))
-        opti.subject_to(opti.bounded(0.0, U[S.U_THRUST, k], v.max_thrust_n))
+        opti.subject_to(opti.bounded(min_thrust_n, U[S.U_THRUST, k], v.max_thrust_n))
         opti.subject_to(opti.bounded(-v.max_torque_nm, U[S.TORQUE, k], v.max_torque_nm))
+        if k < held_intervals:
+            # not yet aware of the push: the input of the steady motion it started in
+            opti.subject_to(U[:, k] == steady[0][1])
+        if min_tension_n is not None:
+            opti.subject_to(pr.tension(X[:, k], U[:, k], pr.push_at(k, push_n, duration_s))
+                            >= min_tension_n)
         opti.set_initial(U[:, k], steady[k][1])
     for k in range(n + 1):
         opti.subject_to(ca.cos(X[S.ROLL, k]) * ca.cos(X[S.PITCH, k]) >= cos_tilt)
+        if max_rate_rad_s is not None:
+            opti.subject_to(opti.bounded(-max_rate_rad_s, X[S.RATE, k], max_rate_rad_s))
         opti.subject_to(ca.sumsqr(X[S.LOAD_POS, k] - m.path.sigma(lam[k])) <= peak2)
         opti.set_initial(X[:, k], steady[k][0])
         opti.set_initial(lam[k], lams[k])
@@ -237,7 +267,10 @@ def least_peak(
     uv = np.asarray(value(U))
     peak, k = pr.peak_m(xv)
     tilt = np.degrees(np.arccos(np.clip(np.cos(xv[S.ROLL]) * np.cos(xv[S.PITCH]), -1.0, 1.0)))
+    tension = [float(pr.tension(xv[:, j], uv[:, j], pr.push_at(j, push_n, duration_s)))
+               for j in range(n)]
     return {"peak_m": peak, "peak_time_s": k * INTERVAL_S, "max_tilt_deg": float(tilt.max()),
+            "min_tension_n": min(tension), "react_after_s": held_intervals * INTERVAL_S,
             "max_thrust_n": float(uv[S.U_THRUST].max()),
             "min_thrust_n": float(uv[S.U_THRUST].min()),
             "max_rate_rad_s": float(np.abs(xv[S.RATE]).max()),
@@ -255,6 +288,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=float, default=5.0, help="optimisation horizon [s]")
     ap.add_argument("--max-tilt-deg", type=float, default=35.0,
                     help="largest tilt of the thrust [deg] (default 35, the issue's target)")
+    ap.add_argument("--react-after", type=float, default=0.0,
+                    help="the controller learns of the push this late [s], holding the steady "
+                         "input until then (default 0: clairvoyant)")
+    ap.add_argument("--min-tension", type=float, default=0.0,
+                    help="least cable tension [N] at every interval's start (default 0: a "
+                         "cable cannot push); a negative value leaves it unbounded")
+    ap.add_argument("--max-rate", type=float, default=None,
+                    help="largest body rate about each axis [rad/s] (default: unbounded)")
+    ap.add_argument("--min-thrust", type=float, default=0.0,
+                    help="least thrust [N] (default 0: the motors may stop)")
     ap.add_argument("--max-iter", type=int, default=MAX_ITER,
                     help=f"IPOPT's iteration limit (default {MAX_ITER})")
     a = ap.parse_args(argv)
@@ -264,17 +307,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"push_bound: {exc}", file=sys.stderr)
         return 2
     pr = problem(m, a.horizon)
-    r = least_peak(pr, a.at, a.push, a.duration, a.max_tilt_deg, a.max_iter)
+    r = least_peak(pr, a.at, a.push, a.duration, a.max_tilt_deg, a.max_iter, a.react_after,
+                   a.min_tension if a.min_tension >= 0 else None, a.max_rate, a.min_thrust)
     held = held_peak(pr, a.at, a.push, a.duration)
     print(f"holding the steady input: peak {100 * held:.2f} cm")
     if r["status"] != "Solve_Succeeded":
         print(f"push_bound: IPOPT did not converge ({r['status']}); its last iterate's peak "
               f"{100 * r['peak_m']:.2f} cm is no figure (try another --horizon)", file=sys.stderr)
         return 1
-    print(f"least peak distance from the path found: {100 * r['peak_m']:.2f} cm at "
+    late = (f" (learning of the push {r['react_after_s']:.2f} s after it starts)"
+            if r["react_after_s"] else "")
+    print(f"least peak distance from the path found{late}: {100 * r['peak_m']:.2f} cm at "
           f"{r['peak_time_s']:.2f} s after the push starts (tilt up to {r['max_tilt_deg']:.1f} "
           f"deg, thrust {r['min_thrust_n']:.1f} to {r['max_thrust_n']:.1f} N, body rates up to "
-          f"{r['max_rate_rad_s']:.1f} rad/s; IPOPT: {r['status']}, a local optimum)")
+          f"{r['max_rate_rad_s']:.1f} rad/s, cable tension from {r['min_tension_n']:.2f} N; "
+          f"IPOPT: {r['status']}, a local optimum)")
     return 0
 
 

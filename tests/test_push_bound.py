@@ -77,6 +77,25 @@ def test_the_optimiser_does_no_worse_than_holding_still() -> None:
     held = pb.held_peak(pr, 3.873, push, 2.0)
     assert 0.0 < float(r["peak_m"]) < held, (r, held)
     assert float(r["max_tilt_deg"]) <= 35.0 + 1e-6
+    assert float(r["min_tension_n"]) >= -1e-6  # a cable pulls only (the default bound)
+
+
+def test_a_controller_that_learns_late_does_no_better_than_the_clairvoyant() -> None:
+    """The same 0.4 s problem with the push known only after 0.1 s (the steady input held
+    until then): its least peak lies between the clairvoyant's and holding still's, and the
+    0.1 s cost it centimetres (measured 4.52 -> 7.52 cm, held 11.85 cm)."""
+    pb = _bound()
+    pr = pb.problem(load_mission(ROOT / "missions" / "circle.yaml"), 0.4)
+    push = np.array([0.5, 0.0, 0.0])
+    clairvoyant = pb.least_peak(pr, 3.873, push, 2.0, 35.0)
+    late = pb.least_peak(pr, 3.873, push, 2.0, 35.0, react_after_s=0.1)
+    assert late["status"] == "Solve_Succeeded", late
+    held = pb.held_peak(pr, 3.873, push, 2.0)
+    # IPOPT's tolerance (1e-9 on the squared peak) is far below the 0.1 mm margin
+    assert float(clairvoyant["peak_m"]) - 1e-4 <= float(late["peak_m"]) <= held + 1e-4, \
+        (clairvoyant, late, held)
+    assert float(late["peak_m"]) > float(clairvoyant["peak_m"]) + 0.01, (clairvoyant, late)
+    assert float(late["min_tension_n"]) >= -1e-6
 
 
 def test_an_optimiser_that_does_not_converge_gives_no_figure(
