@@ -89,7 +89,9 @@ def test_a_controller_that_learns_late_does_no_better_than_the_clairvoyant() -> 
     push = np.array([0.5, 0.0, 0.0])
     clairvoyant = pb.least_peak(pr, 3.873, push, 2.0, 35.0)
     late = pb.least_peak(pr, 3.873, push, 2.0, 35.0, react_after_s=0.1)
+    assert clairvoyant["status"] == "Solve_Succeeded", clairvoyant
     assert late["status"] == "Solve_Succeeded", late
+    assert float(late["react_after_s"]) == pytest.approx(0.1)
     held = pb.held_peak(pr, 3.873, push, 2.0)
     # IPOPT's tolerance (1e-9 on the squared peak) is far below the 0.1 mm margin
     assert float(clairvoyant["peak_m"]) - 1e-4 <= float(late["peak_m"]) <= held + 1e-4, \
