@@ -254,6 +254,26 @@ def test_the_force_trigger_hands_the_sines_push_over_before_the_chain_error_does
     assert row["max_tilt_deg"] <= 35.0, info
 
 
+@pytest.mark.sitl
+def test_a_push_that_outlasts_the_first_calm_second_is_one_recovery(tmp_path: Path) -> None:
+    """The circle's y 0.2 N push at plant time 26-28 s, hover start: the force trigger hands
+    over 0.23 s into it and, with the re-entry's 1 s of calm, hands back only after the push
+    has ended: one recovery, and the payload back within 2 cm 1.00 s after the push (measured:
+    hand-over 26.23 s, hand-back 30.19 s, peak 11.74 cm; with 0.5 s of calm it was handed back
+    at 27.92 s while the push acted, its end a second recovery and the return 4.28 s;
+    docs/control-in-the-large.md section 24)."""
+    row, info = fly_row(tmp_path, "push-load-y-0.2N")
+    assert row["exit_status"] == 0 and row["failsafe"] is None, info
+    events = [e for e in row["estimate"]["events"] if e["kind"] == "recovery"]
+    overs = [e for e in events if e["text"].startswith("recover:")]
+    backs = [e for e in events if e["text"].startswith("follow:")]
+    assert len(overs) == 1 and len(backs) == 1, events
+    assert 26.0 <= overs[0]["t_s"] <= 26.5, events
+    assert backs[0]["t_s"] >= 28.0, events  # plant time in lockstep: after the push's end
+    assert row["recovered_after_s"] is not None and row["recovered_after_s"] <= 2.0, info
+    assert row["peak_cm"] <= 15.0, info
+
+
 @pytest.mark.realtime
 def test_plain_real_time_has_no_stale_setpoints(tmp_path: Path) -> None:
     """Real time, no router: every setpoint the companion sends is accepted (they were 4-6 %

@@ -181,7 +181,11 @@ class Recovery:
     reentry_tilt_rad: float = math.radians(10.0)
     reentry_chain_rate_m_s: float = 0.1
     reentry_chain_accel_m_s2: float = 0.5
-    reentry_hold_s: float = 0.5
+    #: 1 s, not 0.5: the force trigger hands over early enough that a 0.2 N push was handed
+    #: back while it still acted, its end a second recovery and the paper's law's re-entry
+    #: surge on top (the y 0.2 N push back after 4.28 s, 1.00 s with 1 s; section 24 of
+    #: docs/control-in-the-large.md)
+    reentry_hold_s: float = 1.0
     #: start the recovery law's disturbance observer from the estimator's payload force (else
     #: from zero: it learns the push only after the hand-over); on since it turned the 0.5 N y
     #: push's cross-track failsafe into a recovery (docs/control-in-the-large.md, section 9)
