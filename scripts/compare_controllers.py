@@ -239,8 +239,15 @@ def sitl(work: Path, only: set[str] | None = None) -> dict[str, Any]:
     # the push: at the same plant time for both (the hand-over time of the nominal flight plus
     # PUSH_AFTER_FOLLOW_S; the take-off is the same position controller for both)
     path = ROOT / "missions" / "circle.yaml"
-    start = (_follow_start_s(work / "circle-transverse" / "companion.log")
-             if (work / "circle-transverse" / "companion.log").exists() else None) or 10.0
+    nominal = work / "circle-transverse"
+    pushes = only is None or any(k.startswith("push/") for k in only)
+    if pushes and not (nominal / "companion.log").exists():
+        # the push's moment comes from this flight's hand-over: without it a push re-flown
+        # alone (--only push/...) landed at 10 s + PUSH_AFTER_FOLLOW_S, elsewhere than the
+        # pushes kept from --merge
+        result["circle/transverse"] = sitl_flight(path, "transverse", nominal)
+    start = (_follow_start_s(nominal / "companion.log")
+             if (nominal / "companion.log").exists() else None) or 10.0
     t_push = round(start + PUSH_AFTER_FOLLOW_S, 3)
     for kind in CONTROLLERS:
         d = work / f"push-{kind}"
