@@ -84,6 +84,11 @@ STANDING_RELEASE_US: Final = 1 << 62
 # client's path-following segment; without it, all of OFFBOARD counts
 #: the marker's stamp is whole milliseconds: samples up to this after it belong to the window
 EVAL_STAMP_TOL_S = 0.0005
+#: a first open marker heard later than this after its stamp came late (its three copies lost,
+#: a heartbeat's repeat brought it, up to 1 s on): the samples from its stamp on are kept instead
+#: of reset. Above any latency flown (a stamp is the companion's telemetry time, older than the
+#: plant's by the downlink's delay: in time, the samples before the open are dropped as before) [s]
+EVAL_LATE_OPEN_S = 0.25
 ID = M  # message ids read as ID.MAVLINK_MSG_ID_...
 
 
@@ -878,7 +883,11 @@ class SimVehicle:
                 # the first window replaces the default (all of OFFBOARD) evaluation
                 self.tension_min_n = None
                 self.slack_events_in_window = 0
-                if self.metrics is not None:
+                stamp_s = int(msg.time_boot_ms) * US_PER_MS / US_PER_S
+                if self.metrics is not None and self.t_s - stamp_s > EVAL_LATE_OPEN_S:
+                    # heard late: what was counted since the switch is path following
+                    self.metrics.truncate_before(stamp_s - EVAL_STAMP_TOL_S)
+                elif self.metrics is not None:
                     self.metrics.reset()
             if opened and not self.eval_window:
                 self.eval_windows += 1

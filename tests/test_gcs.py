@@ -349,3 +349,34 @@ def test_slack_events_in_the_window_stop_counting_when_it_closes(params: Any) ->
     summary = v.plant_summary()
     assert summary["slack_events"] == 4
     assert summary["slack_events_in_window"] == 1
+
+
+def test_a_late_first_open_of_the_evaluation_window_keeps_what_came_after_its_stamp(
+        params: Any) -> None:
+    """The first open marker's three copies lost, a heartbeat's repeat heard 0.6 s after its
+    stamp: the samples counted since the stamp stay (path following), those before it go
+    (the window was 7.445 s of 8 in a 20 % loss flight, the whole run of ad1c81e). An open heard
+    in time still starts the window from nothing."""
+    mission = load_mission(MISSIONS / "circle.yaml")
+    x = np.asarray(mission.initial_state(params), dtype=float)
+
+    def flown(metrics: FlightMetrics, v: SimVehicle, end_s: float) -> None:
+        for k in range(round(end_s / 0.005) + 1):
+            metrics.add(k * 0.005, x, 9.6, np.zeros(3), False)
+        v.steps = round(end_s * 1_000_000 / v.dt_us)  # the plant clock at end_s
+
+    g = Gcs()
+    late, v = FlightMetrics(mission.path, mission.reference), make_vehicle(params)
+    v.metrics = late
+    v.pop_due()
+    flown(late, v, 10.6)  # 0 .. 10.6 s counted by default (no marker yet)
+    v.handle(g.wire(g.tx.named_value_int_encode(10_000, b"tpf_eval", 1)))  # stamped 10 s
+    assert v.eval_window is True
+    assert late.t[0] == pytest.approx(10.0, abs=1e-9) and len(late.t) == 121
+    assert all(len(s) == 121 for s in (late.cross, late.speed_err, late.thrust, late.tilt))
+    in_time, w = FlightMetrics(mission.path, mission.reference), make_vehicle(params)
+    w.metrics = in_time
+    w.pop_due()
+    flown(in_time, w, 10.1)
+    w.handle(g.wire(g.tx.named_value_int_encode(10_000, b"tpf_eval", 1)))  # 0.1 s: in time
+    assert len(in_time.t) == 0 and w.eval_window is True

@@ -95,6 +95,26 @@ class FlightMetrics:
                 del series[keep:]
         return dropped
 
+    def truncate_before(self, t_s: float) -> int:
+        """Forget the samples earlier than ``t_s`` [s] (an evaluation window that opened at
+        ``t_s``, heard only later).
+
+        Parameters
+        ----------
+        t_s : float
+            The window's start [s], on the clock of ``t``.
+
+        Returns
+        -------
+        int
+            How many samples were dropped.
+        """
+        drop = bisect.bisect_left(self.t, t_s)
+        if drop:
+            for series in self._series():
+                del series[:drop]
+        return drop
+
     def prepare(self) -> None:
         """Compile (or load) the figures' function now instead of at the first sample (that is
         the first step of path following). Blocking: call it off the event loop."""
