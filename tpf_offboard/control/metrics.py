@@ -88,12 +88,7 @@ class FlightMetrics:
         int
             How many samples were dropped.
         """
-        keep = bisect.bisect_right(self.t, t_s)
-        dropped = len(self.t) - keep
-        if dropped:
-            for series in self._series():
-                del series[keep:]
-        return dropped
+        return self._drop(slice(bisect.bisect_right(self.t, t_s), None))
 
     def truncate_before(self, t_s: float) -> int:
         """Forget the samples earlier than ``t_s`` [s] (an evaluation window that opened at
@@ -109,11 +104,14 @@ class FlightMetrics:
         int
             How many samples were dropped.
         """
-        drop = bisect.bisect_left(self.t, t_s)
-        if drop:
-            for series in self._series():
-                del series[:drop]
-        return drop
+        return self._drop(slice(None, bisect.bisect_left(self.t, t_s)))
+
+    def _drop(self, part: slice) -> int:
+        """Delete the samples ``part`` from every series; how many there were."""
+        n = len(self.t[part])
+        for series in self._series():
+            del series[part]
+        return n
 
     def prepare(self) -> None:
         """Compile (or load) the figures' function now instead of at the first sample (that is
