@@ -489,8 +489,16 @@ def test_second_companion_refuses_to_take_over(tmp_path: Path) -> None:
         assert "follow -> " not in first.text, "path following ended before the second " \
             "companion was done: its start-up took longer than 30 s"
         r = f.finish(timeout=300)
-    _nominal(r)
     assert rc2 == 6, second.text[-3000:]
+    # the refusing companion never drove the plant's clock, so it does not release it: its
+    # release once let the plant run free in real time beside the first companion's lockstep
+    # (on a loaded machine its setpoints then came late and it failed safe); the one release
+    # can only be the first companion's, at its exit (over TCP it may come after the plant,
+    # done with the disarmed vehicle, has stopped reading: then none); the companions' own
+    # part is tests/test_lockstep_release.py
+    clock = [json.loads(m) for m in re.findall(r"^tpf-sim: clock (\{.*\})$", r.sim_log, re.M)]
+    assert clock and clock[-1]["lockstep_releases"] <= 1, r.sim_log[-1500:]
+    _nominal(r)
     s2 = json.loads((tmp_path / "second.json").read_text())
     assert s2["phase"] == "connect" and "already armed" in s2["failsafe"], s2
     # only heartbeats went out: no setpoint, no command (a COMMAND_LONG would show as tx)

@@ -1223,12 +1223,16 @@ class Companion:
     def leave_lockstep(self) -> None:
         """After :meth:`run` (lockstep only): stop stepping on the plant's markers and send the
         lockstep release, so that a SITL plant runs on by its own clock at once (a LAND
-        commanded by a failsafe then lands without waiting out the plant's lockstep timeout)."""
+        commanded by a failsafe then lands without waiting out the plant's lockstep timeout).
+        A companion that never sent a setpoint never drove the plant's clock and sends none:
+        another companion may be flying on that plant (one that refused to take over released
+        the first one's lockstep, and on a loaded machine that flight failed safe)."""
         if not self.opts.lockstep:
             return
         self._direct_ticks = False
         self._pending_tick = None
-        self.vehicle.send_lockstep_release(self.t_s)
+        if self.vehicle.stats.setpoints_sent > 0:
+            self.vehicle.send_lockstep_release(self.t_s)
 
     def counters(self) -> dict[str, int]:
         """Counters for the status message: rejections, saturation, link, estimator.
