@@ -469,7 +469,7 @@ def test_initialisation_needs_pose_payload_and_attitude(params: VehicleParams) -
     assert ekf.counters.before_init == 2
 
 
-@pytest.mark.parametrize("scale", [0.9, 1.0, 1.1])
+@pytest.mark.parametrize("scale", [0.7, 0.9, 1.0, 1.1, 1.3])
 def test_a_hanging_payload_starts_from_the_measured_cable_length(params: VehicleParams,
                                                                  scale: float) -> None:
     """The first fixes show the payload hanging (below the vehicle, off the ground) at a
@@ -495,6 +495,41 @@ def test_a_hanging_payload_starts_from_the_measured_cable_length(params: Vehicle
                                                               else 1.5) * nominal)))
         # the nominal length (one learning step from it at most), not the measured one
         assert abs(far.cable_length_m - nominal) <= 0.01 * abs(scale - 1.0) * nominal + 1e-12
+
+
+@pytest.mark.parametrize("scale", [0.7, 1.0])
+def test_a_lift_off_measures_a_cable_shorter_than_the_missions(params: VehicleParams,
+                                                               scale: float) -> None:
+    """The vehicle climbs at 0.3 m/s above its payload on the floor; the true cable is
+    ``scale`` times the nominal one. Slack while the payload rests; once the payload rises off
+    the floor with the vehicle the filter calls the cable taut and has learnt its length (the
+    nominal length alone never calls a 30 % shorter cable taut: the payload was never "lifted").
+    """
+    nominal = params.cable_length_m
+    true_m = scale * nominal
+    ekf = PayloadEKF(params, EstimatorConfig(ground_z_m=0.0))
+    climb_m_s, z0 = 0.3, 0.1
+    rng = np.random.default_rng(3)
+    states = []
+    lift_s = (true_m - z0) / climb_m_s
+    for k in range(0, round((lift_s + 1.0) * 120.0) + 1):
+        t = k / 120.0
+        qz = z0 + climb_m_s * t
+        lz = max(0.0, qz - true_m)
+        ekf.add(InputSample(t - 1e-4, params.hover_thrust_n + params.hover_tension_n
+                            * (lz > 0.0), (0.0, 0.0, 0.0)))
+        ekf.add(QuadPoseSample(t, _v3(np.array([0.0, 0.0, qz]) + rng.normal(0, POS_STD_M, 3)),
+                               quat_wxyz=(1.0, 0.0, 0.0, 0.0)))
+        ekf.add(PayloadPositionSample(t, _v3(np.array([0.0, 0.0, lz])
+                                             + rng.normal(0, POS_STD_M, 3))))
+        est = ekf.estimate(t)
+        if est is not None:
+            states.append((t, lz, est.taut, ekf.cable_length_m))
+    resting = [taut for t, lz, taut, _ in states if t < lift_s - 0.05]
+    assert resting and not any(resting)
+    _, lz_end, taut_end, cable_end = states[-1]
+    assert lz_end > 0.25 and taut_end, states[-1]
+    assert cable_end == pytest.approx(true_m, abs=0.01), states[-1]
 
 
 def test_slack_cable_payload_on_the_ground(params: VehicleParams) -> None:

@@ -167,6 +167,24 @@ def test_small_lockstep_suite(tmp_path: Path) -> None:
 
 
 @pytest.mark.sitl
+def test_a_cable_thirty_percent_off_the_missions_is_learnt(tmp_path: Path) -> None:
+    """The true cable 30 % shorter and 30 % longer than the mission's, from the ground: the
+    estimator measures the short one at the lift-off (by the nominal length it never reads
+    taut: "payload not lifted") and learns the long one while taut (at most 15 % once: the
+    cross-track failsafe); both fly the mission, settled within the issue's 0.5 cm of the
+    +-10 % cables (measured 0.11 and 0.09 cm)."""
+    out = tmp_path / "cables.json"
+    p = run_cli("scenarios", "--only", "cable-30%", "cable+30%", "--jobs", "2",
+                "--json", str(out), cwd=tmp_path)
+    rows = {r["name"]: r for r in json.loads(out.read_text())["scenarios"]}
+    for name in ("cable-30%", "cable+30%"):
+        row = rows[name]
+        assert row["exit_status"] == 0 and row["failsafe"] is None, p.stdout + p.stderr
+        assert row["settled_cm"] is not None and row["settled_cm"] <= 0.5, row
+        assert row["max_tilt_deg"] < 35.0, row
+
+
+@pytest.mark.sitl
 def test_a_push_moved_in_time_lands_when_asked(tmp_path: Path) -> None:
     """``--push-at``: the plant pushes at the moment given, and the row's figures count from
     there (hover start, the y 0.1 N push at 23 s instead of 26 s)."""

@@ -18,9 +18,18 @@ BIAS_LOAD: Final = slice(18, 21)
 BIAS_QUAD: Final = slice(21, 24)
 N_BIAS: Final = 6
 #: the cable length is learnt from the fused positions while taut, within this fraction of the
-#: nominal length, with this gain per position update (about 1 s at 120 Hz mocap)
-CABLE_LENGTH_TOLERANCE: Final = 0.15
+#: nominal length, with this gain per position update (about 1 s at 120 Hz mocap). 0.4: a
+#: mission's cable 30 % off is learnt (at 0.15 the projection onto a length 0.15 off held the
+#: payload's estimate 8 cm from its fix on a cable 30 % long: phantom forces of 0.6-1.0 N and
+#: the cross-track failsafe); the two mocap streams measure the length, the bound only keeps
+#: out what no cable of the mission's can be
+CABLE_LENGTH_TOLERANCE: Final = 0.4
 CABLE_LENGTH_GAIN: Final = 0.01
+#: before the cable was first taut, a payload off the ground, below the vehicle and rising
+#: faster than this [m/s] is being lifted by the cable: its distance is the cable's length
+#: (a cable shorter than the mission's is never taut by the nominal length; a payload resting
+#: on something above the ground does not rise)
+LIFT_OFF_RISE_M_S: Final = 0.05
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,7 @@ from .config import (
     BIAS_QUAD,
     CABLE_LENGTH_GAIN,
     CABLE_LENGTH_TOLERANCE,
+    LIFT_OFF_RISE_M_S,
     N_BIAS,
     EstimatorConfig,
     EstimatorModel,
@@ -395,6 +396,7 @@ class PayloadEKF:
         node = Node(
             t_s=t0, x=x, P=np.diag(sig**2), taut=taut, last_payload_t_s=float(payload.t_s),
             reject_run=(0,) * len(STREAMS), cable_m=cable,
+            cable_known=taut and self.config.payload_hangs(x[S.LOAD_POS], x[S.QUAD_POS]),
         )
         self._window.reset(node)
         self._inputs.trim(t0)
@@ -476,7 +478,24 @@ class PayloadEKF:
             self._count["fused"] += 1
         if ok and self.model == "rigid" and not isinstance(s, (GyroSample, AccelSample)):
             node.x, node.taut, node.cable_m = self._constrain(node.x, node.cable_m)
+            if not node.taut and not node.cable_known and self._lifted(node.x):
+                # the cable lifts the payload though the length says slack: a cable shorter
+                # than the mission's, measured now by the payload's distance
+                node.x, node.taut, node.cable_m = self._constrain(
+                    node.x, math.dist(node.x[S.LOAD_POS], node.x[S.QUAD_POS]))
+            node.cable_known = node.cable_known or (node.taut and self.config.payload_hangs(
+                node.x[S.LOAD_POS], node.x[S.QUAD_POS]))
         return node, ok
+
+    def _lifted(self, x: np.ndarray) -> bool:
+        """Whether the state shows the payload being lifted by its cable: hanging (see
+        ``EstimatorConfig.payload_hangs``), rising faster than ``LIFT_OFF_RISE_M_S``, at a
+        distance within ``CABLE_LENGTH_TOLERANCE`` of the nominal length."""
+        load, quad = x[S.LOAD_POS], x[S.QUAD_POS]
+        d = math.dist(load, quad)
+        return (self.config.payload_hangs(load, quad)
+                and float(x[S.LOAD_VEL][2]) > LIFT_OFF_RISE_M_S
+                and abs(d / self.params.cable_length_m - 1.0) < CABLE_LENGTH_TOLERANCE)
 
     def _update_accel(self, node: Node, s: AccelSample, first: bool) -> bool:
         """The accelerometer's update at ``node`` (the taut or slack model as the node's cable
@@ -589,7 +608,8 @@ class PayloadEKF:
                     innovation_load=prev.innovation_load, innovation_quad=prev.innovation_quad,
                     agile_load_until_s=prev.agile_load_until_s,
                     agile_quad_until_s=prev.agile_quad_until_s,
-                    accel_run_innovation=prev.accel_run_innovation)
+                    accel_run_innovation=prev.accel_run_innovation,
+                    cable_known=prev.cable_known)
 
     def _step(
         self, x: np.ndarray, P: np.ndarray, u: np.ndarray, taut: bool, h: float, cable_m: float,

@@ -34,6 +34,11 @@ class Node:
     last_payload_t_s: float
     reject_run: tuple[int, ...]
     cable_m: float = 0.0
+    #: whether the cable has been taut with the payload hanging (off the ground, below the
+    #: vehicle) since the start: until then a lift-off measures the length (see
+    #: ``LIFT_OFF_RISE_M_S``; both on the floor farther apart than the nominal length also read
+    #: as taut)
+    cable_known: bool = False
     #: running means of the payload's and the accelerometer's squared Mahalanobis distances,
     #: and until when [s] the payload's / the vehicle's force bias is agile
     innovation_load: float = 3.0
