@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 from typing import Any
 
+import numpy as np
 import pytest
 
 from tests.sitl_helpers import MISSIONS
@@ -22,10 +23,10 @@ pytestmark = pytest.mark.unit
 _GCS, _INVALID = 6, 8
 
 
-async def _after_exit(setpoints_sent: int) -> list[Any]:
-    """What the plant receives from a lockstep companion that leaves after sending
-    ``setpoints_sent`` setpoints, up to a sentinel heartbeat sent right after (loopback UDP keeps
-    the order, so nothing sent before the sentinel can still be on its way)."""
+async def _after_exit(setpoints: int) -> list[Any]:
+    """What the plant receives from a lockstep companion that sends ``setpoints`` rate setpoints
+    and leaves, up to a sentinel heartbeat sent right after (loopback UDP keeps the order, so
+    nothing sent before the sentinel can still be on its way)."""
     async with contextlib.AsyncExitStack() as stack:
         plant = await stack.enter_async_context(
             open_link("udpin:127.0.0.1:0", source_system=1, source_component=1))
@@ -35,7 +36,8 @@ async def _after_exit(setpoints_sent: int) -> list[Any]:
         vehicle = VehicleLink(link, 1, 1, 2)
         c = Companion(load_mission(MISSIONS / "circle.yaml"), vehicle,
                       CompanionOptions(lockstep=True, status_line=False))
-        vehicle.stats.setpoints_sent = setpoints_sent
+        for k in range(setpoints):
+            vehicle.send_rates(0.005 * (k + 1), 0.5, np.zeros(3))
         c.leave_lockstep()
         link.send(link.mav.heartbeat_encode(_GCS, _INVALID, 0, 0, 0))
         got = []
@@ -51,6 +53,6 @@ def test_a_companion_that_never_sent_a_setpoint_does_not_release_the_clock() -> 
     refused = asyncio.run(_after_exit(0))
     assert [m.get_type() for m in refused] == ["HEARTBEAT"]
     flew = asyncio.run(_after_exit(1))
-    assert [m.get_type() for m in flew] == ["NAMED_VALUE_INT", "HEARTBEAT"]
-    rel = flew[0]
+    assert [m.get_type() for m in flew] == ["SET_ATTITUDE_TARGET", "NAMED_VALUE_INT", "HEARTBEAT"]
+    rel = flew[1]
     assert rel.name.rstrip("\x00") == LOCKSTEP_RELEASE and rel.value == 0
