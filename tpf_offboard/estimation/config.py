@@ -19,10 +19,10 @@ BIAS_QUAD: Final = slice(21, 24)
 N_BIAS: Final = 6
 #: the cable length is learnt from the fused positions while taut, within this fraction of the
 #: nominal length, with this gain per position update (about 1 s at 120 Hz mocap). 0.4: a
-#: mission's cable 30 % off is learnt (at 0.15 the projection onto a length 0.15 off held the
-#: payload's estimate 8 cm from its fix on a cable 30 % long: phantom forces of 0.6-1.0 N and
-#: the cross-track failsafe); the two mocap streams measure the length, the bound only keeps
-#: out what no cable of the mission's can be
+#: mission's cable 30 % off is learnt (at 0.15 a cable 30 % long was taken for 0.41 m of 0.52 m,
+#: the projection onto it read as phantom payload forces of 0.6-1.0 N: the cross-track
+#: failsafe); the two mocap streams measure the length, the bound only keeps out what no cable
+#: of the mission's can be
 CABLE_LENGTH_TOLERANCE: Final = 0.4
 CABLE_LENGTH_GAIN: Final = 0.01
 #: until the cable was first taut with the payload hanging, a payload off the ground, below the
