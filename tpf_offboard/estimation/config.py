@@ -27,9 +27,8 @@ CABLE_LENGTH_TOLERANCE: Final = 0.4
 CABLE_LENGTH_GAIN: Final = 0.01
 #: until the cable was first taut with the payload hanging, a payload off the ground, below the
 #: vehicle and rising faster than this [m/s] is being lifted by the cable: its distance is the
-#: cable's length
-#: (a cable shorter than the mission's is never taut by the nominal length; a payload resting
-#: on something above the ground does not rise)
+#: cable's length (a cable shorter than the mission's is never taut by the nominal length; a
+#: payload resting on something above the ground does not rise)
 LIFT_OFF_RISE_M_S: Final = 0.05
 
 

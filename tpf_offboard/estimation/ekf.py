@@ -408,8 +408,7 @@ class PayloadEKF:
         nominal = self.params.cable_length_m
         load, quad = payload.pos_m, pose.pos_m
         d = math.dist(load, quad)
-        hanging = (self.config.payload_hangs(load, quad)
-                   and abs(d / nominal - 1.0) < CABLE_LENGTH_TOLERANCE)
+        hanging = self.config.payload_hangs(load, quad) and self._plausible_cable(d)
         return d if hanging else nominal
 
     def _constrain(self, x: np.ndarray, cable_m: float) -> tuple[np.ndarray, bool, float]:
@@ -494,8 +493,12 @@ class PayloadEKF:
         load, quad = x[S.LOAD_POS], x[S.QUAD_POS]
         d = math.dist(load, quad)
         return (self.config.payload_hangs(load, quad)
-                and float(x[S.LOAD_VEL][2]) > LIFT_OFF_RISE_M_S
-                and abs(d / self.params.cable_length_m - 1.0) < CABLE_LENGTH_TOLERANCE)
+                and float(x[S.LOAD_VEL][2]) > LIFT_OFF_RISE_M_S and self._plausible_cable(d))
+
+    def _plausible_cable(self, length_m: float) -> bool:
+        """Whether a measured length [m] is within ``CABLE_LENGTH_TOLERANCE`` of the nominal
+        cable (the kernels' learning applies the same bound)."""
+        return abs(length_m / self.params.cable_length_m - 1.0) < CABLE_LENGTH_TOLERANCE
 
     def _update_accel(self, node: Node, s: AccelSample, first: bool) -> bool:
         """The accelerometer's update at ``node`` (the taut or slack model as the node's cable
