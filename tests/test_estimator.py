@@ -532,6 +532,34 @@ def test_a_lift_off_measures_a_cable_shorter_than_the_missions(params: VehiclePa
     assert cable_end == pytest.approx(true_m, abs=0.01), states[-1]
 
 
+def test_a_cable_longer_than_the_missions_is_learnt_soon_after_the_lift(
+        params: VehicleParams) -> None:
+    """The vehicle climbs at 0.3 m/s above its payload on the floor and holds 0.3 m above the
+    lift; the true cable is 5 % longer than the mission's. Once the payload hangs the filter
+    learns the length by ``CABLE_LENGTH_GAIN``: within 1 cm 3 s after the lift (measured 2.5
+    mm short). At the lifting gain throughout (before) it was 3.7 cm short then, and in SITL a
+    cable 1-5 cm short read as payload-force noise that fired the recovery's force trigger
+    without a push (docs/estimation.md, "The cable's length")."""
+    true_m = 1.05 * params.cable_length_m
+    ekf = PayloadEKF(params, EstimatorConfig(ground_z_m=0.0))
+    climb_m_s, z0, hold_z = 0.3, 0.1, true_m + 0.3
+    rng = np.random.default_rng(5)
+    end_s = (true_m - z0) / climb_m_s + 3.0
+    for k in range(0, round(end_s * 120.0) + 1):
+        t = k / 120.0
+        qz = min(z0 + climb_m_s * t, hold_z)
+        lz = max(0.0, qz - true_m)
+        ekf.add(InputSample(t - 1e-4, params.hover_thrust_n + params.hover_tension_n
+                            * (lz > 0.0), (0.0, 0.0, 0.0)))
+        ekf.add(QuadPoseSample(t, _v3(np.array([0.0, 0.0, qz]) + rng.normal(0, POS_STD_M, 3)),
+                               quat_wxyz=(1.0, 0.0, 0.0, 0.0)))
+        ekf.add(PayloadPositionSample(t, _v3(np.array([0.0, 0.0, lz])
+                                             + rng.normal(0, POS_STD_M, 3))))
+    est = ekf.estimate(end_s)
+    assert est is not None and est.taut
+    assert ekf.cable_length_m == pytest.approx(true_m, abs=0.01)
+
+
 def test_slack_cable_payload_on_the_ground(params: VehicleParams) -> None:
     """Vehicle resting beside its payload on the floor: slack cable, zero tension, and with the
     floor configured nothing falls through it."""

@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from tpf_offboard.companion.runner import solve_times
 from tpf_offboard.control.config import Recovery
 from tpf_offboard.control.planner import Plan, PlanWorker, RecoveryPlanner
 from tpf_offboard.control.recovery import RecoveryLaw
@@ -83,6 +84,15 @@ def test_a_plan_keeps_its_thrust_within_the_tilt_and_the_vehicle() -> None:
     assert f[:, 2].min() >= 0.1 * m.vehicle.quad_mass_kg * m.vehicle.gravity_m_s2 - 1e-6
     # the payload's point: the path's parameter nearest to it (the sine's is its x)
     assert plan.progress == pytest.approx(x[0], abs=0.05)
+    # the solve's wall time rides with the plan (the log's figure; IPOPT takes milliseconds)
+    assert plan.solve_s > 0.0
+
+
+def test_the_logs_solve_times_are_the_median_the_p90_and_the_most() -> None:
+    """The recovery's hand-back line and summary give the plans' solve wall times in ms."""
+    assert solve_times([]) == "no plan solved"
+    # the p90 of 10, 20, 30 ms interpolates between the last two: 28 ms
+    assert solve_times([0.010, 0.030, 0.020]) == "solves 20 ms median, 28 ms p90, 30 ms at most"
 
 
 def test_a_plan_on_the_worker_thread_is_the_plan_inline() -> None:

@@ -172,7 +172,9 @@ def test_a_cable_thirty_percent_off_the_missions_is_learnt(tmp_path: Path) -> No
     estimator measures the short one at the lift-off (by the nominal length it never reads
     taut: "payload not lifted") and learns the long one while taut (at most 15 % once: the
     cross-track failsafe); both fly the mission, settled within the issue's 0.5 cm of the
-    +-10 % cables (measured 0.11 and 0.09 cm)."""
+    +-10 % cables (measured 0.11 and 0.09 cm). Neither row pushes: no hand-over to the
+    recovery either (the long cable, learnt slowly, fired the force trigger four times while
+    its length was still 1-5 cm short; docs/estimation.md, "The cable's length")."""
     out = tmp_path / "cables.json"
     p = run_cli("scenarios", "--only", "cable-30%", "cable+30%", "--jobs", "2",
                 "--json", str(out), cwd=tmp_path)
@@ -182,6 +184,8 @@ def test_a_cable_thirty_percent_off_the_missions_is_learnt(tmp_path: Path) -> No
         assert row["exit_status"] == 0 and row["failsafe"] is None, p.stdout + p.stderr
         assert row["settled_cm"] is not None and row["settled_cm"] <= 0.5, row
         assert row["max_tilt_deg"] < 35.0, row
+        overs = [e for e in row["estimate"]["events"] if e["kind"] == "recovery"]
+        assert overs == [], overs
 
 
 @pytest.mark.sitl
@@ -267,6 +271,13 @@ def test_the_force_trigger_hands_the_sines_push_over_before_the_chain_error_does
     assert first["text"].startswith("recover: payload force jumped"), first
     # plant time [s] in lockstep: after the push's start, before the chain error's 26.24 s
     assert 26.0 <= first["t_s"] <= 26.15, first
+    # the planner's plans: all flown, their solve times in the summary and the hand-back line
+    plans = row["estimate"]["planner"]
+    assert plans["plans"] >= 1 and plans["not_flown"] == 0, plans
+    assert 0.0 < plans["solve_p50_ms"] <= plans["solve_p90_ms"] <= plans["solve_max_ms"], plans
+    backs = [e for e in events if e["text"].startswith("follow:")]
+    assert backs and f"{plans['plans']} plans so far" in backs[-1]["text"], events
+    assert "ms median" in backs[-1]["text"], events
     assert row["peak_cm"] <= 30.0, info
     assert row["recovered_after_s"] is not None and row["recovered_after_s"] <= 3.0, info
     assert row["max_tilt_deg"] <= 35.0, info

@@ -240,6 +240,26 @@ def _percentiles_ms(a: list[float] | np.ndarray, *q: float) -> list[float]:
     return [float(v) for v in np.percentile(a, q) * 1000]
 
 
+def solve_times(solve_s: list[float]) -> str:
+    """The planner's solve wall times for the log: median, 90th percentile and most.
+
+    Parameters
+    ----------
+    solve_s : list of float
+        The solves' wall times [s].
+
+    Returns
+    -------
+    str
+        ``"solves 21 ms median, 34 ms p90, 52 ms at most"`` (or that none was solved). In real
+        time a plan flies from when it is ready: this is how far the plans lag their states.
+    """
+    if not solve_s:
+        return "no plan solved"
+    p50, p90 = _percentiles_ms(solve_s, 50, 90)
+    return f"solves {p50:.0f} ms median, {p90:.0f} ms p90, {max(solve_s) * 1e3:.0f} ms at most"
+
+
 def estimator_config(comp: Compensation, max_payload_age_s: float) -> EstimatorConfig:
     """The companion's filter for the mission's ``compensation:``.
 
@@ -824,7 +844,8 @@ class Companion:
             # the supervisor's hand-overs between the paper's law and the recovery law
             rec = self.controller.recovery_law
             for sw in self.controller.take_switches():
-                plans = (f" ({rec.plans} plans so far, {rec.plans_not_flown} not flown)"
+                plans = (f" ({rec.plans} plans so far, {rec.plans_not_flown} not flown; "
+                         f"{solve_times(rec.plan_solve_s)})"
                          if rec.planner is not None and sw.to is Mode.FOLLOW else "")
                 self.event("recovery", f"{sw.to.value}: {sw.why}{plans}")
             if rec.holding != self._recovery_holding_logged:
@@ -1289,6 +1310,14 @@ class Companion:
                         "one_way_delay_ms": self.link_clock.one_way_delay_s() * 1e3,
                         **self.link_clock.rtt_stats_ms()},
         )
+        if isinstance(self.controller, TransverseController):
+            rec = self.controller.recovery_law
+            if rec.plans:
+                # the recovery's planner: how many plans, and how long they took [ms]
+                p50, p90 = _percentiles_ms(rec.plan_solve_s, 50, 90)
+                s["planner"] = {"plans": rec.plans, "not_flown": rec.plans_not_flown,
+                                "solve_p50_ms": p50, "solve_p90_ms": p90,
+                                "solve_max_ms": max(rec.plan_solve_s) * 1e3}
         return s
 
 

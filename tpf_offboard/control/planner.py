@@ -39,6 +39,7 @@ import contextlib
 import math
 import os
 import threading
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -71,7 +72,9 @@ FLOWN_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 class Plan:
     """One plan: the thrust vectors to command over its intervals (world z-up [N]), the time of
     the state it starts from (the recovery law's clock [s]), the payload's parameter on the path
-    there, IPOPT's status and iterations, and whether it is flown (converged and finite)."""
+    there, IPOPT's status and iterations, whether it is flown (converged and finite), and the
+    solve's wall time [s] (for the log: in real time a plan flies from when it is ready, so
+    this is how far it lags its start state; in lockstep the plant waits for it)."""
 
     thrust_sequence_n: np.ndarray  # (n, 3)
     t_s: float
@@ -79,6 +82,7 @@ class Plan:
     status: str
     iterations: int
     flown: bool
+    solve_s: float = 0.0
 
     @property
     def thrust_n(self) -> np.ndarray:
@@ -188,7 +192,9 @@ class RecoveryPlanner:
         kw: dict[str, np.ndarray] = {}
         if self._lam_g is not None and self._lam_x is not None:
             kw = {"lam_g0": self._lam_g, "lam_x0": self._lam_x}
+        started_s = time.perf_counter()
         r = solver(x0=w0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx, **kw)
+        solve_s = time.perf_counter() - started_s
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         w = np.asarray(r["x"], dtype=float).ravel()
@@ -201,7 +207,7 @@ class RecoveryPlanner:
         else:
             self.reset()
         return Plan(thrust_sequence_n=U[0:3].T.copy(), t_s=t_s, progress=lam0, status=status,
-                    iterations=int(stats.get("iter_count", 0)), flown=flown)
+                    iterations=int(stats.get("iter_count", 0)), flown=flown, solve_s=solve_s)
 
     def _nearest_progress(self, point: np.ndarray) -> float:
         """The parameter of the path's point nearest to ``point``: the nearest sample, refined

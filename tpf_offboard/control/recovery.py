@@ -316,6 +316,8 @@ class RecoveryLaw:
         #: plans made and plans not flown (not converged) since construction
         self.plans = 0
         self.plans_not_flown = 0
+        #: the plans' solve wall times since construction [s] (for the log)
+        self.plan_solve_s: list[float] = []
         self._J = np.asarray(params.inertia_kg_m2, dtype=float)
         #: the vehicle's own rate loop [N m s] (the torque per rad/s of rate error): the law's
         #: torque is what that loop applies for its rate setpoint, so that in rate mode the
@@ -545,6 +547,7 @@ class RecoveryLaw:
     def _count(self, plan: Plan) -> None:
         self.plans += 1
         self.plans_not_flown += not plan.flown
+        self.plan_solve_s.append(plan.solve_s)
 
     def plan_in_background(self, on: bool) -> None:
         """Plan on a worker thread (real time: a plan's tens of milliseconds must not stall the

@@ -18,13 +18,22 @@ BIAS_LOAD: Final = slice(18, 21)
 BIAS_QUAD: Final = slice(21, 24)
 N_BIAS: Final = 6
 #: the cable length is learnt from the fused positions while taut, within this fraction of the
-#: nominal length, with this gain per position update (about 1 s at 120 Hz mocap). 0.4: a
-#: mission's cable 30 % off is learnt (at 0.15 a cable 30 % long was taken for 0.41 m of 0.52 m,
-#: the projection onto it read as phantom payload forces of 0.6-1.0 N: the cross-track
-#: failsafe); the two mocap streams measure the length, the bound only keeps out what no cable
-#: of the mission's can be
+#: nominal length, with a gain per position update. 0.4: a mission's cable 30 % off is learnt
+#: (at 0.15 a cable 30 % long was taken for 0.41 m of 0.52 m, the projection onto it read as
+#: phantom payload forces of 0.6-1.0 N: the cross-track failsafe); the two mocap streams
+#: measure the length, the bound only keeps out what no cable of the mission's can be
 CABLE_LENGTH_TOLERANCE: Final = 0.4
-CABLE_LENGTH_GAIN: Final = 0.01
+#: the gain once the cable has been taut with the payload hanging. It moves the length towards
+#: the fused distance, which itself takes only part of each fix: at 0.01 a cable 30 % long,
+#: lifted from the ground, was still taken for 0.467 m of 0.52 m when path following began 8.6 s
+#: later, and the model error read as payload-force noise that fired the recovery's force
+#: trigger four times without a push; at 0.05 it is 0.520 m by then (within 0.2 mm after)
+#: and no false hand-over (docs/estimation.md, "The cable's length")
+CABLE_LENGTH_GAIN: Final = 0.05
+#: the gain before that, while the cable lifts the payload off the ground: the jerk stretches
+#: the fused distance (0.4046 m on a 0.40 m cable), which 0.05 learnt, so the cable read slack
+#: for a moment, the payload dropped back and the lift was seen 0.9 s later
+CABLE_LENGTH_GAIN_LIFTING: Final = 0.01
 #: until the cable was first taut with the payload hanging, a payload off the ground, below the
 #: vehicle and rising faster than this [m/s] is being lifted by the cable: its distance is the
 #: cable's length (a cable shorter than the mission's is never taut by the nominal length; a

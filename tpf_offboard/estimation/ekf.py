@@ -47,6 +47,7 @@ from .config import (
     BIAS_LOAD,
     BIAS_QUAD,
     CABLE_LENGTH_GAIN,
+    CABLE_LENGTH_GAIN_LIFTING,
     CABLE_LENGTH_TOLERANCE,
     LIFT_OFF_RISE_M_S,
     N_BIAS,
@@ -72,7 +73,8 @@ from .samples import (
 )
 
 __all__ = [
-    "BIAS_LOAD", "BIAS_QUAD", "CABLE_LENGTH_GAIN", "CABLE_LENGTH_TOLERANCE", "N_BIAS",
+    "BIAS_LOAD", "BIAS_QUAD", "CABLE_LENGTH_GAIN",
+    "CABLE_LENGTH_GAIN_LIFTING", "CABLE_LENGTH_TOLERANCE", "N_BIAS",
     "AccelSample", "AttitudeSample", "EstimatorConfig", "EstimatorCounters", "EstimatorModel",
     "GyroSample", "InputSample", "Measurement", "PayloadEKF", "PayloadPositionSample",
     "QuadPoseSample", "Quat", "Sample", "StateEstimate", "Vec3", "quat_wxyz_to_euler_zyx",
@@ -391,7 +393,7 @@ class PayloadEKF:
         if self._last_gyro is not None:
             x[S.RATE] = self._last_gyro.rate_flu_rad_s
             sig[S.RATE] = cfg.gyro_std_rad_s
-        x, taut, cable = self._constrain(x, self._initial_cable_m(pose, payload))
+        x, taut, cable = self._constrain(x, self._initial_cable_m(pose, payload), False)
         t0 = max(float(pose.t_s), float(payload.t_s))
         node = Node(
             t_s=t0, x=x, P=np.diag(sig**2), taut=taut, last_payload_t_s=float(payload.t_s),
@@ -411,15 +413,18 @@ class PayloadEKF:
         hanging = self.config.payload_hangs(load, quad) and self._plausible_cable(d)
         return d if hanging else nominal
 
-    def _constrain(self, x: np.ndarray, cable_m: float) -> tuple[np.ndarray, bool, float]:
+    def _constrain(self, x: np.ndarray, cable_m: float,
+                   known: bool) -> tuple[np.ndarray, bool, float]:
         """After a position update: the state (projected onto the cable when taut), whether the
         cable is taut, and the learnt cable length [m] (the true cable is known to about 1 %:
         learnt from the fused positions, or the projection onto the nominal length fights the
-        mocap and biases the velocities)."""
+        mocap and biases the velocities); ``known``: the cable has been taut with the payload
+        hanging (learnt by ``CABLE_LENGTH_GAIN``, else by ``CABLE_LENGTH_GAIN_LIFTING``)."""
         fn = self._fns.constrain
         if fn is None:
             return x, True, cable_m
-        xo, taut, cable = fn(x, cable_m)
+        gain = CABLE_LENGTH_GAIN if known else CABLE_LENGTH_GAIN_LIFTING
+        xo, taut, cable = fn(x, cable_m, gain)
         return np.asarray(xo, dtype=float).ravel(), bool(float(taut)), float(cable)
 
     @property
@@ -476,12 +481,13 @@ class PayloadEKF:
         if ok and first:
             self._count["fused"] += 1
         if ok and self.model == "rigid" and not isinstance(s, (GyroSample, AccelSample)):
-            node.x, node.taut, node.cable_m = self._constrain(node.x, node.cable_m)
+            node.x, node.taut, node.cable_m = self._constrain(node.x, node.cable_m,
+                                                              node.cable_known)
             if not node.taut and not node.cable_known and self._lifted(node.x):
                 # the cable lifts the payload though the length says slack: a cable shorter
                 # than the mission's, measured now by the payload's distance
                 node.x, node.taut, node.cable_m = self._constrain(
-                    node.x, math.dist(node.x[S.LOAD_POS], node.x[S.QUAD_POS]))
+                    node.x, math.dist(node.x[S.LOAD_POS], node.x[S.QUAD_POS]), False)
             node.cable_known = node.cable_known or (node.taut and self.config.payload_hangs(
                 node.x[S.LOAD_POS], node.x[S.QUAD_POS]))
         return node, ok

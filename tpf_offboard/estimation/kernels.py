@@ -29,7 +29,6 @@ from tpf_offboard.dynamics.models import (
 from .config import (
     BIAS_LOAD,
     BIAS_QUAD,
-    CABLE_LENGTH_GAIN,
     CABLE_LENGTH_TOLERANCE,
     N_BIAS,
     EstimatorConfig,
@@ -63,8 +62,9 @@ class FilterKernels:
       for the paper model), whose vehicle acceleration carries the tension and both force
       biases; also the innovation ``nu`` [m/s^2] and the inverse of its covariance, for the
       gate's test that a run of gated samples is alike (:meth:`PayloadEKF._update_accel`);
-    * ``constrain(x[n], L) -> (x_out, taut, L_new)`` (rigid model): after a position update,
-      whether the cable is taut, the learnt length, and the state projected when taut;
+    * ``constrain(x[n], L, gain) -> (x_out, taut, L_new)`` (rigid model): after a position
+      update, whether the cable is taut, the length learnt by ``gain`` (of the distance's
+      departure from ``L``), and the state projected when taut;
     * ``tension(x[n], u[4]) -> T [N]``.
     """
 
@@ -197,14 +197,16 @@ def _build_functions(
         }
         tension = ca.Function("ekf_tension", [xa, u], [rigid_T(xa)], opts)
         # taut after a position update when |x_l - x_q| >= L - band; the length is learnt
-        # while taut within the tolerance of the nominal one (see CABLE_LENGTH_GAIN)
+        # while taut within the tolerance of the nominal one, by the gain given (see
+        # CABLE_LENGTH_GAIN)
         d = distance(xa)
+        gain = ca.SX.sym("gain")
         taut = d >= length - cfg.taut_band_m
         learn = ca.logic_and(taut, ca.fabs(d / L - 1.0) < CABLE_LENGTH_TOLERANCE)
-        new_length = ca.if_else(learn, length + CABLE_LENGTH_GAIN * (d - length), length)
+        new_length = ca.if_else(learn, length + gain * (d - length), length)
         x_out = ca.if_else(taut, cable_projection(xa, p, new_length), xa)
         constrain: ca.Function | None = ca.Function(
-            "ekf_constrain", [xa, length], [x_out, taut, new_length], opts)
+            "ekf_constrain", [xa, length, gain], [x_out, taut, new_length], opts)
     else:
         xn, F = rk4(rhs_paper)
         steps = {"taut": ca.Function("ekf_paper_step", step_in, [xn, F, spring_T(xa)], opts)}
