@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -497,6 +497,32 @@ def test_a_hanging_payload_starts_from_the_measured_cable_length(params: Vehicle
         assert abs(far.cable_length_m - nominal) <= 0.01 * abs(scale - 1.0) * nominal + 1e-12
 
 
+#: the lift-off tests' climb: from this height above the payload on the floor [m], at this
+#: rate [m/s]
+LIFT_START_Z_M = 0.1
+LIFT_CLIMB_M_S = 0.3
+
+
+def _lift_off(ekf: PayloadEKF, params: VehicleParams, true_m: float, end_s: float, seed: int,
+              hold_z_m: float = math.inf) -> Iterator[tuple[float, float]]:
+    """Feed ``ekf`` a vehicle climbing straight above its payload on the floor (from
+    ``LIFT_START_Z_M`` at ``LIFT_CLIMB_M_S``, up to ``hold_z_m`` [m]) on a cable ``true_m``
+    [m] long: the thrust, then both mocap streams at 120 Hz with noise, until ``end_s`` [s];
+    after each instant yield its time [s] and the payload's true height [m]."""
+    rng = np.random.default_rng(seed)
+    for k in range(round(end_s * 120.0) + 1):
+        t = k / 120.0
+        qz = min(LIFT_START_Z_M + LIFT_CLIMB_M_S * t, hold_z_m)
+        lz = max(0.0, qz - true_m)
+        ekf.add(InputSample(t - 1e-4, params.hover_thrust_n + params.hover_tension_n
+                            * (lz > 0.0), (0.0, 0.0, 0.0)))
+        ekf.add(QuadPoseSample(t, _v3(np.array([0.0, 0.0, qz]) + rng.normal(0, POS_STD_M, 3)),
+                               quat_wxyz=(1.0, 0.0, 0.0, 0.0)))
+        ekf.add(PayloadPositionSample(t, _v3(np.array([0.0, 0.0, lz])
+                                             + rng.normal(0, POS_STD_M, 3))))
+        yield t, lz
+
+
 @pytest.mark.parametrize("scale", [0.7, 1.0])
 def test_a_lift_off_measures_a_cable_shorter_than_the_missions(params: VehicleParams,
                                                                scale: float) -> None:
@@ -505,23 +531,11 @@ def test_a_lift_off_measures_a_cable_shorter_than_the_missions(params: VehiclePa
     the floor with the vehicle the filter calls the cable taut and has learnt its length (the
     nominal length alone never calls a 30 % shorter cable taut: the payload was never "lifted").
     """
-    nominal = params.cable_length_m
-    true_m = scale * nominal
+    true_m = scale * params.cable_length_m
     ekf = PayloadEKF(params, EstimatorConfig(ground_z_m=0.0))
-    climb_m_s, z0 = 0.3, 0.1
-    rng = np.random.default_rng(3)
+    lift_s = (true_m - LIFT_START_Z_M) / LIFT_CLIMB_M_S
     states = []
-    lift_s = (true_m - z0) / climb_m_s
-    for k in range(0, round((lift_s + 1.0) * 120.0) + 1):
-        t = k / 120.0
-        qz = z0 + climb_m_s * t
-        lz = max(0.0, qz - true_m)
-        ekf.add(InputSample(t - 1e-4, params.hover_thrust_n + params.hover_tension_n
-                            * (lz > 0.0), (0.0, 0.0, 0.0)))
-        ekf.add(QuadPoseSample(t, _v3(np.array([0.0, 0.0, qz]) + rng.normal(0, POS_STD_M, 3)),
-                               quat_wxyz=(1.0, 0.0, 0.0, 0.0)))
-        ekf.add(PayloadPositionSample(t, _v3(np.array([0.0, 0.0, lz])
-                                             + rng.normal(0, POS_STD_M, 3))))
+    for t, lz in _lift_off(ekf, params, true_m, lift_s + 1.0, seed=3):
         est = ekf.estimate(t)
         if est is not None:
             states.append((t, lz, est.taut, ekf.cable_length_m))
@@ -542,19 +556,9 @@ def test_a_cable_longer_than_the_missions_is_learnt_soon_after_the_lift(
     without a push (docs/estimation.md, "The cable's length")."""
     true_m = 1.05 * params.cable_length_m
     ekf = PayloadEKF(params, EstimatorConfig(ground_z_m=0.0))
-    climb_m_s, z0, hold_z = 0.3, 0.1, true_m + 0.3
-    rng = np.random.default_rng(5)
-    end_s = (true_m - z0) / climb_m_s + 3.0
-    for k in range(0, round(end_s * 120.0) + 1):
-        t = k / 120.0
-        qz = min(z0 + climb_m_s * t, hold_z)
-        lz = max(0.0, qz - true_m)
-        ekf.add(InputSample(t - 1e-4, params.hover_thrust_n + params.hover_tension_n
-                            * (lz > 0.0), (0.0, 0.0, 0.0)))
-        ekf.add(QuadPoseSample(t, _v3(np.array([0.0, 0.0, qz]) + rng.normal(0, POS_STD_M, 3)),
-                               quat_wxyz=(1.0, 0.0, 0.0, 0.0)))
-        ekf.add(PayloadPositionSample(t, _v3(np.array([0.0, 0.0, lz])
-                                             + rng.normal(0, POS_STD_M, 3))))
+    end_s = (true_m - LIFT_START_Z_M) / LIFT_CLIMB_M_S + 3.0
+    for _ in _lift_off(ekf, params, true_m, end_s, seed=5, hold_z_m=true_m + 0.3):
+        pass
     est = ekf.estimate(end_s)
     assert est is not None and est.taut
     assert ekf.cable_length_m == pytest.approx(true_m, abs=0.01)
