@@ -240,6 +240,25 @@ def _percentiles_ms(a: list[float] | np.ndarray, *q: float) -> list[float]:
     return [float(v) for v in np.percentile(a, q) * 1000]
 
 
+def solve_figures_ms(solve_s: list[float]) -> dict[str, float]:
+    """The planner's solve wall times [s] as the summary's figures [ms]: median, 90th
+    percentile and most (NaN for no solve).
+
+    Parameters
+    ----------
+    solve_s : list of float
+        The solves' wall times [s].
+
+    Returns
+    -------
+    dict of str to float
+        ``solve_p50_ms``, ``solve_p90_ms``, ``solve_max_ms``.
+    """
+    p50, p90 = _percentiles_ms(solve_s, 50, 90)
+    return {"solve_p50_ms": p50, "solve_p90_ms": p90,
+            "solve_max_ms": max(solve_s) * 1e3 if solve_s else math.nan}
+
+
 def solve_times(solve_s: list[float]) -> str:
     """The planner's solve wall times for the log: median, 90th percentile and most.
 
@@ -256,8 +275,9 @@ def solve_times(solve_s: list[float]) -> str:
     """
     if not solve_s:
         return "no plan solved"
-    p50, p90 = _percentiles_ms(solve_s, 50, 90)
-    return f"solves {p50:.0f} ms median, {p90:.0f} ms p90, {max(solve_s) * 1e3:.0f} ms at most"
+    f = solve_figures_ms(solve_s)
+    return (f"solves {f['solve_p50_ms']:.0f} ms median, {f['solve_p90_ms']:.0f} ms p90, "
+            f"{f['solve_max_ms']:.0f} ms at most")
 
 
 def estimator_config(comp: Compensation, max_payload_age_s: float) -> EstimatorConfig:
@@ -1314,10 +1334,8 @@ class Companion:
             rec = self.controller.recovery_law
             if rec.plans:
                 # the recovery's planner: how many plans, and how long they took [ms]
-                p50, p90 = _percentiles_ms(rec.plan_solve_s, 50, 90)
                 s["planner"] = {"plans": rec.plans, "not_flown": rec.plans_not_flown,
-                                "solve_p50_ms": p50, "solve_p90_ms": p90,
-                                "solve_max_ms": max(rec.plan_solve_s) * 1e3}
+                                **solve_figures_ms(rec.plan_solve_s)}
         return s
 
 

@@ -313,11 +313,10 @@ class RecoveryLaw:
         self._t_s = 0.0
         #: the thrust vector of the plan in force (world z-up [N]; None: the chain flies)
         self._plan_thrust_n: np.ndarray | None = None
-        #: plans made and plans not flown (not converged) since construction
-        self.plans = 0
-        self.plans_not_flown = 0
-        #: the plans' solve wall times since construction [s] (for the log)
+        #: the plans' solve wall times since construction [s] (one per plan, for the log) and
+        #: the plans not flown (not converged)
         self.plan_solve_s: list[float] = []
+        self.plans_not_flown = 0
         self._J = np.asarray(params.inertia_kg_m2, dtype=float)
         #: the vehicle's own rate loop [N m s] (the torque per rad/s of rate error): the law's
         #: torque is what that loop applies for its rate setpoint, so that in rate mode the
@@ -544,8 +543,12 @@ class RecoveryLaw:
                 self._count(plan)
         self._plan_step += 1
 
+    @property
+    def plans(self) -> int:
+        """Plans made since construction (flown or not)."""
+        return len(self.plan_solve_s)
+
     def _count(self, plan: Plan) -> None:
-        self.plans += 1
         self.plans_not_flown += not plan.flown
         self.plan_solve_s.append(plan.solve_s)
 
